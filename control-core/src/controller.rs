@@ -1,0 +1,370 @@
+//! One tick of the whole control law: `Controller::step(&Inputs, dt) -> Outputs`.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::estimator::{Estimate, Estimator, EstimatorParams};
+use crate::forces::{self, ForceTerms};
+use crate::gains::{Drive, GainError, Gains, Mode};
+use crate::kinematics;
+use crate::mapping::{self, VehicleCommand};
+use crate::params::{ArmGeometry, G, MAX_SENSORS, Phantom15, RangeSensor};
+use crate::supervisor::{Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor};
+
+/// Fixed configuration of a controller (not live-tunable).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Config {
+    /// Link lengths used for kinematics.
+    pub geometry: ArmGeometry,
+    /// Arm model used for the gravity feed-forward and the motor constants.
+    pub arm: Phantom15,
+    /// The handle's rest pose, commanding zero velocity, rad.
+    pub q_home: [f64; 3],
+    /// The car's range sensors; only the first `n_sensors` are used.
+    pub sensors: [RangeSensor; MAX_SENSORS],
+    /// How many range sensors the car has.
+    pub n_sensors: usize,
+    /// Cartesian force limit of the device, N.
+    pub force_limit: f64,
+    /// What the accelerometer reads at rest on level ground (removed before eq 9), m/s².
+    pub accel_at_rest: [f64; 3],
+    /// Dead-reckoning tuning.
+    pub estimator: EstimatorParams,
+}
+
+impl Default for Config {
+    /// A PHANToM 1.5 and a car with four sensors: front, left, right, rear.
+    fn default() -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        let mut sensors = [RangeSensor { bearing: 0.0 }; MAX_SENSORS];
+        for (s, bearing) in sensors.iter_mut().zip([0.0, FRAC_PI_2, -FRAC_PI_2, PI]) {
+            s.bearing = bearing;
+        }
+        Self {
+            geometry: ArmGeometry::default(),
+            arm: Phantom15::cavusoglu(),
+            q_home: [0.0; 3],
+            sensors,
+            n_sensors: 4,
+            force_limit: 8.5,
+            accel_at_rest: [0.0, 0.0, G],
+            estimator: EstimatorParams::default(),
+        }
+    }
+}
+
+/// Everything one tick reads.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Inputs {
+    /// Joint angles `q`, rad.
+    pub q: [f64; 3],
+    /// Joint rates `q̇`, rad/s.
+    pub qd: [f64; 3],
+    /// Grip sensor: held, released, or `None` when its signal is lost.
+    pub grip: Option<bool>,
+    /// Accelerometer, body frame, specific force (gravity included), m/s².
+    pub acc: [f64; 3],
+    /// Gyro, body frame, rad/s.
+    pub gyro: [f64; 3],
+    /// Range of each sensor, m; only the first `n_sensors` are read.
+    pub ranges: [f64; MAX_SENSORS],
+    /// The arm link is healthy.
+    pub arm_link_up: bool,
+    /// The vehicle link is healthy.
+    pub vehicle_link_up: bool,
+    /// Latch the e-stop this tick.
+    pub estop: bool,
+    /// Request a reset of the e-stop this tick.
+    pub reset: bool,
+}
+
+impl Default for Inputs {
+    /// At home, at rest, links up, handle held, nothing near.
+    fn default() -> Self {
+        Self {
+            q: [0.0; 3],
+            qd: [0.0; 3],
+            grip: Some(true),
+            acc: [0.0, 0.0, G],
+            gyro: [0.0; 3],
+            ranges: [f64::MAX; MAX_SENSORS],
+            arm_link_up: true,
+            vehicle_link_up: true,
+            estop: false,
+            reset: false,
+        }
+    }
+}
+
+/// An obstacle under its sensor's threshold.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ObstacleWarning {
+    /// Sensor index.
+    pub sensor: usize,
+    /// Its distance, m.
+    pub distance: f64,
+    /// Its threshold, m.
+    pub threshold: f64,
+}
+
+/// Everything one tick decides.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Outputs {
+    /// Supervisor state.
+    pub state: State,
+    /// Why.
+    pub reason: Reason,
+    /// Answer to this tick's reset request, if any.
+    #[serde(skip)]
+    pub reset: Option<Result<(), ResetRefusal>>,
+    /// What the car is told.
+    pub command: VehicleCommand,
+    /// Joint torques, N·m (eq 15 or 21).
+    pub tau: [f64; 3],
+    /// The feed-forward part of `tau` (eq 8).
+    pub tau_ff: [f64; 3],
+    /// Normalised motor duty, −1…1 (eq 16).
+    pub pwm: [f64; 3],
+    /// Which duties saturated.
+    pub pwm_saturated: [bool; 3],
+    /// Each Cartesian force term, Phantom frame, N.
+    pub forces: ForceTerms,
+    /// Handle position `x(q)`, m.
+    pub x: [f64; 3],
+    /// Handle velocity `J·q̇`, m/s.
+    pub xd: [f64; 3],
+    /// The handle is inside the home dead band.
+    pub at_home: bool,
+    /// The nearest obstacle under its threshold, if any.
+    pub obstacle_warning: Option<ObstacleWarning>,
+    /// Dead-reckoned car state.
+    pub estimate: Estimate,
+}
+
+/// The control law with its state: supervisor, estimator, rate limiter.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    config: Config,
+    gains: Gains,
+    mode: Mode,
+    supervisor: Supervisor,
+    estimator: Estimator,
+    x_home: Vector3<f64>,
+    v_cmd: f64,
+}
+
+impl Controller {
+    /// A controller with default gains and mode (drive disabled).
+    pub fn new(config: Config) -> Self {
+        let x_home = kinematics::forward(&config.geometry, &Vector3::from(config.q_home));
+        Self {
+            config,
+            gains: Gains::default(),
+            mode: Mode::default(),
+            supervisor: Supervisor::default(),
+            estimator: Estimator::new(config.estimator),
+            x_home,
+            v_cmd: 0.0,
+        }
+    }
+
+    /// The fixed configuration.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The gains in force.
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
+    /// Replace the gains; refused whole, changing nothing, if any field is invalid.
+    pub fn set_gains(&mut self, gains: Gains) -> Result<(), Vec<GainError>> {
+        gains.validate()?;
+        self.gains = gains;
+        Ok(())
+    }
+
+    /// The mode in force.
+    pub fn mode(&self) -> &Mode {
+        &self.mode
+    }
+
+    /// Replace the mode. Changing the mapping or the drive takes effect through
+    /// the supervisor: driving resumes only from home.
+    pub fn set_mode(&mut self, mode: Mode) {
+        if mode.mapping != self.mode.mapping || mode.drive == Drive::Disabled {
+            // A new mapping reads the handle differently: re-arm from home.
+            self.supervisor = Supervisor::default();
+        }
+        self.mode = mode;
+    }
+
+    /// Current supervisor state.
+    pub fn state(&self) -> State {
+        self.supervisor.state()
+    }
+
+    /// Put the dead-reckoned pose back at the origin.
+    pub fn reset_estimate(&mut self) {
+        self.estimator.reset();
+    }
+
+    /// One control tick of length `dt` seconds. Allocation-free.
+    pub fn step(&mut self, inputs: &Inputs, dt: f64) -> Outputs {
+        let cfg = &self.config;
+        let n = cfg.n_sensors.min(MAX_SENSORS);
+        let ranges = &inputs.ranges[..n];
+        let non_finite = first_non_finite(inputs, n, dt);
+        let q = Vector3::from(inputs.q);
+        let qd = Vector3::from(inputs.qd);
+        let q_home = Vector3::from(cfg.q_home);
+        let q_ok = inputs.q.iter().all(|v| v.is_finite());
+        let at_home = q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+
+        let decision: Decision = self.supervisor.step(&Observation {
+            estop: inputs.estop,
+            reset: inputs.reset,
+            arm_link_up: inputs.arm_link_up,
+            vehicle_link_up: inputs.vehicle_link_up,
+            non_finite,
+            drive: self.mode.drive,
+            grip_mode: self.mode.grip,
+            grip: inputs.grip,
+            at_home,
+        });
+
+        let mut out = Outputs {
+            state: decision.state,
+            reason: decision.reason,
+            reset: decision.reset,
+            command: VehicleCommand::ZERO,
+            tau: [0.0; 3],
+            tau_ff: [0.0; 3],
+            pwm: [0.0; 3],
+            pwm_saturated: [false; 3],
+            forces: ForceTerms::default(),
+            x: [0.0; 3],
+            xd: [0.0; 3],
+            at_home,
+            obstacle_warning: None,
+            estimate: self.estimator.estimate(),
+        };
+
+        if non_finite.is_some() {
+            // Nothing derived from a NaN may leave the tick.
+            self.v_cmd = 0.0;
+            return out;
+        }
+
+        let acc_body = Vector3::from(inputs.acc) - Vector3::from(cfg.accel_at_rest);
+        if inputs.vehicle_link_up {
+            out.estimate = self.estimator.update(&acc_body, inputs.gyro[2], self.v_cmd, dt);
+        }
+        out.obstacle_warning = forces::nearest(ranges)
+            .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
+            .map(|(i, d)| ObstacleWarning {
+                sensor: i,
+                distance: d,
+                threshold: self.gains.obstacle_threshold_m[i],
+            });
+
+        let x = kinematics::forward(&cfg.geometry, &q);
+        let jac = kinematics::jacobian(&cfg.geometry, &q);
+        let xd = jac * qd;
+        out.x = x.into();
+        out.xd = xd.into();
+
+        // Which terms act: eq 15 while driving, pure PD homing (eq 21) while
+        // disarmed or homing, nothing once stopped or faulted.
+        let fb = self.mode.feedback;
+        let (use_home, use_accel, use_obstacle) = match decision.state {
+            State::Driving => (fb.homing, fb.acceleration, fb.obstacle),
+            State::Disarmed | State::Homing => (true, false, false),
+            State::EStopped | State::Fault => (false, false, false),
+        };
+        let motors_on = use_home || use_accel || use_obstacle;
+        let zero = Vector3::zeros();
+        let f_home = if use_home {
+            forces::home_spring(self.gains.kp, self.gains.kd, &x, &self.x_home, &xd)
+        } else {
+            zero
+        };
+        let f_accel = if use_accel {
+            forces::acceleration(&self.gains.accel, &acc_body)
+        } else {
+            zero
+        };
+        let f_obstacle = if use_obstacle {
+            forces::obstacle(
+                self.gains.obstacle_k,
+                &self.gains.obstacle_threshold_m,
+                &cfg.sensors[..n],
+                ranges,
+            )
+        } else {
+            zero
+        };
+        let (f_total, clamped) = forces::clamp_norm(f_home + f_accel + f_obstacle, cfg.force_limit);
+        let tau_ff = if motors_on && fb.gravity {
+            forces::feed_forward(&cfg.arm, self.gains.kf, &q, &qd)
+        } else {
+            zero
+        };
+        let tau = tau_ff + jac.transpose() * f_total;
+        let (pwm, pwm_saturated) = forces::pwm(&tau, &cfg.arm.gear, &cfg.arm.motor);
+        out.forces = ForceTerms {
+            accel: f_accel.into(),
+            obstacle: f_obstacle.into(),
+            home: f_home.into(),
+            total: f_total.into(),
+            clamped,
+        };
+        out.tau = tau.into();
+        out.tau_ff = tau_ff.into();
+        out.pwm = pwm;
+        out.pwm_saturated = pwm_saturated;
+
+        if decision.state == State::Driving {
+            let mut target = mapping::map_handle(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+            if self.mode.drive == Drive::SteerOnly {
+                target.v = 0.0;
+            }
+            self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
+            out.command = VehicleCommand {
+                v: self.v_cmd,
+                steer: target.steer,
+            };
+        } else {
+            // Stopping is never rate limited.
+            self.v_cmd = 0.0;
+        }
+        out
+    }
+}
+
+/// The first NaN or infinite input of a tick, in a fixed order.
+fn first_non_finite(inputs: &Inputs, n_sensors: usize, dt: f64) -> Option<Input> {
+    let bad = |v: &f64| !v.is_finite();
+    let index = |values: &[f64]| values.iter().position(bad).map(|i| i as u8);
+    if !(dt.is_finite() && dt >= 0.0) {
+        return Some(Input::Dt);
+    }
+    if let Some(i) = index(&inputs.q) {
+        return Some(Input::JointAngle(i));
+    }
+    if let Some(i) = index(&inputs.qd) {
+        return Some(Input::JointRate(i));
+    }
+    if !inputs.vehicle_link_up {
+        // Stale vehicle data is the link's fault, reported as such.
+        return None;
+    }
+    if let Some(i) = index(&inputs.acc) {
+        return Some(Input::Accelerometer(i));
+    }
+    if let Some(i) = index(&inputs.gyro) {
+        return Some(Input::Gyro(i));
+    }
+    index(&inputs.ranges[..n_sensors]).map(Input::Range)
+}

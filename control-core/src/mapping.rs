@@ -1,0 +1,76 @@
+//! Handle pose → vehicle command (spec §3): dead band, saturation, rate limit.
+
+use nalgebra::Vector3;
+
+use crate::gains::{Gains, Mapping};
+use crate::kinematics::cylindrical;
+use crate::params::ArmGeometry;
+
+/// Speed and steering sent to the car.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VehicleCommand {
+    /// Forward speed, m/s.
+    pub v: f64,
+    /// Steering angle, rad (left positive).
+    pub steer: f64,
+}
+
+impl VehicleCommand {
+    /// The safe command: stand still, wheels straight.
+    pub const ZERO: Self = Self { v: 0.0, steer: 0.0 };
+}
+
+/// Zero inside `±band`, continuous outside it (the band is subtracted, so
+/// leaving it does not jump).
+pub fn dead_band(x: f64, band: f64) -> f64 {
+    if x.abs() <= band {
+        0.0
+    } else {
+        x - band.copysign(x)
+    }
+}
+
+/// The mapped axes before gains: (steering axis, speed axis) offsets from home.
+fn offsets(mapping: Mapping, geom: &ArmGeometry, q: &Vector3<f64>, q_home: &Vector3<f64>) -> (f64, f64) {
+    match mapping {
+        Mapping::Joint => (q.x - q_home.x, q.z - q_home.z),
+        Mapping::Cylindrical => {
+            let now = cylindrical(geom, q);
+            let home = cylindrical(geom, q_home);
+            (now.theta - home.theta, now.r - home.r)
+        }
+    }
+}
+
+/// The command the handle asks for, with dead band and saturation but no rate limit (eqs 5–7).
+pub fn map_handle(
+    mapping: Mapping,
+    gains: &Gains,
+    geom: &ArmGeometry,
+    q: &Vector3<f64>,
+    q_home: &Vector3<f64>,
+) -> VehicleCommand {
+    let (steer_axis, speed_axis) = offsets(mapping, geom, q, q_home);
+    let speed_gain = match mapping {
+        Mapping::Joint => gains.beta,
+        Mapping::Cylindrical => gains.beta_r,
+    };
+    let steer = -gains.alpha * dead_band(steer_axis, gains.dead_band);
+    let v = -speed_gain * dead_band(speed_axis, gains.dead_band);
+    VehicleCommand {
+        v: v.clamp(-gains.v_max, gains.v_max),
+        steer: steer.clamp(-gains.steer_max, gains.steer_max),
+    }
+}
+
+/// Whether the handle is inside the home dead band on both mapped axes.
+pub fn at_home(mapping: Mapping, gains: &Gains, geom: &ArmGeometry, q: &Vector3<f64>, q_home: &Vector3<f64>) -> bool {
+    let (steer_axis, speed_axis) = offsets(mapping, geom, q, q_home);
+    steer_axis.abs() <= gains.dead_band && speed_axis.abs() <= gains.dead_band
+}
+
+/// Move `current` toward `target` by at most `rate·dt`.
+pub fn rate_limit(current: f64, target: f64, rate: f64, dt: f64) -> f64 {
+    let step = rate * dt;
+    current + (target - current).clamp(-step, step)
+}

@@ -1,0 +1,283 @@
+//! The safety supervisor: one state machine deciding, every tick, what may
+//! reach the car and the motors.
+//!
+//! | state | car gets | motors get |
+//! | --- | --- | --- |
+//! | `Disarmed` | zero | PD homing (eq 21), so the handle settles at home |
+//! | `Driving` | the mapped handle pose | eq 15 with the enabled terms |
+//! | `Homing` | zero | PD homing (eq 21) |
+//! | `EStopped` | zero (latched) | zero |
+//! | `Fault` | zero | zero |
+//!
+//! Priorities, highest first: an e-stop request latches `EStopped`; while
+//! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input
+//! or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
+//! (grip off, or its signal lost) is `Homing` if it was driving, else
+//! `Disarmed`. `Driving` is entered only with the handle inside the home dead
+//! band, like an RC transmitter refusing to arm off-centre, and is kept while
+//! the handle stays held.
+
+use serde::Serialize;
+
+use crate::gains::{Drive, GripMode};
+
+/// Supervisor state.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub enum State {
+    /// Not driving; waiting for drive to be enabled, the grip, or the handle at home.
+    #[default]
+    Disarmed,
+    /// The handle commands the car.
+    Driving,
+    /// The handle was released while driving; it is being pulled home.
+    Homing,
+    /// Emergency stop, latched until an accepted reset.
+    EStopped,
+    /// A link is down or an input is not finite.
+    Fault,
+}
+
+/// An input of a tick, named so a fault can say which one was bad.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(tag = "input", content = "index", rename_all = "snake_case")]
+pub enum Input {
+    /// Joint angle `q[i]`.
+    JointAngle(u8),
+    /// Joint rate `q̇[i]`.
+    JointRate(u8),
+    /// Accelerometer axis `i`.
+    Accelerometer(u8),
+    /// Gyro axis `i`.
+    Gyro(u8),
+    /// Range sensor `i`.
+    Range(u8),
+    /// The tick's `dt` (not finite, or negative).
+    Dt,
+}
+
+impl std::fmt::Display for Input {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Input::JointAngle(i) => write!(f, "joint angle q[{i}]"),
+            Input::JointRate(i) => write!(f, "joint rate qd[{i}]"),
+            Input::Accelerometer(i) => write!(f, "accelerometer axis {i}"),
+            Input::Gyro(i) => write!(f, "gyro axis {i}"),
+            Input::Range(i) => write!(f, "range sensor {i}"),
+            Input::Dt => write!(f, "tick dt"),
+        }
+    }
+}
+
+/// Why the supervisor is in its state.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Reason {
+    /// Nothing has happened yet.
+    #[default]
+    Startup,
+    /// The drive mode is `disabled`.
+    DriveDisabled,
+    /// Waiting for the handle to come inside the home dead band.
+    WaitingForHome,
+    /// The handle came home while held: driving.
+    Armed,
+    /// The grip sensor reports the handle released.
+    GripReleased,
+    /// The grip sensor's signal is missing; counted as released.
+    GripSignalLost,
+    /// An e-stop was requested.
+    EStop,
+    /// The arm's serial link is down.
+    ArmLinkDown,
+    /// The vehicle's link is down.
+    VehicleLinkDown,
+    /// An input was NaN or infinite.
+    NonFinite {
+        /// Which one.
+        input: Input,
+    },
+    /// The e-stop was reset.
+    ResetAccepted,
+}
+
+impl std::fmt::Display for Reason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Reason::Startup => write!(f, "starting up"),
+            Reason::DriveDisabled => write!(f, "drive mode is disabled"),
+            Reason::WaitingForHome => write!(f, "waiting for the handle to return home"),
+            Reason::Armed => write!(f, "armed: the handle came home while held"),
+            Reason::GripReleased => write!(f, "handle released"),
+            Reason::GripSignalLost => write!(f, "grip sensor signal lost; counted as released"),
+            Reason::EStop => write!(f, "emergency stop latched"),
+            Reason::ArmLinkDown => write!(f, "arm link down"),
+            Reason::VehicleLinkDown => write!(f, "vehicle link down"),
+            Reason::NonFinite { input } => write!(f, "non-finite input: {input}"),
+            Reason::ResetAccepted => write!(f, "e-stop reset"),
+        }
+    }
+}
+
+/// Why a reset of the e-stop was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ResetRefusal {
+    /// The handle is outside the home dead band.
+    HandleOffHome,
+    /// The arm link is down.
+    ArmLinkDown,
+    /// The vehicle link is down.
+    VehicleLinkDown,
+    /// An input is not finite.
+    NonFinite {
+        /// Which one.
+        input: Input,
+    },
+    /// An e-stop was requested in the same tick.
+    EStopRequested,
+}
+
+impl std::fmt::Display for ResetRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ResetRefusal::HandleOffHome => write!(f, "the handle is away from home: bring it inside the dead band first"),
+            ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
+            ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
+            ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+            ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
+        }
+    }
+}
+
+/// What the supervisor looks at each tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    /// An e-stop was requested this tick.
+    pub estop: bool,
+    /// A reset was requested this tick.
+    pub reset: bool,
+    /// The arm link is healthy.
+    pub arm_link_up: bool,
+    /// The vehicle link is healthy.
+    pub vehicle_link_up: bool,
+    /// The first non-finite input, if any.
+    pub non_finite: Option<Input>,
+    /// The drive mode.
+    pub drive: Drive,
+    /// The grip mode.
+    pub grip_mode: GripMode,
+    /// The grip sensor: held, released, or `None` when its signal is lost.
+    pub grip: Option<bool>,
+    /// The handle is inside the home dead band.
+    pub at_home: bool,
+}
+
+/// The supervisor's answer for one tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Decision {
+    /// The state for this tick.
+    pub state: State,
+    /// Why.
+    pub reason: Reason,
+    /// The answer to a reset request, when there was one.
+    pub reset: Option<Result<(), ResetRefusal>>,
+}
+
+/// The state machine.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Supervisor {
+    state: State,
+    reason: Reason,
+}
+
+impl Supervisor {
+    /// Current state.
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// Why the supervisor is in its state.
+    pub fn reason(&self) -> Reason {
+        self.reason
+    }
+
+    fn refusal(o: &Observation) -> Option<ResetRefusal> {
+        if o.estop {
+            Some(ResetRefusal::EStopRequested)
+        } else if let Some(input) = o.non_finite {
+            Some(ResetRefusal::NonFinite { input })
+        } else if !o.arm_link_up {
+            Some(ResetRefusal::ArmLinkDown)
+        } else if !o.vehicle_link_up {
+            Some(ResetRefusal::VehicleLinkDown)
+        } else if !o.at_home {
+            Some(ResetRefusal::HandleOffHome)
+        } else {
+            None
+        }
+    }
+
+    /// Decide this tick's state.
+    pub fn step(&mut self, o: &Observation) -> Decision {
+        let mut reset = None;
+        if o.reset {
+            // Resetting when nothing is latched is a harmless no-op.
+            let result = match (self.state, Self::refusal(o)) {
+                (State::EStopped, Some(why)) => Err(why),
+                (State::EStopped, None) => {
+                    self.set(State::Disarmed, Reason::ResetAccepted);
+                    Ok(())
+                }
+                _ => Ok(()),
+            };
+            reset = Some(result);
+        }
+        let (state, reason) = self.next(o);
+        self.set(state, reason);
+        Decision {
+            state,
+            reason,
+            reset,
+        }
+    }
+
+    fn set(&mut self, state: State, reason: Reason) {
+        self.state = state;
+        self.reason = reason;
+    }
+
+    fn next(&self, o: &Observation) -> (State, Reason) {
+        if o.estop {
+            return (State::EStopped, Reason::EStop);
+        }
+        if self.state == State::EStopped {
+            return (State::EStopped, self.reason);
+        }
+        if let Some(input) = o.non_finite {
+            return (State::Fault, Reason::NonFinite { input });
+        }
+        if !o.arm_link_up {
+            return (State::Fault, Reason::ArmLinkDown);
+        }
+        if !o.vehicle_link_up {
+            return (State::Fault, Reason::VehicleLinkDown);
+        }
+        if o.drive == Drive::Disabled {
+            return (State::Disarmed, Reason::DriveDisabled);
+        }
+        let released = match (o.grip_mode, o.grip) {
+            (GripMode::AlwaysHeld, _) | (GripMode::Sensor, Some(true)) => None,
+            (GripMode::Sensor, Some(false)) => Some(Reason::GripReleased),
+            (GripMode::Sensor, None) => Some(Reason::GripSignalLost),
+        };
+        let was_moving = matches!(self.state, State::Driving | State::Homing);
+        match (released, self.state) {
+            (Some(why), _) if was_moving => (State::Homing, why),
+            (Some(why), _) => (State::Disarmed, why),
+            (None, State::Driving) => (State::Driving, Reason::Armed),
+            (None, _) if o.at_home => (State::Driving, Reason::Armed),
+            (None, State::Homing) => (State::Homing, Reason::WaitingForHome),
+            (None, _) => (State::Disarmed, Reason::WaitingForHome),
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Wire protocols for the gateway's hardware: sans-IO codecs and thin serial/UDP adapters.

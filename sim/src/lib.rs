@@ -1,0 +1,1 @@
+//! Simulated hardware for the teleoperation gateway.
