@@ -220,7 +220,8 @@ impl Controller {
         let qd = Vector3::from(inputs.qd);
         let q_home = Vector3::from(cfg.q_home);
         let q_ok = inputs.q.iter().all(|v| v.is_finite());
-        let at_home = q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+        let at_home =
+            q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
 
         let decision: Decision = self.supervisor.step(&Observation {
             estop: inputs.estop,
@@ -259,7 +260,9 @@ impl Controller {
 
         let acc_body = Vector3::from(inputs.acc) - Vector3::from(cfg.accel_at_rest);
         if inputs.vehicle_link_up {
-            out.estimate = self.estimator.update(&acc_body, inputs.gyro[2], self.v_cmd, dt);
+            out.estimate = self
+                .estimator
+                .update(&acc_body, inputs.gyro[2], self.v_cmd, dt);
         }
         out.obstacle_warning = forces::nearest(ranges)
             .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
@@ -326,7 +329,8 @@ impl Controller {
         out.pwm_saturated = pwm_saturated;
 
         if decision.state == State::Driving {
-            let mut target = mapping::map_handle(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+            let mut target =
+                mapping::map_handle(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
             if self.mode.drive == Drive::SteerOnly {
                 target.v = 0.0;
             }

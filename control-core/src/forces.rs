@@ -48,7 +48,13 @@ pub fn obstacle(
 }
 
 /// Home spring `F_p = −K_p·(x − x_0) − K_d·ẋ` (eqs 13–14).
-pub fn home_spring(kp: f64, kd: f64, x: &Vector3<f64>, x0: &Vector3<f64>, xd: &Vector3<f64>) -> Vector3<f64> {
+pub fn home_spring(
+    kp: f64,
+    kd: f64,
+    x: &Vector3<f64>,
+    x0: &Vector3<f64>,
+    xd: &Vector3<f64>,
+) -> Vector3<f64> {
     -kp * (x - x0) - kd * xd
 }
 

@@ -31,7 +31,12 @@ pub fn dead_band(x: f64, band: f64) -> f64 {
 }
 
 /// The mapped axes before gains: (steering axis, speed axis) offsets from home.
-fn offsets(mapping: Mapping, geom: &ArmGeometry, q: &Vector3<f64>, q_home: &Vector3<f64>) -> (f64, f64) {
+fn offsets(
+    mapping: Mapping,
+    geom: &ArmGeometry,
+    q: &Vector3<f64>,
+    q_home: &Vector3<f64>,
+) -> (f64, f64) {
     match mapping {
         Mapping::Joint => (q.x - q_home.x, q.z - q_home.z),
         Mapping::Cylindrical => {
@@ -64,7 +69,13 @@ pub fn map_handle(
 }
 
 /// Whether the handle is inside the home dead band on both mapped axes.
-pub fn at_home(mapping: Mapping, gains: &Gains, geom: &ArmGeometry, q: &Vector3<f64>, q_home: &Vector3<f64>) -> bool {
+pub fn at_home(
+    mapping: Mapping,
+    gains: &Gains,
+    geom: &ArmGeometry,
+    q: &Vector3<f64>,
+    q_home: &Vector3<f64>,
+) -> bool {
     let (steer_axis, speed_axis) = offsets(mapping, geom, q, q_home);
     steer_axis.abs() <= gains.dead_band && speed_axis.abs() <= gains.dead_band
 }

@@ -140,7 +140,10 @@ pub enum ResetRefusal {
 impl std::fmt::Display for ResetRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            ResetRefusal::HandleOffHome => write!(f, "the handle is away from home: bring it inside the dead band first"),
+            ResetRefusal::HandleOffHome => write!(
+                f,
+                "the handle is away from home: bring it inside the dead band first"
+            ),
             ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
             ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
             ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),

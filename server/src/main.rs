@@ -1,6 +1,8 @@
 //! The `teleop-gateway` binary.
 
 fn main() {
-    eprintln!("teleop-gateway: not yet implemented (see issue 6); the control core and its tests are in place");
+    eprintln!(
+        "teleop-gateway: not yet implemented (see issue 6); the control core and its tests are in place"
+    );
     std::process::exit(1);
 }
