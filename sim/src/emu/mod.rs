@@ -1,0 +1,1 @@
+//! Protocol emulators: the far ends of the real drivers, serving simulated devices.

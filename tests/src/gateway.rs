@@ -1,0 +1,1 @@
+//! Starting the real `teleop-gateway` binary for a test.
