@@ -228,8 +228,13 @@ impl Supervisor {
             let result = match (self.state, Self::refusal(o)) {
                 (State::EStopped, Some(why)) => Err(why),
                 (State::EStopped, None) => {
+                    // The reset tick ends disarmed; arming waits for the next tick.
                     self.set(State::Disarmed, Reason::ResetAccepted);
-                    Ok(())
+                    return Decision {
+                        state: State::Disarmed,
+                        reason: Reason::ResetAccepted,
+                        reset: Some(Ok(())),
+                    };
                 }
                 _ => Ok(()),
             };

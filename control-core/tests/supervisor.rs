@@ -1,0 +1,410 @@
+//! Every supervisor transition, table-driven, refusals and NaN included.
+
+use control_core::gains::{Drive, GripMode};
+use control_core::supervisor::{
+    Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor,
+};
+
+/// Links up, drive full, grip sensor held, handle at home, no requests.
+fn ok() -> Observation {
+    Observation {
+        estop: false,
+        reset: false,
+        arm_link_up: true,
+        vehicle_link_up: true,
+        non_finite: None,
+        drive: Drive::Full,
+        grip_mode: GripMode::Sensor,
+        grip: Some(true),
+        at_home: true,
+    }
+}
+
+/// A supervisor brought into `state` through legal transitions.
+fn supervisor_in(state: State) -> Supervisor {
+    let mut s = Supervisor::default();
+    let path: &[Observation] = match state {
+        State::Disarmed => &[],
+        State::Driving => &[ok()],
+        State::Homing => &[
+            ok(),
+            Observation {
+                grip: Some(false),
+                ..ok()
+            },
+        ],
+        State::EStopped => &[Observation {
+            estop: true,
+            ..ok()
+        }],
+        State::Fault => &[Observation {
+            arm_link_up: false,
+            ..ok()
+        }],
+    };
+    for o in path {
+        s.step(o);
+    }
+    assert_eq!(s.state(), state, "setup path for {state:?}");
+    s
+}
+
+struct Row {
+    name: &'static str,
+    from: State,
+    obs: Observation,
+    to: State,
+    reason: Reason,
+    reset: Option<Result<(), ResetRefusal>>,
+}
+
+fn row(name: &'static str, from: State, obs: Observation, to: State, reason: Reason) -> Row {
+    Row {
+        name,
+        from,
+        obs,
+        to,
+        reason,
+        reset: None,
+    }
+}
+
+fn table() -> Vec<Row> {
+    use State::*;
+    let nan = Some(Input::Gyro(2));
+    let off_home = Observation {
+        at_home: false,
+        ..ok()
+    };
+    let released = Observation {
+        grip: Some(false),
+        ..ok()
+    };
+    let lost = Observation { grip: None, ..ok() };
+    let reset = |o: Observation| Observation { reset: true, ..o };
+    let mut rows = vec![
+        // Arming.
+        row("arms at home", Disarmed, ok(), Driving, Reason::Armed),
+        row(
+            "refuses to arm off home",
+            Disarmed,
+            off_home,
+            Disarmed,
+            Reason::WaitingForHome,
+        ),
+        row(
+            "drive disabled",
+            Disarmed,
+            Observation {
+                drive: Drive::Disabled,
+                ..ok()
+            },
+            Disarmed,
+            Reason::DriveDisabled,
+        ),
+        row(
+            "no grip: no arming",
+            Disarmed,
+            released,
+            Disarmed,
+            Reason::GripReleased,
+        ),
+        row(
+            "lost grip: no arming",
+            Disarmed,
+            lost,
+            Disarmed,
+            Reason::GripSignalLost,
+        ),
+        row(
+            "always-held arms without a grip signal",
+            Disarmed,
+            Observation {
+                grip_mode: GripMode::AlwaysHeld,
+                grip: None,
+                ..ok()
+            },
+            Driving,
+            Reason::Armed,
+        ),
+        // Driving.
+        row(
+            "keeps driving off home",
+            Driving,
+            off_home,
+            Driving,
+            Reason::Armed,
+        ),
+        row(
+            "release → homing",
+            Driving,
+            released,
+            Homing,
+            Reason::GripReleased,
+        ),
+        row(
+            "grip signal lost → homing",
+            Driving,
+            lost,
+            Homing,
+            Reason::GripSignalLost,
+        ),
+        row(
+            "always-held ignores the grip",
+            Driving,
+            Observation {
+                grip_mode: GripMode::AlwaysHeld,
+                grip: Some(false),
+                at_home: false,
+                ..ok()
+            },
+            Driving,
+            Reason::Armed,
+        ),
+        row(
+            "drive disabled while driving",
+            Driving,
+            Observation {
+                drive: Drive::Disabled,
+                at_home: false,
+                ..ok()
+            },
+            Disarmed,
+            Reason::DriveDisabled,
+        ),
+        row(
+            "arm link down",
+            Driving,
+            Observation {
+                arm_link_up: false,
+                ..ok()
+            },
+            Fault,
+            Reason::ArmLinkDown,
+        ),
+        row(
+            "vehicle link down",
+            Driving,
+            Observation {
+                vehicle_link_up: false,
+                ..ok()
+            },
+            Fault,
+            Reason::VehicleLinkDown,
+        ),
+        row(
+            "NaN while driving",
+            Driving,
+            Observation {
+                non_finite: nan,
+                ..ok()
+            },
+            Fault,
+            Reason::NonFinite {
+                input: Input::Gyro(2),
+            },
+        ),
+        // Homing.
+        row(
+            "homing, still released",
+            Homing,
+            Observation {
+                grip: Some(false),
+                at_home: false,
+                ..ok()
+            },
+            Homing,
+            Reason::GripReleased,
+        ),
+        row(
+            "regripped off home keeps homing",
+            Homing,
+            off_home,
+            Homing,
+            Reason::WaitingForHome,
+        ),
+        row(
+            "regripped at home drives",
+            Homing,
+            ok(),
+            Driving,
+            Reason::Armed,
+        ),
+        row(
+            "NaN while homing",
+            Homing,
+            Observation {
+                non_finite: Some(Input::JointAngle(0)),
+                ..ok()
+            },
+            Fault,
+            Reason::NonFinite {
+                input: Input::JointAngle(0),
+            },
+        ),
+        // Fault.
+        row(
+            "fault persists while the link is down",
+            Fault,
+            Observation {
+                arm_link_up: false,
+                ..ok()
+            },
+            Fault,
+            Reason::ArmLinkDown,
+        ),
+        row(
+            "recovered off home: disarmed",
+            Fault,
+            off_home,
+            Disarmed,
+            Reason::WaitingForHome,
+        ),
+        row(
+            "recovered at home: arms",
+            Fault,
+            ok(),
+            Driving,
+            Reason::Armed,
+        ),
+        // E-stop latching.
+        row(
+            "latched: ok inputs do not release",
+            EStopped,
+            ok(),
+            EStopped,
+            Reason::EStop,
+        ),
+        row(
+            "latched: faults do not override",
+            EStopped,
+            Observation {
+                arm_link_up: false,
+                non_finite: nan,
+                ..ok()
+            },
+            EStopped,
+            Reason::EStop,
+        ),
+    ];
+    for from in [Disarmed, Driving, Homing, Fault, EStopped] {
+        rows.push(row(
+            "e-stop from any state",
+            from,
+            Observation {
+                estop: true,
+                at_home: false,
+                ..ok()
+            },
+            EStopped,
+            Reason::EStop,
+        ));
+    }
+    let refusals = [
+        (
+            "reset refused off home",
+            off_home,
+            ResetRefusal::HandleOffHome,
+        ),
+        (
+            "reset refused, arm link down",
+            Observation {
+                arm_link_up: false,
+                ..ok()
+            },
+            ResetRefusal::ArmLinkDown,
+        ),
+        (
+            "reset refused, vehicle link down",
+            Observation {
+                vehicle_link_up: false,
+                ..ok()
+            },
+            ResetRefusal::VehicleLinkDown,
+        ),
+        (
+            "reset refused on NaN",
+            Observation {
+                non_finite: nan,
+                ..ok()
+            },
+            ResetRefusal::NonFinite {
+                input: Input::Gyro(2),
+            },
+        ),
+        (
+            "reset refused with e-stop",
+            Observation {
+                estop: true,
+                ..ok()
+            },
+            ResetRefusal::EStopRequested,
+        ),
+    ];
+    for (name, obs, why) in refusals {
+        rows.push(Row {
+            name,
+            from: EStopped,
+            obs: reset(obs),
+            to: EStopped,
+            reason: Reason::EStop,
+            reset: Some(Err(why)),
+        });
+    }
+    rows.push(Row {
+        name: "reset accepted at home",
+        from: EStopped,
+        obs: reset(ok()),
+        to: Disarmed,
+        reason: Reason::ResetAccepted,
+        reset: Some(Ok(())),
+    });
+    rows.push(Row {
+        name: "reset when not latched is a no-op",
+        from: Driving,
+        obs: reset(off_home),
+        to: Driving,
+        reason: Reason::Armed,
+        reset: Some(Ok(())),
+    });
+    rows
+}
+
+#[test]
+fn every_transition() {
+    for r in table() {
+        let mut s = supervisor_in(r.from);
+        let d = s.step(&r.obs);
+        let want = Decision {
+            state: r.to,
+            reason: r.reason,
+            reset: r.reset,
+        };
+        assert_eq!(d, want, "{} (from {:?})", r.name, r.from);
+        assert_eq!(
+            (s.state(), s.reason()),
+            (r.to, r.reason),
+            "{}: stored state",
+            r.name
+        );
+    }
+}
+
+#[test]
+fn reset_then_arm_on_the_next_tick_only() {
+    let mut s = supervisor_in(State::EStopped);
+    let d = s.step(&Observation {
+        reset: true,
+        ..ok()
+    });
+    assert_eq!(d.state, State::Disarmed);
+    assert_eq!(s.step(&ok()).state, State::Driving);
+}
+
+#[test]
+fn estop_stays_latched_forever_without_reset() {
+    let mut s = supervisor_in(State::EStopped);
+    for _ in 0..1000 {
+        assert_eq!(s.step(&ok()).state, State::EStopped);
+    }
+}
