@@ -1,0 +1,453 @@
+//! The whole tick: what reaches the car and the motors when things go right and wrong.
+#![allow(clippy::unwrap_used)]
+
+use control_core::{
+    Config, Controller, Drive, Feedback, Gains, GripMode, Input, Inputs, Mapping, Mode, Reason,
+    ResetRefusal, State, VehicleCommand,
+};
+
+const DT: f64 = 0.001;
+
+fn driving_mode() -> Mode {
+    Mode {
+        drive: Drive::Full,
+        ..Mode::default()
+    }
+}
+
+/// A controller that has armed at home.
+fn armed() -> Controller {
+    let mut c = Controller::new(Config::default());
+    c.set_mode(driving_mode());
+    let out = c.step(&Inputs::default(), DT);
+    assert_eq!(out.state, State::Driving);
+    c
+}
+
+/// Handle pushed forward on the throttle joint (Δθ3 < 0 commands forward speed, eq 5).
+fn pushed(dq3: f64) -> Inputs {
+    Inputs {
+        q: [0.0, 0.0, dq3],
+        ..Inputs::default()
+    }
+}
+
+fn run(c: &mut Controller, inputs: &Inputs, ticks: usize) -> control_core::Outputs {
+    let mut out = c.step(inputs, DT);
+    for _ in 1..ticks {
+        out = c.step(inputs, DT);
+    }
+    out
+}
+
+fn assert_all_zero(out: &control_core::Outputs, why: &str) {
+    assert_eq!(out.command, VehicleCommand::ZERO, "{why}: command");
+    assert_eq!(out.pwm, [0.0; 3], "{why}: pwm");
+    assert_eq!(out.tau, [0.0; 3], "{why}: tau");
+}
+
+#[test]
+fn starts_disarmed_with_drive_disabled_and_commands_zero() {
+    let mut c = Controller::new(Config::default());
+    let out = run(&mut c, &pushed(-0.3), 10);
+    assert_eq!(out.state, State::Disarmed);
+    assert_eq!(out.reason, Reason::DriveDisabled);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+}
+
+#[test]
+fn refuses_to_arm_off_home() {
+    let mut c = Controller::new(Config::default());
+    c.set_mode(driving_mode());
+    let out = run(&mut c, &pushed(-0.3), 100);
+    assert_eq!(out.state, State::Disarmed);
+    assert_eq!(out.reason, Reason::WaitingForHome);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+    // The home spring pulls it back meanwhile (eq 21): a torque is applied.
+    assert!(out.tau.iter().any(|t| t.abs() > 1e-6));
+}
+
+#[test]
+fn drives_with_the_signs_of_eq_5_inside_the_limits() {
+    let mut c = armed();
+    let g = *c.gains();
+    // Δθ3 = −0.2 → v = −β·(Δθ3 + band) = 4·0.17 = 0.68 m/s, after the rate limit settles.
+    let out = run(&mut c, &pushed(-0.2), 1000);
+    assert!(
+        (out.command.v - g.beta * (0.2 - g.dead_band)).abs() < 1e-9,
+        "{:?}",
+        out.command
+    );
+    // Δθ1 = +0.1 → φ = −α·(0.1 − band).
+    let out = c.step(
+        &Inputs {
+            q: [0.1, 0.0, -0.2],
+            ..Inputs::default()
+        },
+        DT,
+    );
+    assert!((out.command.steer + g.alpha * (0.1 - g.dead_band)).abs() < 1e-9);
+    // Far out: saturated at v_max and steer_max.
+    let far = Inputs {
+        q: [-1.0, 0.0, -1.5],
+        ..Inputs::default()
+    };
+    let out = run(&mut c, &far, 2000);
+    assert_eq!(out.command.v, g.v_max);
+    assert_eq!(out.command.steer, g.steer_max);
+}
+
+#[test]
+fn dead_band_commands_exactly_zero() {
+    let mut c = armed();
+    let inside = Inputs {
+        q: [0.02, 0.0, -0.02],
+        ..Inputs::default()
+    };
+    let out = run(&mut c, &inside, 100);
+    assert_eq!(out.state, State::Driving);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+}
+
+#[test]
+fn speed_is_rate_limited_up_but_stops_at_once() {
+    let mut c = armed();
+    let rate = c.gains().v_rate;
+    let out = c.step(&pushed(-1.0), DT);
+    assert!(
+        (out.command.v - rate * DT).abs() < 1e-12,
+        "first tick moves by rate·dt"
+    );
+    let out = run(&mut c, &pushed(-1.0), 100);
+    assert!((out.command.v - 101.0 * rate * DT).abs() < 1e-9);
+    // E-stop: zero on the very tick, not ramped down.
+    let out = c.step(
+        &Inputs {
+            estop: true,
+            ..pushed(-1.0)
+        },
+        DT,
+    );
+    assert_eq!(out.state, State::EStopped);
+    assert_all_zero(&out, "e-stop");
+}
+
+#[test]
+fn estop_latches_and_reset_is_refused_off_home_then_accepted_at_home() {
+    let mut c = armed();
+    run(&mut c, &pushed(-0.5), 200);
+    let out = c.step(
+        &Inputs {
+            estop: true,
+            ..pushed(-0.5)
+        },
+        DT,
+    );
+    assert_all_zero(&out, "e-stop tick");
+    let out = run(&mut c, &pushed(-0.5), 50);
+    assert_eq!(out.state, State::EStopped);
+    assert_all_zero(&out, "latched");
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            ..pushed(-0.5)
+        },
+        DT,
+    );
+    assert_eq!(out.reset, Some(Err(ResetRefusal::HandleOffHome)));
+    assert_eq!(out.state, State::EStopped);
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            vehicle_link_up: false,
+            ..Inputs::default()
+        },
+        DT,
+    );
+    assert_eq!(out.reset, Some(Err(ResetRefusal::VehicleLinkDown)));
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            ..Inputs::default()
+        },
+        DT,
+    );
+    assert_eq!(out.reset, Some(Ok(())));
+    assert_eq!(out.state, State::Disarmed);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+    assert_eq!(c.step(&Inputs::default(), DT).state, State::Driving);
+}
+
+#[test]
+fn lost_links_command_zero() {
+    for (arm, vehicle, reason) in [
+        (false, true, Reason::ArmLinkDown),
+        (true, false, Reason::VehicleLinkDown),
+    ] {
+        let mut c = armed();
+        run(&mut c, &pushed(-0.5), 200);
+        let out = c.step(
+            &Inputs {
+                arm_link_up: arm,
+                vehicle_link_up: vehicle,
+                ..pushed(-0.5)
+            },
+            DT,
+        );
+        assert_eq!((out.state, out.reason), (State::Fault, reason));
+        assert_all_zero(&out, "link down");
+        // Coming back off home does not resume driving.
+        let out = run(&mut c, &pushed(-0.5), 10);
+        assert_eq!(out.state, State::Disarmed);
+        assert_eq!(out.command, VehicleCommand::ZERO);
+    }
+}
+
+#[test]
+fn dropped_handle_homes_with_pure_pd_and_commands_zero() {
+    let mut c = armed();
+    let mut inputs = pushed(-0.5);
+    inputs.acc = [3.0, 1.0, 9.81];
+    inputs.ranges[0] = 0.2;
+    let held = run(&mut c, &inputs, 300);
+    assert!(held.command.v > 0.0);
+    assert!(held.forces.accel.iter().any(|f| f.abs() > 0.0));
+    assert!(held.forces.obstacle.iter().any(|f| f.abs() > 0.0));
+    for grip in [Some(false), None] {
+        let mut c = armed();
+        run(&mut c, &inputs, 300);
+        let out = c.step(&Inputs { grip, ..inputs }, DT);
+        assert_eq!(out.state, State::Homing);
+        assert_eq!(out.command, VehicleCommand::ZERO, "grip {grip:?}");
+        // Eq 21: only the home spring acts.
+        assert_eq!(out.forces.accel, [0.0; 3]);
+        assert_eq!(out.forces.obstacle, [0.0; 3]);
+        assert!(out.forces.home.iter().any(|f| f.abs() > 0.0));
+        assert_eq!(out.forces.total, out.forces.home);
+    }
+}
+
+#[test]
+fn without_grip_sensor_the_loop_keeps_eq_15() {
+    let mut c = Controller::new(Config::default());
+    c.set_mode(Mode {
+        grip: GripMode::AlwaysHeld,
+        ..driving_mode()
+    });
+    let inputs = Inputs {
+        grip: None,
+        acc: [2.0, 0.0, 9.81],
+        ..pushed(-0.3)
+    };
+    c.step(&Inputs::default(), DT);
+    let out = run(&mut c, &inputs, 100);
+    assert_eq!(out.state, State::Driving);
+    assert!(out.command.v > 0.0);
+    assert!(
+        out.forces.accel[1] < 0.0,
+        "forward acceleration pushes the handle to −y"
+    );
+}
+
+#[test]
+fn every_non_finite_input_faults_names_it_and_commands_zero() {
+    type Poison = fn(&mut Inputs);
+    let cases: [(Poison, Input); 6] = [
+        (|i| i.q[1] = f64::NAN, Input::JointAngle(1)),
+        (|i| i.qd[2] = f64::INFINITY, Input::JointRate(2)),
+        (|i| i.acc[0] = f64::NAN, Input::Accelerometer(0)),
+        (|i| i.gyro[2] = f64::NEG_INFINITY, Input::Gyro(2)),
+        (|i| i.ranges[3] = f64::NAN, Input::Range(3)),
+        (|_| {}, Input::Dt),
+    ];
+    for (poison, input) in cases {
+        let mut c = armed();
+        run(&mut c, &pushed(-0.4), 200);
+        let mut inputs = pushed(-0.4);
+        poison(&mut inputs);
+        let dt = if input == Input::Dt { f64::NAN } else { DT };
+        let out = c.step(&inputs, dt);
+        assert_eq!(out.state, State::Fault, "{input}");
+        assert_eq!(out.reason, Reason::NonFinite { input });
+        assert_all_zero(&out, "non-finite");
+        assert!(out.forces.total.iter().all(|f| f.is_finite()));
+    }
+}
+
+#[test]
+fn ranges_beyond_the_configured_sensors_are_ignored() {
+    let mut c = armed();
+    let mut inputs = Inputs::default();
+    inputs.ranges[7] = f64::NAN;
+    assert_eq!(c.step(&inputs, DT).state, State::Driving);
+}
+
+#[test]
+fn bad_gains_are_refused_whole_and_change_nothing() {
+    let mut c = armed();
+    let before = *c.gains();
+    for bad in [
+        Gains {
+            kp: f64::NAN,
+            ..before
+        },
+        Gains { kd: -1.0, ..before },
+        Gains {
+            accel: [1.0, f64::INFINITY, 0.0],
+            ..before
+        },
+        Gains {
+            v_max: 1e6,
+            ..before
+        },
+    ] {
+        assert!(c.set_gains(bad).is_err());
+        assert_eq!(*c.gains(), before);
+    }
+    let errs = Gains {
+        kd: -1.0,
+        accel: [0.0, f64::NAN, 0.0],
+        ..before
+    }
+    .validate()
+    .unwrap_err();
+    let fields: Vec<_> = errs.iter().map(|e| e.field.as_str()).collect();
+    assert_eq!(fields, ["kd", "accel[1]"]);
+    assert!(errs[0].reason.contains("[0, 50]"), "{}", errs[0].reason);
+    assert!(Gains::default().is_valid());
+}
+
+#[test]
+fn force_is_clamped_at_the_device_limit() {
+    let mut c = armed();
+    c.set_gains(Gains {
+        accel: [50.0; 3],
+        ..*c.gains()
+    })
+    .unwrap();
+    let out = c.step(
+        &Inputs {
+            acc: [20.0, 20.0, 9.81],
+            ..Inputs::default()
+        },
+        DT,
+    );
+    let total = out.forces.total;
+    let norm = (total[0].powi(2) + total[1].powi(2) + total[2].powi(2)).sqrt();
+    assert!(out.forces.clamped);
+    assert!(
+        (norm - Config::default().force_limit).abs() < 1e-9,
+        "{norm}"
+    );
+}
+
+#[test]
+fn feedback_terms_switch_off_one_by_one() {
+    let inputs = {
+        let mut i = pushed(-0.3);
+        i.acc = [2.0, 1.0, 9.81];
+        i.ranges[1] = 0.1;
+        i
+    };
+    let with = |fb: Feedback| {
+        let mut c = armed();
+        c.set_mode(Mode {
+            feedback: fb,
+            ..driving_mode()
+        });
+        run(&mut c, &inputs, 5)
+    };
+    let all = Feedback::default();
+    let nz = |v: [f64; 3]| v.iter().any(|x| x.abs() > 0.0);
+    let out = with(all);
+    assert!(
+        nz(out.forces.accel) && nz(out.forces.obstacle) && nz(out.forces.home) && nz(out.tau_ff)
+    );
+    assert!(!nz(with(Feedback {
+        acceleration: false,
+        ..all
+    })
+    .forces
+    .accel));
+    assert!(!nz(with(Feedback {
+        obstacle: false,
+        ..all
+    })
+    .forces
+    .obstacle));
+    assert!(!nz(with(Feedback {
+        homing: false,
+        ..all
+    })
+    .forces
+    .home));
+    assert!(!nz(with(Feedback {
+        gravity: false,
+        ..all
+    })
+    .tau_ff));
+}
+
+#[test]
+fn obstacle_warning_names_the_sensor_even_with_the_spring_off() {
+    let mut c = armed();
+    c.set_mode(Mode {
+        feedback: Feedback {
+            obstacle: false,
+            ..Feedback::default()
+        },
+        ..driving_mode()
+    });
+    let mut inputs = Inputs::default();
+    inputs.ranges[2] = 0.25;
+    let w = c.step(&inputs, DT).obstacle_warning.unwrap();
+    assert_eq!((w.sensor, w.distance, w.threshold), (2, 0.25, 0.5));
+}
+
+#[test]
+fn steer_only_never_commands_speed() {
+    let mut c = armed();
+    c.set_mode(Mode {
+        drive: Drive::SteerOnly,
+        ..driving_mode()
+    });
+    c.step(&Inputs::default(), DT);
+    let out = run(
+        &mut c,
+        &Inputs {
+            q: [0.3, 0.0, -0.8],
+            ..Inputs::default()
+        },
+        500,
+    );
+    assert_eq!(out.state, State::Driving);
+    assert_eq!(out.command.v, 0.0);
+    assert!(out.command.steer < 0.0);
+}
+
+#[test]
+fn cylindrical_mapping_drives_on_the_radius() {
+    let mut c = Controller::new(Config::default());
+    c.set_mode(Mode {
+        mapping: Mapping::Cylindrical,
+        ..driving_mode()
+    });
+    c.step(&Inputs::default(), DT);
+    // Pulling θ3 up swings the forearm out: r grows, v = −β_r·(r − r_home) < 0.
+    let out = run(&mut c, &pushed(0.6), 2000);
+    assert_eq!(out.state, State::Driving);
+    assert!(out.command.v < 0.0, "{:?}", out.command);
+}
+
+#[test]
+fn changing_the_mapping_re_arms_from_home() {
+    let mut c = armed();
+    run(&mut c, &pushed(-0.5), 100);
+    c.set_mode(Mode {
+        mapping: Mapping::Cylindrical,
+        ..driving_mode()
+    });
+    let out = c.step(&pushed(-0.5), DT);
+    assert_ne!(out.state, State::Driving);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+}
