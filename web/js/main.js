@@ -1,0 +1,409 @@
+// Dashboard wiring: telemetry in, status and canvases out, commands back.
+// REST (fetch) carries every command (e-stop also goes over the WebSocket, so
+// it gets through whichever path is up); the WebSocket carries telemetry,
+// events and the simulated hand.
+
+import { api, errorText, token, Link } from './net.js';
+import { StripChart } from './chart.js';
+import { MapView } from './map.js';
+import { HandleView, mappedAxes } from './handle.js';
+import { Tuning } from './tuning.js';
+import { Hand } from './hand.js';
+import { fmt, rangeColour } from './canvas.js';
+
+const $ = (id) => document.getElementById(id);
+const STALE_MS = 600;        // no telemetry for this long counts as lost
+const DOM_EVERY_MS = 100;    // text readouts refresh at 10 Hz; canvases every frame
+const CHART_CAPACITY = 2048; // samples per series: > 30 s at 50 Hz, fixed
+const MAX_EVENTS = 60;
+
+const norm = (v) => (Array.isArray(v) ? Math.hypot(v[0] || 0, v[1] || 0, v[2] || 0) : NaN);
+
+// ---------- state ----------
+let frame = null;        // last telemetry frame
+let frameAt = 0;         // performance.now() when it arrived
+let frames = 0;          // frames received since load
+let connected = false;
+let linkInfo = { connected: false, attempt: 0, retryInMs: 0, reason: 'connecting' };
+let paused = false;
+let dirty = true;
+let lastT = -Infinity;
+let fpsCount = 0, fpsAt = performance.now(), fps = 0;
+// One-way delay: (arrival − server time) minus the smallest such offset seen
+// recently, i.e. how late a frame is compared to the quickest frame.
+let offMin = Infinity, offMinPrev = Infinity, offBucketAt = 0, delayMs = NaN;
+let rttMs = NaN;
+
+// ---------- views ----------
+const charts = $('charts');
+const C = {
+  q: new StripChart(charts, { title: 'Joint angles', unit: 'rad', capacity: CHART_CAPACITY, minSpan: 0.05,
+    series: [{ name: 'θ1', colour: '#7cc4ff' }, { name: 'θ2', colour: '#c792ea' }, { name: 'θ3', colour: '#35c46a' }] }),
+  cmd: new StripChart(charts, { title: 'Command', unit: 'v m/s · steer rad', capacity: CHART_CAPACITY, minSpan: 0.1,
+    series: [{ name: 'v', colour: '#7cc4ff' }, { name: 'steer', colour: '#f0b429' }] }),
+  force: new StripChart(charts, { title: 'Force terms |F|', unit: 'N', capacity: CHART_CAPACITY, minSpan: 0.2,
+    series: [{ name: 'accel', colour: '#7cc4ff' }, { name: 'obstacle', colour: '#ef4444' },
+      { name: 'home', colour: '#35c46a' }, { name: 'total', colour: '#e6e9ee' }] }),
+  acc: new StripChart(charts, { title: 'Car acceleration', unit: 'm/s² (IMU)', capacity: CHART_CAPACITY, minSpan: 0.2,
+    series: [{ name: 'a_x', colour: '#7cc4ff' }, { name: 'a_y', colour: '#f0b429' }] }),
+  yaw: new StripChart(charts, { title: 'Yaw rate', unit: 'rad/s', capacity: CHART_CAPACITY, minSpan: 0.1,
+    series: [{ name: 'ω_z', colour: '#c792ea' }] }),
+};
+const map = new MapView($('map'));
+const handle = new HandleView($('handle'));
+
+const eventsEl = $('events');
+function log(kind, detail, cls = '') {
+  const li = document.createElement('li');
+  if (cls) li.className = cls;
+  const b = document.createElement('b');
+  b.textContent = kind;
+  const time = new Date().toLocaleTimeString([], { hour12: false });
+  li.append(b, document.createTextNode(`${time} ${detail || ''}`));
+  eventsEl.prepend(li);
+  while (eventsEl.children.length > MAX_EVENTS) eventsEl.lastChild.remove();
+}
+
+const tuning = new Tuning($('gains'), $('mode'), $('mode-error'), log);
+const link = new Link(onMessage, onLinkState);
+const hand = new Hand($('hand'), (msg) => link.send(msg), () => {
+  // Full stick deflection asks for the full command (eq 5), within reason.
+  const g = tuning.gains || {};
+  const band = g.dead_band ?? 0.03;
+  const x = g.alpha > 0 ? band + (g.steer_max ?? 0.35) / g.alpha : 0.5;
+  const y = g.beta > 0 ? band + (g.v_max ?? 2) / g.beta : 0.5;
+  const clamp = (v) => Math.min(0.8, Math.max(0.15, v));
+  return { x: clamp(x), y: clamp(y) };
+});
+
+// ---------- telemetry ----------
+function onMessage(msg, now) {
+  if (msg.type === 'telemetry') onTelemetry(msg, now);
+  else if (msg.type === 'event') {
+    const bad = ['estop', 'link_down'].includes(msg.kind);
+    const good = ['estop_reset', 'link_up'].includes(msg.kind);
+    log(msg.kind || 'event', msg.detail, bad ? 'bad' : good ? 'ok' : '');
+    if (msg.kind === 'gains') tuning.load();
+  } else if (msg.type === 'error') {
+    log(`error${msg.of ? ` (${msg.of})` : ''}`, msg.error, 'bad');
+  }
+}
+
+function onTelemetry(f, now) {
+  if (typeof f.t !== 'number') return;
+  if (f.t < lastT - 0.5) {
+    // The gateway restarted: its clock began again.
+    for (const c of Object.values(C)) c.clear();
+    map.clearTrail();
+    offMin = offMinPrev = Infinity;
+  }
+  lastT = f.t;
+  frame = f;
+  frameAt = now;
+  frames += 1;
+  fpsCount += 1;
+  const off = now - f.t * 1000;
+  if (now - offBucketAt > 5000) { offMinPrev = offMin; offMin = Infinity; offBucketAt = now; }
+  offMin = Math.min(offMin, off);
+  delayMs = off - Math.min(offMin, offMinPrev);
+
+  const q = f.q || [], imu = f.imu || {}, force = f.force || {};
+  C.q.push(f.t, q);
+  C.cmd.push(f.t, [f.v, f.steer]);
+  C.force.push(f.t, [norm(force.accel), norm(force.obstacle), norm(force.home), norm(force.total)]);
+  C.acc.push(f.t, [imu.acc && imu.acc[0], imu.acc && imu.acc[1]]);
+  C.yaw.push(f.t, [imu.gyro && imu.gyro[2]]);
+  map.push(f);
+  handle.push(f);
+  if (f.mode) tuning.showMode(f.mode);
+  dirty = true;
+}
+
+// ---------- connection ----------
+function onLinkState(s) {
+  linkInfo = s;
+  connected = s.connected;
+  if (connected) {
+    log('ws', 'connected', 'ok');
+    $('banner-error').hidden = true;
+    tuning.load();
+    loadScene();
+    loadState();
+  } else if (s.attempt === 1) {
+    log('ws', `lost: ${s.reason}`, 'bad');
+  }
+  renderConnection();
+}
+
+function renderConnection() {
+  const now = performance.now();
+  const silentMs = frame ? now - frameAt : Infinity;
+  const stale = !connected || (frames > 0 && silentMs > STALE_MS);
+  const banner = $('banner-disconnect');
+  banner.hidden = !stale || (connected && frames === 0);
+  document.body.classList.toggle('stale', stale && frames > 0);
+  if (!connected) {
+    const why = linkInfo.reason ? ` (${linkInfo.reason})` : '';
+    $('disconnect-detail').textContent =
+      `WebSocket down${why} — reconnecting in ${(linkInfo.retryInMs / 1000).toFixed(1)} s, attempt ${linkInfo.attempt}.`;
+  } else if (stale) {
+    $('disconnect-detail').textContent = `Connected, but no telemetry for ${(silentMs / 1000).toFixed(1)} s.`;
+  }
+  const chip = $('chip-ws');
+  chip.className = `chip ${stale ? 'bad' : 'ok'}`;
+  $('st-ws').textContent = !connected ? 'DOWN' : stale ? 'SILENT' : 'live';
+  const parts = [];
+  if (connected) {
+    parts.push(`${fps.toFixed(0)} fps`);
+    if (Number.isFinite(delayMs)) parts.push(`+${delayMs.toFixed(1)} ms`);
+  }
+  if (Number.isFinite(rttMs)) parts.push(`rtt ${rttMs.toFixed(0)} ms`);
+  $('st-ws-sub').textContent = parts.join(' · ');
+}
+
+async function loadScene() {
+  const res = await api('GET', '/api/scene');
+  map.setScene(res.ok ? res.body : null);
+  $('legend-true').hidden = !res.ok;
+  $('map-hint').textContent = res.ok ? 'simulated scene · estimated and true pose' : 'estimated pose';
+}
+
+async function loadState() {
+  const res = await api('GET', '/api/state');
+  if (!res.ok || !res.body) return;
+  const b = res.body;
+  // Which hand drives the simulated handle, if the gateway says.
+  const human = b.sim_human ?? (b.sim && b.sim.human) ?? null;
+  hand.setEnabled(human === 'browser');
+}
+
+// Round-trip time of a tiny REST call, and the health answer as a second
+// opinion on the links when telemetry is quiet.
+async function pollHealth() {
+  const t0 = performance.now();
+  const res = await api('GET', '/api/health', undefined, 2000);
+  if (res.ok) rttMs = performance.now() - t0;
+  else rttMs = NaN;
+}
+setInterval(pollHealth, 2000);
+
+// ---------- status rendering (10 Hz) ----------
+const STATE_CLASS = { Driving: 'ok', Homing: 'info', Disarmed: '', EStopped: 'bad', Fault: 'bad' };
+let sensorRows = [];
+
+function sensorName(bearing) {
+  const deg = Math.round((bearing * 180) / Math.PI);
+  const a = Math.abs(deg);
+  const side = deg > 0 ? 'left' : 'right';
+  const where = a <= 10 ? 'front' : a >= 170 ? 'rear' : a < 80 ? `front-${side}` : a <= 100 ? side : `rear-${side}`;
+  return { where, deg };
+}
+
+function buildSensors(sensors) {
+  const root = $('sensors');
+  root.textContent = '';
+  sensorRows = sensors.map((s, i) => {
+    const el = document.createElement('div');
+    el.className = 'sensor';
+    el.innerHTML = '<span class="name"></span><div class="bar"><div class="fill"></div><div class="th"></div></div><span class="val"></span>';
+    const n = sensorName(s.bearing);
+    el.querySelector('.name').textContent = `S${i} ${n.where}`;
+    el.querySelector('.name').title = `sensor ${i}, bearing ${n.deg}°`;
+    root.appendChild(el);
+    return { el, fill: el.querySelector('.fill'), th: el.querySelector('.th'), val: el.querySelector('.val') };
+  });
+  tuning.setSensorCount(sensors.length);
+}
+
+function readouts(el, rows) {
+  if (el.children.length !== rows.length) {
+    el.textContent = '';
+    for (const [label, , id] of rows) {
+      const d = document.createElement('div');
+      d.innerHTML = '<span></span><span></span>';
+      d.firstChild.textContent = label;
+      if (id) d.lastChild.id = id;
+      el.appendChild(d);
+    }
+  }
+  rows.forEach(([, value], i) => { el.children[i].lastChild.textContent = value; });
+}
+
+function setChip(id, cls, value, sub) {
+  $(`chip-${id}`).className = `chip ${cls}`;
+  $(`st-${id}`).textContent = value;
+  if (sub !== undefined) $(`st-${id}-sub`).textContent = sub;
+}
+
+function renderStatus() {
+  const now = performance.now();
+  if (now - fpsAt >= 1000) { fps = (fpsCount * 1000) / (now - fpsAt); fpsCount = 0; fpsAt = now; }
+  renderConnection();
+  const f = frame;
+  if (!f) return;
+
+  $('st-state').textContent = f.state || '—';
+  $('chip-state').className = `chip ${STATE_CLASS[f.state] ?? 'warn'}`;
+  $('st-reason').textContent = f.reason || '';
+  $('st-reason').title = f.reason || '';
+
+  const links = f.links || {};
+  const arm = links.arm || {}, veh = links.vehicle || {};
+  setChip('arm', arm.up ? 'ok' : 'bad', arm.up ? 'up' : 'DOWN',
+    `${fmt(arm.frames_per_s, 0)}/s · ${arm.crc_errors ?? 0} crc`);
+  setChip('vehicle', veh.up ? 'ok' : 'bad', veh.up ? 'up' : 'DOWN',
+    `${fmt(veh.frames_per_s, 0)}/s · ${veh.dropped ?? 0} lost`);
+  const lp = f.loop || {};
+  const late = lp.lateness_p99_us;
+  setChip('loop', late > 2000 ? 'warn' : 'ok', `${fmt(lp.hz, 0)} Hz`,
+    `jitter p99 ${fmt(late, 0)} µs · ${lp.overruns ?? 0} over · ${lp.missed ?? 0} missed`);
+  const lease = f.lease || {};
+  setChip('lease', lease.yours ? 'ok' : lease.held ? 'warn' : '', lease.yours ? 'you' : lease.held ? 'another client' : 'free');
+
+  // e-stop
+  $('banner-estop').hidden = !f.estop;
+  $('estop').classList.toggle('latched', !!f.estop);
+
+  // obstacle
+  const w = f.obstacle_warning;
+  const sensors = Array.isArray(f.sensors) ? f.sensors : [];
+  if (w && typeof w === 'object') {
+    const s = sensors[w.sensor];
+    const name = s ? sensorName(s.bearing) : null;
+    $('obstacle-detail').textContent =
+      `sensor S${w.sensor}${name ? ` (${name.where}, ${name.deg}°)` : ''} at ${fmt(w.distance, 2)} m — threshold ${fmt(w.threshold, 2)} m`;
+  }
+  $('banner-obstacle').hidden = !w;
+
+  // sensor bars
+  if (sensorRows.length !== sensors.length) buildSensors(sensors);
+  sensors.forEach((s, i) => {
+    const d = Array.isArray(f.ranges) ? f.ranges[i] : NaN;
+    const max = s.max_range || 4;
+    const row = sensorRows[i];
+    row.fill.style.width = `${Math.max(0, Math.min(1, d / max)) * 100}%`;
+    row.fill.style.background = rangeColour(d, s.threshold);
+    row.th.style.left = `${Math.min(1, s.threshold / max) * 100}%`;
+    row.val.textContent = d < max ? `${fmt(d, 2)} m` : `> ${fmt(max, 1)}`;
+    row.el.classList.toggle('near', d < s.threshold);
+  });
+
+  const pose = f.pose || [], tp = f.true_pose;
+  const err = Array.isArray(tp) ? Math.hypot(pose[0] - tp[0], pose[1] - tp[1]) : NaN;
+  readouts($('car-readouts'), [
+    ['t', `${fmt(f.t, 2)} s`, 'ro-t'],
+    ['v', `${fmt(f.v, 2)} m/s`, 'ro-v'],
+    ['steer', `${fmt(f.steer, 3)} rad`, 'ro-steer'],
+    ['x', `${fmt(pose[0], 2)} m`, 'ro-x'],
+    ['y', `${fmt(pose[1], 2)} m`, 'ro-y'],
+    ['θ', `${fmt(pose[2], 2)} rad`, 'ro-th'],
+    ['est. error', Number.isFinite(err) ? `${fmt(err, 2)} m` : '—', 'ro-err'],
+    ['yaw rate', `${fmt(f.imu && f.imu.gyro && f.imu.gyro[2], 2)} rad/s`, 'ro-yaw'],
+  ]);
+
+  const ax = mappedAxes(f);
+  const F = f.force && f.force.total;
+  $('handle-hint').textContent = ax ? (ax.cyl ? 'cylindrical: θ across, r up' : 'joint: θ1 across, θ3 up') : '';
+  readouts($('handle-readouts'), [
+    ['across', ax ? `${fmt(ax.across, 3)} rad` : '—', 'ro-across'],
+    ['forward', ax ? `${fmt(ax.up, 3)} ${ax.cyl ? 'm' : 'rad'}` : '—', 'ro-up'],
+    ['at home', f.home && f.home.at_home ? 'yes' : 'no', 'ro-home'],
+    ['grip', f.grip ? 'held' : 'released', 'ro-grip'],
+    ['|F| felt', `${fmt(norm(F), 2)} N`, 'ro-f'],
+    ['clamped', f.force && f.force.clamped ? 'YES' : 'no', 'ro-clamped'],
+  ]);
+  if (!paused) for (const c of Object.values(C)) c.legend();
+}
+setInterval(renderStatus, DOM_EVERY_MS);
+
+// ---------- drawing (requestAnimationFrame) ----------
+function draw() {
+  if (dirty) {
+    dirty = false;
+    const win = Number($('chart-window').value) || 20;
+    if (!paused) for (const c of Object.values(C)) c.draw(win);
+    handle.target = hand.enabled ? hand.target : null;
+    map.draw();
+    handle.draw();
+  }
+  requestAnimationFrame(draw);
+}
+requestAnimationFrame(draw);
+
+// ---------- commands ----------
+let estopRetry = 0;
+async function estop() {
+  // Both paths: whichever is up gets the stop through.
+  link.send({ type: 'estop' });
+  clearTimeout(estopRetry);
+  const started = performance.now();
+  const attempt = async () => {
+    const res = await api('POST', '/api/estop', undefined, 1500);
+    if (res.ok) {
+      $('banner-error').hidden = true;
+      return;
+    }
+    const msg = $('banner-error');
+    msg.hidden = false;
+    msg.textContent = `E-STOP NOT CONFIRMED by the gateway (${errorText(res)}) — retrying…`;
+    if (performance.now() - started < 15000) estopRetry = setTimeout(attempt, 400);
+    else msg.textContent = `E-STOP NOT CONFIRMED by the gateway (${errorText(res)}). Stop the car by other means.`;
+  };
+  await attempt();
+}
+
+let resetMsgTimer = 0;
+async function reset() {
+  const el = $('reset-msg');
+  el.className = '';
+  el.textContent = 'resetting…';
+  const res = await api('POST', '/api/estop/reset');
+  clearTimeout(resetMsgTimer);
+  if (res.ok) {
+    el.className = 'ok';
+    el.textContent = 'Reset accepted.';
+    resetMsgTimer = setTimeout(() => { el.textContent = ''; }, 3000);
+  } else {
+    const hint = res.status === 401 ? ' (enter the operator token)' : '';
+    el.textContent = `Reset refused: ${errorText(res)}${hint}`;
+    resetMsgTimer = setTimeout(() => { el.textContent = ''; }, 12000);
+  }
+}
+
+$('estop').addEventListener('click', estop);
+$('reset').addEventListener('click', reset);
+// Space stops, from anywhere except a text field; its keyup is swallowed so
+// it never also "clicks" whatever button has the focus (e.g. Reset).
+const typingText = (el) => el && el.tagName === 'INPUT' && (el.type === 'text' || el.type === 'password');
+window.addEventListener('keydown', (e) => {
+  if (e.code !== 'Space' || typingText(document.activeElement)) return;
+  e.preventDefault();
+  e.stopPropagation();
+  if (!e.repeat) estop();
+}, true);
+window.addEventListener('keyup', (e) => {
+  if (e.code === 'Space' && !typingText(document.activeElement)) { e.preventDefault(); e.stopPropagation(); }
+}, true);
+
+// ---------- small controls ----------
+$('map-zoom-in').addEventListener('click', () => { map.zoom(1 / 1.4); dirty = true; });
+$('map-zoom-out').addEventListener('click', () => { map.zoom(1.4); dirty = true; });
+$('map-clear').addEventListener('click', () => { map.clearTrail(); dirty = true; });
+$('chart-window').addEventListener('change', () => { dirty = true; });
+$('chart-pause').addEventListener('click', (e) => {
+  paused = !paused;
+  e.target.textContent = paused ? 'resume' : 'pause';
+});
+const tokenEl = $('token');
+tokenEl.value = token.get();
+tokenEl.addEventListener('change', () => {
+  token.set(tokenEl.value.trim());
+  link.restart();
+  tuning.load();
+});
+
+link.start();
+tuning.load();
+loadScene();
+loadState();
+pollHealth();

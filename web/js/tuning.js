@@ -1,0 +1,266 @@
+// Tuning: mode switches and every gain as slider + number field. The server
+// is the authority: each change is a PUT, the fields then show what it
+// accepted, and a 422 puts its reason next to the field it names.
+
+import { api, errorText } from './net.js';
+
+// Labels and slider ranges. The ranges mirror control-core's Gains::RANGES so
+// the slider covers the safe range; the number field accepts anything, and
+// the server decides.
+const META = {
+  kp: { label: 'K<sub>p</sub>', unit: 'N/m', min: 0, max: 500, step: 0.5, group: 'home spring (eq 13)' },
+  kd: { label: 'K<sub>d</sub>', unit: 'N·s/m', min: 0, max: 50, step: 0.1 },
+  accel: { label: ['A<sub>x</sub>', 'A<sub>y</sub>', 'A<sub>z</sub>'], unit: 'N/(m/s²)', min: 0, max: 50, step: 0.1, group: 'acceleration feedback (eq 9)' },
+  obstacle_k: { label: 'D', unit: 'N/m', min: 0, max: 500, step: 0.5, group: 'obstacle spring (eq 12)' },
+  obstacle_threshold_m: { label: 'd<sub>th</sub>', unit: 'm', min: 0.02, max: 5, step: 0.01 },
+  alpha: { label: 'α', unit: 'rad/rad', min: 0, max: 5, step: 0.01, group: 'mapping (eqs 5–7)' },
+  beta: { label: 'β', unit: 'm/s/rad', min: 0, max: 20, step: 0.05 },
+  beta_r: { label: 'β<sub>r</sub>', unit: 'm/s/m', min: 0, max: 200, step: 0.5 },
+  dead_band: { label: 'dead band', unit: 'rad|m', min: 0, max: 0.3, step: 0.001 },
+  v_max: { label: 'v<sub>max</sub>', unit: 'm/s', min: 0, max: 10, step: 0.05, group: 'limits' },
+  steer_max: { label: 'steer<sub>max</sub>', unit: 'rad', min: 0, max: 0.7, step: 0.005 },
+  v_rate: { label: 'v rate', unit: 'm/s²', min: 0.1, max: 50, step: 0.1 },
+  kf: { label: 'K<sub>f</sub>', unit: 'N·m·s/rad', min: 0, max: 0.01, step: 0.0001, group: 'feed-forward (eq 8)' },
+};
+
+const SEND_EVERY_MS = 120; // slider drags are sent at most this often
+
+function escapeHtml(s) {
+  return String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+}
+
+function decimals(step) {
+  const s = String(step);
+  return s.includes('.') ? s.split('.')[1].length : 0;
+}
+
+export class Tuning {
+  constructor(gainsForm, modeForm, modeError, log) {
+    this.form = gainsForm;
+    this.modeForm = modeForm;
+    this.modeError = modeError;
+    this.log = log;
+    this.gains = null;  // last accepted gain set
+    this.mode = null;   // last accepted mode
+    this.rows = new Map(); // field name ("kp", "accel[1]") → row
+    this.modeBusy = 0;
+    this.nSensors = null;
+    modeForm.addEventListener('change', (e) => this.onModeChange(e));
+  }
+
+  async load() {
+    const res = await api('GET', '/api/gains');
+    if (res.ok && res.body) this.accept(res.body);
+    return res.ok;
+  }
+
+  /** Hide per-sensor thresholds the car does not have. */
+  setSensorCount(n) {
+    if (n === this.nSensors) return;
+    this.nSensors = n;
+    for (const [name, row] of this.rows) {
+      const m = /^obstacle_threshold_m\[(\d+)\]$/.exec(name);
+      if (m) row.el.hidden = Number(m[1]) >= n;
+    }
+  }
+
+  build(gains) {
+    this.form.textContent = '';
+    this.rows.clear();
+    for (const [key, value] of Object.entries(gains)) {
+      const meta = META[key] || { label: escapeHtml(key), unit: '', min: 0, max: Math.max(1, Math.abs(Number(value) || 0) * 2), step: 0.01 };
+      if (meta.group) {
+        const g = document.createElement('div');
+        g.className = 'gain-group';
+        g.textContent = meta.group;
+        this.form.appendChild(g);
+      }
+      if (Array.isArray(value)) {
+        value.forEach((_, i) => {
+          const label = Array.isArray(meta.label) ? meta.label[i] : `${meta.label}[${i}]`;
+          this.addRow(`${key}[${i}]`, key, i, label, meta);
+        });
+      } else if (typeof value === 'number') {
+        this.addRow(key, key, null, meta.label, meta);
+      }
+    }
+    if (this.nSensors !== null) { const n = this.nSensors; this.nSensors = null; this.setSensorCount(n); }
+  }
+
+  addRow(name, key, index, label, meta) {
+    const el = document.createElement('div');
+    el.className = 'gain';
+    el.dataset.field = name;
+    el.innerHTML = `<label class="name"></label><input type="range"><input type="number" inputmode="decimal"><div class="err" role="alert"></div>`;
+    const nameEl = el.querySelector('.name');
+    nameEl.innerHTML = `${label} <small></small>`;
+    nameEl.querySelector('small').textContent = meta.unit;
+    nameEl.title = name;
+    const slider = el.querySelector('input[type=range]');
+    const number = el.querySelector('input[type=number]');
+    const id = `gain-${name.replace(/[^a-z0-9_]/gi, '-')}`;
+    number.id = id;
+    nameEl.htmlFor = id;
+    slider.min = meta.min; slider.max = meta.max; slider.step = meta.step;
+    slider.setAttribute('aria-label', name);
+    number.step = 'any';
+    const row = { el, key, index, slider, number, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0 };
+    slider.addEventListener('input', () => {
+      number.value = slider.value;
+      this.schedule(row);
+    });
+    slider.addEventListener('change', () => this.send(row, Number(slider.value)));
+    number.addEventListener('change', () => this.sendTyped(row));
+    this.rows.set(name, row);
+    this.form.appendChild(el);
+  }
+
+  schedule(row) {
+    const now = performance.now();
+    clearTimeout(row.timer);
+    const wait = Math.max(0, row.lastSent + SEND_EVERY_MS - now);
+    row.el.classList.add('pending');
+    row.timer = setTimeout(() => this.send(row, Number(row.slider.value)), wait);
+  }
+
+  sendTyped(row) {
+    const text = row.number.value.trim();
+    const v = Number(text);
+    if (text === '' || !Number.isFinite(v)) {
+      row.el.classList.add('invalid');
+      row.err.textContent = `not a number; the server still has ${this.accepted(row)}`;
+      return;
+    }
+    this.send(row, v);
+  }
+
+  accepted(row) {
+    if (!this.gains) return '—';
+    const v = row.index === null ? this.gains[row.key] : this.gains[row.key][row.index];
+    return typeof v === 'number' ? String(+v.toPrecision(6)) : '—';
+  }
+
+  async send(row, value) {
+    clearTimeout(row.timer);
+    row.lastSent = performance.now();
+    if (!this.gains) return;
+    let body;
+    if (row.index === null) body = { [row.key]: value };
+    else {
+      const arr = this.gains[row.key].slice();
+      arr[row.index] = value;
+      body = { [row.key]: arr };
+    }
+    row.el.classList.add('pending');
+    const res = await api('PUT', '/api/gains', body);
+    row.el.classList.remove('pending');
+    if (res.ok && res.body) {
+      this.clearErrors();
+      this.accept(res.body);
+      row.el.classList.add('saved');
+      setTimeout(() => row.el.classList.remove('saved'), 800);
+      return;
+    }
+    this.showError(row, res, value);
+  }
+
+  showError(row, res, value) {
+    const reason = errorText(res);
+    // The server names the field ("kp", "accel[1]"), in `field` or in a list.
+    const targets = new Set();
+    const b = res.body || {};
+    const named = [];
+    if (typeof b.field === 'string') named.push(b.field);
+    for (const list of [b.errors, b.fields]) {
+      if (Array.isArray(list)) for (const e of list) if (e && typeof e.field === 'string') named.push(e.field);
+    }
+    for (const n of named) {
+      if (this.rows.has(n)) targets.add(this.rows.get(n));
+      else if (n === row.key) targets.add(row);
+    }
+    if (!targets.size) targets.add(row);
+    for (const r of targets) {
+      r.el.classList.add('invalid');
+      const detail = Array.isArray(b.errors) && b.errors.length > 1
+        ? b.errors.map((e) => `${e.field}: ${e.reason || e.error || ''}`).join('; ')
+        : reason;
+      const status = res.status ? `${res.status}` : 'not sent';
+      r.err.textContent = `${status}: ${detail} — the server still has ${this.accepted(r)}`;
+    }
+    // The slider shows what the server has; the number keeps the refused value.
+    row.slider.value = this.acceptedNumber(row);
+    row.number.value = String(value);
+    this.log('gains', `refused ${row.el.dataset.field} = ${value}: ${reason}`, 'bad');
+  }
+
+  acceptedNumber(row) {
+    const v = row.index === null ? this.gains[row.key] : this.gains[row.key][row.index];
+    return typeof v === 'number' ? v : 0;
+  }
+
+  clearErrors() {
+    for (const r of this.rows.values()) {
+      r.el.classList.remove('invalid');
+      r.err.textContent = '';
+    }
+  }
+
+  /** Show a gain set the server accepted (its answer, or a fresh GET). */
+  accept(gains) {
+    if (typeof gains !== 'object' || gains === null) return;
+    const inner = gains.gains && typeof gains.gains === 'object' ? gains.gains : gains;
+    const shape = (g) => Object.entries(g).map(([k, v]) => `${k}:${Array.isArray(v) ? v.length : typeof v}`).join(',');
+    if (!this.gains || shape(this.gains) !== shape(inner)) this.build(inner);
+    this.gains = inner;
+    for (const row of this.rows.values()) {
+      const v = this.acceptedNumber(row);
+      const focused = document.activeElement === row.number;
+      if (!row.el.classList.contains('invalid') && !focused) row.number.value = String(+v.toFixed(row.digits + 2));
+      if (document.activeElement !== row.slider) row.slider.value = v;
+    }
+  }
+
+  // ---- mode ----
+
+  /** Reflect the accepted mode in the controls (from telemetry or a PUT answer). */
+  showMode(mode) {
+    if (!mode || this.modeBusy) return;
+    const same = this.mode && JSON.stringify(this.mode) === JSON.stringify(mode);
+    this.mode = mode;
+    if (same) return;
+    const f = this.modeForm;
+    for (const name of ['mapping', 'drive', 'grip']) {
+      for (const input of f.querySelectorAll(`input[name=${name}]`)) {
+        input.checked = input.value === mode[name];
+        input.parentElement.classList.toggle('on', input.checked);
+      }
+    }
+    const fb = mode.feedback || {};
+    for (const name of ['acceleration', 'obstacle', 'homing', 'gravity']) {
+      const input = f.querySelector(`input[name=${name}]`);
+      if (input) input.checked = !!fb[name];
+    }
+  }
+
+  async onModeChange(e) {
+    if (!this.mode) return;
+    const t = e.target;
+    const next = JSON.parse(JSON.stringify(this.mode));
+    if (t.type === 'radio') next[t.name] = t.value;
+    else if (t.type === 'checkbox') next.feedback = { ...next.feedback, [t.name]: t.checked };
+    this.modeBusy += 1;
+    const res = await api('PUT', '/api/mode', next);
+    this.modeBusy -= 1;
+    if (res.ok && res.body) {
+      this.modeError.textContent = '';
+      this.mode = null;
+      this.showMode(res.body.mode && typeof res.body.mode === 'object' ? res.body.mode : res.body);
+    } else {
+      this.modeError.textContent = `${res.status || 'not sent'}: ${errorText(res)}`;
+      const old = this.mode;
+      this.mode = null;
+      this.showMode(old);
+      this.log('mode', `refused: ${errorText(res)}`, 'bad');
+    }
+  }
+}
