@@ -195,7 +195,7 @@ impl Controller {
     pub fn set_mode(&mut self, mode: Mode) {
         if mode.mapping != self.mode.mapping || mode.drive == Drive::Disabled {
             // A new mapping reads the handle differently: re-arm from home.
-            self.supervisor = Supervisor::default();
+            self.supervisor.disarm(Reason::WaitingForHome);
         }
         self.mode = mode;
     }

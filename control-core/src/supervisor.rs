@@ -204,6 +204,14 @@ impl Supervisor {
         self.reason
     }
 
+    /// Stop driving and wait for the handle at home again; a latched e-stop or
+    /// a fault is kept as it is.
+    pub fn disarm(&mut self, reason: Reason) {
+        if matches!(self.state, State::Driving | State::Homing) {
+            self.set(State::Disarmed, reason);
+        }
+    }
+
     fn refusal(o: &Observation) -> Option<ResetRefusal> {
         if o.estop {
             Some(ResetRefusal::EStopRequested)

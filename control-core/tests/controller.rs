@@ -451,3 +451,26 @@ fn changing_the_mapping_re_arms_from_home() {
     assert_ne!(out.state, State::Driving);
     assert_eq!(out.command, VehicleCommand::ZERO);
 }
+
+#[test]
+fn mode_changes_never_release_a_latched_estop() {
+    let mut c = armed();
+    c.step(
+        &Inputs {
+            estop: true,
+            ..Inputs::default()
+        },
+        DT,
+    );
+    c.set_mode(Mode {
+        drive: Drive::Disabled,
+        ..driving_mode()
+    });
+    c.set_mode(Mode {
+        mapping: Mapping::Cylindrical,
+        ..driving_mode()
+    });
+    let out = run(&mut c, &Inputs::default(), 10);
+    assert_eq!(out.state, State::EStopped);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+}
