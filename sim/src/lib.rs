@@ -3,6 +3,16 @@
 //! # Layout
 //! - [`plant`]: the seam between physics and protocol emulators.
 //! - [`emu`]: the arm firmware, Roboclaw and car endpoints speaking the real protocols.
+//! - [`arm`]: PHANToM 1.5 rigid-body dynamics, motors, hard stops, encoders.
+//! - [`scene`]: walls and boxes from TOML or JSON, ray casting.
+//! - [`car`]: kinematic bicycle, ESC and servo lags, IMU, ultrasonic sensors, failsafe.
+//! - [`human`]: the hand (spring-damper, grip) and its scripts: paper, idle, external.
+//! - [`simulation`]: arm + hand + car + `control_core::Controller` in virtual time.
 
+pub mod arm;
+pub mod car;
 pub mod emu;
+pub mod human;
 pub mod plant;
+pub mod scene;
+pub mod simulation;

@@ -1,0 +1,3 @@
+//! Criterion benchmark of the let-go experiment (in progress).
+
+fn main() {}

@@ -1,0 +1,3 @@
+//! `teleop-sim`: the simulator command line (in progress).
+
+fn main() {}

@@ -1,0 +1,667 @@
+//! The car: a kinematic bicycle (spec §1) with ESC and servo lags, limits,
+//! an IMU, ultrasonic range sensors against a [`Scene`], and its own failsafe.
+//!
+//! - **Motion**: the commanded speed passes a first-order lag (the ESC and
+//!   drivetrain, `τ_v`) with acceleration and braking limits; the steering a
+//!   first-order lag (the servo, `τ_φ`) with a slew limit. Then
+//!   `ω = v·tan φ / L` (eq 1) and the pose follows eqs 3–4, integrated along
+//!   the exact arc over the step. The pose is the rear-axle centre.
+//! - **IMU** (eq 2): specific force in the body frame, `a_x = v̇`,
+//!   `a_y = ω·v`, `a_z = +g` on level ground, plus a per-axis bias drawn once
+//!   from the seeded RNG and white noise each step; the gyro likewise.
+//! - **Ultrasonic sensors**: each has a mount point and bearing on the body,
+//!   a cone, a maximum range and an update rate. A reading is the nearest of
+//!   a fan of rays across the cone (an echo comes from the nearest surface in
+//!   the beam), plus noise; no echo reads the maximum range. Readings are
+//!   held between updates; sensors fire in turn, not all at once, so they do
+//!   not hear each other.
+//! - **Failsafe**: when no command arrived for `failsafe_timeout`, the car
+//!   brakes to zero and centres the wheels by itself, whatever the ground
+//!   station does. It starts engaged: no command, no motion.
+//! - **Collisions**: the body is a circle; a step that would bring it into a
+//!   wall is not taken and the speed drops to zero (a bumper, counted).
+
+use control_core::VehicleCommand;
+use control_core::params::G;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::{Arc, Mutex};
+
+use crate::plant::CarPlant;
+use crate::scene::{Scene, Segment, clearance, ray_cast};
+
+/// One ultrasonic range sensor on the car.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ultrasonic {
+    /// Axis bearing from the car's forward axis, rad, left positive.
+    pub bearing: f64,
+    /// Mount point in the body frame `[x, y]`, m, from the rear axle.
+    pub mount: [f64; 2],
+    /// Half-angle of the beam, rad.
+    pub half_cone: f64,
+    /// Farthest echo, m; no echo reads this.
+    pub max_range: f64,
+    /// Nearest measurable distance, m.
+    pub min_range: f64,
+    /// Readings per second.
+    pub rate_hz: f64,
+    /// Standard deviation of the range noise, m.
+    pub noise: f64,
+}
+
+impl Ultrasonic {
+    /// An HC-SR04-like sensor: 15° half-cone, 4 m, 20 Hz, 5 mm noise.
+    pub fn hc_sr04(bearing: f64, mount: [f64; 2]) -> Self {
+        Self {
+            bearing,
+            mount,
+            half_cone: 15f64.to_radians(),
+            max_range: 4.0,
+            min_range: 0.02,
+            rate_hz: 20.0,
+            noise: 0.005,
+        }
+    }
+}
+
+/// IMU noise and bias model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuParams {
+    /// Accelerometer white noise, m/s² (standard deviation per sample).
+    pub accel_noise: f64,
+    /// Standard deviation of the per-axis accelerometer bias, m/s².
+    pub accel_bias: f64,
+    /// Gyro white noise, rad/s.
+    pub gyro_noise: f64,
+    /// Standard deviation of the per-axis gyro bias, rad/s.
+    pub gyro_bias: f64,
+}
+
+impl Default for ImuParams {
+    /// A hobby-grade MEMS IMU at about 1 kHz.
+    fn default() -> Self {
+        Self {
+            accel_noise: 0.05,
+            accel_bias: 0.02,
+            gyro_noise: 0.005,
+            gyro_bias: 0.002,
+        }
+    }
+}
+
+/// Everything that defines the car.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CarParams {
+    /// Wheelbase `L`, m (Traxxas X-Maxx).
+    pub wheelbase: f64,
+    /// Time constant of the speed response (ESC + drivetrain), s.
+    pub speed_tau: f64,
+    /// Time constant of the steering servo, s.
+    pub steer_tau: f64,
+    /// Top forward speed, m/s.
+    pub v_max: f64,
+    /// Top reverse speed, m/s (positive number).
+    pub v_reverse_max: f64,
+    /// Steering limit, rad.
+    pub steer_max: f64,
+    /// Servo slew limit, rad/s.
+    pub steer_rate: f64,
+    /// Largest acceleration the drivetrain gives, m/s².
+    pub accel_max: f64,
+    /// Largest braking deceleration, m/s².
+    pub brake_max: f64,
+    /// Below this speed a car commanded to zero stops dead, m/s.
+    pub stop_speed: f64,
+    /// Brake to zero when no command came for this long, s.
+    pub failsafe_timeout: f64,
+    /// Radius of the body circle for collisions, m.
+    pub radius: f64,
+    /// Centre of that circle ahead of the rear axle, m.
+    pub body_center: f64,
+    /// Whether a wheel encoder reports speed.
+    pub wheel_encoder: bool,
+    /// IMU model.
+    pub imu: ImuParams,
+    /// Range sensors.
+    pub sensors: Vec<Ultrasonic>,
+}
+
+impl Default for CarParams {
+    /// An X-Maxx-sized car with front, left, right and rear sensors (the
+    /// order and bearings of `control_core::Config::default`).
+    fn default() -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        Self {
+            wheelbase: 0.49,
+            speed_tau: 0.25,
+            steer_tau: 0.08,
+            v_max: 3.0,
+            v_reverse_max: 1.5,
+            steer_max: 0.4,
+            steer_rate: 4.0,
+            accel_max: 6.0,
+            brake_max: 8.0,
+            stop_speed: 0.02,
+            failsafe_timeout: 0.25,
+            radius: 0.4,
+            body_center: 0.245,
+            wheel_encoder: true,
+            imu: ImuParams::default(),
+            sensors: vec![
+                Ultrasonic::hc_sr04(0.0, [0.55, 0.0]),
+                Ultrasonic::hc_sr04(FRAC_PI_2, [0.25, 0.2]),
+                Ultrasonic::hc_sr04(-FRAC_PI_2, [0.25, -0.2]),
+                Ultrasonic::hc_sr04(PI, [-0.12, 0.0]),
+            ],
+        }
+    }
+}
+
+/// The car's true state: what the simulator knows and the ground station does not.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct CarTruth {
+    /// World pose `[x, y, θ]`, m and rad.
+    pub pose: [f64; 3],
+    /// Forward speed, m/s.
+    pub v: f64,
+    /// Steering angle, rad.
+    pub steer: f64,
+    /// Yaw rate, rad/s.
+    pub omega: f64,
+    /// Body acceleration without gravity `[a_x, a_y]`, m/s² (eq 2).
+    pub accel: [f64; 2],
+    /// Path length driven, m.
+    pub odometer: f64,
+    /// The failsafe is braking.
+    pub failsafe: bool,
+    /// Steps refused because the body would enter a wall.
+    pub collisions: u64,
+}
+
+/// A shared view of a running car, for the dashboard's map.
+#[derive(Clone, Debug, Default)]
+pub struct CarProbe(Arc<Mutex<CarTruth>>);
+
+impl CarProbe {
+    /// The latest true state.
+    pub fn get(&self) -> CarTruth {
+        match self.0.lock() {
+            Ok(g) => *g,
+            Err(poisoned) => *poisoned.into_inner(),
+        }
+    }
+
+    fn set(&self, truth: CarTruth) {
+        match self.0.lock() {
+            Ok(mut g) => *g = truth,
+            Err(poisoned) => *poisoned.into_inner() = truth,
+        }
+    }
+}
+
+/// Box–Muller standard normal sample.
+pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random::<f64>().max(1e-300);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// The simulated car.
+#[derive(Clone, Debug)]
+pub struct Car {
+    params: CarParams,
+    scene: Scene,
+    segments: Vec<Segment>,
+    rng: ChaCha8Rng,
+    truth: CarTruth,
+    cmd: VehicleCommand,
+    last_cmd_at: Option<f64>,
+    rejected: u64,
+    accel_bias: [f64; 3],
+    gyro_bias: [f64; 3],
+    imu: ([f64; 3], [f64; 3]),
+    ranges: Vec<f64>,
+    next_reading: Vec<f64>,
+    probe: Option<CarProbe>,
+}
+
+impl Car {
+    /// A car at the scene's start pose, at rest, with its RNG seeded by `seed`.
+    pub fn new(params: CarParams, scene: Scene, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let accel_bias = std::array::from_fn(|_| params.imu.accel_bias * gaussian(&mut rng));
+        let gyro_bias = std::array::from_fn(|_| params.imu.gyro_bias * gaussian(&mut rng));
+        let n = params.sensors.len();
+        let next_reading = (0..n)
+            .map(|i| i as f64 / (n as f64 * params.sensors[i].rate_hz.max(1e-3)))
+            .collect();
+        let ranges = params.sensors.iter().map(|s| s.max_range).collect();
+        let truth = CarTruth {
+            pose: scene.start,
+            failsafe: true,
+            ..CarTruth::default()
+        };
+        Self {
+            segments: scene.segments(),
+            scene,
+            rng,
+            truth,
+            cmd: VehicleCommand::ZERO,
+            last_cmd_at: None,
+            rejected: 0,
+            accel_bias,
+            gyro_bias,
+            imu: ([0.0, 0.0, G], [0.0; 3]),
+            ranges,
+            next_reading,
+            probe: None,
+            params,
+        }
+    }
+
+    /// The car's parameters.
+    pub fn params(&self) -> &CarParams {
+        &self.params
+    }
+
+    /// The world it drives in.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Its true state.
+    pub fn truth(&self) -> CarTruth {
+        self.truth
+    }
+
+    /// The command in force (zero while the failsafe brakes).
+    pub fn command_in_force(&self) -> VehicleCommand {
+        if self.truth.failsafe {
+            VehicleCommand::ZERO
+        } else {
+            self.cmd
+        }
+    }
+
+    /// Commands refused because they were not finite.
+    pub fn rejected_commands(&self) -> u64 {
+        self.rejected
+    }
+
+    /// A handle that follows the true state from another thread.
+    pub fn probe(&mut self) -> CarProbe {
+        let p = self.probe.get_or_insert_with(CarProbe::default).clone();
+        p.set(self.truth);
+        p
+    }
+
+    /// Put the car at `pose`, at rest.
+    pub fn place(&mut self, pose: [f64; 3]) {
+        self.truth.pose = pose;
+        self.truth.v = 0.0;
+        self.truth.steer = 0.0;
+    }
+
+    fn advance(&mut self, now: f64, dt: f64) {
+        let p = &self.params;
+        let failsafe = self
+            .last_cmd_at
+            .is_none_or(|t| now - t > p.failsafe_timeout);
+        let target = if failsafe {
+            VehicleCommand::ZERO
+        } else {
+            self.cmd
+        };
+        let v_target = target.v.clamp(-p.v_reverse_max, p.v_max);
+        let steer_target = target.steer.clamp(-p.steer_max, p.steer_max);
+        let v0 = self.truth.v;
+
+        // Exact first-order lag over the step, then the drivetrain's limits:
+        // braking toward zero may use `brake_max`, anything else `accel_max`.
+        let lag = 1.0 - (-dt / p.speed_tau).exp();
+        let dv = (v_target - v0) * lag;
+        let slowing = v0 * dv < 0.0;
+        let limit = if slowing { p.brake_max } else { p.accel_max } * dt;
+        let mut v = v0 + dv.clamp(-limit, limit);
+        if (slowing && v * v0 < 0.0) || (v_target == 0.0 && v.abs() < p.stop_speed) {
+            // Braking ends at zero (reversing is a new acceleration), and a
+            // crawling car with zero commanded stops: rolling resistance.
+            v = 0.0;
+        }
+        let slag = 1.0 - (-dt / p.steer_tau).exp();
+        let ds =
+            ((steer_target - self.truth.steer) * slag).clamp(-p.steer_rate * dt, p.steer_rate * dt);
+        let steer = self.truth.steer + ds;
+
+        // Eqs 1, 3–4 along the arc driven at the step's mean speed.
+        let v_mid = 0.5 * (v0 + v);
+        let omega = v_mid * steer.tan() / p.wheelbase;
+        let [x, y, th] = self.truth.pose;
+        let dth = omega * dt;
+        let (dx, dy) = if dth.abs() < 1e-9 {
+            let th_mid = th + 0.5 * dth;
+            (v_mid * dt * th_mid.cos(), v_mid * dt * th_mid.sin())
+        } else {
+            let r = v_mid / omega;
+            (
+                r * ((th + dth).sin() - th.sin()),
+                r * (th.cos() - (th + dth).cos()),
+            )
+        };
+        let next = [x + dx, y + dy, wrap(th + dth)];
+        let body = |pose: [f64; 3]| {
+            let c = [
+                pose[0] + p.body_center * pose[2].cos(),
+                pose[1] + p.body_center * pose[2].sin(),
+            ];
+            clearance(&self.segments, c)
+        };
+        // Moving away from a wall it already touches stays allowed.
+        let gap = body(next);
+        let blocked = gap < p.radius && gap < body(self.truth.pose);
+        let t = &mut self.truth;
+        if blocked {
+            t.collisions += 1;
+            t.accel = [-v0 / dt, 0.0];
+            t.v = 0.0;
+            t.omega = 0.0;
+        } else {
+            t.accel = [(v - v0) / dt, omega * v_mid];
+            t.v = v;
+            t.omega = omega;
+            t.odometer += (v_mid * dt).abs();
+            t.pose = next;
+        }
+        t.steer = steer;
+        t.failsafe = failsafe;
+    }
+
+    fn sense(&mut self, now: f64) {
+        let imu = self.params.imu;
+        let t = self.truth;
+        let mut acc = [t.accel[0], t.accel[1], G];
+        let mut gyro = [0.0, 0.0, t.omega];
+        for i in 0..3 {
+            acc[i] += self.accel_bias[i] + imu.accel_noise * gaussian(&mut self.rng);
+            gyro[i] += self.gyro_bias[i] + imu.gyro_noise * gaussian(&mut self.rng);
+        }
+        self.imu = (acc, gyro);
+
+        let [x, y, th] = t.pose;
+        let (s, c) = th.sin_cos();
+        for i in 0..self.params.sensors.len() {
+            if now + 1e-12 < self.next_reading[i] {
+                continue;
+            }
+            let us = self.params.sensors[i];
+            let period = 1.0 / us.rate_hz.max(1e-3);
+            // Fixed cadence; after a long pause resume instead of bursting.
+            self.next_reading[i] = (self.next_reading[i] + period).max(now);
+            let origin = [
+                x + c * us.mount[0] - s * us.mount[1],
+                y + s * us.mount[0] + c * us.mount[1],
+            ];
+            const RAYS: usize = 7;
+            let mut nearest = us.max_range;
+            for r in 0..RAYS {
+                let frac = r as f64 / (RAYS - 1) as f64 * 2.0 - 1.0;
+                let a = th + us.bearing + frac * us.half_cone;
+                if let Some(d) = ray_cast(&self.segments, origin, [a.cos(), a.sin()], us.max_range)
+                {
+                    nearest = nearest.min(d);
+                }
+            }
+            if nearest < us.max_range {
+                nearest = (nearest + us.noise * gaussian(&mut self.rng))
+                    .clamp(us.min_range, us.max_range);
+            }
+            self.ranges[i] = nearest;
+        }
+    }
+}
+
+/// Wrap an angle into (−π, π].
+fn wrap(a: f64) -> f64 {
+    control_core::estimator::wrap_angle(a)
+}
+
+impl CarPlant for Car {
+    fn command(&mut self, cmd: VehicleCommand, now: f64) {
+        if !(cmd.v.is_finite() && cmd.steer.is_finite() && now.is_finite()) {
+            // Not a command: it neither moves the car nor feeds the failsafe.
+            self.rejected += 1;
+            return;
+        }
+        self.cmd = cmd;
+        self.last_cmd_at = Some(now);
+    }
+
+    fn step(&mut self, now: f64, dt: f64) {
+        if !(dt.is_finite() && dt > 0.0 && now.is_finite()) {
+            return;
+        }
+        self.advance(now, dt);
+        self.sense(now);
+        if let Some(p) = &self.probe {
+            p.set(self.truth);
+        }
+    }
+
+    fn imu(&mut self) -> ([f64; 3], [f64; 3]) {
+        self.imu
+    }
+
+    fn ranges(&mut self, out: &mut [f64]) -> usize {
+        let n = out.len().min(self.ranges.len());
+        out[..n].copy_from_slice(&self.ranges[..n]);
+        n
+    }
+
+    fn wheel_speed(&self) -> Option<f64> {
+        self.params.wheel_encoder.then_some(self.truth.v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn quiet() -> CarParams {
+        CarParams {
+            imu: ImuParams {
+                accel_noise: 0.0,
+                accel_bias: 0.0,
+                gyro_noise: 0.0,
+                gyro_bias: 0.0,
+            },
+            ..CarParams::default()
+        }
+    }
+
+    fn empty() -> Scene {
+        Scene::from_toml("").unwrap()
+    }
+
+    /// Drive with `cmd` re-sent every 10 ms for `secs`.
+    fn drive(car: &mut Car, t: &mut f64, cmd: VehicleCommand, secs: f64) {
+        let dt = 0.001;
+        for i in 0..(secs / dt).round() as usize {
+            if i % 10 == 0 {
+                car.command(cmd, *t);
+            }
+            *t += dt;
+            car.step(*t, dt);
+        }
+    }
+
+    #[test]
+    fn speed_lags_the_command_and_the_imu_reads_specific_force() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let mut t = 0.0;
+        drive(
+            &mut car,
+            &mut t,
+            VehicleCommand { v: 1.0, steer: 0.0 },
+            0.25,
+        );
+        // One time constant: 1 − e⁻¹ of the way.
+        let v = car.truth().v;
+        assert!((v - (1.0 - (-1.0f64).exp())).abs() < 0.01, "v = {v}");
+        let (acc, gyro) = car.imu();
+        assert!(acc[0] > 1.0 && acc[0] < 4.0, "a_x = {}", acc[0]);
+        assert!((acc[2] - G).abs() < 1e-12);
+        assert_eq!(gyro, [0.0; 3]);
+        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 2.0);
+        let (acc, _) = car.imu();
+        assert!(acc[0].abs() < 0.01 && (car.truth().v - 1.0).abs() < 1e-3);
+        assert_eq!(car.wheel_speed(), Some(car.truth().v));
+    }
+
+    #[test]
+    fn turning_gives_yaw_rate_and_centripetal_acceleration() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let mut t = 0.0;
+        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.3 }, 3.0);
+        let tr = car.truth();
+        let omega = 0.3f64.tan() / 0.49;
+        assert!((tr.omega - omega).abs() < 1e-3, "ω = {}", tr.omega);
+        let (acc, gyro) = car.imu();
+        assert!((acc[1] - omega).abs() < 1e-2, "a_y = ω·v = {}", acc[1]);
+        assert!((gyro[2] - omega).abs() < 1e-3);
+    }
+
+    #[test]
+    fn limits_hold() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let mut t = 0.0;
+        drive(
+            &mut car,
+            &mut t,
+            VehicleCommand {
+                v: 50.0,
+                steer: -5.0,
+            },
+            3.0,
+        );
+        assert!(car.truth().v <= 3.0 + 1e-9);
+        assert!((car.truth().steer + 0.4).abs() < 1e-6);
+        let (acc, _) = car.imu();
+        assert!(acc[0] <= 6.0 + 1e-9);
+    }
+
+    #[test]
+    fn failsafe_brakes_when_commands_stop() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let mut t = 0.0;
+        drive(&mut car, &mut t, VehicleCommand { v: 2.0, steer: 0.2 }, 2.0);
+        assert!(car.truth().v > 1.9 && !car.truth().failsafe);
+        // Silence: nothing changes for 250 ms, then the car brakes by itself.
+        let last = t - 0.01;
+        let dt = 0.001;
+        while t - last < 0.24 {
+            t += dt;
+            car.step(t, dt);
+        }
+        assert!(!car.truth().failsafe && car.truth().v > 1.9);
+        for _ in 0..2000 {
+            t += dt;
+            car.step(t, dt);
+        }
+        let tr = car.truth();
+        assert!(tr.failsafe);
+        assert_eq!(tr.v, 0.0);
+        assert!(tr.steer.abs() < 1e-6);
+        assert_eq!(car.command_in_force(), VehicleCommand::ZERO);
+        // A fresh command ends it.
+        drive(&mut car, &mut t, VehicleCommand { v: 0.5, steer: 0.0 }, 0.5);
+        assert!(!car.truth().failsafe && car.truth().v > 0.3);
+    }
+
+    #[test]
+    fn a_car_never_commanded_stays_put_and_nan_is_refused() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let mut t = 0.0;
+        for _ in 0..100 {
+            car.command(
+                VehicleCommand {
+                    v: f64::NAN,
+                    steer: 0.0,
+                },
+                t,
+            );
+            t += 0.001;
+            car.step(t, 0.001);
+        }
+        assert_eq!(car.rejected_commands(), 100);
+        assert_eq!(car.truth().pose, [0.0; 3]);
+        assert!(car.truth().failsafe);
+    }
+
+    #[test]
+    fn ultrasonic_sees_the_wall_ahead_and_the_car_stops_at_it() {
+        let scene = Scene::obstacle();
+        let mut car = Car::new(quiet(), scene, 7);
+        let mut out = [0.0; 8];
+        let mut t = 0.0;
+        drive(&mut car, &mut t, VehicleCommand::ZERO, 0.2);
+        assert_eq!(car.ranges(&mut out), 4);
+        // Front sensor at 0.55 m: wall at 5 m → about 4.45 m, beyond 4 m range.
+        assert_eq!(out[0], 4.0);
+        // Side walls at ±1.2 m from sensors 0.2 m off-axis: about 1.0 m.
+        assert!((out[1] - 1.0).abs() < 0.03, "left {}", out[1]);
+        assert!((out[2] - 1.0).abs() < 0.03, "right {}", out[2]);
+        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 6.0);
+        let tr = car.truth();
+        assert!(tr.collisions > 0);
+        assert!(tr.pose[0] + 0.245 < 5.0 - 0.4 + 1e-3, "x = {}", tr.pose[0]);
+        car.ranges(&mut out);
+        assert!(out[0] < 0.2, "front {}", out[0]);
+        // It can back away.
+        drive(
+            &mut car,
+            &mut t,
+            VehicleCommand {
+                v: -0.5,
+                steer: 0.0,
+            },
+            1.0,
+        );
+        assert!(car.truth().v < -0.2);
+    }
+
+    #[test]
+    fn imu_noise_and_bias_are_seeded() {
+        let mut a = Car::new(CarParams::default(), empty(), 42);
+        let mut b = Car::new(CarParams::default(), empty(), 42);
+        let mut c = Car::new(CarParams::default(), empty(), 43);
+        let mut sum = [0.0; 3];
+        let n = 5000;
+        for i in 0..n {
+            let t = (i + 1) as f64 * 0.001;
+            a.step(t, 0.001);
+            b.step(t, 0.001);
+            c.step(t, 0.001);
+            assert_eq!(a.imu(), b.imu());
+            let (acc, _) = a.imu();
+            for k in 0..3 {
+                sum[k] += acc[k];
+            }
+        }
+        assert_ne!(a.imu(), c.imu());
+        // The mean is the bias: small, non-zero, and gravity on z.
+        let mean: Vec<f64> = sum.iter().map(|s| s / n as f64).collect();
+        assert!(mean[0].abs() < 0.1 && mean[0] != 0.0);
+        assert!((mean[2] - G).abs() < 0.1);
+    }
+
+    #[test]
+    fn probe_follows_the_car() {
+        let mut car = Car::new(quiet(), empty(), 1);
+        let probe = car.probe();
+        let mut t = 0.0;
+        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 1.0);
+        assert_eq!(probe.get(), car.truth());
+        assert!(probe.get().pose[0] > 0.5);
+    }
+}

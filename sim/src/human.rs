@@ -1,0 +1,273 @@
+//! The human: a hand that grips the handle and pulls it toward a target.
+//!
+//! The hand is a Cartesian spring-damper between the handle and where the
+//! hand wants it, `F = K_h·(x(q_target) − x) − B_h·(ẋ − ẋ_target)`, acting
+//! only while it grips. Targets are joint offsets from home (the same units
+//! as the dashboard's `{"type": "hand"}` message), and come from a
+//! [`Script`]:
+//!
+//! - `paper`: the paper's Fig 4. Over one period `T` the yaw joint θ1 goes
+//!   through one full sine, `Δθ1 = A_yaw·sin(2πt/T)`, while the throttle
+//!   joint θ3 pulls the car up to speed and back,
+//!   `Δθ3 = −A_thr·(1 − cos(2πt/T))/2` (negative Δθ3 is forward, eq 5). At
+//!   `release_at` the hand lets go. The looping variant regrips after `rest`
+//!   seconds (the handle is home by then) and drives again, alternating
+//!   forward and reverse so the car stays in its room.
+//! - `idle`: nobody holds the handle.
+//! - `external`: the target and grip are set from outside through an
+//!   [`ExternalHand`] (the dashboard in `--sim-human browser`).
+
+use control_core::kinematics;
+use control_core::params::ArmGeometry;
+use nalgebra::Vector3;
+use std::f64::consts::TAU;
+use std::sync::{Arc, Mutex};
+
+use crate::arm::HandForce;
+
+/// How stiff the hand is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandParams {
+    /// Stiffness, N/m (a relaxed human grip is a few hundred).
+    pub stiffness: f64,
+    /// Damping, N·s/m.
+    pub damping: f64,
+}
+
+impl Default for HandParams {
+    fn default() -> Self {
+        Self {
+            stiffness: 600.0,
+            damping: 8.0,
+        }
+    }
+}
+
+/// Where the hand wants the handle, this instant.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HandTarget {
+    /// Joint offsets from home, rad.
+    pub offset: [f64; 3],
+    /// Their rates, rad/s.
+    pub rate: [f64; 3],
+    /// The hand grips the handle.
+    pub grip: bool,
+}
+
+/// The paper's drive profile (Fig 4) with its release.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperScript {
+    /// Period of the yaw sine and of the throttle pull, s.
+    pub period: f64,
+    /// Yaw amplitude, rad.
+    pub yaw_amp: f64,
+    /// Peak throttle offset, rad (applied as −Δθ3: forward).
+    pub throttle_amp: f64,
+    /// When the hand lets go, s after the start of a drive.
+    pub release_at: f64,
+    /// Looping only: hands off this long before the next drive, s.
+    pub rest: f64,
+    /// Drive again after each release, alternating forward and reverse.
+    pub looping: bool,
+}
+
+impl Default for PaperScript {
+    /// A 10 s drive released at 3 s, while the car is moving and turning.
+    fn default() -> Self {
+        Self {
+            period: 10.0,
+            yaw_amp: 0.3,
+            throttle_amp: 0.3,
+            release_at: 3.0,
+            rest: 6.0,
+            looping: false,
+        }
+    }
+}
+
+impl PaperScript {
+    /// The looping demo: drive 6 s, let go, wait, drive back.
+    pub fn demo() -> Self {
+        Self {
+            release_at: 6.0,
+            looping: true,
+            ..Self::default()
+        }
+    }
+
+    /// The target at time `t` since the script started.
+    pub fn at(&self, t: f64) -> HandTarget {
+        let (t, sign) = if self.looping {
+            let cycle = self.release_at + self.rest;
+            let k = (t / cycle).floor();
+            let sign = if (k as i64) % 2 == 0 { 1.0 } else { -1.0 };
+            (t - k * cycle, sign)
+        } else {
+            (t, 1.0)
+        };
+        if t >= self.release_at || t < 0.0 {
+            return HandTarget::default();
+        }
+        let w = TAU / self.period;
+        let (s, c) = (w * t).sin_cos();
+        HandTarget {
+            offset: [
+                self.yaw_amp * s,
+                0.0,
+                -sign * self.throttle_amp * 0.5 * (1.0 - c),
+            ],
+            rate: [
+                self.yaw_amp * w * c,
+                0.0,
+                -sign * self.throttle_amp * 0.5 * w * s,
+            ],
+            grip: true,
+        }
+    }
+}
+
+/// A hand target shared with another thread (the dashboard).
+#[derive(Clone, Debug, Default)]
+pub struct ExternalHand(Arc<Mutex<HandTarget>>);
+
+impl ExternalHand {
+    /// Set the target: joint offsets from home, rad, and the grip. Non-finite
+    /// offsets are refused (`false`) and change nothing.
+    pub fn set(&self, offset: [f64; 3], grip: bool) -> bool {
+        if !offset.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let target = HandTarget {
+            offset,
+            rate: [0.0; 3],
+            grip,
+        };
+        match self.0.lock() {
+            Ok(mut g) => *g = target,
+            Err(poisoned) => *poisoned.into_inner() = target,
+        }
+        true
+    }
+
+    /// The current target.
+    pub fn get(&self) -> HandTarget {
+        match self.0.lock() {
+            Ok(g) => *g,
+            Err(poisoned) => *poisoned.into_inner(),
+        }
+    }
+}
+
+/// Who holds the handle.
+#[derive(Clone, Debug)]
+pub enum Script {
+    /// Nobody.
+    Idle,
+    /// The paper's drive and release.
+    Paper(PaperScript),
+    /// A target set from outside.
+    External(ExternalHand),
+}
+
+impl Script {
+    /// The target at time `t` since the start.
+    pub fn at(&self, t: f64) -> HandTarget {
+        match self {
+            Script::Idle => HandTarget::default(),
+            Script::Paper(p) => p.at(t),
+            Script::External(h) => h.get(),
+        }
+    }
+}
+
+/// The hand: its stiffness, its script, and the arm's home.
+#[derive(Clone, Debug)]
+pub struct Human {
+    /// Stiffness and damping.
+    pub params: HandParams,
+    /// What it does.
+    pub script: Script,
+    /// The home pose the offsets are taken from.
+    pub q_home: [f64; 3],
+}
+
+impl Human {
+    /// The hand's force law at time `t` for an arm of `geometry`, or `None`
+    /// when it does not grip; also returns the target.
+    pub fn force(&self, geometry: &ArmGeometry, t: f64) -> (Option<HandForce>, HandTarget) {
+        let target = self.script.at(t);
+        if !target.grip {
+            return (None, target);
+        }
+        let q_t = Vector3::from(self.q_home) + Vector3::from(target.offset);
+        let x_target = kinematics::forward(geometry, &q_t);
+        let xd_target = kinematics::jacobian(geometry, &q_t) * Vector3::from(target.rate);
+        let force = HandForce {
+            x_target,
+            xd_target,
+            stiffness: self.params.stiffness,
+            damping: self.params.damping,
+        };
+        (Some(force), target)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_script_drives_one_period_then_lets_go() {
+        let p = PaperScript {
+            release_at: 100.0,
+            ..PaperScript::default()
+        };
+        assert_eq!(p.at(0.0).offset, [0.0; 3]);
+        let quarter = p.at(2.5);
+        assert!((quarter.offset[0] - 0.3).abs() < 1e-12);
+        assert!((quarter.offset[2] + 0.15).abs() < 1e-12);
+        let half = p.at(5.0);
+        assert!(half.offset[0].abs() < 1e-12 && (half.offset[2] + 0.3).abs() < 1e-12);
+        let end = p.at(10.0);
+        assert!(end.offset.iter().all(|v| v.abs() < 1e-12) && end.grip);
+        // Rates are the derivatives.
+        let (a, b) = (p.at(3.0), p.at(3.0 + 1e-6));
+        for j in 0..3 {
+            assert!(((b.offset[j] - a.offset[j]) / 1e-6 - a.rate[j]).abs() < 1e-4);
+        }
+        let released = PaperScript::default().at(3.0);
+        assert!(!released.grip);
+        assert!(PaperScript::default().at(2.999).grip);
+    }
+
+    #[test]
+    fn looping_script_alternates_direction() {
+        let p = PaperScript::demo();
+        let cycle = p.release_at + p.rest;
+        let fwd = p.at(2.0).offset[2];
+        let back = p.at(cycle + 2.0).offset[2];
+        assert!(fwd < 0.0 && back > 0.0 && (fwd + back).abs() < 1e-12);
+        assert!(!p.at(p.release_at + 1.0).grip);
+        assert!(p.at(2.0 * cycle + 1.0).grip);
+    }
+
+    #[test]
+    fn external_hand_refuses_nan() {
+        let h = ExternalHand::default();
+        assert!(h.set([0.1, 0.0, -0.2], true));
+        assert!(!h.set([f64::NAN, 0.0, 0.0], false));
+        let t = Script::External(h.clone()).at(5.0);
+        assert_eq!(t.offset, [0.1, 0.0, -0.2]);
+        assert!(t.grip);
+    }
+
+    #[test]
+    fn no_grip_no_force() {
+        let human = Human {
+            params: HandParams::default(),
+            script: Script::Idle,
+            q_home: [0.0; 3],
+        };
+        assert!(human.force(&ArmGeometry::default(), 1.0).0.is_none());
+    }
+}

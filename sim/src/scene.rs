@@ -1,0 +1,266 @@
+//! The 2-D world the car drives in: walls and boxes, loaded from TOML or JSON.
+//!
+//! A scene file (TOML shown; JSON has the same keys):
+//!
+//! ```toml
+//! name = "indoor"
+//! start = [0.0, 0.0, 0.0]            # car pose [x, y, θ], m and rad
+//! walls = [[-4.0, -8.0, 20.0, -8.0]] # segments [x0, y0, x1, y1], m
+//! boxes = [[12.0, 4.0, 1.2, 0.8, 0.3]] # [cx, cy, width, height, θ], m and rad
+//! ```
+//!
+//! The `walls` and `boxes` arrays are exactly what `GET /api/scene` serves
+//! (`docs/telemetry.md`). World frame: x, y in the floor plane, θ from +x
+//! toward +y.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The default indoor scene shipped with the crate (`sim/scenes/indoor.toml`).
+pub const INDOOR: &str = include_str!("../scenes/indoor.toml");
+/// A corridor ending in a wall, for the obstacle experiment (`sim/scenes/obstacle.toml`).
+pub const OBSTACLE: &str = include_str!("../scenes/obstacle.toml");
+
+/// A world of walls and boxes, and where the car starts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    /// A label for logs and plots.
+    #[serde(default)]
+    pub name: String,
+    /// The car's start pose `[x, y, θ]`.
+    #[serde(default)]
+    pub start: [f64; 3],
+    /// Wall segments `[x0, y0, x1, y1]`.
+    #[serde(default)]
+    pub walls: Vec<[f64; 4]>,
+    /// Rectangles `[cx, cy, width, height, θ]` (width along the box's own x).
+    #[serde(default)]
+    pub boxes: Vec<[f64; 5]>,
+}
+
+/// Why a scene could not be loaded.
+#[derive(Debug)]
+pub enum SceneError {
+    /// The file could not be read.
+    Io(String, std::io::Error),
+    /// The text is not a valid scene.
+    Parse(String),
+    /// A value is not finite or a box has a non-positive size.
+    Invalid(String),
+}
+
+impl std::fmt::Display for SceneError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SceneError::Io(path, e) => write!(f, "cannot read scene {path}: {e}"),
+            SceneError::Parse(e) => write!(f, "bad scene: {e}"),
+            SceneError::Invalid(e) => write!(f, "bad scene: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for SceneError {}
+
+/// A segment with its precomputed direction, for ray casting.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Segment {
+    /// Start point.
+    pub p: [f64; 2],
+    /// End minus start.
+    pub d: [f64; 2],
+}
+
+impl Scene {
+    /// The default indoor scene.
+    pub fn indoor() -> Self {
+        Self::from_toml(INDOOR).expect("the shipped indoor scene is valid")
+    }
+
+    /// The obstacle corridor.
+    pub fn obstacle() -> Self {
+        Self::from_toml(OBSTACLE).expect("the shipped obstacle scene is valid")
+    }
+
+    /// Parse and validate TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, SceneError> {
+        let scene: Scene = toml::from_str(text).map_err(|e| SceneError::Parse(e.to_string()))?;
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    /// Parse and validate JSON text.
+    pub fn from_json(text: &str) -> Result<Self, SceneError> {
+        let scene: Scene =
+            serde_json::from_str(text).map_err(|e| SceneError::Parse(e.to_string()))?;
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    /// Load a file: `.json` as JSON, anything else as TOML.
+    pub fn load(path: &Path) -> Result<Self, SceneError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SceneError::Io(path.display().to_string(), e))?;
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
+            Self::from_json(&text)
+        } else {
+            Self::from_toml(&text)
+        }
+    }
+
+    /// `indoor` or `obstacle` for the shipped scenes, else a file path.
+    pub fn by_name_or_path(name: &str) -> Result<Self, SceneError> {
+        match name {
+            "indoor" => Ok(Self::indoor()),
+            "obstacle" => Ok(Self::obstacle()),
+            path => Self::load(Path::new(path)),
+        }
+    }
+
+    fn validate(&self) -> Result<(), SceneError> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.start) {
+            return Err(SceneError::Invalid("start must be finite".into()));
+        }
+        if let Some(i) = self.walls.iter().position(|w| !finite(w)) {
+            return Err(SceneError::Invalid(format!("walls[{i}] must be finite")));
+        }
+        for (i, b) in self.boxes.iter().enumerate() {
+            if !finite(b) {
+                return Err(SceneError::Invalid(format!("boxes[{i}] must be finite")));
+            }
+            if b[2] <= 0.0 || b[3] <= 0.0 {
+                return Err(SceneError::Invalid(format!(
+                    "boxes[{i}] must have a positive width and height"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every wall and box edge as a segment.
+    pub fn segments(&self) -> Vec<Segment> {
+        let mut out: Vec<Segment> = self
+            .walls
+            .iter()
+            .map(|w| Segment {
+                p: [w[0], w[1]],
+                d: [w[2] - w[0], w[3] - w[1]],
+            })
+            .collect();
+        for b in &self.boxes {
+            let [cx, cy, w, h, th] = *b;
+            let (s, c) = th.sin_cos();
+            let corner = |u: f64, v: f64| [cx + c * u - s * v, cy + s * u + c * v];
+            let pts = [
+                corner(-w / 2.0, -h / 2.0),
+                corner(w / 2.0, -h / 2.0),
+                corner(w / 2.0, h / 2.0),
+                corner(-w / 2.0, h / 2.0),
+            ];
+            for i in 0..4 {
+                let (a, b) = (pts[i], pts[(i + 1) % 4]);
+                out.push(Segment {
+                    p: a,
+                    d: [b[0] - a[0], b[1] - a[1]],
+                });
+            }
+        }
+        out
+    }
+}
+
+/// Distance along the ray from `origin` in unit direction `dir` to the first
+/// segment hit, or `None` if none is hit within `max`.
+pub fn ray_cast(segments: &[Segment], origin: [f64; 2], dir: [f64; 2], max: f64) -> Option<f64> {
+    let mut best = max;
+    let mut hit = false;
+    for s in segments {
+        // Solve origin + t·dir = p + u·d for t ≥ 0, u ∈ [0, 1].
+        let den = dir[0] * s.d[1] - dir[1] * s.d[0];
+        if den.abs() < 1e-12 {
+            continue;
+        }
+        let wx = s.p[0] - origin[0];
+        let wy = s.p[1] - origin[1];
+        let t = (wx * s.d[1] - wy * s.d[0]) / den;
+        let u = (wx * dir[1] - wy * dir[0]) / den;
+        if t >= 0.0 && t < best && (0.0..=1.0).contains(&u) {
+            best = t;
+            hit = true;
+        }
+    }
+    hit.then_some(best)
+}
+
+/// Distance from point `c` to the nearest segment.
+pub fn clearance(segments: &[Segment], c: [f64; 2]) -> f64 {
+    segments
+        .iter()
+        .map(|s| {
+            let len2 = s.d[0] * s.d[0] + s.d[1] * s.d[1];
+            let wx = c[0] - s.p[0];
+            let wy = c[1] - s.p[1];
+            let u = if len2 > 0.0 {
+                ((wx * s.d[0] + wy * s.d[1]) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (wx - u * s.d[0]).hypot(wy - u * s.d[1])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn shipped_scenes_load() {
+        let s = Scene::indoor();
+        assert!(!s.walls.is_empty() && !s.boxes.is_empty());
+        assert!(clearance(&s.segments(), [s.start[0], s.start[1]]) > 1.0);
+        Scene::obstacle();
+    }
+
+    #[test]
+    fn toml_and_json_agree() {
+        let s = Scene::indoor();
+        let json = serde_json::to_string(&s).unwrap();
+        assert_eq!(Scene::from_json(&json).unwrap(), s);
+    }
+
+    #[test]
+    fn bad_scenes_are_refused_with_the_field_named() {
+        let e = Scene::from_toml("boxes = [[0.0, 0.0, -1.0, 1.0, 0.0]]").unwrap_err();
+        assert!(e.to_string().contains("boxes[0]"), "{e}");
+        let e = Scene::from_toml("walls = [[0.0, 0.0, 1.0]]").unwrap_err();
+        assert!(matches!(e, SceneError::Parse(_)));
+        let e = Scene::from_toml("wall = []").unwrap_err();
+        assert!(e.to_string().contains("wall"), "{e}");
+        let e = Scene::from_json(r#"{"start": [0, 0, 1e999]}"#);
+        assert!(e.is_err());
+        assert!(matches!(
+            Scene::by_name_or_path("/nonexistent/scene.toml"),
+            Err(SceneError::Io(..))
+        ));
+    }
+
+    #[test]
+    fn ray_hits_nearest_edge_of_a_box() {
+        let s = Scene {
+            boxes: vec![[5.0, 0.0, 2.0, 2.0, 0.0]],
+            ..Scene::from_toml("").unwrap()
+        };
+        let segs = s.segments();
+        let d = ray_cast(&segs, [0.0, 0.0], [1.0, 0.0], 10.0).unwrap();
+        assert!((d - 4.0).abs() < 1e-12);
+        assert!(ray_cast(&segs, [0.0, 0.0], [-1.0, 0.0], 10.0).is_none());
+        assert!(ray_cast(&segs, [0.0, 0.0], [1.0, 0.0], 3.0).is_none());
+        assert!((clearance(&segs, [0.0, 0.0]) - 4.0).abs() < 1e-12);
+    }
+}

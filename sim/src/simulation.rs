@@ -1,0 +1,518 @@
+//! Everything in one process, in virtual time, with the real control law in
+//! the loop: arm → [`Controller::step`] → PWM → arm; command → car; car IMU
+//! and ranges → controller.
+//!
+//! One tick of length `dt` at time `t`:
+//! 1. sense: encoder counts → `q` (and `q̇` by a filtered difference, as a
+//!    gateway must), the grip sensor, the car's IMU sample and ranges;
+//! 2. `Controller::step` → duties and the vehicle command;
+//! 3. the car receives the command (time-stamped `t`);
+//! 4. the arm, with the hand acting inside its step, and the car advance by `dt`.
+//!
+//! No clocks, threads or I/O: the same configuration and seed give the same
+//! samples, bit for bit.
+
+use control_core::forces::ForceTerms;
+use control_core::params::{MAX_SENSORS, RangeSensor};
+use control_core::{Config, Controller, GainError, Gains, Inputs, Mode, State, VehicleCommand};
+use std::f64::consts::TAU;
+
+use crate::arm::{Arm, ArmParams};
+use crate::car::{Car, CarParams, CarTruth};
+use crate::human::{HandParams, HandTarget, Human, Script};
+use crate::plant::{ArmPlant, CarPlant};
+use crate::scene::Scene;
+
+/// Grip-sensor reading while the hand holds the handle (10-bit FSR divider).
+pub const GRIP_HELD_RAW: u16 = 780;
+/// Grip-sensor reading with the handle let go.
+pub const GRIP_RELEASED_RAW: u16 = 12;
+/// Readings at or above this count as held (what the in-process loop uses).
+pub const GRIP_THRESHOLD_RAW: u16 = 300;
+
+/// The arm with a hand on it: what the arm firmware emulator drives.
+#[derive(Clone, Debug)]
+pub struct HeldArm {
+    arm: Arm,
+    human: Human,
+    t: f64,
+    grip_connected: bool,
+    target: HandTarget,
+}
+
+impl HeldArm {
+    /// The arm at the human's home pose, at rest.
+    pub fn new(params: ArmParams, human: Human) -> Self {
+        let target = human.script.at(0.0);
+        Self {
+            arm: Arm::new(params, human.q_home),
+            human,
+            t: 0.0,
+            grip_connected: true,
+            target,
+        }
+    }
+
+    /// The arm.
+    pub fn arm(&self) -> &Arm {
+        &self.arm
+    }
+
+    /// The arm, to place it.
+    pub fn arm_mut(&mut self) -> &mut Arm {
+        &mut self.arm
+    }
+
+    /// The human.
+    pub fn human(&self) -> &Human {
+        &self.human
+    }
+
+    /// Time since the start, s (the script's clock).
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// The hand's target as of the last step.
+    pub fn target(&self) -> HandTarget {
+        self.target
+    }
+
+    /// Plug or unplug the grip sensor (unplugged reads `None`).
+    pub fn set_grip_sensor_connected(&mut self, connected: bool) {
+        self.grip_connected = connected;
+    }
+}
+
+impl ArmPlant for HeldArm {
+    fn step(&mut self, duty: [f64; 3], dt: f64) {
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        let (hand, target) = self.human.force(self.arm.geometry(), self.t);
+        self.arm.step(duty, dt, hand.as_ref());
+        self.t += dt;
+        self.target = self.human.script.at(self.t);
+        let _ = target;
+    }
+
+    fn encoder_counts(&self) -> [i32; 3] {
+        self.arm.encoder_counts()
+    }
+
+    fn grip_raw(&self) -> Option<u16> {
+        self.grip_connected.then_some(if self.target.grip {
+            GRIP_HELD_RAW
+        } else {
+            GRIP_RELEASED_RAW
+        })
+    }
+}
+
+/// How the controller learns the joint state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Sensing {
+    /// The true `q` and `q̇` (as the paper's simulation had).
+    Ideal,
+    /// Quantised encoder angles and a first-order low-passed difference for `q̇`.
+    Encoders {
+        /// Cut-off of the velocity filter, Hz.
+        cutoff_hz: f64,
+    },
+}
+
+/// Everything a [`Simulation`] is made of.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// Tick, s.
+    pub dt: f64,
+    /// Seeds the car's IMU and range noise.
+    pub seed: u64,
+    /// The world.
+    pub scene: Scene,
+    /// The car.
+    pub car: CarParams,
+    /// The arm.
+    pub arm: ArmParams,
+    /// The hand's stiffness.
+    pub hand: HandParams,
+    /// Who holds the handle.
+    pub script: Script,
+    /// Controller gains.
+    pub gains: Gains,
+    /// Controller mode.
+    pub mode: Mode,
+    /// Joint sensing.
+    pub sensing: Sensing,
+    /// Cartesian force clamp, N (control-core's `Config::force_limit`).
+    pub force_limit: f64,
+}
+
+impl Default for SimConfig {
+    /// 1 kHz, the indoor scene, default car, arm and gains, full drive, idle hand.
+    fn default() -> Self {
+        Self {
+            dt: 0.001,
+            seed: 1,
+            scene: Scene::indoor(),
+            car: CarParams::default(),
+            arm: ArmParams::default(),
+            hand: HandParams::default(),
+            script: Script::Idle,
+            gains: Gains::default(),
+            mode: Mode {
+                drive: control_core::Drive::Full,
+                ..Mode::default()
+            },
+            sensing: Sensing::Encoders { cutoff_hz: 100.0 },
+            force_limit: Config::default().force_limit,
+        }
+    }
+}
+
+/// Why a simulation could not be built.
+#[derive(Debug)]
+pub enum SimError {
+    /// A gain is out of its safe range.
+    Gains(Vec<GainError>),
+    /// The car has more sensors than the controller can take.
+    TooManySensors(usize),
+    /// `dt` must be finite and positive.
+    BadDt(f64),
+}
+
+impl std::fmt::Display for SimError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SimError::Gains(errors) => {
+                let all: Vec<String> = errors.iter().map(ToString::to_string).collect();
+                write!(f, "bad gains: {}", all.join("; "))
+            }
+            SimError::TooManySensors(n) => {
+                write!(
+                    f,
+                    "{n} range sensors; the controller takes at most {MAX_SENSORS}"
+                )
+            }
+            SimError::BadDt(dt) => write!(f, "dt must be finite and positive, got {dt}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
+
+/// What one tick saw and did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    /// Time at the start of the tick, s.
+    pub t: f64,
+    /// True joint angles, rad.
+    pub q: [f64; 3],
+    /// True joint rates, rad/s.
+    pub qd: [f64; 3],
+    /// What the controller was told `q̇` is, rad/s.
+    pub qd_sensed: [f64; 3],
+    /// The hand's target.
+    pub target: HandTarget,
+    /// Supervisor state.
+    pub state: State,
+    /// The command sent to the car.
+    pub command: VehicleCommand,
+    /// The haptic force terms, N.
+    pub forces: ForceTerms,
+    /// Motor duties.
+    pub pwm: [f64; 3],
+    /// The handle is inside the home dead band.
+    pub at_home: bool,
+    /// The car's true state after the tick.
+    pub car: CarTruth,
+    /// The dead-reckoned pose `[x, y, θ]`.
+    pub estimate: [f64; 3],
+    /// Accelerometer, body frame, m/s².
+    pub acc: [f64; 3],
+    /// Gyro, body frame, rad/s.
+    pub gyro: [f64; 3],
+    /// Ranges, m; the first `n_ranges` are real.
+    pub ranges: [f64; MAX_SENSORS],
+    /// How many ranges.
+    pub n_ranges: usize,
+}
+
+/// The whole rig in virtual time.
+#[derive(Clone, Debug)]
+pub struct Simulation {
+    dt: f64,
+    t: f64,
+    arm: HeldArm,
+    car: Car,
+    controller: Controller,
+    sensing: Sensing,
+    qd_filtered: [f64; 3],
+    q_prev: Option<[f64; 3]>,
+}
+
+impl Simulation {
+    /// Build the rig; gains are validated by the controller's own rules.
+    pub fn new(cfg: SimConfig) -> Result<Self, SimError> {
+        if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
+            return Err(SimError::BadDt(cfg.dt));
+        }
+        let n = cfg.car.sensors.len();
+        if n > MAX_SENSORS {
+            return Err(SimError::TooManySensors(n));
+        }
+        let mut config = Config {
+            arm: cfg.arm.model,
+            force_limit: cfg.force_limit,
+            n_sensors: n,
+            ..Config::default()
+        };
+        config.geometry.a = cfg.arm.model.l1;
+        config.geometry.b = cfg.arm.model.l2;
+        for (slot, s) in config.sensors.iter_mut().zip(&cfg.car.sensors) {
+            *slot = RangeSensor { bearing: s.bearing };
+        }
+        let mut controller = Controller::new(config);
+        controller.set_gains(cfg.gains).map_err(SimError::Gains)?;
+        controller.set_mode(cfg.mode);
+        let human = Human {
+            params: cfg.hand,
+            script: cfg.script,
+            q_home: config.q_home,
+        };
+        Ok(Self {
+            dt: cfg.dt,
+            t: 0.0,
+            arm: HeldArm::new(cfg.arm, human),
+            car: Car::new(cfg.car, cfg.scene, cfg.seed),
+            controller,
+            sensing: cfg.sensing,
+            qd_filtered: [0.0; 3],
+            q_prev: None,
+        })
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    /// The tick, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// The arm with its hand.
+    pub fn arm(&self) -> &HeldArm {
+        &self.arm
+    }
+
+    /// The arm with its hand, to place it or unplug the grip sensor.
+    pub fn arm_mut(&mut self) -> &mut HeldArm {
+        &mut self.arm
+    }
+
+    /// The car.
+    pub fn car(&self) -> &Car {
+        &self.car
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// The controller, to change gains or mode between ticks.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
+    }
+
+    fn sense_joints(&mut self) -> ([f64; 3], [f64; 3]) {
+        let arm = self.arm.arm();
+        match self.sensing {
+            Sensing::Ideal => (arm.q(), arm.qd()),
+            Sensing::Encoders { cutoff_hz } => {
+                let m = &arm.params().model;
+                let counts = arm.encoder_counts();
+                let q: [f64; 3] = std::array::from_fn(|j| {
+                    f64::from(counts[j]) * TAU / (f64::from(m.counts_per_rev) * m.gear[j])
+                });
+                if let Some(prev) = self.q_prev {
+                    let rc = 1.0 / (TAU * cutoff_hz);
+                    let alpha = self.dt / (self.dt + rc);
+                    for j in 0..3 {
+                        let raw = (q[j] - prev[j]) / self.dt;
+                        self.qd_filtered[j] += alpha * (raw - self.qd_filtered[j]);
+                    }
+                }
+                self.q_prev = Some(q);
+                (q, self.qd_filtered)
+            }
+        }
+    }
+
+    /// One tick.
+    pub fn step(&mut self) -> Sample {
+        let t = self.t;
+        let dt = self.dt;
+        let (q_sensed, qd_sensed) = self.sense_joints();
+        let grip = self.arm.grip_raw().map(|raw| raw >= GRIP_THRESHOLD_RAW);
+        let (acc, gyro) = self.car.imu();
+        let mut ranges = [f64::MAX; MAX_SENSORS];
+        let n_ranges = self.car.ranges(&mut ranges);
+        let inputs = Inputs {
+            q: q_sensed,
+            qd: qd_sensed,
+            grip,
+            acc,
+            gyro,
+            ranges,
+            ..Inputs::default()
+        };
+        let out = self.controller.step(&inputs, dt);
+        self.car.command(out.command, t);
+        let arm = self.arm.arm();
+        let (q, qd) = (arm.q(), arm.qd());
+        let target = self.arm.target();
+        self.arm.step(out.pwm, dt);
+        self.t += dt;
+        self.car.step(self.t, dt);
+        Sample {
+            t,
+            q,
+            qd,
+            qd_sensed,
+            target,
+            state: out.state,
+            command: out.command,
+            forces: out.forces,
+            pwm: out.pwm,
+            at_home: out.at_home,
+            car: self.car.truth(),
+            estimate: out.estimate.pose,
+            acc,
+            gyro,
+            ranges,
+            n_ranges,
+        }
+    }
+
+    /// Run for `secs` of simulated time, handing each sample to `each`.
+    pub fn run(&mut self, secs: f64, mut each: impl FnMut(&Sample)) {
+        let n = (secs / self.dt).round().max(0.0) as u64;
+        for _ in 0..n {
+            let s = self.step();
+            each(&s);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::human::PaperScript;
+    use control_core::{Feedback, GripMode};
+
+    fn paper(release_at: f64) -> SimConfig {
+        SimConfig {
+            script: Script::Paper(PaperScript {
+                release_at,
+                ..PaperScript::default()
+            }),
+            ..SimConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_hand_drives_the_car_forward_and_turning() {
+        let mut sim = Simulation::new(paper(100.0)).unwrap();
+        let mut states = Vec::new();
+        sim.run(5.0, |s| states.push(s.state));
+        assert!(
+            states.iter().all(|&s| s == State::Driving),
+            "armed from the start"
+        );
+        let car = sim.car().truth();
+        assert!(car.pose[0] > 1.0, "forward: {:?}", car.pose);
+        assert!(car.pose[2].abs() > 0.1, "turned: {:?}", car.pose);
+        assert!(car.v > 0.3);
+    }
+
+    #[test]
+    fn release_with_grip_sensor_stops_the_car() {
+        let mut cfg = paper(3.0);
+        cfg.mode.grip = GripMode::Sensor;
+        let mut sim = Simulation::new(cfg).unwrap();
+        let mut last = None;
+        sim.run(8.0, |s| last = Some(*s));
+        let last = last.unwrap();
+        assert_eq!(last.state, State::Homing);
+        assert_eq!(last.car.v, 0.0);
+        assert!(last.at_home, "handle home: {:?}", last.q);
+    }
+
+    #[test]
+    fn same_seed_same_samples_bit_for_bit() {
+        let run = |seed| {
+            let mut cfg = paper(1.0);
+            cfg.seed = seed;
+            let mut sim = Simulation::new(cfg).unwrap();
+            let mut out = Vec::new();
+            sim.run(2.0, |s| out.push(*s));
+            out
+        };
+        let a = run(9);
+        let b = run(9);
+        assert!(
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| format!("{x:?}") == format!("{y:?}"))
+        );
+        assert_eq!(a, b);
+        assert_ne!(a, run(10));
+    }
+
+    #[test]
+    fn stiffest_gains_stay_stable_and_converge_at_1khz() {
+        // Pure PD homing after release (eq 21) at the paper's stiffest gains
+        // and beyond, up to the top of the safe ranges: the energy
+        // ½q̇ᵀHq̇ + ½K_p|x − x0|² must not grow and must die out.
+        for (kp, kd) in [(100.0, 5.0), (500.0, 5.0), (500.0, 50.0), (100.0, 0.0)] {
+            let mut cfg = paper(1.5);
+            cfg.gains.kp = kp;
+            cfg.gains.kd = kd;
+            cfg.gains.accel = [5.0, 5.0, 0.0];
+            cfg.gains.obstacle_k = 60.0;
+            cfg.mode.feedback = Feedback::default();
+            cfg.mode.grip = GripMode::Sensor;
+            let mut sim = Simulation::new(cfg).unwrap();
+            let dynamics = *sim.arm().arm().dynamics();
+            let geom = *sim.arm().arm().geometry();
+            let x0 = control_core::kinematics::forward(&geom, &nalgebra::Vector3::zeros());
+            let mut energy = Vec::new();
+            sim.run(5.0, |s| {
+                assert!(s.q.iter().chain(&s.qd).all(|v| v.is_finite()));
+                let q = nalgebra::Vector3::from(s.q);
+                let qd = nalgebra::Vector3::from(s.qd);
+                let x = control_core::kinematics::forward(&geom, &q);
+                energy.push(dynamics.kinetic(&q, &qd) + 0.5 * kp * (x - x0).norm_squared());
+            });
+            let released = &energy[1501..];
+            let peak = released.iter().cloned().fold(0.0, f64::max);
+            // Bounded: never above what it had just after release (plus the
+            // tiny work gravity compensation error can do) ...
+            assert!(
+                peak <= released[0] * 1.05 + 1e-6,
+                "kp {kp} kd {kd}: grew to {peak}"
+            );
+            // ... and converging.
+            let end = *energy.last().unwrap();
+            assert!(
+                end < 0.01 * released[0] + 1e-6,
+                "kp {kp} kd {kd}: {end} of {}",
+                released[0]
+            );
+        }
+    }
+}
