@@ -1,1 +1,30 @@
 //! Wire protocols for the gateway's hardware: sans-IO codecs and thin serial/UDP adapters.
+//!
+//! Each protocol is a codec that turns values into bytes and bytes into
+//! values, with time passed in as an argument; no codec owns a port. The
+//! adapters own the real serial port or UDP socket on their own threads and
+//! hand the gateway's 1 kHz loop a handle whose methods never block on I/O.
+//! The simulator (`sim::emu`) speaks the same protocols from the far end.
+//!
+//! # Layout
+//! - [`crc`]: CRC-16/XMODEM and CRC-32.
+//! - [`cobs`]: COBS byte stuffing (the arm's framing).
+//! - [`health`]: link health tracking, sequence-number filter.
+//! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::link`]: serial adapter).
+//! - [`roboclaw`]: Basicmicro packet serial codec and a blocking client.
+//! - [`vehicle`]: the UDP protocol to the car ([`vehicle::link`]: gateway-side adapter).
+//! - [`serial`]: listing serial ports.
+//!
+//! Protocol documents: `docs/protocols/{arm,roboclaw,vehicle}.md`.
+
+pub mod arm;
+pub mod cobs;
+pub mod crc;
+pub mod health;
+pub mod serial;
+mod slot;
+
+pub use health::{LinkHealth, Received};
+
+/// The serial crate the adapters use, re-exported so emulators and tests open ports the same way.
+pub use serialport;

@@ -1,0 +1,200 @@
+//! The arm link over real pseudo-terminals against the emulated firmware.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::{SpinArm, temp_dir, wait_until};
+use drivers::arm::link::{ArmLink, ArmLinkConfig};
+use drivers::arm::{STATUS_ENABLED, STATUS_WATCHDOG};
+use sim::emu::firmware::{Firmware, FirmwareConfig};
+use std::time::{Duration, Instant};
+
+const HANG: Duration = Duration::from_secs(5);
+
+fn start(link_path: Option<std::path::PathBuf>) -> (Firmware, ArmLink) {
+    let fw = Firmware::spawn(
+        SpinArm::new(),
+        FirmwareConfig {
+            link_path,
+            ..FirmwareConfig::default()
+        },
+    )
+    .unwrap();
+    let link = ArmLink::spawn(ArmLinkConfig::new(fw.path().unwrap())).unwrap();
+    assert!(wait_until(HANG, || link.health().up), "link never came up");
+    (fw, link)
+}
+
+#[test]
+fn round_trip_at_1khz_loses_nothing() {
+    let (fw, link) = start(None);
+    assert_eq!(link.firmware().unwrap().rate_hz, 1000);
+    // Two seconds of 1 kHz commands from a "control loop" thread.
+    let period = Duration::from_millis(1);
+    let t0 = Instant::now();
+    let mut next = t0;
+    let mut last_seen = None;
+    let mut fresh = 0u32;
+    while t0.elapsed() < Duration::from_secs(2) {
+        link.send([0.25, -0.5, 0.0], true);
+        if let Some(r) = link.latest()
+            && last_seen != Some(r.value.sample.seq)
+        {
+            fresh += 1;
+            last_seen = Some(r.value.sample.seq);
+        }
+        next += period;
+        if let Some(d) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+    }
+    // Everything the firmware had sent by now arrives; nothing was skipped in between.
+    let sent = fw.stats().samples_sent;
+    assert!(wait_until(HANG, || link.health().frames >= sent));
+    let h = link.health();
+    let s = fw.stats();
+    assert_eq!(h.lost, 0, "sequence gaps: {h:?}");
+    assert_eq!(
+        h.crc_errors + h.framing_errors + h.malformed + h.stale,
+        0,
+        "{h:?}"
+    );
+    assert_eq!(s.tx_dropped, 0, "{s:?}");
+    assert!(h.frames >= 1000, "{h:?}");
+    assert!(
+        fresh > 500,
+        "the loop saw new samples as they came: {fresh}"
+    );
+    // Every frame the link wrote reached the firmware intact.
+    assert!(wait_until(HANG, || {
+        let s = fw.stats();
+        s.commands + s.hellos == link.health().sent
+    }));
+    assert_eq!(fw.stats().rx_crc_errors, 0);
+    // The duties arrived and moved the plant; the firmware echoes the command seq.
+    let s = fw.stats();
+    assert!(s.enabled && !s.watchdog_active, "{s:?}");
+    assert!((s.duty[0] - 0.25).abs() < 1e-4 && (s.duty[1] + 0.5).abs() < 1e-4);
+    let r = link.latest().unwrap().value;
+    assert!(r.sample.status & STATUS_ENABLED != 0);
+    assert!(r.joints.q[0] > 0.0 && r.joints.q[1] < 0.0, "{r:?}");
+    assert!(r.joints.qd[0] > 0.0 && r.joints.qd[1] < 0.0, "{r:?}");
+    assert_eq!(r.joints.grip, Some(true));
+}
+
+#[test]
+fn watchdog_zeroes_the_motors_when_commands_stop() {
+    let (fw, link) = start(None);
+    link.send([0.5, 0.5, 0.5], true);
+    assert!(wait_until(HANG, || fw.stats().enabled));
+    // No more commands: the firmware zeroes the motors by itself and says so.
+    assert!(wait_until(HANG, || fw.stats().watchdog_active));
+    let s = fw.stats();
+    assert_eq!(s.duty, [0.0; 3]);
+    assert!(!s.enabled);
+    assert_eq!(s.watchdog_trips, 1);
+    assert!(wait_until(HANG, || {
+        link.latest().unwrap().value.sample.status & STATUS_WATCHDOG != 0
+    }));
+    // The link itself stays up: samples keep coming.
+    assert!(link.health().up);
+    // Commands again: the watchdog releases.
+    assert!(wait_until(HANG, || {
+        link.send([0.1, 0.0, 0.0], true);
+        !fw.stats().watchdog_active && fw.stats().enabled
+    }));
+}
+
+#[test]
+fn crc_errors_and_line_noise_are_counted_and_survived() {
+    let (fw, link) = start(None);
+    fw.corrupt_next(7);
+    assert!(wait_until(HANG, || fw.stats().corrupted == 7));
+    assert!(wait_until(HANG, || link.health().crc_errors == 7));
+    fw.inject(&[0x13; 100]); // longer than any frame, no delimiter
+    fw.inject(&[0x02, 0x55, 0x00]); // a short bogus frame
+    assert!(wait_until(HANG, || {
+        let h = link.health();
+        h.framing_errors + h.malformed >= 1
+    }));
+    let before = link.health().frames;
+    assert!(wait_until(HANG, || link.health().frames > before + 50));
+    let h = link.health();
+    assert!(h.up);
+    assert_eq!(h.crc_errors, 7);
+    // A corrupted frame costs only itself, and the noise merged into its own
+    // delimited junk: the only sequence gaps are the seven damaged samples.
+    assert_eq!(h.lost, 7, "{h:?}");
+    assert_eq!(h.framing_errors, 1, "{h:?}");
+}
+
+#[test]
+fn unplug_marks_down_and_replug_reconnects_without_restart() {
+    let dir = temp_dir("replug");
+    let link_path = dir.join("teensy");
+    let (fw, link) = start(Some(link_path.clone()));
+    link.send([0.2, 0.0, 0.0], true);
+    assert!(wait_until(HANG, || fw.stats().enabled));
+
+    fw.unplug();
+    assert!(!link_path.exists(), "unplugging removes the device name");
+    assert!(wait_until(HANG, || !link.health().up), "link must go down");
+    let h = link.health();
+    assert!(!h.connected);
+    let age = link.latest().unwrap().age;
+    std::thread::sleep(Duration::from_millis(30));
+    assert!(
+        link.latest().unwrap().age > age,
+        "the last sample only ages"
+    );
+    // Meanwhile the firmware, hearing nothing, has zeroed the motors.
+    assert!(wait_until(HANG, || fw.stats().watchdog_active));
+
+    fw.replug().unwrap();
+    assert!(wait_until(HANG, || link.health().up), "link must come back");
+    let h = link.health();
+    assert_eq!(h.reconnects, 1);
+    // The new session starts disabled: the old command is not replayed.
+    assert!(!fw.stats().enabled);
+    link.send([0.3, 0.0, 0.0], true);
+    assert!(wait_until(HANG, || fw.stats().enabled));
+    drop(link);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn dropping_the_handle_disables_the_motors_at_once() {
+    let (fw, link) = start(None);
+    link.send([0.4, 0.4, 0.4], true);
+    assert!(wait_until(HANG, || fw.stats().enabled));
+    let commands = fw.stats().commands;
+    drop(link);
+    // A final disabling command, not the watchdog, switched the motors off.
+    assert!(wait_until(HANG, || fw.stats().commands > commands));
+    let s = fw.stats();
+    assert!(!s.enabled && !s.watchdog_active, "{s:?}");
+    assert_eq!(s.duty, [0.0; 3]);
+}
+
+#[test]
+fn missing_port_is_down_and_comes_up_when_it_appears() {
+    let dir = temp_dir("late");
+    let path = dir.join("teensy");
+    let mut cfg = ArmLinkConfig::new(&path);
+    cfg.reconnect_interval = Duration::from_millis(20);
+    let link = ArmLink::spawn(cfg).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(!link.health().up);
+    assert!(link.latest().is_none());
+    let _fw = Firmware::spawn(
+        SpinArm::new(),
+        FirmwareConfig {
+            link_path: Some(path),
+            ..FirmwareConfig::default()
+        },
+    )
+    .unwrap();
+    assert!(wait_until(HANG, || link.health().up));
+    drop(link);
+    let _ = std::fs::remove_dir_all(dir);
+}
