@@ -17,6 +17,7 @@ const DOM_EVERY_MS = 100;    // text readouts refresh at 10 Hz; canvases every f
 const CHART_CAPACITY = 2048; // samples per series: > 30 s at 50 Hz, fixed
 const MAX_EVENTS = 60;
 
+const wrap = (a) => Math.atan2(Math.sin(a), Math.cos(a));
 const norm = (v) => (Array.isArray(v) ? Math.hypot(v[0] || 0, v[1] || 0, v[2] || 0) : NaN);
 
 // ---------- state ----------
@@ -296,7 +297,7 @@ function renderStatus() {
     ['steer', `${fmt(f.steer, 3)} rad`, 'ro-steer'],
     ['x', `${fmt(pose[0], 2)} m`, 'ro-x'],
     ['y', `${fmt(pose[1], 2)} m`, 'ro-y'],
-    ['θ', `${fmt(pose[2], 2)} rad`, 'ro-th'],
+    ['θ', `${fmt(wrap(pose[2]), 2)} rad`, 'ro-th'],
     ['est. error', Number.isFinite(err) ? `${fmt(err, 2)} m` : '—', 'ro-err'],
     ['yaw rate', `${fmt(f.imu && f.imu.gyro && f.imu.gyro[2], 2)} rad/s`, 'ro-yaw'],
   ]);
