@@ -42,6 +42,7 @@ export class Hand {
     this.source = 'none';
     this.last = performance.now();
     this.timer = 0;
+    this.idleSent = true; // nothing to say until the hand first moves
 
     this.gripBtn.addEventListener('click', () => this.setGrip(!this.grip));
     this.pad.addEventListener('pointerdown', (e) => {
@@ -66,6 +67,16 @@ export class Hand {
     document.addEventListener('visibilitychange', () => { if (document.hidden) release(); });
   }
 
+  /** The gateway refused a hand target: hide the panel if it is not ours to drive. */
+  refused(why) {
+    if (/only driven|not simulated|--sim-human/.test(why)) {
+      this.setGrip(false);
+      this.setEnabled(false);
+    } else {
+      this.targetEl.textContent = `refused: ${why}`;
+    }
+  }
+
   setEnabled(on) {
     if (on === this.enabled) return;
     this.enabled = on;
@@ -75,6 +86,7 @@ export class Hand {
   }
 
   setGrip(on) {
+    if (on !== this.grip) this.idleSent = false;
     this.grip = on;
     this.gripBtn.setAttribute('aria-pressed', String(on));
     this.gripBtn.textContent = on ? 'Grip: HELD' : 'Grip: released';
@@ -128,7 +140,15 @@ export class Hand {
     // right steers right (+Δθ1); forward is −Δθ3 (eq 5: v = −β·Δθ3)
     const target = [s.x * span.x, 0, -s.y * span.y];
     this.target = [target[0], -target[2]];
-    const ok = this.send({ type: 'hand', target, grip: this.grip });
+    // Stream while the hand does something; once it rests (released and
+    // centred) send one last target and go quiet, so an idle page does not
+    // keep the operator lease forever.
+    const active = this.grip || s.x !== 0 || s.y !== 0;
+    let ok = true;
+    if (active || !this.idleSent) {
+      ok = this.send({ type: 'hand', target, grip: this.grip });
+      this.idleSent = !active && ok;
+    }
     if (source !== this.source) { this.source = source; this.srcEl.textContent = `source: ${source}`; }
     this.targetEl.textContent = `Δθ1 ${target[0].toFixed(2)}  Δθ3 ${target[2].toFixed(2)} rad${ok ? '' : ' (not sent)'}`;
   }

@@ -1,7 +1,7 @@
 // Dashboard wiring: telemetry in, status and canvases out, commands back.
-// REST (fetch) carries every command (e-stop also goes over the WebSocket, so
-// it gets through whichever path is up); the WebSocket carries telemetry,
-// events and the simulated hand.
+// Commands (gains, mode, reset, lease, hand) go over the WebSocket while it is
+// up, so the page is a single operator for the gateway's lease, and over REST
+// when it is not. E-stop goes both ways at once, whichever path is up.
 
 import { api, errorText, token, Link } from './net.js';
 import { StripChart } from './chart.js';
@@ -65,8 +65,13 @@ function log(kind, detail, cls = '') {
   while (eventsEl.children.length > MAX_EVENTS) eventsEl.lastChild.remove();
 }
 
-const tuning = new Tuning($('gains'), $('mode'), $('mode-error'), log);
 const link = new Link(onMessage, onLinkState);
+/** A command over the WebSocket when connected, else over REST. */
+function command(of, wsMsg, method, path, body) {
+  if (link.connected) return link.request(of, wsMsg);
+  return api(method, path, body);
+}
+const tuning = new Tuning($('gains'), $('mode'), $('mode-error'), log, command);
 const hand = new Hand($('hand'), (msg) => link.send(msg), () => {
   // Full stick deflection asks for the full command (eq 5), within reason.
   const g = tuning.gains || {};
@@ -86,7 +91,8 @@ function onMessage(msg, now) {
     log(msg.kind || 'event', msg.detail, bad ? 'bad' : good ? 'ok' : '');
     if (msg.kind === 'gains') tuning.load();
   } else if (msg.type === 'error') {
-    log(`error${msg.of ? ` (${msg.of})` : ''}`, msg.error, 'bad');
+    if (msg.of === 'hand') hand.refused(msg.error || '');
+    else log(`error${msg.of ? ` (${msg.of})` : ''}`, msg.error, 'bad');
   }
 }
 
@@ -128,8 +134,7 @@ function onLinkState(s) {
     log('ws', 'connected', 'ok');
     $('banner-error').hidden = true;
     tuning.load();
-    loadScene();
-    loadState();
+    loadScene().then(loadState);
   } else if (s.attempt === 1) {
     log('ws', `lost: ${s.reason}`, 'bad');
   }
@@ -164,6 +169,7 @@ function renderConnection() {
 
 async function loadScene() {
   const res = await api('GET', '/api/scene');
+  if (res.status === 0) return;
   map.setScene(res.ok ? res.body : null);
   $('legend-true').hidden = !res.ok;
   $('map-hint').textContent = res.ok ? 'simulated scene · estimated and true pose' : 'estimated pose';
@@ -173,9 +179,12 @@ async function loadState() {
   const res = await api('GET', '/api/state');
   if (!res.ok || !res.body) return;
   const b = res.body;
-  // Which hand drives the simulated handle, if the gateway says.
-  const human = b.sim_human ?? (b.sim && b.sim.human) ?? null;
-  hand.setEnabled(human === 'browser');
+  // Which hand drives the simulated handle: the gateway's word if it says,
+  // else offer the joystick whenever simulated (the gateway refuses hand
+  // targets otherwise, and the panel then hides itself).
+  const human = b.sim_human ?? (b.sim && b.sim.human);
+  if (human !== undefined) hand.setEnabled(human === 'browser');
+  else hand.setEnabled(!!map.scene);
 }
 
 // Round-trip time of a tiny REST call, and the health answer as a second
@@ -259,7 +268,12 @@ function renderStatus() {
   setChip('loop', late > 2000 ? 'warn' : 'ok', `${fmt(lp.hz, 0)} Hz`,
     `jitter p99 ${fmt(late, 0)} µs · ${lp.overruns ?? 0} over · ${lp.missed ?? 0} missed`);
   const lease = f.lease || {};
-  setChip('lease', lease.yours ? 'ok' : lease.held ? 'warn' : '', lease.yours ? 'you' : lease.held ? 'another client' : 'free');
+  setChip('lease', lease.yours ? 'ok' : lease.held ? 'warn' : '',
+    lease.yours ? 'you' : lease.held ? (lease.holder || 'another client') : 'free');
+  $('chip-lease').title = lease.yours
+    ? 'You hold the operator lease (click to release it)'
+    : lease.held ? `Held by ${lease.holder || 'another client'}${Number.isFinite(lease.expires_in_s) ? `; times out in ${lease.expires_in_s.toFixed(1)} s without a command` : ''}`
+      : 'Nobody holds the operator lease (click to take it; any command takes it too)';
 
   // e-stop
   $('banner-estop').hidden = !f.estop;
@@ -358,19 +372,26 @@ async function reset() {
   const el = $('reset-msg');
   el.className = '';
   el.textContent = 'resetting…';
-  const res = await api('POST', '/api/estop/reset');
+  const res = await command('reset', { type: 'reset' }, 'POST', '/api/estop/reset');
   clearTimeout(resetMsgTimer);
   if (res.ok) {
     el.className = 'ok';
     el.textContent = 'Reset accepted.';
     resetMsgTimer = setTimeout(() => { el.textContent = ''; }, 3000);
   } else {
-    const hint = res.status === 401 ? ' (enter the operator token)' : '';
-    el.textContent = `Reset refused: ${errorText(res)}${hint}`;
+    const why = errorText(res);
+    const hint = res.status === 401 || /authori[sz]ed|token/.test(why) ? ' (enter the operator token)' : '';
+    el.textContent = `${/refused/i.test(why) ? '' : 'Reset refused: '}${why}${hint}`;
     resetMsgTimer = setTimeout(() => { el.textContent = ''; }, 12000);
   }
 }
 
+$('chip-lease').addEventListener('click', async () => {
+  const yours = frame && frame.lease && frame.lease.yours;
+  const action = yours ? 'release' : 'acquire';
+  const res = await command('lease', { type: 'lease', action }, yours ? 'DELETE' : 'POST', '/api/lease');
+  log('lease', res.ok ? `${action}d` : `refused: ${errorText(res)}`, res.ok ? '' : 'bad');
+});
 $('estop').addEventListener('click', estop);
 $('reset').addEventListener('click', reset);
 // Space stops, from anywhere except a text field; its keyup is swallowed so

@@ -118,9 +118,13 @@ export class MapView {
         const a = at[2] + sen.bearing;
         const colour = rangeColour(d, sen.threshold);
         const ex = at[0] + Math.cos(a) * len, ey = at[1] + Math.sin(a) * len;
+        const echo = d < max;
         ctx.strokeStyle = colour;
-        ctx.globalAlpha = d < max ? 0.9 : 0.35;
+        ctx.globalAlpha = echo ? 0.9 : 0.3;
+        ctx.lineWidth = echo ? 2 : 1;
+        ctx.setLineDash(echo ? [] : [2, 4]);
         ctx.beginPath(); ctx.moveTo(X(at[0]), Y(at[1])); ctx.lineTo(X(ex), Y(ey)); ctx.stroke();
+        ctx.setLineDash([]);
         if (d < max) { ctx.fillStyle = colour; ctx.beginPath(); ctx.arc(X(ex), Y(ey), 3, 0, 7); ctx.fill(); }
         ctx.globalAlpha = 1;
       });

@@ -67,6 +67,7 @@ export class Link {
     this.attempt = 0;
     this.timer = 0;
     this.connected = false;
+    this.waiting = new Map(); // "of" → FIFO of resolvers; replies come in order
   }
 
   url() {
@@ -96,12 +97,19 @@ export class Link {
       if (typeof ev.data !== 'string') return;
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
-      if (msg && typeof msg === 'object') this.onMessage(msg, now);
+      if (!msg || typeof msg !== 'object') return;
+      if ((msg.type === 'ack' || msg.type === 'error') && typeof msg.of === 'string') {
+        const queue = this.waiting.get(msg.of);
+        const pending = queue && queue.shift();
+        if (pending) { clearTimeout(pending.timer); pending.resolve(msg); }
+      }
+      this.onMessage(msg, now);
     };
     ws.onclose = (ev) => {
       if (this.ws !== ws) return;
       this.ws = null;
       this.connected = false;
+      this.failWaiting('connection lost before the gateway answered');
       this.retry(ev.reason || (ev.code === 1006 ? 'connection dropped' : `closed (${ev.code})`));
     };
     ws.onerror = () => { /* onclose follows and schedules the retry */ };
@@ -120,6 +128,35 @@ export class Link {
   restart() {
     if (this.ws) this.ws.close(4000, 'restart');
     else this.start();
+  }
+
+  failWaiting(why) {
+    for (const queue of this.waiting.values()) {
+      for (const p of queue.splice(0)) { clearTimeout(p.timer); p.resolve({ type: 'error', of: p.of, error: why }); }
+    }
+  }
+
+  /**
+   * Send a command and wait for its `ack` or `error` (matched by `of`, in
+   * order). Resolves `{ok, body}` like `api()`; never rejects.
+   */
+  request(of, msg, timeoutMs = 3000) {
+    return new Promise((resolve) => {
+      if (!this.send(msg)) {
+        resolve({ ok: false, status: 0, body: { error: 'not connected' } });
+        return;
+      }
+      const queue = this.waiting.get(of) || [];
+      this.waiting.set(of, queue);
+      const p = { of, resolve: null, timer: 0 };
+      p.resolve = (reply) => resolve({ ok: reply.type === 'ack', status: reply.type === 'ack' ? 200 : 0, body: reply });
+      p.timer = setTimeout(() => {
+        const i = queue.indexOf(p);
+        if (i >= 0) queue.splice(i, 1);
+        resolve({ ok: false, status: 0, body: { error: 'no answer from the gateway' } });
+      }, timeoutMs);
+      queue.push(p);
+    });
   }
 
   /** Send a JSON message; false when not connected. */

@@ -4,6 +4,12 @@
 
 import { api, errorText } from './net.js';
 
+/**
+ * `command(of, wsMessage, method, path, body)` sends a command over the
+ * WebSocket when it is up (so the page is one operator for the lease), else
+ * over REST; resolves `{ok, status, body}`.
+ */
+
 // Labels and slider ranges. The ranges mirror control-core's Gains::RANGES so
 // the slider covers the safe range; the number field accepts anything, and
 // the server decides.
@@ -35,7 +41,8 @@ function decimals(step) {
 }
 
 export class Tuning {
-  constructor(gainsForm, modeForm, modeError, log) {
+  constructor(gainsForm, modeForm, modeError, log, command) {
+    this.command = command;
     this.form = gainsForm;
     this.modeForm = modeForm;
     this.modeError = modeError;
@@ -67,7 +74,10 @@ export class Tuning {
   build(gains) {
     this.form.textContent = '';
     this.rows.clear();
-    for (const [key, value] of Object.entries(gains)) {
+    // Known gains in a meaningful order (the server may sort its keys), then any others.
+    const keys = [...Object.keys(META).filter((k) => k in gains), ...Object.keys(gains).filter((k) => !(k in META))];
+    for (const key of keys) {
+      const value = gains[key];
       const meta = META[key] || { label: escapeHtml(key), unit: '', min: 0, max: Math.max(1, Math.abs(Number(value) || 0) * 2), step: 0.01 };
       if (meta.group) {
         const g = document.createElement('div');
@@ -152,11 +162,11 @@ export class Tuning {
       body = { [row.key]: arr };
     }
     row.el.classList.add('pending');
-    const res = await api('PUT', '/api/gains', body);
+    const res = await this.command('set_gains', { type: 'set_gains', gains: body }, 'PUT', '/api/gains', body);
     row.el.classList.remove('pending');
     if (res.ok && res.body) {
       this.clearErrors();
-      this.accept(res.body);
+      this.accept(res.body.type === 'ack' ? res.body.gains : res.body);
       row.el.classList.add('saved');
       setTimeout(() => row.el.classList.remove('saved'), 800);
       return;
@@ -184,8 +194,7 @@ export class Tuning {
       const detail = Array.isArray(b.errors) && b.errors.length > 1
         ? b.errors.map((e) => `${e.field}: ${e.reason || e.error || ''}`).join('; ')
         : reason;
-      const status = res.status ? `${res.status}` : 'not sent';
-      r.err.textContent = `${status}: ${detail} — the server still has ${this.accepted(r)}`;
+      r.err.textContent = `refused: ${detail} — the server still has ${this.accepted(r)}`;
     }
     // The slider shows what the server has; the number keeps the refused value.
     row.slider.value = this.acceptedNumber(row);
@@ -249,14 +258,14 @@ export class Tuning {
     if (t.type === 'radio') next[t.name] = t.value;
     else if (t.type === 'checkbox') next.feedback = { ...next.feedback, [t.name]: t.checked };
     this.modeBusy += 1;
-    const res = await api('PUT', '/api/mode', next);
+    const res = await this.command('set_mode', { type: 'set_mode', mode: next }, 'PUT', '/api/mode', next);
     this.modeBusy -= 1;
     if (res.ok && res.body) {
       this.modeError.textContent = '';
       this.mode = null;
-      this.showMode(res.body.mode && typeof res.body.mode === 'object' ? res.body.mode : res.body);
+      this.showMode(res.body.type === 'ack' ? res.body.mode : res.body);
     } else {
-      this.modeError.textContent = `${res.status || 'not sent'}: ${errorText(res)}`;
+      this.modeError.textContent = `refused: ${errorText(res)}`;
       const old = this.mode;
       this.mode = null;
       this.showMode(old);
