@@ -1,8 +1,106 @@
-//! The `teleop-gateway` binary.
+//! The `teleop-gateway` binary: see `server::cli` for the flags.
+
+use std::io::Write as _;
+
+use anyhow::Context as _;
+use clap::Parser as _;
+use server::cli::Cli;
+use server::config::Config;
+use server::gateway::{self, Options};
 
 fn main() {
-    eprintln!(
-        "teleop-gateway: not yet implemented (see issue 6); the control core and its tests are in place"
-    );
-    std::process::exit(1);
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(cli) {
+        eprintln!("teleop-gateway: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    if cli.list_ports {
+        return list_ports();
+    }
+    let mut config = match &cli.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default(),
+    };
+    if let Some(bind) = cli.bind {
+        config.server.bind = bind;
+    }
+    let token = cli
+        .token
+        .clone()
+        .or_else(|| Some(config.server.token.clone()))
+        .filter(|t| !t.is_empty());
+    gateway::check_bind(&config.server.bind, token.as_deref())?;
+    server::safety::install_panic_hook();
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("gateway-io")
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(config.server.bind)
+            .await
+            .with_context(|| format!("cannot listen on {}", config.server.bind))?;
+        let (devices, sim, base_mode) = server::rig::build(&cli, &config)?;
+        let running = gateway::start(
+            Options {
+                config,
+                token,
+                base_mode,
+            },
+            devices,
+            sim,
+            listener,
+        )
+        .await?;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "listening on http://{}", running.addr)?;
+        out.flush()?;
+        drop(out);
+        tracing::info!(addr = %running.addr, "serving");
+        wait_for_signal().await;
+        tracing::info!("stopping: commanding zero");
+        running.stop().await;
+        Ok(())
+    })
+}
+
+async fn wait_for_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    match (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) {
+        (Ok(mut int), Ok(mut term)) => {
+            tokio::select! {
+                _ = int.recv() => {}
+                _ = term.recv() => {}
+            }
+        }
+        _ => {
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}
+
+fn list_ports() -> anyhow::Result<()> {
+    let ports = serialport::available_ports().context("listing serial ports")?;
+    if ports.is_empty() {
+        println!("no serial ports found");
+    }
+    for p in ports {
+        println!("{}\t{:?}", p.port_name, p.port_type);
+    }
+    Ok(())
 }

@@ -1,0 +1,2 @@
+//! Gateway benchmarks (written below).
+fn main() {}

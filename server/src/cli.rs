@@ -1,0 +1,45 @@
+//! The command line (`shared/spec/api.md` § Command line).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::{Parser, ValueEnum};
+
+/// Who holds the simulated handle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum SimHuman {
+    /// Repeats the paper's drive-then-release cycle.
+    Script,
+    /// Nobody: the handle rests where the homing spring puts it.
+    Idle,
+    /// The dashboard's joystick, keyboard or gamepad (`{"type":"hand"}` over /ws).
+    #[default]
+    Browser,
+}
+
+/// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
+#[derive(Clone, Debug, Parser)]
+#[command(name = "teleop-gateway", version, about)]
+pub struct Cli {
+    /// Run on the simulated arm and car (through the real drivers, over a pty and loopback UDP).
+    #[arg(long)]
+    pub sim: bool,
+    /// Who holds the simulated handle.
+    #[arg(long, value_enum, default_value_t = SimHuman::Browser)]
+    pub sim_human: SimHuman,
+    /// Scene file (walls and boxes) for the simulated world.
+    #[arg(long, value_name = "FILE")]
+    pub sim_scene: Option<PathBuf>,
+    /// Configuration file (see docs/config.md); defaults apply without one.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Listen address, ADDR:PORT (port 0 picks a free one); overrides server.bind.
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub bind: Option<SocketAddr>,
+    /// Operator token; required for a non-loopback bind.
+    #[arg(long, env = "TELEOP_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// List the serial ports seen, then exit.
+    #[arg(long)]
+    pub list_ports: bool,
+}

@@ -1,0 +1,473 @@
+//! The configuration file (`gateway.toml`): every key, its default, its check.
+//!
+//! Unknown keys are refused by serde (`deny_unknown_fields`, so a typo is
+//! never silently ignored); values are checked by [`Config::validate`], which
+//! names the key (`control.rate_hz`). `docs/config.md` documents each key.
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use control_core::params::{ArmGeometry, MAX_SENSORS};
+use control_core::{Gains, Mode};
+use serde::Deserialize;
+
+use crate::patch::{self, FieldError};
+
+/// The whole file.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// HTTP, WebSocket, auth.
+    pub server: ServerConfig,
+    /// The control loop's timing.
+    pub control: ControlConfig,
+    /// The haptic arm and its serial link.
+    pub arm: ArmConfig,
+    /// The car and its UDP link.
+    pub vehicle: VehicleConfig,
+    /// Initial gains (a partial gain object; missing keys keep their defaults).
+    pub gains: toml::Table,
+    /// Initial mode (a partial mode object).
+    pub mode: toml::Table,
+}
+
+/// `[server]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// Listen address.
+    pub bind: SocketAddr,
+    /// Operator token; empty means none (then only a loopback bind is allowed).
+    pub token: String,
+    /// Extra origins allowed to open `/ws` besides the gateway's own.
+    pub allowed_origins: Vec<String>,
+    /// Telemetry broadcast rate, Hz.
+    pub telemetry_hz: f64,
+    /// Frames buffered per WebSocket client before it starts losing them.
+    pub ws_buffer_frames: usize,
+    /// How long an operator lease lasts without a command, s.
+    pub lease_timeout_s: f64,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            token: String::new(),
+            allowed_origins: Vec::new(),
+            telemetry_hz: 50.0,
+            ws_buffer_frames: 8,
+            lease_timeout_s: 10.0,
+        }
+    }
+}
+
+/// `[control]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// How long before each deadline the loop stops sleeping and spins, µs.
+    pub spin_us: u64,
+    /// Ask for `SCHED_FIFO` (needs CAP_SYS_NICE; falls back with a warning).
+    pub realtime: bool,
+    /// `SCHED_FIFO` priority, 1–99.
+    pub realtime_priority: i32,
+    /// Longest `dt` handed to the control law, s; a longer stall is clipped to it.
+    pub max_dt_s: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            spin_us: 100,
+            realtime: false,
+            realtime_priority: 50,
+            max_dt_s: 0.02,
+        }
+    }
+}
+
+/// `[arm]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmConfig {
+    /// Serial port of the arm's Teensy.
+    pub port: String,
+    /// Baud rate.
+    pub baud: u32,
+    /// The link counts as down when no valid frame arrived for this long, ms.
+    pub link_timeout_ms: u64,
+    /// Upper arm length `a`, m.
+    pub a: f64,
+    /// Forearm length `b`, m.
+    pub b: f64,
+    /// Home pose (zero velocity), rad.
+    pub q_home: [f64; 3],
+    /// Cartesian force limit, N.
+    pub force_limit: f64,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        let g = ArmGeometry::default();
+        let c = control_core::Config::default();
+        Self {
+            port: "/dev/ttyACM0".into(),
+            baud: 115_200,
+            link_timeout_ms: 50,
+            a: g.a,
+            b: g.b,
+            q_home: c.q_home,
+            force_limit: c.force_limit,
+        }
+    }
+}
+
+/// One range sensor on the car.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Direction of the sensor's axis from the car's forward axis, rad, left positive.
+    pub bearing: f64,
+    /// Obstacle warning threshold, m (initial `obstacle_threshold_m` of this sensor).
+    pub threshold: f64,
+    /// Longest distance it reports, m (shown by the dashboard).
+    #[serde(default = "default_max_range")]
+    pub max_range: f64,
+}
+
+fn default_max_range() -> f64 {
+    4.0
+}
+
+/// `[vehicle]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleConfig {
+    /// The car's UDP address.
+    pub address: SocketAddr,
+    /// Local UDP address to send from.
+    pub local: SocketAddr,
+    /// The link counts as down when no valid telemetry arrived for this long, ms.
+    pub link_timeout_ms: u64,
+    /// What the accelerometer reads at rest on level ground, m/s².
+    pub accel_at_rest: [f64; 3],
+    /// The range sensors, in the order the car reports them.
+    pub sensors: Vec<SensorConfig>,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        let sensors = [0.0, FRAC_PI_2, -FRAC_PI_2, PI]
+            .into_iter()
+            .map(|bearing| SensorConfig {
+                bearing,
+                threshold: 0.5,
+                max_range: default_max_range(),
+            })
+            .collect();
+        Self {
+            address: SocketAddr::from(([192, 168, 4, 1], 4210)),
+            local: SocketAddr::from(([0, 0, 0, 0], 0)),
+            link_timeout_ms: 200,
+            accel_at_rest: control_core::Config::default().accel_at_rest,
+            sensors,
+        }
+    }
+}
+
+/// A configuration that failed to load: which key and why.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML, an unknown key, or a value of the wrong type (toml names the key).
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// toml's message, naming the key and line.
+        message: String,
+    },
+    /// A value outside its range.
+    #[error("config key `{key}`: {reason}")]
+    Value {
+        /// Dotted key, e.g. `control.rate_hz`.
+        key: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+fn bad(key: &str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Value {
+        key: key.to_string(),
+        reason: reason.into(),
+    }
+}
+
+fn check_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if !v.is_finite() || v < lo || v > hi {
+        return Err(bad(key, format!("must be within [{lo}, {hi}], got {v}")));
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Read, parse and check a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Parse {
+                path: path.display().to_string(),
+                message,
+            },
+            other => other,
+        })
+    }
+
+    /// Parse and check TOML text.
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: "config".into(),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Check every value, naming the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let s = &self.server;
+        check_range("server.telemetry_hz", s.telemetry_hz, 0.5, 500.0)?;
+        if !(1..=1024).contains(&s.ws_buffer_frames) {
+            return Err(bad("server.ws_buffer_frames", "must be within [1, 1024]"));
+        }
+        check_range("server.lease_timeout_s", s.lease_timeout_s, 0.5, 3600.0)?;
+        let c = &self.control;
+        check_range("control.rate_hz", c.rate_hz, 10.0, 10_000.0)?;
+        let period_us = 1e6 / c.rate_hz;
+        if c.spin_us as f64 >= period_us {
+            return Err(bad(
+                "control.spin_us",
+                format!("must be shorter than the period ({period_us:.0} µs)"),
+            ));
+        }
+        if !(1..=99).contains(&c.realtime_priority) {
+            return Err(bad("control.realtime_priority", "must be within [1, 99]"));
+        }
+        check_range("control.max_dt_s", c.max_dt_s, 1.0 / c.rate_hz, 1.0)?;
+        let a = &self.arm;
+        if a.port.is_empty() {
+            return Err(bad("arm.port", "must not be empty"));
+        }
+        if a.baud == 0 {
+            return Err(bad("arm.baud", "must be positive"));
+        }
+        if !(1..=10_000).contains(&a.link_timeout_ms) {
+            return Err(bad("arm.link_timeout_ms", "must be within [1, 10000]"));
+        }
+        check_range("arm.a", a.a, 0.01, 2.0)?;
+        check_range("arm.b", a.b, 0.01, 2.0)?;
+        for (i, q) in a.q_home.iter().enumerate() {
+            check_range(
+                &format!("arm.q_home[{i}]"),
+                *q,
+                -std::f64::consts::PI,
+                std::f64::consts::PI,
+            )?;
+        }
+        check_range("arm.force_limit", a.force_limit, 0.0, 50.0)?;
+        let v = &self.vehicle;
+        if !(1..=10_000).contains(&v.link_timeout_ms) {
+            return Err(bad("vehicle.link_timeout_ms", "must be within [1, 10000]"));
+        }
+        for (i, x) in v.accel_at_rest.iter().enumerate() {
+            check_range(&format!("vehicle.accel_at_rest[{i}]"), *x, -50.0, 50.0)?;
+        }
+        if v.sensors.len() > MAX_SENSORS {
+            return Err(bad(
+                "vehicle.sensors",
+                format!("at most {MAX_SENSORS} sensors, got {}", v.sensors.len()),
+            ));
+        }
+        let (lo, hi) = gain_range("obstacle_threshold_m");
+        for (i, sensor) in v.sensors.iter().enumerate() {
+            let pi = std::f64::consts::PI;
+            check_range(
+                &format!("vehicle.sensors[{i}].bearing"),
+                sensor.bearing,
+                -pi,
+                pi,
+            )?;
+            check_range(
+                &format!("vehicle.sensors[{i}].threshold"),
+                sensor.threshold,
+                lo,
+                hi,
+            )?;
+            check_range(
+                &format!("vehicle.sensors[{i}].max_range"),
+                sensor.max_range,
+                0.01,
+                100.0,
+            )?;
+        }
+        self.initial_gains()?;
+        self.initial_mode(Mode::default())?;
+        Ok(())
+    }
+
+    /// The control law's fixed configuration.
+    pub fn core_config(&self) -> control_core::Config {
+        let mut core = control_core::Config {
+            geometry: ArmGeometry {
+                a: self.arm.a,
+                b: self.arm.b,
+            },
+            q_home: self.arm.q_home,
+            force_limit: self.arm.force_limit,
+            accel_at_rest: self.vehicle.accel_at_rest,
+            n_sensors: self.vehicle.sensors.len(),
+            ..control_core::Config::default()
+        };
+        for (slot, sensor) in core.sensors.iter_mut().zip(&self.vehicle.sensors) {
+            slot.bearing = sensor.bearing;
+        }
+        core
+    }
+
+    /// Default gains, then the sensors' thresholds, then `[gains]`.
+    pub fn initial_gains(&self) -> Result<Gains, ConfigError> {
+        let mut gains = Gains::default();
+        for (slot, sensor) in gains
+            .obstacle_threshold_m
+            .iter_mut()
+            .zip(&self.vehicle.sensors)
+        {
+            *slot = sensor.threshold;
+        }
+        let patch = toml_to_json(&self.gains);
+        patch::gains(&gains, self.vehicle.sensors.len(), &patch)
+            .map_err(|errors| field_error("gains", &errors))
+    }
+
+    /// `base` (the run mode's default), then `[mode]`.
+    pub fn initial_mode(&self, base: Mode) -> Result<Mode, ConfigError> {
+        let patch = toml_to_json(&self.mode);
+        patch::mode(&base, &patch).map_err(|errors| field_error("mode", &errors))
+    }
+}
+
+fn field_error(section: &str, errors: &[FieldError]) -> ConfigError {
+    match errors.first() {
+        Some(e) => bad(&format!("{section}.{}", e.field), e.reason.clone()),
+        None => bad(section, "invalid"),
+    }
+}
+
+fn gain_range(name: &str) -> (f64, f64) {
+    Gains::RANGES
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|&(_, lo, hi)| (lo, hi))
+        .unwrap_or((0.0, f64::MAX))
+}
+
+fn toml_to_json(table: &toml::Table) -> serde_json::Value {
+    fn conv(v: &toml::Value) -> serde_json::Value {
+        match v {
+            toml::Value::String(s) => serde_json::Value::String(s.clone()),
+            toml::Value::Integer(i) => serde_json::Value::from(*i),
+            toml::Value::Float(f) => serde_json::Number::from_f64(*f)
+                .map(serde_json::Value::Number)
+                // NaN/inf: a string, so the patch refuses it as "not a number".
+                .unwrap_or_else(|| serde_json::Value::String(f.to_string())),
+            toml::Value::Boolean(b) => serde_json::Value::Bool(*b),
+            toml::Value::Datetime(d) => serde_json::Value::String(d.to_string()),
+            toml::Value::Array(a) => serde_json::Value::Array(a.iter().map(conv).collect()),
+            toml::Value::Table(t) => {
+                serde_json::Value::Object(t.iter().map(|(k, v)| (k.clone(), conv(v))).collect())
+            }
+        }
+    }
+    serde_json::Value::Object(table.iter().map(|(k, v)| (k.clone(), conv(v))).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_the_documented_defaults() {
+        let c = Config::parse("").unwrap();
+        assert_eq!(c.control.rate_hz, 1000.0);
+        assert_eq!(c.server.telemetry_hz, 50.0);
+        assert_eq!(c.vehicle.sensors.len(), 4);
+        assert_eq!(c.initial_gains().unwrap(), Gains::default());
+    }
+
+    #[test]
+    fn unknown_key_is_refused_by_name() {
+        let e = Config::parse("[control]\nrate = 500\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rate"), "{e}");
+        let e = Config::parse("[nonsense]\n").unwrap_err().to_string();
+        assert!(e.contains("nonsense"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_name_their_key() {
+        let cases = [
+            ("[control]\nrate_hz = 0.0\n", "control.rate_hz"),
+            ("[control]\nspin_us = 5000\n", "control.spin_us"),
+            ("[server]\ntelemetry_hz = -1.0\n", "server.telemetry_hz"),
+            ("[gains]\nkp = -3.0\n", "gains.kp"),
+            ("[gains]\nkp = nan\n", "gains.kp"),
+            ("[gains]\nwhat = 1.0\n", "gains.what"),
+            ("[mode]\ndrive = \"fast\"\n", "mode.drive"),
+            (
+                "[[vehicle.sensors]]\nbearing = 0.0\nthreshold = 9.0\n",
+                "vehicle.sensors[0].threshold",
+            ),
+        ];
+        for (text, key) in cases {
+            let e = Config::parse(text).unwrap_err().to_string();
+            assert!(e.contains(key), "{text:?} → {e}");
+        }
+    }
+
+    #[test]
+    fn sample_file_in_docs_parses() {
+        let text = include_str!("../../docs/gateway.toml");
+        let c = Config::parse(text).unwrap();
+        assert_eq!(c.control.rate_hz, 1000.0);
+    }
+
+    #[test]
+    fn gains_and_sensor_thresholds_come_through() {
+        let c = Config::parse(
+            "[gains]\nkp = 20.0\n[[vehicle.sensors]]\nbearing = 0.0\nthreshold = 0.8\n",
+        )
+        .unwrap();
+        let g = c.initial_gains().unwrap();
+        assert_eq!(g.kp, 20.0);
+        assert_eq!(g.obstacle_threshold_m[0], 0.8);
+        assert_eq!(c.core_config().n_sensors, 1);
+    }
+}

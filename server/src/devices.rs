@@ -1,0 +1,144 @@
+//! What the control loop needs from the hardware links, whatever drives them.
+//!
+//! The drivers run their own I/O threads; these handles only read the newest
+//! sample and hand over the next output, so a tick never waits on I/O.
+
+use std::sync::Arc;
+
+use control_core::VehicleCommand;
+use control_core::params::MAX_SENSORS;
+
+/// The newest reading of the arm.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ArmSample {
+    /// Joint angles, rad.
+    pub q: [f64; 3],
+    /// Joint rates, rad/s.
+    pub qd: [f64; 3],
+    /// Grip: held, released, or `None` when the sensor's signal is lost.
+    pub grip: Option<bool>,
+}
+
+/// The newest telemetry of the car.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CarSample {
+    /// Accelerometer, body frame, specific force, m/s².
+    pub acc: [f64; 3],
+    /// Gyro, rad/s.
+    pub gyro: [f64; 3],
+    /// Ranges, m; the first `n_ranges` are valid.
+    pub ranges: [f64; MAX_SENSORS],
+    /// How many ranges the car sent.
+    pub n_ranges: usize,
+    /// Measured speed, m/s, when the car has an encoder.
+    pub wheel_speed: Option<f64>,
+}
+
+impl Default for CarSample {
+    fn default() -> Self {
+        Self {
+            acc: [0.0, 0.0, control_core::params::G],
+            gyro: [0.0; 3],
+            ranges: [f64::MAX; MAX_SENSORS],
+            n_ranges: 0,
+            wheel_speed: None,
+        }
+    }
+}
+
+/// How a link is doing.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LinkHealth {
+    /// Valid frames arrive in time.
+    pub up: bool,
+    /// Valid frames received so far.
+    pub frames: u64,
+    /// Valid frames per second lately.
+    pub frames_per_s: f64,
+    /// Frames refused so far (CRC or framing errors, truncated packets).
+    pub errors: u64,
+    /// Outgoing frames lost or not sent so far.
+    pub dropped: u64,
+    /// Time since the last valid frame, s (`f64::INFINITY` before the first).
+    pub age_s: f64,
+}
+
+/// The arm link as the loop sees it.
+pub trait ArmLink: Send {
+    /// The newest sample (the same one again if nothing new came).
+    fn latest(&mut self) -> Option<ArmSample>;
+    /// Link health now.
+    fn health(&mut self) -> LinkHealth;
+    /// Hand over motor duties (−1…1); never blocks.
+    fn send_pwm(&mut self, pwm: [f64; 3]);
+}
+
+/// The vehicle link as the loop sees it.
+pub trait VehicleLink: Send {
+    /// The newest telemetry (the same one again if nothing new came).
+    fn latest(&mut self) -> Option<CarSample>;
+    /// Link health now.
+    fn health(&mut self) -> LinkHealth;
+    /// Hand over the command; never blocks.
+    fn send(&mut self, cmd: VehicleCommand);
+}
+
+/// Sends the zero command to the car and zero duty to the arm from any thread
+/// (e-stop fast path, panic hook, shutdown). Must not block for long.
+pub type Stopper = Arc<dyn Fn() + Send + Sync>;
+
+/// The links the loop runs on, plus the out-of-band zeroing path.
+pub struct Devices {
+    /// Arm link.
+    pub arm: Box<dyn ArmLink>,
+    /// Vehicle link.
+    pub vehicle: Box<dyn VehicleLink>,
+    /// Zeroes both links from outside the loop.
+    pub stopper: Stopper,
+}
+
+/// A link with nothing at the far end: always down, outputs go nowhere.
+/// Used where no device is configured (and by tests of the HTTP surface,
+/// which do not depend on what is connected).
+#[derive(Debug, Default)]
+pub struct Unconnected;
+
+impl Unconnected {
+    fn health() -> LinkHealth {
+        LinkHealth {
+            age_s: f64::INFINITY,
+            ..LinkHealth::default()
+        }
+    }
+}
+
+impl ArmLink for Unconnected {
+    fn latest(&mut self) -> Option<ArmSample> {
+        None
+    }
+    fn health(&mut self) -> LinkHealth {
+        Self::health()
+    }
+    fn send_pwm(&mut self, _pwm: [f64; 3]) {}
+}
+
+impl VehicleLink for Unconnected {
+    fn latest(&mut self) -> Option<CarSample> {
+        None
+    }
+    fn health(&mut self) -> LinkHealth {
+        Self::health()
+    }
+    fn send(&mut self, _cmd: VehicleCommand) {}
+}
+
+impl Devices {
+    /// Nothing connected on either side.
+    pub fn unconnected() -> Self {
+        Self {
+            arm: Box::new(Unconnected),
+            vehicle: Box::new(Unconnected),
+            stopper: Arc::new(|| {}),
+        }
+    }
+}

@@ -1,0 +1,173 @@
+//! Putting it together: the loop thread, the shared state, the telemetry
+//! task and the HTTP server, started and stopped as one.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::mpsc::sync_channel;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use arc_swap::ArcSwap;
+use control_core::{Controller, Mode};
+use tokio::net::TcpListener;
+
+use crate::config::Config;
+use crate::control::{
+    COMMAND_QUEUE, ControlLoop, EVENT_QUEUE, LoopFlags, LoopParams, LoopReport, Snapshot,
+};
+use crate::devices::Devices;
+use crate::metrics::Metrics;
+use crate::state::{AppState, Settings, Shared, SharedParts, SimHooks};
+
+/// What to start.
+pub struct Options {
+    /// The configuration (already validated).
+    pub config: Config,
+    /// Operator token.
+    pub token: Option<String>,
+    /// The mode to start in before `[mode]` applies (drive `full` in `--sim`).
+    pub base_mode: Mode,
+}
+
+/// A running gateway.
+pub struct Running {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// Its shared state.
+    pub shared: AppState,
+    control: Option<JoinHandle<LoopReport>>,
+    server: tokio::task::JoinHandle<()>,
+    telemetry: tokio::task::JoinHandle<()>,
+    shutdown: tokio::sync::watch::Sender<bool>,
+}
+
+/// Refuse a non-loopback bind without a token.
+pub fn check_bind(bind: &SocketAddr, token: Option<&str>) -> anyhow::Result<()> {
+    if !bind.ip().is_loopback() && token.is_none_or(str::is_empty) {
+        anyhow::bail!(
+            "refusing to listen on {bind} without an operator token: anyone on the network could drive the car. \
+             Set --token (or TELEOP_TOKEN, or server.token), or bind to 127.0.0.1"
+        );
+    }
+    Ok(())
+}
+
+/// Start the loop on `devices` and serve the API on `listener`.
+pub async fn start(
+    opts: Options,
+    devices: Devices,
+    sim: Option<SimHooks>,
+    listener: TcpListener,
+) -> anyhow::Result<Running> {
+    let config = &opts.config;
+    let token = opts.token.clone().filter(|t| !t.is_empty());
+    let addr = listener.local_addr().context("listener address")?;
+    check_bind(&addr, token.as_deref())?;
+
+    let gains = config.initial_gains()?;
+    let mode = config.initial_mode(opts.base_mode)?;
+    let mut controller = Controller::new(config.core_config());
+    controller
+        .set_gains(gains)
+        .map_err(|e| anyhow::anyhow!("initial gains: {:?}", e))?;
+    controller.set_mode(mode);
+
+    let epoch = Instant::now();
+    let snapshot = Arc::new(ArcSwap::from_pointee(Snapshot::initial(&controller)));
+    let flags = Arc::new(LoopFlags::default());
+    let metrics = Arc::new(Metrics::default());
+    let (cmd_tx, cmd_rx) = sync_channel(COMMAND_QUEUE);
+    let (event_tx, event_rx) = sync_channel(EVENT_QUEUE);
+    crate::safety::register_stopper(devices.stopper.clone());
+
+    let control = ControlLoop {
+        controller,
+        arm: devices.arm,
+        vehicle: devices.vehicle,
+        params: LoopParams {
+            rate_hz: config.control.rate_hz,
+            spin: Duration::from_micros(config.control.spin_us),
+            realtime: config.control.realtime,
+            priority: config.control.realtime_priority,
+            max_dt_s: config.control.max_dt_s,
+        },
+        flags: flags.clone(),
+        metrics: metrics.clone(),
+        snapshot: snapshot.clone(),
+        commands: cmd_rx,
+        events: event_tx,
+        epoch,
+    }
+    .spawn()
+    .context("starting the control loop thread")?;
+
+    let shared = Arc::new(Shared::new(
+        SharedParts {
+            snapshot,
+            commands: cmd_tx,
+            flags,
+            metrics,
+            stopper: devices.stopper,
+            settings: Settings { gains, mode },
+            epoch,
+            sim,
+        },
+        config,
+        token,
+    ));
+    let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
+    let (shutdown, mut shutdown_rx) = tokio::sync::watch::channel(false);
+    let app = crate::api::app(shared.clone());
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        // Small frames, sent now: never wait for Nagle.
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!(error = %e, "TCP_NODELAY refused");
+        }
+    });
+    let server = tokio::spawn(async move {
+        let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
+            let _ = shutdown_rx.wait_for(|stop| *stop).await;
+        });
+        if let Err(e) = serve.await {
+            tracing::error!(error = %e, "HTTP server failed");
+        }
+    });
+    Ok(Running {
+        addr,
+        shared,
+        control: Some(control),
+        server,
+        telemetry,
+        shutdown,
+    })
+}
+
+impl Running {
+    /// Stop serving, stop the loop (which zeroes the outputs), and return its report.
+    pub async fn stop(mut self) -> Option<LoopReport> {
+        self.shared
+            .flags
+            .stop
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+        (self.shared.stopper)();
+        let _ = self.shutdown.send(true);
+        let report = match self.control.take() {
+            Some(h) => tokio::task::spawn_blocking(move || h.join().ok())
+                .await
+                .ok()
+                .flatten(),
+            None => None,
+        };
+        // Connections that do not close by themselves (open WebSockets) are cut.
+        let _ = tokio::time::timeout(Duration::from_secs(2), &mut self.server).await;
+        self.server.abort();
+        self.telemetry.abort();
+        report
+    }
+
+    /// Whether the loop thread is still running.
+    pub fn loop_alive(&self) -> bool {
+        self.control.as_ref().is_some_and(|h| !h.is_finished())
+    }
+}

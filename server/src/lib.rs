@@ -1,0 +1,28 @@
+//! The `teleop-gateway`: a 1 kHz control loop between the haptic arm and the
+//! car, a REST + WebSocket API, and the dashboard.
+//!
+//! # Layout
+//! - [`cli`], [`config`]: the command line and `gateway.toml`.
+//! - [`devices`]: what the loop needs from a link; [`hardware`] and [`simrig`] provide them.
+//! - [`control`]: the loop thread, its pacing, snapshots and self-measurement.
+//! - [`state`]: what the handlers share, and the operations (e-stop, reset, gains, mode).
+//! - [`api`], [`ws`], [`web`]: the HTTP surface; [`telemetry`]: the frames and events.
+//! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
+//! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
+//! - [`gateway`]: start and stop it all.
+
+pub mod api;
+pub mod cli;
+pub mod config;
+pub mod control;
+pub mod devices;
+pub mod gateway;
+pub mod lease;
+pub mod metrics;
+pub mod patch;
+pub mod rig;
+pub mod safety;
+pub mod state;
+pub mod telemetry;
+pub mod web;
+pub mod ws;

@@ -1,0 +1,248 @@
+//! Counters and histograms shared between the loop and `/metrics`, as atomics
+//! (the loop only increments; nobody locks), and their Prometheus text.
+
+use std::fmt::Write as _;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+
+/// Bucket upper bounds of the loop histograms, s.
+pub const BUCKETS_S: [f64; 13] = [
+    5e-6, 10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3,
+];
+
+/// A Prometheus histogram over [`BUCKETS_S`], lock-free.
+#[derive(Debug, Default)]
+pub struct AtomicHistogram {
+    buckets: [AtomicU64; BUCKETS_S.len()],
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+impl AtomicHistogram {
+    /// Record one observation, ns.
+    pub fn record_ns(&self, ns: u64) {
+        let s = ns as f64 * 1e-9;
+        if let Some(i) = BUCKETS_S.iter().position(|&b| s <= b) {
+            self.buckets[i].fetch_add(1, Relaxed);
+        }
+        self.count.fetch_add(1, Relaxed);
+        self.sum_ns.fetch_add(ns, Relaxed);
+    }
+
+    fn render(&self, out: &mut String, name: &str, help: &str) {
+        let _ = writeln!(out, "# HELP {name} {help}");
+        let _ = writeln!(out, "# TYPE {name} histogram");
+        let mut cumulative = 0;
+        for (b, n) in BUCKETS_S.iter().zip(&self.buckets) {
+            cumulative += n.load(Relaxed);
+            let _ = writeln!(out, "{name}_bucket{{le=\"{b}\"}} {cumulative}");
+        }
+        let count = self.count.load(Relaxed);
+        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
+        let _ = writeln!(
+            out,
+            "{name}_sum {}",
+            self.sum_ns.load(Relaxed) as f64 * 1e-9
+        );
+        let _ = writeln!(out, "{name}_count {count}");
+    }
+}
+
+/// Everything the gateway counts.
+#[derive(Debug, Default)]
+pub struct Metrics {
+    /// How late each tick started past its deadline.
+    pub lateness: AtomicHistogram,
+    /// Time spent working in each tick.
+    pub compute: AtomicHistogram,
+    /// Ticks run.
+    pub ticks: AtomicU64,
+    /// Ticks whose work ran past the next deadline.
+    pub overruns: AtomicU64,
+    /// Deadlines skipped after a stall (never run late in a burst).
+    pub missed: AtomicU64,
+    /// Snapshots not published because every buffer was still being read.
+    pub snapshots_skipped: AtomicU64,
+    /// WebSocket clients connected now.
+    pub ws_clients: AtomicU64,
+    /// Telemetry frames sent to clients.
+    pub ws_frames_sent: AtomicU64,
+    /// Telemetry frames a slow client lost.
+    pub ws_frames_dropped: AtomicU64,
+    /// Telemetry frames built.
+    pub telemetry_frames: AtomicU64,
+    /// HTTP requests refused with 4xx.
+    pub http_client_errors: AtomicU64,
+}
+
+/// Link and state figures read from the newest snapshot for `/metrics`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LinkFigures {
+    /// Arm link up.
+    pub arm_up: bool,
+    /// Valid arm frames.
+    pub arm_frames: u64,
+    /// Refused arm frames (CRC, framing).
+    pub arm_errors: u64,
+    /// Vehicle link up.
+    pub vehicle_up: bool,
+    /// Valid vehicle frames.
+    pub vehicle_frames: u64,
+    /// Refused vehicle packets.
+    pub vehicle_errors: u64,
+    /// Vehicle commands lost.
+    pub vehicle_dropped: u64,
+    /// E-stop latched.
+    pub estop: bool,
+    /// Supervisor state as a number (`Disarmed` 0 … `Fault` 4).
+    pub state: u8,
+}
+
+impl Metrics {
+    /// Prometheus text exposition.
+    pub fn render(&self, links: &LinkFigures) -> String {
+        let mut out = String::with_capacity(4096);
+        self.lateness.render(
+            &mut out,
+            "teleop_loop_lateness_seconds",
+            "How late each control tick started past its deadline.",
+        );
+        self.compute.render(
+            &mut out,
+            "teleop_loop_compute_seconds",
+            "Work time of each control tick.",
+        );
+        let counters = [
+            ("teleop_loop_ticks_total", "Control ticks run.", &self.ticks),
+            (
+                "teleop_loop_overruns_total",
+                "Ticks whose work ran past the next deadline.",
+                &self.overruns,
+            ),
+            (
+                "teleop_loop_missed_ticks_total",
+                "Deadlines skipped after a stall.",
+                &self.missed,
+            ),
+            (
+                "teleop_snapshots_skipped_total",
+                "Telemetry snapshots not published because all buffers were in use.",
+                &self.snapshots_skipped,
+            ),
+            (
+                "teleop_ws_frames_sent_total",
+                "Telemetry frames sent to WebSocket clients.",
+                &self.ws_frames_sent,
+            ),
+            (
+                "teleop_ws_frames_dropped_total",
+                "Telemetry frames slow WebSocket clients lost.",
+                &self.ws_frames_dropped,
+            ),
+            (
+                "teleop_telemetry_frames_total",
+                "Telemetry frames built.",
+                &self.telemetry_frames,
+            ),
+            (
+                "teleop_http_client_errors_total",
+                "HTTP requests answered with a 4xx.",
+                &self.http_client_errors,
+            ),
+        ];
+        for (name, help, v) in counters {
+            counter(&mut out, name, help, v.load(Relaxed));
+        }
+        gauge(
+            &mut out,
+            "teleop_ws_clients",
+            "WebSocket clients connected.",
+            self.ws_clients.load(Relaxed) as f64,
+        );
+        let link_counters = [
+            (
+                "teleop_arm_frames_total",
+                "Valid frames from the arm.",
+                links.arm_frames,
+            ),
+            (
+                "teleop_arm_crc_errors_total",
+                "Arm frames refused (CRC or framing).",
+                links.arm_errors,
+            ),
+            (
+                "teleop_vehicle_frames_total",
+                "Valid telemetry packets from the car.",
+                links.vehicle_frames,
+            ),
+            (
+                "teleop_vehicle_errors_total",
+                "Car packets refused (truncated, bad CRC).",
+                links.vehicle_errors,
+            ),
+            (
+                "teleop_vehicle_dropped_total",
+                "Commands to the car that were lost or not sent.",
+                links.vehicle_dropped,
+            ),
+        ];
+        for (name, help, v) in link_counters {
+            counter(&mut out, name, help, v);
+        }
+        let _ = writeln!(out, "# HELP teleop_link_up Whether each link is up.");
+        let _ = writeln!(out, "# TYPE teleop_link_up gauge");
+        let _ = writeln!(
+            out,
+            "teleop_link_up{{link=\"arm\"}} {}",
+            u8::from(links.arm_up)
+        );
+        let _ = writeln!(
+            out,
+            "teleop_link_up{{link=\"vehicle\"}} {}",
+            u8::from(links.vehicle_up)
+        );
+        gauge(
+            &mut out,
+            "teleop_estop",
+            "Whether the e-stop is latched.",
+            f64::from(u8::from(links.estop)),
+        );
+        gauge(
+            &mut out,
+            "teleop_state",
+            "Supervisor state: 0 Disarmed, 1 Driving, 2 Homing, 3 EStopped, 4 Fault.",
+            f64::from(links.state),
+        );
+        out
+    }
+}
+
+fn counter(out: &mut String, name: &str, help: &str, v: u64) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} counter");
+    let _ = writeln!(out, "{name} {v}");
+}
+
+fn gauge(out: &mut String, name: &str, help: &str, v: f64) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} gauge");
+    let _ = writeln!(out, "{name} {v}");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_is_cumulative_and_counts_everything() {
+        let h = AtomicHistogram::default();
+        h.record_ns(3_000); // 3 µs
+        h.record_ns(30_000); // 30 µs
+        h.record_ns(1_000_000_000); // 1 s: only in +Inf
+        let mut out = String::new();
+        h.render(&mut out, "x", "help");
+        assert!(out.contains("x_bucket{le=\"0.000005\"} 1"), "{out}");
+        assert!(out.contains("x_bucket{le=\"0.00005\"} 2"), "{out}");
+        assert!(out.contains("x_bucket{le=\"+Inf\"} 3"), "{out}");
+        assert!(out.contains("x_count 3"), "{out}");
+    }
+}

@@ -1,0 +1,351 @@
+//! State shared by the HTTP and WebSocket handlers, and the operations both
+//! offer (e-stop, reset, gains, mode, hand), with the lease and the events.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use arc_swap::ArcSwap;
+use axum::extract::ws::Utf8Bytes;
+use control_core::{Gains, Mode, ResetRefusal};
+use serde_json::{Value, json};
+use tokio::sync::{broadcast, oneshot};
+
+use crate::config::SensorConfig;
+use crate::control::{Command, LoopFlags, Snapshot};
+use crate::devices::Stopper;
+use crate::lease::{Busy, Change, Holder, Lease};
+use crate::metrics::Metrics;
+use crate::patch::{self, FieldError};
+
+/// A frame for every WebSocket client, serialised once.
+#[derive(Clone, Debug)]
+pub enum Outgoing {
+    /// Telemetry in two versions: for the lease holder and for everyone else.
+    Telemetry {
+        /// Who holds the lease (gets `yours`).
+        holder: Option<Holder>,
+        /// The frame with `"lease": {"yours": true}`.
+        yours: Utf8Bytes,
+        /// The frame for everyone else.
+        others: Utf8Bytes,
+    },
+    /// An event, the same for all.
+    Event(Utf8Bytes),
+}
+
+/// Where the simulated handle should go (`--sim-human browser`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandTarget {
+    /// Joint offsets from home, rad.
+    pub target: [f64; 3],
+    /// Whether the simulated hand grips.
+    pub grip: bool,
+}
+
+/// What only `--sim` offers.
+pub struct SimHooks {
+    /// The world, as served by `/api/scene`.
+    pub scene: Value,
+    /// Ground truth of the car: pose `[x, y, θ]` and forward speed, m/s.
+    pub truth: Box<dyn Fn() -> ([f64; 3], f64) + Send + Sync>,
+    /// Moves the simulated hand; `None` unless `--sim-human browser`.
+    pub hand: Option<Box<dyn Fn(HandTarget) + Send + Sync>>,
+    /// Kills the simulated car's UDP endpoint (test hook).
+    pub kill_vehicle: Box<dyn Fn() + Send + Sync>,
+}
+
+/// Gains and mode as last accepted by the loop; updates are serialised here.
+#[derive(Clone, Copy, Debug)]
+pub struct Settings {
+    /// Gains in force.
+    pub gains: Gains,
+    /// Mode in force.
+    pub mode: Mode,
+}
+
+/// Link rates computed by the telemetry task.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Rates {
+    /// Arm frames per second.
+    pub arm: f64,
+    /// Vehicle frames per second.
+    pub vehicle: f64,
+}
+
+/// Everything the handlers share.
+pub struct Shared {
+    /// The loop's newest snapshot.
+    pub snapshot: Arc<ArcSwap<Snapshot>>,
+    /// Commands to the loop.
+    pub commands: SyncSender<Command>,
+    /// E-stop and stop flags of the loop.
+    pub flags: Arc<LoopFlags>,
+    /// Counters.
+    pub metrics: Arc<Metrics>,
+    /// The operator lease.
+    pub lease: Lease,
+    /// Operator token, if any.
+    pub token: Option<String>,
+    /// Extra origins allowed on `/ws`.
+    pub allowed_origins: Vec<String>,
+    /// Fan-out to WebSocket clients.
+    pub outgoing: broadcast::Sender<Outgoing>,
+    /// Gains and mode, serialising updates.
+    pub settings: tokio::sync::Mutex<Settings>,
+    /// Zeroes the car and the arm from outside the loop.
+    pub stopper: Stopper,
+    /// The car's sensors.
+    pub sensors: Vec<SensorConfig>,
+    /// Configured loop rate, Hz.
+    pub rate_hz: f64,
+    /// The handle's home pose, rad.
+    pub q_home: [f64; 3],
+    /// Link lengths.
+    pub geometry: control_core::params::ArmGeometry,
+    /// Configured telemetry rate, Hz.
+    pub telemetry_hz: f64,
+    /// `--sim` extras.
+    pub sim: Option<SimHooks>,
+    /// Time zero of `t`.
+    pub epoch: Instant,
+    /// Link rates.
+    pub rates: Mutex<Rates>,
+    next_client: AtomicU64,
+}
+
+/// Why an operation was refused.
+#[derive(Debug)]
+pub enum OpError {
+    /// Someone else holds the lease.
+    Lease(Busy),
+    /// A field is bad; nothing changed.
+    Fields(Vec<FieldError>),
+    /// The supervisor refused the reset.
+    Refused(ResetRefusal),
+    /// The loop did not answer (busy queue or stopped).
+    Unavailable(&'static str),
+    /// Not offered in this run mode.
+    NotHere(&'static str),
+}
+
+/// The gateway's shared state, as handed to axum.
+pub type AppState = Arc<Shared>;
+
+/// Parts needed to build [`Shared`].
+pub struct SharedParts {
+    /// Snapshot cell.
+    pub snapshot: Arc<ArcSwap<Snapshot>>,
+    /// Command queue.
+    pub commands: SyncSender<Command>,
+    /// Loop flags.
+    pub flags: Arc<LoopFlags>,
+    /// Counters.
+    pub metrics: Arc<Metrics>,
+    /// Zeroing path.
+    pub stopper: Stopper,
+    /// Initial gains and mode (what the loop's controller holds).
+    pub settings: Settings,
+    /// Time zero.
+    pub epoch: Instant,
+    /// `--sim` extras.
+    pub sim: Option<SimHooks>,
+}
+
+impl Shared {
+    /// Build the shared state from the loop's parts and the configuration.
+    pub fn new(parts: SharedParts, config: &crate::config::Config, token: Option<String>) -> Self {
+        let (outgoing, _) = broadcast::channel(config.server.ws_buffer_frames);
+        Self {
+            snapshot: parts.snapshot,
+            commands: parts.commands,
+            flags: parts.flags,
+            metrics: parts.metrics,
+            lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
+            token,
+            allowed_origins: config.server.allowed_origins.clone(),
+            outgoing,
+            settings: tokio::sync::Mutex::new(parts.settings),
+            stopper: parts.stopper,
+            sensors: config.vehicle.sensors.clone(),
+            rate_hz: config.control.rate_hz,
+            q_home: config.arm.q_home,
+            geometry: config.core_config().geometry,
+            telemetry_hz: config.server.telemetry_hz,
+            sim: parts.sim,
+            epoch: parts.epoch,
+            rates: Mutex::new(Rates::default()),
+            next_client: AtomicU64::new(1),
+        }
+    }
+
+    /// A fresh WebSocket client number.
+    pub fn next_client_id(&self) -> u64 {
+        self.next_client.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Seconds since start.
+    pub fn now_t(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    /// Broadcast `{"type":"event"}` with `kind`, `detail` and extra fields.
+    pub fn event(&self, kind: &str, detail: &str, extra: Value) {
+        let mut v = json!({"type": "event", "t": self.now_t(), "kind": kind, "detail": detail});
+        if let (Some(obj), Value::Object(more)) = (v.as_object_mut(), extra) {
+            obj.extend(more);
+        }
+        let _ = self
+            .outgoing
+            .send(Outgoing::Event(Utf8Bytes::from(v.to_string())));
+    }
+
+    fn lease_event(&self, change: Change) {
+        match change {
+            Change::None => {}
+            Change::Taken(who) => self.event(
+                "lease",
+                &format!("{who} holds the operator lease"),
+                json!({"holder": who}),
+            ),
+            Change::Released(who) => self.event(
+                "lease",
+                &format!("{who} released the operator lease"),
+                json!({"holder": null}),
+            ),
+        }
+    }
+
+    /// Take or renew the lease for `who`.
+    pub fn acquire(&self, who: &Holder) -> Result<(), OpError> {
+        let change = self
+            .lease
+            .acquire(who, Instant::now())
+            .map_err(OpError::Lease)?;
+        self.lease_event(change);
+        Ok(())
+    }
+
+    /// Release the lease if `who` holds it.
+    pub fn release(&self, who: &Holder) {
+        let change = self.lease.release(who);
+        self.lease_event(change);
+    }
+
+    /// Latch the e-stop: zero goes out now, and the loop latches it at its next tick.
+    pub fn estop(&self) {
+        self.flags.estop.store(true, Ordering::Release);
+        (self.stopper)();
+    }
+
+    fn send(&self, cmd: Command) -> Result<(), OpError> {
+        self.commands.try_send(cmd).map_err(|e| match e {
+            TrySendError::Full(_) => OpError::Unavailable("the control loop is busy; try again"),
+            TrySendError::Disconnected(_) => OpError::Unavailable("the control loop has stopped"),
+        })
+    }
+
+    async fn answer<T>(rx: oneshot::Receiver<T>) -> Result<T, OpError> {
+        match tokio::time::timeout(Duration::from_secs(2), rx).await {
+            Ok(Ok(v)) => Ok(v),
+            _ => Err(OpError::Unavailable("the control loop did not answer")),
+        }
+    }
+
+    /// Ask the supervisor to release the e-stop.
+    pub async fn reset(&self, who: &Holder) -> Result<(), OpError> {
+        self.acquire(who)?;
+        let (tx, rx) = oneshot::channel();
+        self.send(Command::Reset(tx))?;
+        Self::answer(rx).await?.map_err(OpError::Refused)
+    }
+
+    /// Merge, validate and apply a partial gain update; the whole set after it.
+    pub async fn set_gains(&self, who: &Holder, patch: &Value) -> Result<Gains, OpError> {
+        self.acquire(who)?;
+        let mut settings = self.settings.lock().await;
+        let gains =
+            patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
+        let (tx, rx) = oneshot::channel();
+        self.send(Command::SetGains(gains, tx))?;
+        Self::answer(rx).await?.map_err(|errors| {
+            OpError::Fields(
+                errors
+                    .into_iter()
+                    .map(|e| FieldError {
+                        field: e.field,
+                        reason: e.reason,
+                    })
+                    .collect(),
+            )
+        })?;
+        settings.gains = gains;
+        drop(settings);
+        let fields: Vec<&String> = patch
+            .as_object()
+            .map(|m| m.keys().collect())
+            .unwrap_or_default();
+        self.event(
+            "gains",
+            &format!("{who} changed gains: {}", join(&fields)),
+            json!({"gains": self.gains_json(&gains)}),
+        );
+        Ok(gains)
+    }
+
+    /// Merge and apply a partial mode update; the whole mode after it.
+    pub async fn set_mode(&self, who: &Holder, patch: &Value) -> Result<Mode, OpError> {
+        self.acquire(who)?;
+        let mut settings = self.settings.lock().await;
+        let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
+        let (tx, rx) = oneshot::channel();
+        self.send(Command::SetMode(mode, tx))?;
+        Self::answer(rx).await?;
+        settings.mode = mode;
+        drop(settings);
+        self.event(
+            "mode",
+            &format!("{who} changed the mode"),
+            json!({"mode": mode}),
+        );
+        Ok(mode)
+    }
+
+    /// Move the simulated hand (`--sim-human browser` only).
+    pub fn hand(&self, who: &Holder, target: HandTarget) -> Result<(), OpError> {
+        let hand = self
+            .sim
+            .as_ref()
+            .and_then(|s| s.hand.as_ref())
+            .ok_or(OpError::NotHere(
+                "the simulated hand is only driven in --sim --sim-human browser",
+            ))?;
+        if !target
+            .target
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= 1.5)
+        {
+            return Err(OpError::Fields(vec![FieldError {
+                field: "target".into(),
+                reason: "must be three finite joint offsets within ±1.5 rad".into(),
+            }]));
+        }
+        self.acquire(who)?;
+        hand(target);
+        Ok(())
+    }
+
+    /// The gains as the API shows them.
+    pub fn gains_json(&self, g: &Gains) -> Value {
+        patch::gains_json(g, self.sensors.len())
+    }
+}
+
+fn join(fields: &[&String]) -> String {
+    fields
+        .iter()
+        .map(|s| s.as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
+}

@@ -1,0 +1,297 @@
+//! `/ws`: telemetry out, commands in.
+//!
+//! Each client gets the shared broadcast (a bounded ring: a client that
+//! falls behind skips to the newest frames and its loss is counted) and a
+//! small reply queue. Its sending and receiving run as two futures joined by
+//! `select!`; a send stuck for [`SEND_TIMEOUT`] closes the client. Nothing a
+//! client does can hold the loop or another client.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{HeaderMap, header};
+use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
+use serde::Deserialize;
+use serde_json::{Value, json};
+use tokio::sync::{broadcast, mpsc};
+
+use crate::api::{ApiError, constant_time_eq};
+use crate::lease::Holder;
+use crate::state::{AppState, HandTarget, OpError, Outgoing};
+
+/// Largest message accepted from a client, bytes.
+pub const MESSAGE_LIMIT: usize = 64 * 1024;
+/// A client whose socket accepts nothing for this long is dropped.
+pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+const REPLY_QUEUE: usize = 32;
+
+/// `?token=` on the upgrade.
+#[derive(Deserialize)]
+pub struct WsQuery {
+    token: Option<String>,
+}
+
+fn origin_allowed(state: &AppState, headers: &HeaderMap) -> Result<(), String> {
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        // Not a browser: nothing to forge.
+        return Ok(());
+    };
+    let origin = origin
+        .to_str()
+        .map_err(|_| "unreadable Origin header".to_string())?;
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .unwrap_or("");
+    let own = [format!("http://{host}"), format!("https://{host}")];
+    if own.iter().any(|o| o == origin) || state.allowed_origins.iter().any(|o| o == origin) {
+        Ok(())
+    } else {
+        Err(format!(
+            "origin {origin} may not open /ws (allowed: this gateway's own origin and server.allowed_origins)"
+        ))
+    }
+}
+
+/// The upgrade: Origin checked, optional `?token=`.
+pub async fn upgrade(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Query(q): Query<WsQuery>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    if let Err(why) = origin_allowed(&state, &headers) {
+        return ApiError::Forbidden(why).into_response();
+    }
+    let authed = match (&state.token, &q.token) {
+        (None, _) => true,
+        (Some(t), Some(given)) if constant_time_eq(t.as_bytes(), given.as_bytes()) => true,
+        (Some(_), Some(_)) => return ApiError::Unauthorized.into_response(),
+        (Some(_), None) => false,
+    };
+    ws.max_message_size(MESSAGE_LIMIT)
+        .max_frame_size(MESSAGE_LIMIT)
+        .on_upgrade(move |socket| client(socket, state, authed))
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+enum ClientMsg {
+    Auth { token: String },
+    Estop,
+    Reset,
+    SetGains { gains: Value },
+    SetMode { mode: Value },
+    Hand { target: [f64; 3], grip: bool },
+    Lease { action: LeaseAction },
+}
+
+#[derive(Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum LeaseAction {
+    Acquire,
+    Release,
+}
+
+fn text(v: Value) -> Message {
+    Message::Text(Utf8Bytes::from(v.to_string()))
+}
+
+fn op_error(of: &str, e: OpError) -> Value {
+    match e {
+        OpError::Fields(errors) => json!({
+            "type": "error", "of": of,
+            "error": errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; "),
+            "field": errors.first().map(|e| e.field.clone()),
+            "errors": errors,
+        }),
+        OpError::Lease(busy) => {
+            json!({"type": "error", "of": of, "error": busy.to_string(), "lease": {"holder": busy.holder}})
+        }
+        OpError::Refused(why) => {
+            json!({"type": "error", "of": of, "error": format!("reset refused: {why}"), "reason": why})
+        }
+        OpError::Unavailable(why) | OpError::NotHere(why) => {
+            json!({"type": "error", "of": of, "error": why})
+        }
+    }
+}
+
+struct Session {
+    state: AppState,
+    me: Holder,
+    authed: bool,
+}
+
+impl Session {
+    /// Handle one client message; the reply, if any, and whether to close.
+    async fn handle(&mut self, raw: &str) -> (Option<Value>, bool) {
+        let msg: ClientMsg = match serde_json::from_str(raw) {
+            Ok(m) => m,
+            Err(e) => {
+                return (
+                    Some(
+                        json!({"type": "error", "of": null, "error": format!("bad message: {e}")}),
+                    ),
+                    false,
+                );
+            }
+        };
+        if let ClientMsg::Auth { token } = &msg {
+            return match &self.state.token {
+                Some(t) if !constant_time_eq(t.as_bytes(), token.as_bytes()) => (
+                    Some(json!({"type": "error", "of": "auth", "error": "wrong operator token"})),
+                    true,
+                ),
+                _ => {
+                    self.authed = true;
+                    (Some(json!({"type": "ack", "of": "auth"})), false)
+                }
+            };
+        }
+        if let ClientMsg::Estop = msg {
+            // Anyone may stop.
+            self.state.estop();
+            return (
+                Some(json!({"type": "ack", "of": "estop", "estop": true})),
+                false,
+            );
+        }
+        let of = match &msg {
+            ClientMsg::Reset => "reset",
+            ClientMsg::SetGains { .. } => "set_gains",
+            ClientMsg::SetMode { .. } => "set_mode",
+            ClientMsg::Hand { .. } => "hand",
+            ClientMsg::Lease { .. } => "lease",
+            ClientMsg::Auth { .. } | ClientMsg::Estop => "",
+        };
+        if !self.authed {
+            return (
+                Some(json!({"type": "error", "of": of,
+                    "error": "not authorised: send {\"type\":\"auth\",\"token\":...} first"})),
+                false,
+            );
+        }
+        let s = &self.state;
+        let reply = match msg {
+            ClientMsg::Reset => s
+                .reset(&self.me)
+                .await
+                .map(|()| json!({"type": "ack", "of": of, "estop": false})),
+            ClientMsg::SetGains { gains } => s
+                .set_gains(&self.me, &gains)
+                .await
+                .map(|g| json!({"type": "ack", "of": of, "gains": s.gains_json(&g)})),
+            ClientMsg::SetMode { mode } => s
+                .set_mode(&self.me, &mode)
+                .await
+                .map(|m| json!({"type": "ack", "of": of, "mode": m})),
+            // Hand targets stream at the input rate: no ack unless refused.
+            ClientMsg::Hand { target, grip } => match s.hand(&self.me, HandTarget { target, grip })
+            {
+                Ok(()) => return (None, false),
+                Err(e) => Err(e),
+            },
+            ClientMsg::Lease {
+                action: LeaseAction::Acquire,
+            } => s
+                .acquire(&self.me)
+                .map(|()| json!({"type": "ack", "of": of, "lease": {"held": true, "yours": true}})),
+            ClientMsg::Lease {
+                action: LeaseAction::Release,
+            } => {
+                s.release(&self.me);
+                Ok(json!({"type": "ack", "of": of, "lease": {"yours": false}}))
+            }
+            ClientMsg::Auth { .. } | ClientMsg::Estop => return (None, false),
+        };
+        (Some(reply.unwrap_or_else(|e| op_error(of, e))), false)
+    }
+}
+
+async fn client(socket: WebSocket, state: AppState, authed: bool) {
+    let id = state.next_client_id();
+    let me = Holder::Ws(id);
+    let metrics = state.metrics.clone();
+    metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
+    tracing::debug!(client = id, "websocket client connected");
+
+    let (mut sink, mut stream) = socket.split();
+    let mut frames = state.outgoing.subscribe();
+    let (reply_tx, mut reply_rx) = mpsc::channel::<Message>(REPLY_QUEUE);
+
+    let sending = async {
+        loop {
+            let msg = tokio::select! {
+                biased;
+                reply = reply_rx.recv() => match reply {
+                    Some(m) => m,
+                    None => break,
+                },
+                frame = frames.recv() => match frame {
+                    Ok(Outgoing::Telemetry { holder, yours, others }) => {
+                        let mine = holder.as_ref() == Some(&me);
+                        metrics.ws_frames_sent.fetch_add(1, Ordering::Relaxed);
+                        Message::Text(if mine { yours } else { others })
+                    }
+                    Ok(Outgoing::Event(e)) => Message::Text(e),
+                    Err(broadcast::error::RecvError::Lagged(n)) => {
+                        metrics.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
+                        continue;
+                    }
+                    Err(broadcast::error::RecvError::Closed) => break,
+                },
+            };
+            let close = matches!(msg, Message::Close(_));
+            match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
+                Ok(Ok(())) if !close => {}
+                _ => break,
+            }
+        }
+    };
+
+    let receiving = async {
+        let mut session = Session {
+            state: state.clone(),
+            me: me.clone(),
+            authed,
+        };
+        while let Some(Ok(msg)) = stream.next().await {
+            let (reply, close) = match msg {
+                Message::Text(t) => session.handle(t.as_str()).await,
+                Message::Binary(_) => (
+                    Some(
+                        json!({"type": "error", "of": null, "error": "binary messages are not understood; send JSON text"}),
+                    ),
+                    false,
+                ),
+                Message::Close(_) => break,
+                Message::Ping(_) | Message::Pong(_) => (None, false),
+            };
+            if let Some(r) = reply {
+                // A client that does not read its replies loses them.
+                let _ = reply_tx.try_send(text(r));
+            }
+            if close {
+                let _ = reply_tx.try_send(Message::Close(Some(CloseFrame {
+                    code: 1008,
+                    reason: Utf8Bytes::from_static("wrong operator token"),
+                })));
+                // Let the sender flush the reply and the close frame.
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                break;
+            }
+        }
+    };
+
+    tokio::select! {
+        () = sending => {}
+        () = receiving => {}
+    }
+    state.release(&me);
+    metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
+    tracing::debug!(client = id, "websocket client gone");
+}
