@@ -23,6 +23,7 @@ pub mod crc;
 pub mod health;
 pub mod serial;
 mod slot;
+pub mod vehicle;
 
 pub use health::{LinkHealth, Received};
 

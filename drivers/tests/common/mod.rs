@@ -56,3 +56,45 @@ impl ArmPlant for SpinArm {
         self.grip
     }
 }
+
+/// Every command a [`RecordingCar`] got, with the simulated time it got it.
+pub type CommandLog = std::sync::Arc<std::sync::Mutex<Vec<(control_core::VehicleCommand, f64)>>>;
+
+/// Test fixture for the wire: a car that records the commands it gets and reports fixed sensors.
+pub struct RecordingCar {
+    pub log: CommandLog,
+    pub steps: u64,
+}
+
+impl RecordingCar {
+    pub fn new() -> (Self, CommandLog) {
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        (
+            Self {
+                log: log.clone(),
+                steps: 0,
+            },
+            log,
+        )
+    }
+}
+
+impl sim::plant::CarPlant for RecordingCar {
+    fn command(&mut self, cmd: control_core::VehicleCommand, now: f64) {
+        self.log.lock().unwrap().push((cmd, now));
+    }
+    fn step(&mut self, _now: f64, _dt: f64) {
+        self.steps += 1;
+    }
+    fn imu(&mut self) -> ([f64; 3], [f64; 3]) {
+        ([0.5, -0.25, 9.75], [0.0, 0.0, 0.125])
+    }
+    fn ranges(&mut self, out: &mut [f64]) -> usize {
+        let r = [1.5, 0.25, f64::MAX];
+        out[..3].copy_from_slice(&r);
+        3
+    }
+    fn wheel_speed(&self) -> Option<f64> {
+        Some(0.75)
+    }
+}

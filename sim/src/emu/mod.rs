@@ -8,6 +8,7 @@
 //! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
 
+pub mod car;
 pub mod firmware;
 
 use std::time::{Duration, Instant};

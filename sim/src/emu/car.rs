@@ -1,0 +1,263 @@
+//! The car's on-board endpoint, emulated: serves `drivers::vehicle` on a UDP port and drives a [`CarPlant`].
+//!
+//! ```text
+//!  gateway ──UDP──► bound socket (127.0.0.1:0 allowed; see local_addr)
+//!                    each tick (default 200 Hz, absolute deadlines, missed ticks skipped):
+//!                      drain datagrams: valid Command → plant.command(effective, now)
+//!                                       valid Heartbeat → remembered for the echo
+//!                      plant.step(now, dt)
+//!                      every 1/telemetry_rate: Telemetry → last valid sender
+//!                      every 1/heartbeat_rate: Heartbeat → last valid sender
+//! ```
+//!
+//! The endpoint has no failsafe of its own: when commands stop it simply
+//! stops calling `command()`, and the plant's failsafe brakes (as the real
+//! car's firmware does). E-stop and hold commands reach the plant as zero.
+
+use super::Ticker;
+use crate::plant::CarPlant;
+use control_core::params::MAX_SENSORS;
+use drivers::health::SeqVerdict;
+use drivers::vehicle::{
+    Body, CarCommand, Header, Heartbeat, MAX_PACKET, Packet, PeerFilter, Telemetry, decode, encode,
+    new_session_id,
+};
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+/// Most physics sub-steps after a stall.
+pub const MAX_CATCHUP: u32 = 20;
+
+/// How the emulated car endpoint behaves.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CarEndpointConfig {
+    /// Address to listen on.
+    pub bind: SocketAddr,
+    /// Physics steps per second.
+    pub step_rate_hz: u32,
+    /// Telemetry datagrams per second (rounded to whole steps).
+    pub telemetry_rate_hz: u32,
+    /// Heartbeats per second (rounded to whole steps).
+    pub heartbeat_rate_hz: u32,
+}
+
+impl Default for CarEndpointConfig {
+    /// Loopback, any port; 200 Hz physics, 100 Hz telemetry, 10 Hz heartbeat.
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            step_rate_hz: 200,
+            telemetry_rate_hz: 100,
+            heartbeat_rate_hz: 10,
+        }
+    }
+}
+
+/// Counters of the car endpoint.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CarStats {
+    /// Valid commands handed to the plant.
+    pub commands: u64,
+    /// Valid heartbeats received.
+    pub heartbeats: u64,
+    /// Datagrams dropped (any reason: foreign, truncated, CRC, malformed, stale).
+    pub dropped: u64,
+    /// Telemetry datagrams sent.
+    pub telemetry_sent: u64,
+    /// Physics steps taken.
+    pub steps: u64,
+    /// Ticks skipped after stalls.
+    pub missed_ticks: u64,
+    /// The last valid command received.
+    pub last_command: Option<CarCommand>,
+}
+
+struct Shared {
+    stop: AtomicBool,
+    stats: Mutex<CarStats>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// A running car endpoint; stops when dropped.
+pub struct CarEndpoint {
+    shared: Arc<Shared>,
+    local: SocketAddr,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl CarEndpoint {
+    /// Bind and start serving `plant`.
+    pub fn spawn(plant: impl CarPlant + 'static, config: CarEndpointConfig) -> io::Result<Self> {
+        let sock = UdpSocket::bind(config.bind)?;
+        let local = sock.local_addr()?;
+        sock.set_nonblocking(true)?;
+        let shared = Arc::new(Shared {
+            stop: AtomicBool::new(false),
+            stats: Mutex::new(CarStats::default()),
+        });
+        let sh = Arc::clone(&shared);
+        let thread = thread::Builder::new()
+            .name("car-emu".into())
+            .spawn(move || run(plant, &config, &sock, &sh))?;
+        Ok(Self {
+            shared,
+            local,
+            thread: Some(thread),
+        })
+    }
+
+    /// The address the endpoint listens on (give this to the gateway).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local
+    }
+
+    /// Counters now.
+    pub fn stats(&self) -> CarStats {
+        *lock(&self.shared.stats)
+    }
+
+    /// Stop the endpoint and close its socket (the car goes silent).
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for CarEndpoint {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+fn every(step_rate: u32, rate: u32) -> u64 {
+    u64::from((step_rate / rate.max(1)).max(1))
+}
+
+fn run(mut plant: impl CarPlant, cfg: &CarEndpointConfig, sock: &UdpSocket, sh: &Shared) {
+    let step_rate = cfg.step_rate_hz.max(1);
+    let period = Duration::from_secs_f64(1.0 / f64::from(step_rate));
+    let dt = period.as_secs_f64();
+    let tlm_every = every(step_rate, cfg.telemetry_rate_hz);
+    let hb_every = every(step_rate, cfg.heartbeat_rate_hz);
+    let epoch = Instant::now();
+    let session = new_session_id();
+    let mut seq: u32 = 0;
+    let mut peer = PeerFilter::default();
+    let mut gateway: Option<SocketAddr> = None;
+    let mut echo = Heartbeat::default();
+    let mut estop_seen = false;
+    let mut ticker = Ticker::new(period);
+    let mut tick: u64 = 0;
+    let mut sim_time = 0.0;
+    let mut rx = [0u8; 2048];
+    let mut out = Vec::with_capacity(MAX_PACKET);
+    while !sh.stop.load(Ordering::SeqCst) {
+        let elapsed = ticker.wait();
+        tick += u64::from(elapsed);
+
+        // Every datagram waiting, each checked before it is acted on.
+        loop {
+            let (n, from) = match sock.recv_from(&mut rx) {
+                Ok(r) => r,
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
+                Err(_) => break,
+            };
+            let accepted = decode(&rx[..n])
+                .ok()
+                .filter(|p| !matches!(p.body, Body::Telemetry(_)))
+                .filter(|p| matches!(peer.check(&p.header), SeqVerdict::Accept { .. }));
+            let mut st = lock(&sh.stats);
+            let Some(p) = accepted else {
+                st.dropped += 1;
+                continue;
+            };
+            gateway = Some(from);
+            match p.body {
+                Body::Command(c) => {
+                    st.commands += 1;
+                    st.last_command = Some(c);
+                    estop_seen = c.flags & drivers::vehicle::CMD_ESTOP != 0;
+                    plant.command(c.effective(), sim_time);
+                }
+                Body::Heartbeat(_) => {
+                    st.heartbeats += 1;
+                    echo = Heartbeat {
+                        echo_session: p.header.session,
+                        echo_seq: p.header.seq,
+                        echo_time_us: p.header.time_us,
+                    };
+                }
+                Body::Telemetry(_) => {}
+            }
+        }
+
+        let steps = elapsed.min(MAX_CATCHUP);
+        for _ in 0..steps {
+            sim_time += dt;
+            plant.step(sim_time, dt);
+        }
+        {
+            let mut st = lock(&sh.stats);
+            st.steps += u64::from(steps);
+            st.missed_ticks += u64::from(elapsed - 1);
+        }
+
+        let Some(to) = gateway else { continue };
+        let header = |seq: &mut u32| {
+            *seq = seq.wrapping_add(1);
+            Header {
+                session,
+                seq: *seq,
+                time_us: epoch.elapsed().as_micros() as u64,
+            }
+        };
+        // A tick that skipped several periods still sends at most one of each.
+        let crossed = |k: u64| tick / k != (tick - u64::from(elapsed)) / k;
+        if crossed(tlm_every) {
+            let (acc, gyro) = plant.imu();
+            let mut t = Telemetry {
+                acc,
+                gyro,
+                wheel_speed: plant.wheel_speed(),
+                estop: estop_seen,
+                ..Telemetry::default()
+            };
+            let mut ranges = [f64::MAX; MAX_SENSORS];
+            t.count = plant.ranges(&mut ranges).min(MAX_SENSORS);
+            t.ranges = ranges;
+            encode(
+                &Packet {
+                    header: header(&mut seq),
+                    body: Body::Telemetry(t),
+                },
+                &mut out,
+            );
+            if sock.send_to(&out, to).is_ok() {
+                lock(&sh.stats).telemetry_sent += 1;
+            }
+        }
+        if crossed(hb_every) {
+            encode(
+                &Packet {
+                    header: header(&mut seq),
+                    body: Body::Heartbeat(echo),
+                },
+                &mut out,
+            );
+            let _ = sock.send_to(&out, to);
+        }
+    }
+}
