@@ -25,6 +25,7 @@ let frame = null;        // last telemetry frame
 let frameAt = 0;         // performance.now() when it arrived
 let frames = 0;          // frames received since load
 let connected = false;
+let connectedAt = 0;
 let linkInfo = { connected: false, attempt: 0, retryInMs: 0, reason: 'connecting' };
 let paused = false;
 let dirty = true;
@@ -131,6 +132,7 @@ function onLinkState(s) {
   linkInfo = s;
   connected = s.connected;
   if (connected) {
+    connectedAt = performance.now();
     log('ws', 'connected', 'ok');
     $('banner-error').hidden = true;
     tuning.load();
@@ -143,10 +145,12 @@ function onLinkState(s) {
 
 function renderConnection() {
   const now = performance.now();
-  const silentMs = frame ? now - frameAt : Infinity;
-  const stale = !connected || (frames > 0 && silentMs > STALE_MS);
+  // Silent since the last frame, or since connecting if none came since.
+  const since = Math.max(frame ? frameAt : 0, connectedAt);
+  const silentMs = now - since;
+  const stale = !connected || (silentMs > STALE_MS && (frameAt >= connectedAt || silentMs > 2000));
   const banner = $('banner-disconnect');
-  banner.hidden = !stale || (connected && frames === 0);
+  banner.hidden = !stale;
   document.body.classList.toggle('stale', stale && frames > 0);
   if (!connected) {
     const why = linkInfo.reason ? ` (${linkInfo.reason})` : '';
