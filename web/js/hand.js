@@ -43,6 +43,7 @@ export class Hand {
     this.last = performance.now();
     this.timer = 0;
     this.idleSent = true; // nothing to say until the hand first moves
+    this.refusedAt = -Infinity;
 
     this.gripBtn.addEventListener('click', () => this.setGrip(!this.grip));
     this.pad.addEventListener('pointerdown', (e) => {
@@ -73,6 +74,7 @@ export class Hand {
       this.setGrip(false);
       this.setEnabled(false);
     } else {
+      this.refusedAt = performance.now();
       this.targetEl.textContent = `refused: ${why}`;
     }
   }
@@ -150,6 +152,6 @@ export class Hand {
       this.idleSent = !active && ok;
     }
     if (source !== this.source) { this.source = source; this.srcEl.textContent = `source: ${source}`; }
-    this.targetEl.textContent = `Δθ1 ${target[0].toFixed(2)}  Δθ3 ${target[2].toFixed(2)} rad${ok ? '' : ' (not sent)'}`;
+    if (!(now - this.refusedAt < 3000)) this.targetEl.textContent = `Δθ1 ${target[0].toFixed(2)}  Δθ3 ${target[2].toFixed(2)} rad${ok ? '' : ' (not sent)'}`;
   }
 }

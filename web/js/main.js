@@ -336,15 +336,25 @@ function renderStatus() {
 setInterval(renderStatus, DOM_EVERY_MS);
 
 // ---------- drawing (requestAnimationFrame) ----------
+// Figures for diagnostics and the soak measurement (docs/benchmarks.md).
+const stats = { frames: 0, draws: 0, drawMsTotal: 0, drawMsMax: 0 };
+window.dashboard = { stats };
+
 function draw() {
   if (dirty) {
+    const t0 = performance.now();
     dirty = false;
     const win = Number($('chart-window').value) || 20;
     if (!paused) for (const c of Object.values(C)) c.draw(win);
     handle.target = hand.enabled ? hand.target : null;
     map.draw();
     handle.draw();
+    const ms = performance.now() - t0;
+    stats.draws += 1;
+    stats.drawMsTotal += ms;
+    if (ms > stats.drawMsMax) stats.drawMsMax = ms;
   }
+  stats.frames = frames;
   requestAnimationFrame(draw);
 }
 requestAnimationFrame(draw);
