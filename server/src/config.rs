@@ -108,12 +108,23 @@ pub struct ArmConfig {
     pub q_home: [f64; 3],
     /// Cartesian force limit, N.
     pub force_limit: f64,
+    /// Joint angle at zero encoder counts, rad.
+    pub joint_offset: [f64; 3],
+    /// Encoder counts per motor revolution (after ×4 quadrature).
+    pub counts_per_rev: [f64; 3],
+    /// Capstan ratio joint/motor; a negative one flips the joint's direction.
+    pub gear: [f64; 3],
+    /// Grip sensor raw value (0–1023) at or above which the handle is held.
+    pub grip_held_above: u16,
+    /// Grip sensor raw value at or below which the handle is released.
+    pub grip_released_below: u16,
 }
 
 impl Default for ArmConfig {
     fn default() -> Self {
         let g = ArmGeometry::default();
         let c = control_core::Config::default();
+        let p = control_core::params::Phantom15::cavusoglu();
         Self {
             port: "/dev/ttyACM0".into(),
             baud: 115_200,
@@ -122,6 +133,11 @@ impl Default for ArmConfig {
             b: g.b,
             q_home: c.q_home,
             force_limit: c.force_limit,
+            joint_offset: [0.0; 3],
+            counts_per_rev: [f64::from(p.counts_per_rev); 3],
+            gear: p.gear,
+            grip_held_above: 600,
+            grip_released_below: 400,
         }
     }
 }
@@ -153,6 +169,10 @@ pub struct VehicleConfig {
     pub local: SocketAddr,
     /// The link counts as down when no valid telemetry arrived for this long, ms.
     pub link_timeout_ms: u64,
+    /// Commands sent to the car per second (the e-stop waits at most one period).
+    pub command_rate_hz: f64,
+    /// Heartbeats sent per second.
+    pub heartbeat_rate_hz: f64,
     /// What the accelerometer reads at rest on level ground, m/s².
     pub accel_at_rest: [f64; 3],
     /// The range sensors, in the order the car reports them.
@@ -174,6 +194,8 @@ impl Default for VehicleConfig {
             address: SocketAddr::from(([192, 168, 4, 1], 4210)),
             local: SocketAddr::from(([0, 0, 0, 0], 0)),
             link_timeout_ms: 200,
+            command_rate_hz: 1000.0,
+            heartbeat_rate_hz: 10.0,
             accel_at_rest: control_core::Config::default().accel_at_rest,
             sensors,
         }
@@ -291,10 +313,42 @@ impl Config {
             )?;
         }
         check_range("arm.force_limit", a.force_limit, 0.0, 50.0)?;
+        for i in 0..3 {
+            let pi = std::f64::consts::PI;
+            check_range(
+                &format!("arm.joint_offset[{i}]"),
+                a.joint_offset[i],
+                -pi,
+                pi,
+            )?;
+            check_range(
+                &format!("arm.counts_per_rev[{i}]"),
+                a.counts_per_rev[i],
+                1.0,
+                1e7,
+            )?;
+            if !a.gear[i].is_finite() || a.gear[i].abs() < 0.01 || a.gear[i].abs() > 1000.0 {
+                return Err(bad(
+                    &format!("arm.gear[{i}]"),
+                    format!(
+                        "must be within ±[0.01, 1000] (negative flips the joint), got {}",
+                        a.gear[i]
+                    ),
+                ));
+            }
+        }
+        if a.grip_held_above > 1023 || a.grip_released_below >= a.grip_held_above {
+            return Err(bad(
+                "arm.grip_released_below",
+                "must be below arm.grip_held_above, both within 0–1023",
+            ));
+        }
         let v = &self.vehicle;
         if !(1..=10_000).contains(&v.link_timeout_ms) {
             return Err(bad("vehicle.link_timeout_ms", "must be within [1, 10000]"));
         }
+        check_range("vehicle.command_rate_hz", v.command_rate_hz, 1.0, 2000.0)?;
+        check_range("vehicle.heartbeat_rate_hz", v.heartbeat_rate_hz, 0.1, 100.0)?;
         for (i, x) in v.accel_at_rest.iter().enumerate() {
             check_range(&format!("vehicle.accel_at_rest[{i}]"), *x, -50.0, 50.0)?;
         }

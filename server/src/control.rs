@@ -420,8 +420,10 @@ impl ControlLoop {
             if crate::safety::halted() {
                 break;
             }
-            self.vehicle.send(out.command);
-            self.arm.send_pwm(out.pwm);
+            let stopped = out.state == State::EStopped;
+            let motors = !matches!(out.state, State::EStopped | State::Fault);
+            self.vehicle.send(out.command, stopped);
+            self.arm.send_pwm(out.pwm, motors);
 
             if let (Some(tx), Some(answer)) = (reset_reply, out.reset) {
                 let _ = tx.send(answer);
@@ -500,8 +502,8 @@ impl ControlLoop {
         }
         // Leaving, for whatever reason: the safe answer is zero, said a few times.
         for _ in 0..3 {
-            self.vehicle.send(VehicleCommand::ZERO);
-            self.arm.send_pwm([0.0; 3]);
+            self.vehicle.send(VehicleCommand::ZERO, true);
+            self.arm.send_pwm([0.0; 3], false);
             std::thread::sleep(Duration::from_millis(2));
         }
         report

@@ -69,8 +69,8 @@ pub trait ArmLink: Send {
     fn latest(&mut self) -> Option<ArmSample>;
     /// Link health now.
     fn health(&mut self) -> LinkHealth;
-    /// Hand over motor duties (−1…1); never blocks.
-    fn send_pwm(&mut self, pwm: [f64; 3]);
+    /// Hand over motor duties (−1…1) and whether the motors are enabled; never blocks.
+    fn send_pwm(&mut self, pwm: [f64; 3], enable: bool);
 }
 
 /// The vehicle link as the loop sees it.
@@ -79,8 +79,8 @@ pub trait VehicleLink: Send {
     fn latest(&mut self) -> Option<CarSample>;
     /// Link health now.
     fn health(&mut self) -> LinkHealth;
-    /// Hand over the command; never blocks.
-    fn send(&mut self, cmd: VehicleCommand);
+    /// Hand over the command, flagged as an e-stop when latched; never blocks.
+    fn send(&mut self, cmd: VehicleCommand, estop: bool);
 }
 
 /// Sends the zero command to the car and zero duty to the arm from any thread
@@ -119,7 +119,7 @@ impl ArmLink for Unconnected {
     fn health(&mut self) -> LinkHealth {
         Self::health()
     }
-    fn send_pwm(&mut self, _pwm: [f64; 3]) {}
+    fn send_pwm(&mut self, _pwm: [f64; 3], _enable: bool) {}
 }
 
 impl VehicleLink for Unconnected {
@@ -129,7 +129,7 @@ impl VehicleLink for Unconnected {
     fn health(&mut self) -> LinkHealth {
         Self::health()
     }
-    fn send(&mut self, _cmd: VehicleCommand) {}
+    fn send(&mut self, _cmd: VehicleCommand, _estop: bool) {}
 }
 
 impl Devices {

@@ -52,7 +52,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(config.server.bind)
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
-        let (devices, sim, base_mode) = server::rig::build(&cli, &config)?;
+        let (devices, sim, base_mode) = server::rig::build(&cli, &mut config)?;
         let running = gateway::start(
             Options {
                 config,

@@ -74,6 +74,7 @@ struct LeaseBrief {
     held: bool,
     yours: bool,
     holder: Option<String>,
+    expires_in_s: f64,
 }
 
 /// One telemetry frame.
@@ -215,6 +216,7 @@ impl Frame {
                 held: lease.held,
                 yours: lease.yours,
                 holder: lease.holder.clone(),
+                expires_in_s: lease.expires_in_s,
             },
         }
     }

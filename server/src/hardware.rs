@@ -1,0 +1,128 @@
+//! The real drivers behind the loop's [`ArmLink`] and [`VehicleLink`] traits.
+//!
+//! Both driver handles run their own I/O threads and answer every call at
+//! once; they are shared (`Arc`) between the loop and the [`Stopper`], which
+//! may zero them from any thread (e-stop fast path, panic hook, shutdown).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use control_core::VehicleCommand;
+use drivers::arm::joints::JointConfig;
+use drivers::arm::link::{ArmLink as SerialArmLink, ArmLinkConfig};
+use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
+
+use crate::config::Config;
+use crate::devices::{ArmLink, ArmSample, CarSample, Devices, LinkHealth, Stopper, VehicleLink};
+
+fn health(h: &drivers::LinkHealth) -> LinkHealth {
+    LinkHealth {
+        up: h.up,
+        frames: h.frames,
+        frames_per_s: h.frames_per_s,
+        errors: h.dropped(),
+        dropped: h.send_errors,
+        age_s: h.last_frame_age.map_or(f64::INFINITY, |a| a.as_secs_f64()),
+    }
+}
+
+/// The arm over its serial adapter.
+pub struct SerialArm(pub Arc<SerialArmLink>);
+
+impl ArmLink for SerialArm {
+    fn latest(&mut self) -> Option<ArmSample> {
+        self.0.latest().map(|r| ArmSample {
+            q: r.value.joints.q,
+            qd: r.value.joints.qd,
+            grip: r.value.joints.grip,
+        })
+    }
+    fn health(&mut self) -> LinkHealth {
+        health(&self.0.health())
+    }
+    fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
+        self.0.send(pwm, enable);
+    }
+}
+
+/// The car over its UDP adapter.
+pub struct UdpCar(pub Arc<UdpVehicleLink>);
+
+impl VehicleLink for UdpCar {
+    fn latest(&mut self) -> Option<CarSample> {
+        self.0.latest().map(|r| {
+            let t = r.value.telemetry;
+            CarSample {
+                acc: t.acc,
+                gyro: t.gyro,
+                ranges: t.ranges,
+                n_ranges: t.count,
+                wheel_speed: t.wheel_speed,
+            }
+        })
+    }
+    fn health(&mut self) -> LinkHealth {
+        health(&self.0.health())
+    }
+    fn send(&mut self, cmd: VehicleCommand, estop: bool) {
+        self.0.send(cmd, estop);
+    }
+}
+
+/// The serial adapter's settings from `[arm]`.
+pub fn arm_config(config: &Config, path: impl Into<std::path::PathBuf>) -> ArmLinkConfig {
+    let a = &config.arm;
+    let mut c = ArmLinkConfig::new(path);
+    c.baud = a.baud;
+    c.silence_timeout = Duration::from_millis(a.link_timeout_ms);
+    c.joints = JointConfig {
+        offset: a.joint_offset,
+        counts_per_rev: a.counts_per_rev,
+        gear: a.gear,
+        grip_held_above: a.grip_held_above,
+        grip_released_below: a.grip_released_below,
+        ..JointConfig::default()
+    };
+    c
+}
+
+/// The UDP adapter's settings from `[vehicle]`.
+pub fn vehicle_config(config: &Config, car: std::net::SocketAddr) -> VehicleLinkConfig {
+    let v = &config.vehicle;
+    let mut c = VehicleLinkConfig::new(car);
+    c.bind = v.local;
+    c.command_rate_hz = v.command_rate_hz;
+    c.heartbeat_rate_hz = v.heartbeat_rate_hz;
+    c.silence_timeout = Duration::from_millis(v.link_timeout_ms);
+    c
+}
+
+/// Start both adapters and wrap them for the loop.
+pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Result<Devices> {
+    let arm = Arc::new(SerialArmLink::spawn(arm)?);
+    let car = Arc::new(UdpVehicleLink::spawn(vehicle)?);
+    let (a, c) = (arm.clone(), car.clone());
+    let stopper: Stopper = Arc::new(move || {
+        c.send(VehicleCommand::ZERO, true);
+        a.send([0.0; 3], false);
+    });
+    Ok(Devices {
+        arm: Box::new(SerialArm(arm)),
+        vehicle: Box::new(UdpCar(car)),
+        stopper,
+    })
+}
+
+/// Real hardware as configured.
+pub fn devices(config: &Config) -> anyhow::Result<Devices> {
+    let devices = connect(
+        arm_config(config, &config.arm.port),
+        vehicle_config(config, config.vehicle.address),
+    )?;
+    tracing::info!(
+        arm = %config.arm.port,
+        vehicle = %config.vehicle.address,
+        "drivers started; links come up when the devices answer"
+    );
+    Ok(devices)
+}
