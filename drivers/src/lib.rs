@@ -21,6 +21,7 @@ pub mod arm;
 pub mod cobs;
 pub mod crc;
 pub mod health;
+pub mod roboclaw;
 pub mod serial;
 mod slot;
 pub mod vehicle;

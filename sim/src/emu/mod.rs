@@ -10,6 +10,7 @@
 
 pub mod car;
 pub mod firmware;
+pub mod roboclaw;
 
 use std::time::{Duration, Instant};
 
