@@ -1,3 +1,35 @@
-//! Criterion benchmark of the let-go experiment (in progress).
+//! Criterion benchmarks of the simulator: the 20 s let-go experiment at
+//! 1 kHz (must run ≥ 1000× faster than real time), and one tick.
 
-fn main() {}
+use criterion::{Criterion, criterion_group, criterion_main};
+use sim::experiments::LetGo;
+use sim::human::{PaperScript, Script};
+use sim::simulation::{SimConfig, Simulation};
+use std::hint::black_box;
+
+fn letgo(c: &mut Criterion) {
+    let mut g = c.benchmark_group("letgo");
+    g.sample_size(20);
+    // The paper's Fig 8 B gains without grip sensor: the handle keeps moving
+    // for the whole run, the costly case.
+    let exp = LetGo::default();
+    g.bench_function("letgo_20s_1khz", |b| {
+        b.iter(|| black_box(exp.run().expect("valid gains")))
+    });
+    g.finish();
+}
+
+fn tick(c: &mut Criterion) {
+    let cfg = SimConfig {
+        script: Script::Paper(PaperScript {
+            release_at: 1e9,
+            ..PaperScript::default()
+        }),
+        ..SimConfig::default()
+    };
+    let mut sim = Simulation::new(cfg).expect("valid config");
+    c.bench_function("simulation_tick", |b| b.iter(|| black_box(sim.step())));
+}
+
+criterion_group!(benches, letgo, tick);
+criterion_main!(benches);

@@ -171,6 +171,15 @@ impl Dynamics {
         c
     }
 
+    /// The Coriolis and centrifugal torque `C(q, q̇)·q̇`, computed directly as
+    /// `Ḣ·q̇ − ½·(q̇ᵀ·∂H/∂q_i·q̇)_i` (the same Christoffel sum, fewer flops).
+    pub fn coriolis_torque(&self, q: &Vector3<f64>, qd: &Vector3<f64>) -> Vector3<f64> {
+        let dh = self.mass_partials(q);
+        let hdot = dh[1] * qd[1] + dh[2] * qd[2];
+        let quad = Vector3::new(0.0, qd.dot(&(dh[1] * qd)), qd.dot(&(dh[2] * qd)));
+        hdot * qd - 0.5 * quad
+    }
+
     /// Gravity torque `G(q)`, the controller's own (spec §6).
     pub fn gravity(&self, q: &Vector3<f64>) -> Vector3<f64> {
         self.model.gravity(q)
@@ -321,7 +330,7 @@ impl Arm {
         let qd = self.qd;
         let hm = self.dynamics.mass(&q);
         // f: generalised force at (q, q̇); d, k: its slopes −∂f/∂q̇, −∂f/∂q of the stiff parts.
-        let mut f = -(self.dynamics.coriolis(&q, &qd) * qd) - self.dynamics.gravity(&q);
+        let mut f = -self.dynamics.coriolis_torque(&q, &qd) - self.dynamics.gravity(&q);
         let mut d = Matrix3::zeros();
         let mut k = Matrix3::zeros();
         for j in 0..3 {
@@ -354,7 +363,8 @@ impl Arm {
 
         let a = hm + h * d + h * h * k;
         let rhs = h * (f - h * (k * qd));
-        let dqd = a.lu().solve(&rhs).unwrap_or_else(Vector3::zeros);
+        // A is symmetric positive definite (H plus PSD slopes): always invertible.
+        let dqd = a.try_inverse().map_or_else(Vector3::zeros, |inv| inv * rhs);
         self.qd += dqd;
         self.q += h * self.qd;
     }
@@ -456,6 +466,8 @@ mod tests {
             // d/dt(½q̇ᵀHq̇ + U) with τ = 0 must vanish: q̇ᵀ(½Ḣ − C)q̇ = 0.
             let p = qd.dot(&((0.5 * hdot - dyn_.coriolis(&q, &qd)) * qd));
             assert!(p.abs() < 1e-12);
+            let direct = dyn_.coriolis_torque(&q, &qd);
+            assert!((direct - dyn_.coriolis(&q, &qd) * qd).abs().max() < 1e-12);
         }
     }
 

@@ -199,11 +199,32 @@ impl CarProbe {
     }
 }
 
-/// Box–Muller standard normal sample.
-pub(crate) fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.random::<f64>().max(1e-300);
-    let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+/// Standard normal samples from a seeded RNG (Box–Muller, both halves used).
+#[derive(Clone, Debug)]
+pub(crate) struct Normal {
+    rng: ChaCha8Rng,
+    spare: Option<f64>,
+}
+
+impl Normal {
+    pub(crate) fn new(seed: u64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            spare: None,
+        }
+    }
+
+    pub(crate) fn sample(&mut self) -> f64 {
+        if let Some(z) = self.spare.take() {
+            return z;
+        }
+        let u1: f64 = self.rng.random::<f64>().max(1e-300);
+        let u2: f64 = self.rng.random();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+        self.spare = Some(r * s);
+        r * c
+    }
 }
 
 /// The simulated car.
@@ -212,8 +233,12 @@ pub struct Car {
     params: CarParams,
     scene: Scene,
     segments: Vec<Segment>,
-    rng: ChaCha8Rng,
+    rng: Normal,
     truth: CarTruth,
+    /// A lower bound of the body's clearance from every wall, m.
+    gap_bound: f64,
+    /// `dt` and the lag factors `1 − e^(−dt/τ)` of speed and steering for it.
+    lags: (f64, f64, f64),
     cmd: VehicleCommand,
     last_cmd_at: Option<f64>,
     rejected: u64,
@@ -228,9 +253,9 @@ pub struct Car {
 impl Car {
     /// A car at the scene's start pose, at rest, with its RNG seeded by `seed`.
     pub fn new(params: CarParams, scene: Scene, seed: u64) -> Self {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let accel_bias = std::array::from_fn(|_| params.imu.accel_bias * gaussian(&mut rng));
-        let gyro_bias = std::array::from_fn(|_| params.imu.gyro_bias * gaussian(&mut rng));
+        let mut rng = Normal::new(seed);
+        let accel_bias = std::array::from_fn(|_| params.imu.accel_bias * rng.sample());
+        let gyro_bias = std::array::from_fn(|_| params.imu.gyro_bias * rng.sample());
         let n = params.sensors.len();
         let next_reading = (0..n)
             .map(|i| i as f64 / (n as f64 * params.sensors[i].rate_hz.max(1e-3)))
@@ -246,6 +271,8 @@ impl Car {
             scene,
             rng,
             truth,
+            gap_bound: 0.0,
+            lags: (0.0, 0.0, 0.0),
             cmd: VehicleCommand::ZERO,
             last_cmd_at: None,
             rejected: 0,
@@ -298,6 +325,7 @@ impl Car {
     /// Put the car at `pose`, at rest.
     pub fn place(&mut self, pose: [f64; 3]) {
         self.truth.pose = pose;
+        self.gap_bound = 0.0;
         self.truth.v = 0.0;
         self.truth.steer = 0.0;
     }
@@ -318,7 +346,14 @@ impl Car {
 
         // Exact first-order lag over the step, then the drivetrain's limits:
         // braking toward zero may use `brake_max`, anything else `accel_max`.
-        let lag = 1.0 - (-dt / p.speed_tau).exp();
+        if self.lags.0 != dt {
+            self.lags = (
+                dt,
+                1.0 - (-dt / p.speed_tau).exp(),
+                1.0 - (-dt / p.steer_tau).exp(),
+            );
+        }
+        let (_, lag, slag) = self.lags;
         let dv = (v_target - v0) * lag;
         let slowing = v0 * dv < 0.0;
         let limit = if slowing { p.brake_max } else { p.accel_max } * dt;
@@ -328,7 +363,6 @@ impl Car {
             // crawling car with zero commanded stops: rolling resistance.
             v = 0.0;
         }
-        let slag = 1.0 - (-dt / p.steer_tau).exp();
         let ds =
             ((steer_target - self.truth.steer) * slag).clamp(-p.steer_rate * dt, p.steer_rate * dt);
         let steer = self.truth.steer + ds;
@@ -356,9 +390,21 @@ impl Car {
             ];
             clearance(&self.segments, c)
         };
-        // Moving away from a wall it already touches stays allowed.
-        let gap = body(next);
-        let blocked = gap < p.radius && gap < body(self.truth.pose);
+        // The body centre moves at most this far; while the clearance bound
+        // stays above the radius no wall can be reached and none is searched.
+        let moved = dx.hypot(dy) + p.body_center * dth.abs();
+        let blocked = if self.gap_bound - moved > p.radius {
+            self.gap_bound -= moved;
+            false
+        } else {
+            let gap = body(next);
+            // Moving away from a wall it already touches stays allowed.
+            let blocked = gap < p.radius && gap < body(self.truth.pose);
+            if !blocked {
+                self.gap_bound = gap;
+            }
+            blocked
+        };
         let t = &mut self.truth;
         if blocked {
             t.collisions += 1;
@@ -382,8 +428,8 @@ impl Car {
         let mut acc = [t.accel[0], t.accel[1], G];
         let mut gyro = [0.0, 0.0, t.omega];
         for i in 0..3 {
-            acc[i] += self.accel_bias[i] + imu.accel_noise * gaussian(&mut self.rng);
-            gyro[i] += self.gyro_bias[i] + imu.gyro_noise * gaussian(&mut self.rng);
+            acc[i] += self.accel_bias[i] + imu.accel_noise * self.rng.sample();
+            gyro[i] += self.gyro_bias[i] + imu.gyro_noise * self.rng.sample();
         }
         self.imu = (acc, gyro);
 
@@ -412,8 +458,8 @@ impl Car {
                 }
             }
             if nearest < us.max_range {
-                nearest = (nearest + us.noise * gaussian(&mut self.rng))
-                    .clamp(us.min_range, us.max_range);
+                nearest =
+                    (nearest + us.noise * self.rng.sample()).clamp(us.min_range, us.max_range);
             }
             self.ranges[i] = nearest;
         }

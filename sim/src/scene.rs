@@ -209,9 +209,11 @@ pub fn clearance(segments: &[Segment], c: [f64; 2]) -> f64 {
             } else {
                 0.0
             };
-            (wx - u * s.d[0]).hypot(wy - u * s.d[1])
+            let (ex, ey) = (wx - u * s.d[0], wy - u * s.d[1]);
+            ex * ex + ey * ey
         })
         .fold(f64::INFINITY, f64::min)
+        .sqrt()
 }
 
 #[cfg(test)]

@@ -146,6 +146,10 @@ pub struct SimConfig {
     pub sensing: Sensing,
     /// Cartesian force clamp, N (control-core's `Config::force_limit`).
     pub force_limit: f64,
+    /// Before t = 0 the car stands still this long while the accelerometer
+    /// is averaged into the controller's `accel_at_rest` (spec §4: "one
+    /// measured at rest"), s; 0 keeps the nominal (0, 0, g).
+    pub imu_calibration_s: f64,
 }
 
 impl Default for SimConfig {
@@ -166,6 +170,7 @@ impl Default for SimConfig {
             },
             sensing: Sensing::Encoders { cutoff_hz: 100.0 },
             force_limit: Config::default().force_limit,
+            imu_calibration_s: 0.5,
         }
     }
 }
@@ -272,6 +277,21 @@ impl Simulation {
         for (slot, s) in config.sensors.iter_mut().zip(&cfg.car.sensors) {
             *slot = RangeSensor { bearing: s.bearing };
         }
+        let mut car = Car::new(cfg.car, cfg.scene, cfg.seed);
+        if cfg.imu_calibration_s > 0.0 {
+            // Stand still, commands absent (the failsafe holds the car), and
+            // average the accelerometer: bias and gravity together.
+            let n = (cfg.imu_calibration_s / cfg.dt).ceil().max(1.0) as u32;
+            let mut sum = [0.0; 3];
+            for i in 0..n {
+                car.step(cfg.dt * (f64::from(i) - f64::from(n)), cfg.dt);
+                let (acc, _) = car.imu();
+                for k in 0..3 {
+                    sum[k] += acc[k];
+                }
+            }
+            config.accel_at_rest = sum.map(|s| s / f64::from(n));
+        }
         let mut controller = Controller::new(config);
         controller.set_gains(cfg.gains).map_err(SimError::Gains)?;
         controller.set_mode(cfg.mode);
@@ -284,7 +304,7 @@ impl Simulation {
             dt: cfg.dt,
             t: 0.0,
             arm: HeldArm::new(cfg.arm, human),
-            car: Car::new(cfg.car, cfg.scene, cfg.seed),
+            car,
             controller,
             sensing: cfg.sensing,
             qd_filtered: [0.0; 3],

@@ -1,3 +1,215 @@
-//! `teleop-sim`: the simulator command line (in progress).
+//! `teleop-sim`: run the paper's experiments in the simulator.
+//!
+//! ```text
+//! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--grip-sensor] [--json]
+//! teleop-sim figures --out docs/figures
+//! ```
+//!
+//! Usage errors and bad values exit with code 2, other failures with 1.
 
-fn main() {}
+use clap::{Args, Parser, Subcommand};
+use control_core::{Config, Gains};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use sim::experiments::{LetGo, LetGoResult};
+use sim::figures::{self, FigureOptions};
+use sim::scene::Scene;
+
+/// Simulated PHANToM 1.5 + RC car: the paper's experiments, reproduced.
+#[derive(Parser, Debug)]
+#[command(name = "teleop-sim", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// The release experiment of the paper's §III.C: the hand drives the
+    /// `paper` script, lets go while the car is moving and turning, and the
+    /// handle must home by itself and stop the car.
+    Letgo(LetGoArgs),
+    /// Regenerate the paper's Figs 4–11 (CSV + SVG), the gain/initial-condition
+    /// sweep, and summary.md with every gain set of the paper.
+    Figures(FiguresArgs),
+}
+
+#[derive(Args, Debug)]
+struct LetGoArgs {
+    /// Home spring stiffness K_p, N/m (eq 13).
+    #[arg(long, default_value_t = 15.0, value_parser = non_negative)]
+    kp: f64,
+    /// Home damping K_d, N·s/m (eq 13).
+    #[arg(long, default_value_t = 0.5, value_parser = non_negative)]
+    kd: f64,
+    /// Acceleration feedback gain A, N per m/s², on the car's x and y (eq 9); 0 turns it off.
+    #[arg(long, default_value_t = 20.0, value_parser = non_negative)]
+    accel: f64,
+    /// Detect the release with the grip sensor and switch to pure PD homing
+    /// (eq 21); without it the handle counts as held and eq 15 goes on.
+    #[arg(long)]
+    grip_sensor: bool,
+    /// Print one JSON object on stdout instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// When the hand lets go, s (default: 3 s, car at speed and turning).
+    #[arg(long, default_value_t = 3.0, value_parser = positive)]
+    release_at: f64,
+    /// Simulated length of the whole run, s.
+    #[arg(long, default_value_t = 20.0, value_parser = positive)]
+    duration: f64,
+    /// Seed of the car's IMU and range-sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Scene: `indoor` (default, shipped), `obstacle`, or a .toml/.json file.
+    #[arg(long, default_value = "indoor", value_parser = scene)]
+    scene: Scene,
+    /// Speed gain β of the joint mapping, m/s per rad of θ3 (eq 5).
+    #[arg(long, default_value_t = Gains::default().beta, value_parser = non_negative)]
+    beta: f64,
+    /// Cartesian force clamp, N (the PHANToM 1.5 peak; a huge value turns it off).
+    #[arg(long, default_value_t = Config::default().force_limit, value_parser = positive)]
+    force_limit: f64,
+    /// Leave the motors' back-EMF out of the arm model.
+    #[arg(long)]
+    no_back_emf: bool,
+}
+
+#[derive(Args, Debug)]
+struct FiguresArgs {
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Simulated length of each let-go run, s.
+    #[arg(long, default_value_t = 20.0, value_parser = positive)]
+    duration: f64,
+    /// Grid points per axis of the convergence sweep (K_p × A, and release times).
+    #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(u32).range(2..=40))]
+    sweep: u32,
+    /// Seed of the car's sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+fn number(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is not finite"))
+    }
+}
+
+fn non_negative(s: &str) -> Result<f64, String> {
+    let v = number(s)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be ≥ 0, got {v}"))
+    }
+}
+
+fn positive(s: &str) -> Result<f64, String> {
+    let v = number(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be > 0, got {v}"))
+    }
+}
+
+fn scene(s: &str) -> Result<Scene, String> {
+    Scene::by_name_or_path(s).map_err(|e| e.to_string())
+}
+
+fn print_table(r: &LetGoResult) {
+    let settle = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.3} s"));
+    println!(
+        "K_p {} N/m, K_d {} N·s/m, A {} N/(m/s²), grip sensor {}",
+        r.kp, r.kd, r.accel, r.grip_sensor
+    );
+    println!(
+        "released at        {:.3} s at {:.3} m/s, steering {:.3} rad",
+        r.release_at_s, r.release_speed_mps, r.release_steer_rad
+    );
+    println!("stop distance      {:.3} m", r.stop_distance_m);
+    println!("settle time        {}", settle(r.settle_time_s));
+    println!("handle home after  {}", settle(r.handle_settle_time_s));
+    println!("converged          {}", r.converged);
+    println!("max force          {:.3} N", r.max_force_n);
+    println!(
+        "max speed after    {:.3} m/s",
+        r.max_speed_after_release_mps
+    );
+    println!("duration           {:.3} s (simulated)", r.duration_s);
+}
+
+fn letgo(a: LetGoArgs) -> ExitCode {
+    if a.release_at >= a.duration {
+        eprintln!(
+            "error: --release-at ({}) must be before the end of --duration ({})",
+            a.release_at, a.duration
+        );
+        return ExitCode::from(2);
+    }
+    let exp = LetGo {
+        kp: a.kp,
+        kd: a.kd,
+        accel: a.accel,
+        grip_sensor: a.grip_sensor,
+        release_at: a.release_at,
+        duration: a.duration,
+        seed: a.seed,
+        scene: a.scene,
+        beta: a.beta,
+        force_limit: a.force_limit,
+        back_emf: !a.no_back_emf,
+        ..LetGo::default()
+    };
+    match exp.run() {
+        Ok(r) if a.json => match serde_json::to_string(&r) {
+            Ok(s) => {
+                println!("{s}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok(r) => {
+            print_table(&r);
+            ExitCode::SUCCESS
+        }
+        // Only gains out of control-core's safe ranges fail here: a bad value.
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Letgo(a) => letgo(a),
+        Command::Figures(a) => {
+            let opts = FigureOptions {
+                duration: a.duration,
+                sweep: a.sweep as usize,
+                seed: a.seed,
+            };
+            match figures::generate(&a.out, &opts) {
+                Ok(summary) => {
+                    println!("{summary}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}

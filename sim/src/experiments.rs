@@ -1,0 +1,316 @@
+//! The paper's experiments (§III): driving by hand, and letting go.
+//!
+//! The let-go experiment (§III.C): the hand drives the `paper` script, lets
+//! go at `release_at` while the car is moving and turning, and the run goes
+//! on to `duration`. Measured from the release:
+//!
+//! - `settle_time_s`: until the car's true speed drops below 0.01 m/s for
+//!   good (it never rises above again before the end);
+//! - `stop_distance_m`: the path length the car drives in that time;
+//! - `converged`: the car has settled at least `settle_margin` seconds before
+//!   the end and the handle is inside the home dead band at the end. When
+//!   not converged, `settle_time_s` is `null` and `stop_distance_m` is the
+//!   distance up to the end (a lower bound);
+//! - `max_force_n`: the largest haptic force `|F|` (eq 17, after the clamp)
+//!   commanded after the release.
+//!
+//! Gains not given are control-core's defaults (mapping α, β, limits, dead
+//! band, rate limit, `K_f`, the 8.5 N force clamp). The acceleration gain
+//! `A` is applied on the car's planar axes, `A = diag(A, A, 0)`: on a level
+//! floor `a_z` carries only noise. The obstacle term is off (the paper's
+//! let-go runs have no obstacles) and the scene is only the car's room.
+
+use control_core::{Drive, Feedback, Gains, GripMode, Mapping, Mode, State};
+use serde::Serialize;
+
+use crate::human::{PaperScript, Script};
+use crate::scene::Scene;
+use crate::simulation::{Sample, SimConfig, SimError, Simulation};
+
+/// Speed under which the car counts as stopped, m/s.
+pub const STOP_SPEED: f64 = 0.01;
+
+/// One let-go experiment.
+#[derive(Clone, Debug)]
+pub struct LetGo {
+    /// Home spring K_p, N/m.
+    pub kp: f64,
+    /// Home damping K_d, N·s/m.
+    pub kd: f64,
+    /// Acceleration feedback A, N per m/s².
+    pub accel: f64,
+    /// Release detected by the grip sensor (pure PD homing, eq 21) instead of
+    /// the handle counting as held (eq 15 goes on, eq 18).
+    pub grip_sensor: bool,
+    /// When the hand lets go, s.
+    pub release_at: f64,
+    /// Length of the run, s.
+    pub duration: f64,
+    /// Seed of the car's sensor noise.
+    pub seed: u64,
+    /// The world.
+    pub scene: Scene,
+    /// Speed gain β of the joint mapping, m/s per rad (eq 5).
+    pub beta: f64,
+    /// Cartesian force clamp, N.
+    pub force_limit: f64,
+    /// Model the motors' back-EMF.
+    pub back_emf: bool,
+    /// The car must have settled this long before the end to count as converged, s.
+    pub settle_margin: f64,
+}
+
+impl Default for LetGo {
+    /// The paper's Fig 8 B gains, released at 3 s, 20 s in all.
+    fn default() -> Self {
+        Self {
+            kp: 15.0,
+            kd: 0.5,
+            accel: 20.0,
+            grip_sensor: false,
+            release_at: 3.0,
+            duration: 20.0,
+            seed: 1,
+            scene: Scene::indoor(),
+            beta: Gains::default().beta,
+            force_limit: control_core::Config::default().force_limit,
+            back_emf: true,
+            settle_margin: 1.0,
+        }
+    }
+}
+
+/// What a let-go experiment measured.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LetGoResult {
+    /// K_p used, N/m.
+    pub kp: f64,
+    /// K_d used, N·s/m.
+    pub kd: f64,
+    /// A used, N per m/s².
+    pub accel: f64,
+    /// Whether the grip sensor was used.
+    pub grip_sensor: bool,
+    /// β used, m/s per rad.
+    pub beta: f64,
+    /// Force clamp used, N.
+    pub force_limit_n: f64,
+    /// Release time, s.
+    pub release_at_s: f64,
+    /// Car speed at the release, m/s.
+    pub release_speed_mps: f64,
+    /// Car steering angle at the release, rad.
+    pub release_steer_rad: f64,
+    /// Distance driven from the release until stopped for good, m.
+    pub stop_distance_m: f64,
+    /// Time from the release until stopped for good, s (`null` if never).
+    pub settle_time_s: Option<f64>,
+    /// Time from the release until the handle stays inside the dead band, s.
+    pub handle_settle_time_s: Option<f64>,
+    /// The car stopped and the handle is home.
+    pub converged: bool,
+    /// Largest haptic force after the release, N.
+    pub max_force_n: f64,
+    /// Largest car speed after the release, m/s (reverse included, as magnitude).
+    pub max_speed_after_release_mps: f64,
+    /// Simulated seconds.
+    pub duration_s: f64,
+    /// Times the car touched a wall.
+    pub collisions: u64,
+}
+
+impl LetGo {
+    /// The simulation this experiment runs.
+    pub fn config(&self) -> SimConfig {
+        let mut cfg = SimConfig {
+            seed: self.seed,
+            scene: self.scene.clone(),
+            script: Script::Paper(PaperScript {
+                release_at: self.release_at,
+                ..PaperScript::default()
+            }),
+            gains: Gains {
+                kp: self.kp,
+                kd: self.kd,
+                accel: [self.accel, self.accel, 0.0],
+                beta: self.beta,
+                ..Gains::default()
+            },
+            mode: Mode {
+                mapping: Mapping::Joint,
+                drive: Drive::Full,
+                feedback: Feedback {
+                    acceleration: self.accel > 0.0,
+                    obstacle: false,
+                    homing: true,
+                    gravity: true,
+                },
+                grip: if self.grip_sensor {
+                    GripMode::Sensor
+                } else {
+                    GripMode::AlwaysHeld
+                },
+            },
+            ..SimConfig::default()
+        };
+        cfg.arm.back_emf = self.back_emf;
+        cfg.force_limit = self.force_limit;
+        cfg
+    }
+
+    /// Run it, handing every sample to `each` (for plots).
+    pub fn run_with(&self, mut each: impl FnMut(&Sample)) -> Result<LetGoResult, SimError> {
+        let mut sim = Simulation::new(self.config())?;
+        let mut m = Metrics::new(self.release_at);
+        sim.run(self.duration, |s| {
+            m.observe(s);
+            each(s);
+        });
+        Ok(m.finish(self))
+    }
+
+    /// Run it.
+    pub fn run(&self) -> Result<LetGoResult, SimError> {
+        self.run_with(|_| {})
+    }
+}
+
+/// Running measurements of one let-go run.
+#[derive(Clone, Debug)]
+struct Metrics {
+    release_at: f64,
+    released: bool,
+    release_speed: f64,
+    release_steer: f64,
+    odometer_at_release: f64,
+    last_moving: Option<(f64, f64)>,
+    last_off_home: Option<f64>,
+    max_force: f64,
+    max_speed: f64,
+    end: Option<Sample>,
+}
+
+impl Metrics {
+    fn new(release_at: f64) -> Self {
+        Self {
+            release_at,
+            released: false,
+            release_speed: 0.0,
+            release_steer: 0.0,
+            odometer_at_release: 0.0,
+            last_moving: None,
+            last_off_home: None,
+            max_force: 0.0,
+            max_speed: 0.0,
+            end: None,
+        }
+    }
+
+    fn observe(&mut self, s: &Sample) {
+        let t_end = s.t;
+        if !self.released {
+            if s.t + 1e-9 < self.release_at {
+                self.end = Some(*s);
+                return;
+            }
+            self.released = true;
+            self.release_speed = s.car.v;
+            self.release_steer = s.car.steer;
+            self.odometer_at_release = s.car.odometer;
+        }
+        if s.car.v.abs() >= STOP_SPEED {
+            self.last_moving = Some((t_end, s.car.odometer));
+        }
+        if !s.at_home {
+            self.last_off_home = Some(t_end);
+        }
+        let f = s.forces.total;
+        self.max_force = self
+            .max_force
+            .max((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt());
+        self.max_speed = self.max_speed.max(s.car.v.abs());
+        self.end = Some(*s);
+    }
+
+    fn finish(&self, exp: &LetGo) -> LetGoResult {
+        let end = self.end;
+        let t_end = end.map_or(0.0, |s| s.t);
+        let odo_end = end.map_or(0.0, |s| s.car.odometer);
+        let r = self.release_at;
+        let (settle, stop_odo) = match self.last_moving {
+            None => (Some(0.0), self.odometer_at_release),
+            Some((t, odo)) if t_end - t >= exp.settle_margin => (Some(t - r), odo),
+            Some(_) => (None, odo_end),
+        };
+        let handle = match self.last_off_home {
+            None => Some(0.0),
+            Some(t) if t < t_end => Some(t - r),
+            Some(_) => None,
+        };
+        let handle_home = end.is_some_and(|s| s.at_home);
+        let stopped_state = end.is_some_and(|s| s.state != State::Fault);
+        LetGoResult {
+            kp: exp.kp,
+            kd: exp.kd,
+            accel: exp.accel,
+            grip_sensor: exp.grip_sensor,
+            beta: exp.beta,
+            force_limit_n: exp.force_limit,
+            release_at_s: r,
+            release_speed_mps: self.release_speed,
+            release_steer_rad: self.release_steer,
+            stop_distance_m: stop_odo - self.odometer_at_release,
+            settle_time_s: settle.map(|t| t.max(0.0)),
+            handle_settle_time_s: handle.map(|t| t.max(0.0)),
+            converged: settle.is_some() && handle_home && stopped_state && self.released,
+            max_force_n: self.max_force,
+            max_speed_after_release_mps: self.max_speed,
+            duration_s: exp.duration,
+            collisions: end.map_or(0, |s| s.car.collisions),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn short(kp: f64, kd: f64, accel: f64, grip_sensor: bool) -> LetGoResult {
+        LetGo {
+            kp,
+            kd,
+            accel,
+            grip_sensor,
+            duration: 10.0,
+            ..LetGo::default()
+        }
+        .run()
+        .unwrap()
+    }
+
+    #[test]
+    fn released_while_moving_and_turning() {
+        let r = short(15.0, 5.0, 0.0, true);
+        assert!(r.release_speed_mps > 0.3, "{r:?}");
+        assert!(r.release_steer_rad.abs() > 0.1, "{r:?}");
+    }
+
+    #[test]
+    fn grip_sensor_stops_within_the_esc_lag() {
+        let r = short(15.0, 0.5, 20.0, true);
+        assert!(r.converged, "{r:?}");
+        // Zero is commanded at once: the car coasts down its speed lag,
+        // v0·τ_v, a little less for the stop-speed cut.
+        let coast = r.release_speed_mps * 0.25;
+        assert!(r.stop_distance_m <= coast + 0.02, "{r:?}");
+        assert!(r.stop_distance_m > 0.5 * coast, "{r:?}");
+    }
+
+    #[test]
+    fn pd_without_grip_sensor_converges() {
+        let r = short(15.0, 5.0, 0.0, false);
+        assert!(r.converged, "{r:?}");
+        assert!(r.settle_time_s.unwrap() < 5.0);
+    }
+}
