@@ -96,15 +96,19 @@ pub struct Motor {
     pub continuous_torque: f64,
 }
 
+impl Motor {
+    /// Maxon RE25 on a 12 V supply, as in the PHANToM 1.5.
+    pub const RE25_12V: Self = Self {
+        kt: 0.0234,
+        rm: 2.18,
+        vs: 12.0,
+        continuous_torque: 0.0286,
+    };
+}
+
 impl Default for Motor {
-    /// Maxon RE25 on 12 V.
     fn default() -> Self {
-        Self {
-            kt: 0.0234,
-            rm: 2.18,
-            vs: 12.0,
-            continuous_torque: 0.0286,
-        }
+        Self::RE25_12V
     }
 }
 
@@ -136,12 +140,7 @@ impl Phantom15 {
             l5: -0.0368,
             l6: 0.0527,
             gear: [13.3, 11.2, 11.2],
-            motor: Motor {
-                kt: 0.0234,
-                rm: 2.18,
-                vs: 12.0,
-                continuous_torque: 0.0286,
-            },
+            motor: Motor::RE25_12V,
             joint_limits: [
                 [-90.0 * deg, 90.0 * deg],
                 [-124.0 * deg, 119.0 * deg],
