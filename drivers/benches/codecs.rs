@@ -2,8 +2,12 @@
 //!
 //! Run: `cargo bench -p drivers --bench codecs`
 
+use control_core::params::MAX_SENSORS;
 use criterion::{Criterion, criterion_group, criterion_main};
+use drivers::arm::joints::{JointConfig, JointDecoder};
 use drivers::arm::{self, Message, Sample};
+use drivers::roboclaw::{self, Reply, Request, RequestDecoder};
+use drivers::vehicle::{self, Body, CarCommand, Header, Packet, Telemetry};
 use std::hint::black_box;
 
 fn arm_frames(c: &mut Criterion) {
@@ -29,7 +33,102 @@ fn arm_frames(c: &mut Criterion) {
             })
         });
     }
+    let mut joints = JointDecoder::new(JointConfig::default());
+    let mut s = Sample {
+        seq: 0,
+        time_us: 0,
+        counts: [0; 3],
+        grip: 700,
+        status: 0,
+        cmd_seq: 0,
+    };
+    c.bench_function("arm joint decode", |b| {
+        b.iter(|| {
+            s.time_us = s.time_us.wrapping_add(1000);
+            s.counts[0] = s.counts[0].wrapping_add(3);
+            black_box(joints.update(black_box(&s)))
+        })
+    });
 }
 
-criterion_group!(benches, arm_frames);
+fn vehicle_packets(c: &mut Criterion) {
+    let header = Header {
+        session: 0xABCD,
+        seq: 99,
+        time_us: 1_234_567,
+    };
+    let command = Packet {
+        header,
+        body: Body::Command(CarCommand {
+            speed: 1.25,
+            steer: -0.1,
+            flags: 0,
+        }),
+    };
+    let mut t = Telemetry {
+        acc: [0.1, -0.2, 9.8],
+        gyro: [0.0, 0.01, 0.3],
+        count: MAX_SENSORS,
+        wheel_speed: Some(1.2),
+        battery: Some(7.4),
+        ..Telemetry::default()
+    };
+    t.ranges = [1.5; MAX_SENSORS];
+    let telemetry = Packet {
+        header,
+        body: Body::Telemetry(t),
+    };
+    let mut out = Vec::with_capacity(vehicle::MAX_PACKET);
+    for (name, p) in [
+        ("vehicle command", command),
+        ("vehicle telemetry (8 sensors)", telemetry),
+    ] {
+        c.bench_function(&format!("{name} encode+decode"), |b| {
+            b.iter(|| {
+                vehicle::encode(black_box(&p), &mut out);
+                black_box(vehicle::decode(black_box(&out)))
+            })
+        });
+    }
+}
+
+fn roboclaw_packets(c: &mut Criterion) {
+    let mut out = Vec::with_capacity(16);
+    let mut dev = RequestDecoder::new(0x80);
+    c.bench_function("roboclaw duty M1M2 encode+device decode", |b| {
+        b.iter(|| {
+            out.clear();
+            let _ = roboclaw::encode_request(
+                0x80,
+                black_box(&Request::DutyM1M2(1000, -1000)),
+                &mut out,
+            );
+            let mut got = None;
+            for &x in &out {
+                if let Some(r) = dev.push(x) {
+                    got = Some(r);
+                }
+            }
+            black_box(got)
+        })
+    });
+    let req = Request::ReadEncoderM1;
+    c.bench_function("roboclaw encoder reply encode+parse", |b| {
+        b.iter(|| {
+            out.clear();
+            roboclaw::encode_reply(
+                0x80,
+                &req,
+                black_box(&Reply::Encoder {
+                    count: 123_456,
+                    status: 0,
+                }),
+                &mut out,
+            );
+            black_box(roboclaw::parse_reply(0x80, &req, black_box(&out)))
+        })
+    });
+}
+
+criterion_group!(benches, arm_frames, vehicle_packets, roboclaw_packets);
 criterion_main!(benches);

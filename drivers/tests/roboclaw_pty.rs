@@ -79,9 +79,12 @@ fn serial_timeout_and_latching_estop_stop_the_motors() {
     // The gateway goes quiet: the Roboclaw stops the motors by itself.
     assert!(wait_until(HANG, || emu.stats().timed_out));
     assert_eq!(emu.stats().applied, [0, 0]);
-    // Traffic again: the last command applies again (as on the device).
-    rc.duty_both(0.3, 0.3).unwrap();
+    // Traffic again: a read does not restart the motors; only a new duty command does.
+    rc.status().unwrap();
     assert!(!emu.stats().timed_out);
+    assert_eq!(emu.stats().applied, [0, 0]);
+    rc.duty_both(0.3, 0.3).unwrap();
+    assert_eq!(emu.stats().applied, [9830, 9830]);
 
     // E-stop: latched; commands are acknowledged but do not move the motors.
     emu.estop();

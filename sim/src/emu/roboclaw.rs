@@ -4,7 +4,7 @@
 //!  client ── opens ──► /dev/pts/N ═══ pty ═══ master ◄── this thread:
 //!                                              bytes → RequestDecoder (bad packet: silence)
 //!                                              write → 0xFF, read → data + CRC
-//!                                              serial timeout: no valid packet → duties 0
+//!                                              serial timeout: no valid packet → duties 0 (and forgotten)
 //!                                              E-stop (S3, latching): duties 0 until power cycle
 //!                                              motors: encoder speed = duty × full_speed
 //! ```
@@ -236,6 +236,11 @@ fn run(mut port: TTYPort, cfg: &RoboclawConfig, sh: &Shared) {
         // The second line of defence: serial timeout and E-stop override the commands.
         let timed_out =
             !m.serial_timeout.is_zero() && now.duration_since(m.last_valid) > m.serial_timeout;
+        if timed_out {
+            // Conservative reading of the manual: after a timeout only a new duty
+            // command moves the motors again, never the one from before the silence.
+            m.commanded = [0; 2];
+        }
         let applied = if timed_out || m.estop {
             [0; 2]
         } else {
