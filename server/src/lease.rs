@@ -111,6 +111,18 @@ impl Lease {
         }
     }
 
+    /// Whether `who` may command now (the lease is free, expired, or theirs), changing nothing.
+    pub fn check(&self, who: &Holder, now: Instant) -> Result<(), Busy> {
+        let g = self.lock();
+        match &*g {
+            Some((h, t)) if h != who && now < *t + self.timeout => Err(Busy {
+                holder: h.to_string(),
+                expires_in_s: (*t + self.timeout - now).as_secs_f64(),
+            }),
+            _ => Ok(()),
+        }
+    }
+
     /// Release the lease if `who` holds it.
     pub fn release(&self, who: &Holder) -> Change {
         let mut g = self.lock();

@@ -92,6 +92,8 @@ pub struct Shared {
     pub allowed_origins: Vec<String>,
     /// Fan-out to WebSocket clients.
     pub outgoing: broadcast::Sender<Outgoing>,
+    /// Frames each WebSocket client may have queued before it loses some.
+    pub ws_buffer_frames: usize,
     /// Gains and mode, serialising updates.
     pub settings: tokio::sync::Mutex<Settings>,
     /// Zeroes the car and the arm from outside the loop.
@@ -156,7 +158,9 @@ pub struct SharedParts {
 impl Shared {
     /// Build the shared state from the loop's parts and the configuration.
     pub fn new(parts: SharedParts, config: &crate::config::Config, token: Option<String>) -> Self {
-        let (outgoing, _) = broadcast::channel(config.server.ws_buffer_frames);
+        // The shared ring only has to cover scheduling hiccups of the
+        // forwarders; each client's own bound is `ws_buffer_frames`.
+        let (outgoing, _) = broadcast::channel(64);
         Self {
             snapshot: parts.snapshot,
             commands: parts.commands,
@@ -166,6 +170,7 @@ impl Shared {
             token,
             allowed_origins: config.server.allowed_origins.clone(),
             outgoing,
+            ws_buffer_frames: config.server.ws_buffer_frames,
             settings: tokio::sync::Mutex::new(parts.settings),
             stopper: parts.stopper,
             sensors: config.vehicle.sensors.clone(),
@@ -227,6 +232,13 @@ impl Shared {
         Ok(())
     }
 
+    /// Refuse unless `who` may command (the lease is free or theirs).
+    pub fn check_lease(&self, who: &Holder) -> Result<(), OpError> {
+        self.lease
+            .check(who, Instant::now())
+            .map_err(OpError::Lease)
+    }
+
     /// Release the lease if `who` holds it.
     pub fn release(&self, who: &Holder) {
         let change = self.lease.release(who);
@@ -255,15 +267,19 @@ impl Shared {
 
     /// Ask the supervisor to release the e-stop.
     pub async fn reset(&self, who: &Holder) -> Result<(), OpError> {
-        self.acquire(who)?;
+        self.check_lease(who)?;
         let (tx, rx) = oneshot::channel();
         self.send(Command::Reset(tx))?;
-        Self::answer(rx).await?.map_err(OpError::Refused)
+        Self::answer(rx).await?.map_err(OpError::Refused)?;
+        // Accepted: the command is the operator's, and so is the lease (if nobody
+        // took it meanwhile).
+        let _ = self.acquire(who);
+        Ok(())
     }
 
     /// Merge, validate and apply a partial gain update; the whole set after it.
     pub async fn set_gains(&self, who: &Holder, patch: &Value) -> Result<Gains, OpError> {
-        self.acquire(who)?;
+        self.check_lease(who)?;
         let mut settings = self.settings.lock().await;
         let gains =
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
@@ -282,6 +298,7 @@ impl Shared {
         })?;
         settings.gains = gains;
         drop(settings);
+        let _ = self.acquire(who);
         let fields: Vec<&String> = patch
             .as_object()
             .map(|m| m.keys().collect())
@@ -296,7 +313,7 @@ impl Shared {
 
     /// Merge and apply a partial mode update; the whole mode after it.
     pub async fn set_mode(&self, who: &Holder, patch: &Value) -> Result<Mode, OpError> {
-        self.acquire(who)?;
+        self.check_lease(who)?;
         let mut settings = self.settings.lock().await;
         let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
         let (tx, rx) = oneshot::channel();
@@ -304,6 +321,7 @@ impl Shared {
         Self::answer(rx).await?;
         settings.mode = mode;
         drop(settings);
+        let _ = self.acquire(who);
         self.event(
             "mode",
             &format!("{who} changed the mode"),

@@ -26,7 +26,6 @@ use crate::state::{AppState, HandTarget, OpError, Outgoing};
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
 /// A client whose socket accepts nothing for this long is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
-const REPLY_QUEUE: usize = 32;
 
 /// `?token=` on the upgrade.
 #[derive(Deserialize)]
@@ -221,34 +220,54 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
 
     let (mut sink, mut stream) = socket.split();
     let mut frames = state.outgoing.subscribe();
-    let (reply_tx, mut reply_rx) = mpsc::channel::<Message>(REPLY_QUEUE);
+    // This client's own bounded queue: when its socket does not drain, new
+    // frames are dropped here (and counted) instead of piling up anywhere.
+    let (out_tx, mut out_rx) = mpsc::channel::<Message>(state.ws_buffer_frames);
 
-    let sending = async {
+    let forwarding = async {
         loop {
-            let msg = tokio::select! {
-                biased;
-                reply = reply_rx.recv() => match reply {
-                    Some(m) => m,
-                    None => break,
-                },
-                frame = frames.recv() => match frame {
-                    Ok(Outgoing::Telemetry { holder, yours, others }) => {
-                        let mine = holder.as_ref() == Some(&me);
-                        metrics.ws_frames_sent.fetch_add(1, Ordering::Relaxed);
-                        Message::Text(if mine { yours } else { others })
-                    }
-                    Ok(Outgoing::Event(e)) => Message::Text(e),
-                    Err(broadcast::error::RecvError::Lagged(n)) => {
-                        metrics.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
-                        continue;
-                    }
-                    Err(broadcast::error::RecvError::Closed) => break,
-                },
+            let msg = match frames.recv().await {
+                Ok(Outgoing::Telemetry {
+                    holder,
+                    yours,
+                    others,
+                }) => {
+                    let mine = holder.as_ref() == Some(&me);
+                    Message::Text(if mine { yours } else { others })
+                }
+                Ok(Outgoing::Event(e)) => Message::Text(e),
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    metrics.ws_frames_dropped.fetch_add(n, Ordering::Relaxed);
+                    continue;
+                }
+                Err(broadcast::error::RecvError::Closed) => break,
             };
+            match out_tx.try_send(msg) {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    metrics.ws_frames_dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => break,
+            }
+        }
+    };
+
+    let writing = async {
+        while let Some(msg) = out_rx.recv().await {
             let close = matches!(msg, Message::Close(_));
             match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
-                Ok(Ok(())) if !close => {}
-                _ => break,
+                Ok(Ok(())) if !close => {
+                    metrics.ws_frames_sent.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(Ok(())) => break,
+                Ok(Err(_)) => break,
+                Err(_) => {
+                    tracing::info!(
+                        client = id,
+                        "websocket client accepted nothing for {SEND_TIMEOUT:?}; dropped"
+                    );
+                    break;
+                }
             }
         }
     };
@@ -272,15 +291,15 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
                 Message::Ping(_) | Message::Pong(_) => (None, false),
             };
             if let Some(r) = reply {
-                // A client that does not read its replies loses them.
-                let _ = reply_tx.try_send(text(r));
+                // A client that does not read loses replies like frames.
+                let _ = out_tx.try_send(text(r));
             }
             if close {
-                let _ = reply_tx.try_send(Message::Close(Some(CloseFrame {
+                let _ = out_tx.try_send(Message::Close(Some(CloseFrame {
                     code: 1008,
                     reason: Utf8Bytes::from_static("wrong operator token"),
                 })));
-                // Let the sender flush the reply and the close frame.
+                // Let the writer flush the reply and the close frame.
                 tokio::time::sleep(Duration::from_millis(200)).await;
                 break;
             }
@@ -288,7 +307,8 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
     };
 
     tokio::select! {
-        () = sending => {}
+        () = forwarding => {}
+        () = writing => {}
         () = receiving => {}
     }
     state.release(&me);

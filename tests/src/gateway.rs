@@ -1,1 +1,400 @@
 //! Starting the real `teleop-gateway` binary for a test.
+//!
+//! [`Gateway::start`] builds the binary if needed (`cargo build -p server
+//! --bin teleop-gateway`, same cargo and profile as the test), starts it with
+//! `--bind 127.0.0.1:0` plus the given arguments, reads the address it prints
+//! first on stdout, and keeps its log. Dropping it kills the process.
+//!
+//! Also here: a minimal HTTP/1.1 client ([`http`]) and WebSocket helpers, so
+//! tests speak to the gateway over real sockets as any client would.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
+
+use anyhow::{Context as _, Result, bail};
+use futures_util::{SinkExt as _, StreamExt as _};
+use serde_json::Value;
+use tokio::io::{AsyncBufReadExt as _, AsyncReadExt as _, AsyncWriteExt as _};
+use tokio_tungstenite::tungstenite::Message;
+
+/// Generous bound against hangs; tests assert behaviour, not timing.
+pub const WAIT: Duration = Duration::from_secs(10);
+
+/// Lines of the gateway's log kept for a failure message.
+const LOG_LINES: usize = 400;
+
+/// The directory holding the test's own profile's binaries (`target/debug`).
+fn profile_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    // target/<profile>/deps/<test-binary>
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .context("test binary has no profile directory")?;
+    Ok(dir.to_path_buf())
+}
+
+/// Path of the gateway binary, built once per test process.
+pub fn binary() -> Result<PathBuf> {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BUILT
+        .get_or_init(|| build().map_err(|e| format!("{e:#}")))
+        .clone()
+        .map_err(anyhow::Error::msg)
+}
+
+fn build() -> Result<PathBuf> {
+    let dir = profile_dir()?;
+    let profile = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .context("profile directory name")?
+        .to_string();
+    let mut cmd = std::process::Command::new(env!("CARGO"));
+    cmd.args(["build", "-p", "server", "--bin", "teleop-gateway"]);
+    match profile.as_str() {
+        "debug" => {}
+        "release" => {
+            cmd.arg("--release");
+        }
+        other => {
+            cmd.args(["--profile", other]);
+        }
+    }
+    // The workspace root: tests/ is one below it.
+    cmd.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let status = cmd
+        .status()
+        .context("running cargo build for the gateway")?;
+    if !status.success() {
+        bail!("cargo build -p server --bin teleop-gateway failed ({status})");
+    }
+    let exe = dir.join("teleop-gateway");
+    if !exe.exists() {
+        bail!("built, but {} is missing", exe.display());
+    }
+    Ok(exe)
+}
+
+/// A running gateway process; killed on drop.
+pub struct Gateway {
+    child: Option<tokio::process::Child>,
+    addr: SocketAddr,
+    log: Arc<Mutex<Vec<String>>>,
+}
+
+impl Gateway {
+    /// Start `teleop-gateway --bind 127.0.0.1:0 ARGS...` and wait for its address.
+    pub async fn start(args: &[&str]) -> Result<Self> {
+        Self::start_with_env(args, &[]).await
+    }
+
+    /// As [`start`](Self::start), with extra environment variables.
+    pub async fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Self> {
+        let exe = tokio::task::spawn_blocking(binary).await??;
+        let mut cmd = tokio::process::Command::new(exe);
+        cmd.args(["--bind", "127.0.0.1:0"])
+            .args(args)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+            )
+            .env_remove("TELEOP_TOKEN")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .kill_on_drop(true);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().context("starting teleop-gateway")?;
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let stderr = child.stderr.take().context("no stderr")?;
+        let sink = log.clone();
+        tokio::spawn(async move {
+            let mut lines = tokio::io::BufReader::new(stderr).lines();
+            while let Ok(Some(line)) = lines.next_line().await {
+                if let Ok(mut l) = sink.lock() {
+                    if l.len() >= LOG_LINES {
+                        l.remove(0);
+                    }
+                    l.push(line);
+                }
+            }
+        });
+        let stdout = child.stdout.take().context("no stdout")?;
+        let mut lines = tokio::io::BufReader::new(stdout).lines();
+        let first = tokio::time::timeout(WAIT, lines.next_line()).await;
+        let line = match first {
+            Ok(Ok(Some(line))) => line,
+            _ => {
+                let status = child.try_wait().ok().flatten();
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                let log = log.lock().map(|l| l.join("\n")).unwrap_or_default();
+                bail!("the gateway printed no address (exit: {status:?}); its log:\n{log}");
+            }
+        };
+        let addr = line
+            .strip_prefix("listening on http://")
+            .with_context(|| format!("first stdout line is not the address: {line:?}"))?
+            .parse()
+            .with_context(|| format!("bad address in {line:?}"))?;
+        tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+        Ok(Self {
+            child: Some(child),
+            addr,
+            log,
+        })
+    }
+
+    /// Where it listens.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Its stderr so far (for failure messages).
+    pub fn log(&self) -> String {
+        self.log.lock().map(|l| l.join("\n")).unwrap_or_default()
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().and_then(|c| c.id())
+    }
+
+    /// Ask it to stop with SIGTERM and wait; its exit status.
+    pub async fn terminate(&mut self) -> Result<std::process::ExitStatus> {
+        let mut child = self.child.take().context("already stopped")?;
+        if let Some(pid) = child.id() {
+            // SAFETY: signalling our own child process by its id.
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGTERM);
+            }
+        }
+        Ok(tokio::time::timeout(WAIT, child.wait())
+            .await
+            .context("the gateway did not exit after SIGTERM")??)
+    }
+
+    /// Kill it at once.
+    pub async fn stop(&mut self) -> Result<()> {
+        if let Some(mut child) = self.child.take() {
+            child.kill().await?;
+        }
+        Ok(())
+    }
+
+    /// `GET path`, JSON.
+    pub async fn get(&self, path: &str) -> Result<Value> {
+        let (status, v) = http(self.addr, "GET", path, &[], None).await?;
+        if status != 200 {
+            bail!("GET {path}: {status} {v}");
+        }
+        Ok(v)
+    }
+
+    /// Any request; status and JSON (or the text as a JSON string).
+    pub async fn request(
+        &self,
+        method: &str,
+        path: &str,
+        headers: &[(&str, &str)],
+        body: Option<&str>,
+    ) -> Result<(u16, Value)> {
+        http(self.addr, method, path, headers, body).await
+    }
+
+    /// Open `/ws` (with an optional query string such as `?token=T`).
+    pub async fn ws(&self, query: &str) -> Result<Ws> {
+        Ws::connect(self.addr, query, &[]).await
+    }
+}
+
+impl Drop for Gateway {
+    fn drop(&mut self) {
+        if let Some(child) = self.child.as_mut() {
+            let _ = child.start_kill();
+        }
+    }
+}
+
+/// One HTTP/1.1 request with `Connection: close`: the status and the body as
+/// JSON (or as a JSON string when it is not JSON).
+pub async fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: Option<&str>,
+) -> Result<(u16, Value)> {
+    let mut s = tokio::net::TcpStream::connect(addr).await?;
+    let body = body.unwrap_or("");
+    let mut req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if !body.is_empty() {
+        req.push_str("Content-Type: application/json\r\n");
+    }
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str("\r\n");
+    req.push_str(body);
+    s.write_all(req.as_bytes()).await?;
+    let mut raw = Vec::new();
+    tokio::time::timeout(WAIT, s.read_to_end(&mut raw))
+        .await
+        .context("HTTP response timed out")??;
+    let text = String::from_utf8_lossy(&raw);
+    let (head, rest) = text.split_once("\r\n\r\n").context("no end of headers")?;
+    let status: u16 = head
+        .split_whitespace()
+        .nth(1)
+        .context("no status")?
+        .parse()?;
+    let chunked = head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked");
+    let body = if chunked {
+        dechunk(rest)?
+    } else {
+        rest.to_string()
+    };
+    let json = serde_json::from_str(&body).unwrap_or(Value::String(body));
+    Ok((status, json))
+}
+
+fn dechunk(mut s: &str) -> Result<String> {
+    let mut out = String::new();
+    loop {
+        let (size, rest) = s.split_once("\r\n").context("chunk size")?;
+        let n = usize::from_str_radix(size.trim(), 16)?;
+        if n == 0 {
+            return Ok(out);
+        }
+        out.push_str(rest.get(..n).context("short chunk")?);
+        s = rest.get(n + 2..).context("chunk end")?;
+    }
+}
+
+type WsStream =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A WebSocket client of `/ws`.
+pub struct Ws {
+    inner: WsStream,
+    /// Events passed over while waiting for something else, oldest first.
+    events: std::collections::VecDeque<Value>,
+}
+
+impl Ws {
+    /// Connect to `ws://addr/ws{query}` with extra request headers.
+    pub async fn connect(addr: SocketAddr, query: &str, headers: &[(&str, &str)]) -> Result<Self> {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest as _;
+        let mut req = format!("ws://{addr}/ws{query}").into_client_request()?;
+        for (k, v) in headers {
+            req.headers_mut().insert(
+                tokio_tungstenite::tungstenite::http::HeaderName::from_bytes(k.as_bytes())?,
+                v.parse()?,
+            );
+        }
+        let (inner, _) = tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(req))
+            .await
+            .context("WebSocket connect timed out")??;
+        Ok(Self {
+            inner,
+            events: Default::default(),
+        })
+    }
+
+    /// Send a JSON message.
+    pub async fn send(&mut self, v: &Value) -> Result<()> {
+        self.inner.send(Message::text(v.to_string())).await?;
+        Ok(())
+    }
+
+    /// The next JSON text message (`None` when the server closed).
+    pub async fn next(&mut self) -> Result<Option<Value>> {
+        loop {
+            let msg = tokio::time::timeout(WAIT, self.inner.next())
+                .await
+                .context("no WebSocket message in time")?;
+            match msg {
+                None | Some(Ok(Message::Close(_))) => return Ok(None),
+                Some(Ok(Message::Text(t))) => return Ok(Some(serde_json::from_str(t.as_str())?)),
+                Some(Ok(_)) => continue,
+                Some(Err(e)) => return Err(e.into()),
+            }
+        }
+    }
+
+    fn keep(&mut self, v: Value) {
+        if v["type"] == "event" {
+            self.events.push_back(v);
+        }
+    }
+
+    /// The next message whose `type` is `ty` (skipping others; events skipped
+    /// are kept for [`event`](Self::event)).
+    pub async fn next_of(&mut self, ty: &str) -> Result<Value> {
+        if ty == "event"
+            && let Some(e) = self.events.pop_front()
+        {
+            return Ok(e);
+        }
+        let deadline = tokio::time::Instant::now() + WAIT;
+        while tokio::time::Instant::now() < deadline {
+            match self.next().await? {
+                Some(v) if v["type"] == ty => return Ok(v),
+                Some(v) => self.keep(v),
+                None => bail!("the server closed the WebSocket while waiting for {ty}"),
+            }
+        }
+        bail!("no {ty} message in time")
+    }
+
+    /// Telemetry frames until `pred` holds for one; that frame.
+    pub async fn until(&mut self, what: &str, pred: impl Fn(&Value) -> bool) -> Result<Value> {
+        let deadline = tokio::time::Instant::now() + WAIT;
+        let mut last = Value::Null;
+        while tokio::time::Instant::now() < deadline {
+            let f = self.next_of("telemetry").await?;
+            if pred(&f) {
+                return Ok(f);
+            }
+            last = f;
+        }
+        bail!("never saw {what}; last frame: {last}")
+    }
+
+    /// The first event of `kind` (seen earlier or still to come).
+    pub async fn event(&mut self, kind: &str) -> Result<Value> {
+        let deadline = tokio::time::Instant::now() + WAIT;
+        while tokio::time::Instant::now() < deadline {
+            let e = self.next_of("event").await?;
+            if e["kind"] == kind {
+                return Ok(e);
+            }
+        }
+        bail!("no {kind} event in time")
+    }
+
+    /// The reply (`ack` or `error`) to the command `of`, skipping telemetry and events.
+    pub async fn reply(&mut self, of: &str) -> Result<Value> {
+        let deadline = tokio::time::Instant::now() + WAIT;
+        while tokio::time::Instant::now() < deadline {
+            match self.next().await? {
+                Some(v) if (v["type"] == "ack" || v["type"] == "error") && v["of"] == of => {
+                    return Ok(v);
+                }
+                Some(v) => self.keep(v),
+                None => bail!("closed while waiting for the reply to {of}"),
+            }
+        }
+        bail!("no reply to {of}")
+    }
+}

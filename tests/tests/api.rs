@@ -1,0 +1,500 @@
+//! End-to-end: the real `teleop-gateway --sim` (simulated arm on a pty and
+//! car on loopback UDP, reached through the real drivers), spoken to over
+//! real HTTP and WebSocket connections.
+//!
+//! Tests assert behaviour; the only timing figures are loose counts and
+//! generous bounds against hangs.
+#![allow(clippy::unwrap_used)]
+
+use std::io::Write as _;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use e2e::gateway::{Gateway, WAIT, Ws};
+use serde_json::{Value, json};
+
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+/// Take the lease and hold the simulated hand at `target` (joint offsets from home).
+async fn hand(ws: &mut Ws, target: [f64; 3], grip: bool) {
+    ws.send(&json!({"type": "hand", "target": target, "grip": grip}))
+        .await
+        .unwrap();
+}
+
+#[tokio::test]
+async fn health_shows_both_links_up_and_telemetry_flows_at_its_rate() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "idle"])
+        .await
+        .unwrap();
+    // Links come up once the drivers have said hello to the emulators.
+    let deadline = Instant::now() + WAIT;
+    let health = loop {
+        let h = gw.get("/api/health").await.unwrap();
+        if h["status"] == "ok" || Instant::now() > deadline {
+            break h;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(health["status"], "ok", "{health}\n{}", gw.log());
+    assert_eq!(health["arm_link"], "up");
+    assert_eq!(health["vehicle_link"], "up");
+    assert!(num(&health["loop_hz"]) > 100.0, "{health}");
+
+    // Telemetry at the default 50 Hz: count frames for 2 s (loosely).
+    let mut ws = gw.ws("").await.unwrap();
+    let first = ws.next_of("telemetry").await.unwrap();
+    for key in [
+        "t", "seq", "q", "x", "v", "steer", "force", "pose", "imu", "ranges", "grip", "estop",
+        "mode", "state", "links", "loop", "lease",
+    ] {
+        assert!(first.get(key).is_some(), "telemetry lacks {key}: {first}");
+    }
+    assert_eq!(first["links"]["arm"]["up"], true);
+    assert!(
+        first["true_pose"].is_array(),
+        "--sim gives the ground truth"
+    );
+    let start = Instant::now();
+    let mut frames = 0;
+    while start.elapsed() < Duration::from_secs(2) {
+        if ws.next().await.unwrap().unwrap()["type"] == "telemetry" {
+            frames += 1;
+        }
+    }
+    assert!(
+        (60..=140).contains(&frames),
+        "{frames} frames in 2 s at 50 Hz"
+    );
+    // The scene of the simulated world.
+    let scene = gw.get("/api/scene").await.unwrap();
+    assert!(
+        scene["walls"].as_array().is_some_and(|w| !w.is_empty()),
+        "{scene}"
+    );
+}
+
+#[tokio::test]
+async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+        .await
+        .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    let mut watch = gw.ws("").await.unwrap();
+    // Grip at home: the supervisor arms; push the throttle: the car drives.
+    hand(&mut ws, [0.0, 0.0, 0.0], true).await;
+    ws.until("Driving", |f| f["state"] == "Driving")
+        .await
+        .unwrap();
+    hand(&mut ws, [0.0, 0.0, -0.25], true).await;
+    let moving = ws
+        .until("the car moving", |f| f64::abs(num(&f["true_speed"])) > 0.3)
+        .await
+        .unwrap();
+    assert!(num(&moving["v"]) > 0.0, "{moving}");
+
+    // Anyone may e-stop, over REST, without the lease.
+    let (status, body) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!((status, body), (200, json!({"estop": true})));
+    let stopped = watch
+        .until("the e-stop latched", |f| f["estop"] == true)
+        .await
+        .unwrap();
+    assert_eq!(
+        num(&stopped["v"]),
+        0.0,
+        "command zero once latched: {stopped}"
+    );
+    assert_eq!(stopped["state"], "EStopped");
+    let still = watch
+        .until("the simulated car at rest", |f| {
+            num(&f["true_speed"]) == 0.0
+        })
+        .await
+        .unwrap();
+    assert_eq!(num(&still["v"]), 0.0);
+    let event = watch.event("estop").await.unwrap();
+    assert_eq!(event["state"], "EStopped", "{event}");
+
+    // The hand still holds the handle away from home: reset refused, with the reason.
+    ws.until("handle off home", |f| f["home"]["at_home"] == false)
+        .await
+        .unwrap();
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let refused = ws.reply("reset").await.unwrap();
+    assert_eq!(refused["type"], "error", "{refused}");
+    assert!(
+        refused["error"]
+            .as_str()
+            .unwrap()
+            .contains("away from home"),
+        "{refused}"
+    );
+    let (status, body) = gw
+        .request("POST", "/api/estop/reset", &[], None)
+        .await
+        .unwrap();
+    // REST is another operator while the WebSocket holds the lease.
+    assert_eq!(status, 409, "{body}");
+    assert_eq!(gw.get("/api/state").await.unwrap()["estop"], true);
+
+    // Home again: the reset is accepted and the car stays at zero until re-armed.
+    hand(&mut ws, [0.0, 0.0, 0.0], true).await;
+    ws.until("handle home", |f| f["home"]["at_home"] == true)
+        .await
+        .unwrap();
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let ok = ws.reply("reset").await.unwrap();
+    assert_eq!(ok["type"], "ack", "{ok}");
+    let after = ws.until("released", |f| f["estop"] == false).await.unwrap();
+    assert!(f64::abs(num(&after["v"])) < 1e-9, "{after}");
+}
+
+#[tokio::test]
+async fn bad_gains_are_refused_by_field_and_change_nothing() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "idle"])
+        .await
+        .unwrap();
+    let before = gw.get("/api/gains").await.unwrap();
+    for (body, field) in [
+        (r#"{"kp": -5}"#, "kp"),
+        (r#"{"kd": 1, "alpha": 99}"#, "alpha"),
+        (r#"{"accel": [1, 2, "x"]}"#, "accel[2]"),
+        (r#"{"frobnicate": 1}"#, "frobnicate"),
+    ] {
+        let (status, v) = gw
+            .request("PUT", "/api/gains", &[], Some(body))
+            .await
+            .unwrap();
+        assert_eq!(status, 422, "{body} → {v}");
+        assert_eq!(v["field"], field, "{body} → {v}");
+        assert!(v["error"].is_string());
+    }
+    let (status, v) = gw
+        .request("PUT", "/api/gains", &[], Some("{not json"))
+        .await
+        .unwrap();
+    assert_eq!(status, 400, "{v}");
+    let big = format!("{{\"kp\": \"{}\"}}", "9".repeat(20_000));
+    let (status, _) = gw
+        .request("PUT", "/api/gains", &[], Some(&big))
+        .await
+        .unwrap();
+    assert_eq!(status, 413);
+    assert_eq!(
+        gw.get("/api/gains").await.unwrap(),
+        before,
+        "a refused change leaked"
+    );
+    // And the loop kept the old gains too.
+    let state = gw.get("/api/state").await.unwrap();
+    assert_eq!(state["gains"], before);
+
+    // Over the WebSocket the same rules, as an error reply naming the field.
+    let mut ws = gw.ws("").await.unwrap();
+    ws.send(&json!({"type": "set_gains", "gains": {"v_max": -1}}))
+        .await
+        .unwrap();
+    let e = ws.reply("set_gains").await.unwrap();
+    assert_eq!(
+        (e["type"].as_str(), e["field"].as_str()),
+        (Some("error"), Some("v_max")),
+        "{e}"
+    );
+    ws.send(&json!({"type": "set_gains", "gains": {"v_max": 1.5}}))
+        .await
+        .unwrap();
+    let ok = ws.reply("set_gains").await.unwrap();
+    assert_eq!(ok["gains"]["v_max"], 1.5, "{ok}");
+    let event = ws.event("gains").await.unwrap();
+    assert!(
+        event["detail"].as_str().unwrap().contains("v_max"),
+        "{event}"
+    );
+}
+
+#[tokio::test]
+async fn auth_rules_with_a_token() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--token", "hunter2"])
+        .await
+        .unwrap();
+    let bearer = [("Authorization", "Bearer hunter2")];
+    let wrong = [("Authorization", "Bearer hunter3")];
+    let body = Some(r#"{"kp": 20}"#);
+    assert_eq!(
+        gw.request("PUT", "/api/gains", &[], body).await.unwrap().0,
+        401
+    );
+    assert_eq!(
+        gw.request("PUT", "/api/gains", &wrong, body)
+            .await
+            .unwrap()
+            .0,
+        401
+    );
+    assert_eq!(
+        gw.request("PUT", "/api/mode", &[], Some(r#"{"drive":"disabled"}"#))
+            .await
+            .unwrap()
+            .0,
+        401
+    );
+    assert_eq!(
+        gw.request("POST", "/api/estop/reset", &[], None)
+            .await
+            .unwrap()
+            .0,
+        401
+    );
+    let (status, v) = gw
+        .request("PUT", "/api/gains", &bearer, body)
+        .await
+        .unwrap();
+    assert_eq!(status, 200, "{v}");
+    // Reading is open, stopping is open.
+    assert_eq!(
+        gw.request("GET", "/api/state", &[], None).await.unwrap().0,
+        200
+    );
+    assert_eq!(
+        gw.request("POST", "/api/estop", &[], None).await.unwrap().0,
+        200
+    );
+    gw.request("DELETE", "/api/lease", &bearer, None)
+        .await
+        .unwrap();
+
+    // WebSocket: read-only without the token; commands refused, e-stop allowed.
+    let mut ro = gw.ws("").await.unwrap();
+    ro.next_of("telemetry").await.unwrap();
+    ro.send(&json!({"type": "set_gains", "gains": {"kp": 30}}))
+        .await
+        .unwrap();
+    let e = ro.reply("set_gains").await.unwrap();
+    assert_eq!(e["type"], "error");
+    assert!(e["error"].as_str().unwrap().contains("auth"), "{e}");
+    ro.send(&json!({"type": "estop"})).await.unwrap();
+    assert_eq!(ro.reply("estop").await.unwrap()["type"], "ack");
+    // The token in the first message...
+    ro.send(&json!({"type": "auth", "token": "hunter2"}))
+        .await
+        .unwrap();
+    assert_eq!(ro.reply("auth").await.unwrap()["type"], "ack");
+    ro.send(&json!({"type": "set_gains", "gains": {"kp": 30}}))
+        .await
+        .unwrap();
+    assert_eq!(ro.reply("set_gains").await.unwrap()["type"], "ack");
+    drop(ro);
+    // ... or in the query; a wrong one is refused at the upgrade or closes the socket.
+    let mut q = gw.ws("?token=hunter2").await.unwrap();
+    q.send(&json!({"type": "lease", "action": "acquire"}))
+        .await
+        .unwrap();
+    assert_eq!(q.reply("lease").await.unwrap()["type"], "ack");
+    assert!(
+        gw.ws("?token=nope").await.is_err(),
+        "a wrong token must not upgrade"
+    );
+    let mut bad = gw.ws("").await.unwrap();
+    bad.send(&json!({"type": "auth", "token": "nope"}))
+        .await
+        .unwrap();
+    assert_eq!(bad.reply("auth").await.unwrap()["type"], "error");
+    let deadline = Instant::now() + WAIT;
+    loop {
+        match bad.next().await {
+            Ok(None) | Err(_) => break,
+            Ok(Some(_)) => assert!(
+                Instant::now() < deadline,
+                "a wrong token must close the socket"
+            ),
+        }
+    }
+
+    // Origin: the gateway's own is fine, a foreign one is refused.
+    let own = format!("http://{}", gw.addr());
+    assert!(
+        Ws::connect(gw.addr(), "", &[("Origin", &own)])
+            .await
+            .is_ok()
+    );
+    assert!(
+        Ws::connect(gw.addr(), "", &[("Origin", "http://evil.example")])
+            .await
+            .is_err()
+    );
+}
+
+#[tokio::test]
+async fn a_non_loopback_bind_without_a_token_refuses_to_start() {
+    let exe = tokio::task::spawn_blocking(e2e::gateway::binary)
+        .await
+        .unwrap()
+        .unwrap();
+    let out = tokio::process::Command::new(exe)
+        .args(["--sim", "--bind", "0.0.0.0:0"])
+        .env_remove("TELEOP_TOKEN")
+        .output()
+        .await
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty(), "it must not claim to listen");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("token"), "{err}");
+}
+
+/// Open `/ws` and never read a byte, with a tiny receive buffer.
+fn silent_client(addr: SocketAddr) -> std::net::TcpStream {
+    let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    sock.connect(&addr.into()).unwrap();
+    let mut s: std::net::TcpStream = sock.into();
+    write!(
+        s,
+        "GET /ws HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    .unwrap();
+    s
+}
+
+fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name).and_then(|r| r.strip_prefix(' ')))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
+#[tokio::test]
+async fn a_client_that_never_reads_does_not_stop_the_others() {
+    // A fast stream fills the silent client's socket within seconds.
+    let dir = std::env::temp_dir().join(format!("teleop-e2e-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("fast.toml");
+    std::fs::write(
+        &cfg,
+        "[server]\ntelemetry_hz = 250.0\nws_buffer_frames = 4\n",
+    )
+    .unwrap();
+    let gw = Gateway::start(&[
+        "--sim",
+        "--sim-human",
+        "idle",
+        "--config",
+        cfg.to_str().unwrap(),
+    ])
+    .await
+    .unwrap();
+    let silent: Vec<_> = (0..3).map(|_| silent_client(gw.addr())).collect();
+    let mut ws = gw.ws("").await.unwrap();
+    // Until the server has lost frames to the silent clients, the reader keeps up.
+    let deadline = Instant::now() + WAIT;
+    let mut frames = 0u64;
+    let mut dropped = 0.0;
+    while Instant::now() < deadline {
+        for _ in 0..50 {
+            ws.next_of("telemetry").await.unwrap();
+            frames += 1;
+        }
+        let (_, Value::String(m)) = gw.request("GET", "/metrics", &[], None).await.unwrap() else {
+            panic!("metrics not text")
+        };
+        dropped = metric(&m, "teleop_ws_frames_dropped_total");
+        if dropped > 0.0 {
+            break;
+        }
+    }
+    assert!(
+        dropped > 0.0,
+        "the silent clients never lost a frame\n{}",
+        gw.log()
+    );
+    // After the loss, the reading client still gets the stream at its rate.
+    let start = Instant::now();
+    let mut after = 0;
+    while start.elapsed() < Duration::from_secs(1) {
+        ws.next_of("telemetry").await.unwrap();
+        after += 1;
+    }
+    assert!(
+        after >= 100,
+        "{after} frames in 1 s at 250 Hz next to silent clients"
+    );
+    let health = gw.get("/api/health").await.unwrap();
+    assert!(
+        num(&health["loop_hz"]) > 500.0,
+        "the loop was slowed: {health}"
+    );
+    drop(silent);
+    let _ = frames;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test]
+async fn killing_the_car_endpoint_faults_and_commands_zero() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+        .await
+        .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    hand(&mut ws, [0.0, 0.0, 0.0], true).await;
+    ws.until("Driving", |f| f["state"] == "Driving")
+        .await
+        .unwrap();
+    hand(&mut ws, [0.0, 0.0, -0.2], true).await;
+    ws.until("a command", |f| num(&f["v"]) > 0.05)
+        .await
+        .unwrap();
+
+    let (status, v) = gw
+        .request("POST", "/api/sim/vehicle/kill", &[], None)
+        .await
+        .unwrap();
+    assert_eq!(status, 200, "{v}");
+    let fault = ws
+        .until("the vehicle link down", |f| {
+            f["links"]["vehicle"]["up"] == false
+        })
+        .await
+        .unwrap();
+    let fault = if fault["state"] == "Fault" {
+        fault
+    } else {
+        ws.until("Fault", |f| f["state"] == "Fault").await.unwrap()
+    };
+    assert_eq!(num(&fault["v"]), 0.0, "{fault}");
+    assert_eq!(num(&fault["steer"]), 0.0, "{fault}");
+    assert!(
+        fault["reason"].as_str().unwrap().contains("vehicle"),
+        "{fault}"
+    );
+    let event = ws.event("link_down").await.unwrap();
+    assert_eq!(event["link"], "vehicle", "{event}");
+    let health = gw.get("/api/health").await.unwrap();
+    assert_eq!(
+        (health["status"].as_str(), health["vehicle_link"].as_str()),
+        (Some("degraded"), Some("down"))
+    );
+    // Reset is refused while the link is down.
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let _ = ws.reply("reset").await.unwrap();
+    gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    ws.until("latched", |f| f["estop"] == true).await.unwrap();
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let refused = ws.reply("reset").await.unwrap();
+    assert!(
+        refused["error"].as_str().unwrap().contains("vehicle link"),
+        "{refused}"
+    );
+}
+
+#[tokio::test]
+async fn sigterm_ends_the_process_cleanly() {
+    let mut gw = Gateway::start(&["--sim", "--sim-human", "script"])
+        .await
+        .unwrap();
+    gw.get("/api/health").await.unwrap();
+    let status = gw.terminate().await.unwrap();
+    assert!(status.success(), "{status}");
+}
