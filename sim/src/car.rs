@@ -358,10 +358,14 @@ impl Car {
         let slowing = v0 * dv < 0.0;
         let limit = if slowing { p.brake_max } else { p.accel_max } * dt;
         let mut v = v0 + dv.clamp(-limit, limit);
-        if (slowing && v * v0 < 0.0) || (v_target == 0.0 && v.abs() < p.stop_speed) {
-            // Braking ends at zero (reversing is a new acceleration), and a
-            // crawling car with zero commanded stops: rolling resistance.
+        if slowing && v * v0 < 0.0 {
+            // Braking ends at zero; reversing is a new acceleration.
             v = 0.0;
+        } else if v_target == 0.0 && v.abs() < p.stop_speed {
+            // A crawling car told to stop brakes the rest of the way (rolling
+            // resistance and the ESC's brake), within its braking limit.
+            let b = p.brake_max * dt;
+            v -= v.clamp(-b, b);
         }
         let ds =
             ((steer_target - self.truth.steer) * slag).clamp(-p.steer_rate * dt, p.steer_rate * dt);
@@ -652,15 +656,15 @@ mod tests {
         let mut t = 0.0;
         drive(&mut car, &mut t, VehicleCommand::ZERO, 0.2);
         assert_eq!(car.ranges(&mut out), 4);
-        // Front sensor at 0.55 m: wall at 5 m → about 4.45 m, beyond 4 m range.
+        // Front sensor at 0.55 m: wall at 6.3 m, beyond its 4 m range.
         assert_eq!(out[0], 4.0);
         // Side walls at ±1.2 m from sensors 0.2 m off-axis: about 1.0 m.
         assert!((out[1] - 1.0).abs() < 0.03, "left {}", out[1]);
         assert!((out[2] - 1.0).abs() < 0.03, "right {}", out[2]);
-        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 6.0);
+        drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 7.0);
         let tr = car.truth();
         assert!(tr.collisions > 0);
-        assert!(tr.pose[0] + 0.245 < 5.0 - 0.4 + 1e-3, "x = {}", tr.pose[0]);
+        assert!(tr.pose[0] + 0.245 < 6.3 - 0.4 + 1e-3, "x = {}", tr.pose[0]);
         car.ranges(&mut out);
         assert!(out[0] < 0.2, "front {}", out[0]);
         // It can back away.

@@ -363,10 +363,13 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         yaw_amp: 0.0,
         ..hold
     };
-    let fig7_gains = Gains {
+    // Warn from 1 m: with the default 0.5 m the spring would start too late
+    // to matter before the script's own stop.
+    let mut fig7_gains = Gains {
         obstacle_k: 60.0,
         ..fig6_gains
     };
+    fig7_gains.obstacle_threshold_m[0] = 1.0;
     let obst = driving(
         Scene::obstacle(),
         straight,
@@ -425,9 +428,9 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     };
     let (r8a, s8a) = run(15.0, 0.5, 0.0)?;
     let (r8b, s8b) = run(15.0, 0.5, 20.0)?;
-    let (r10a, s10a) = run(10.0, 5.0, 0.0)?;
-    let (r10b, s10b) = run(10.0, 5.0, 20.0)?;
-    let (r11, s11) = run(100.0, 5.0, 5.0)?;
+    let (_, s10a) = run(10.0, 5.0, 0.0)?;
+    let (_, s10b) = run(10.0, 5.0, 20.0)?;
+    let (_, s11) = run(100.0, 5.0, 5.0)?;
     let pair = |name: &str,
                 caption: &str,
                 a: &[Sample],
@@ -503,7 +506,6 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         columns: 1,
     };
     write(dir, "fig9_paths.svg", &fig9.to_svg())?;
-    let _ = (r10a, r10b, r11);
 
     // The table: every gain set, with and without the grip sensor; then the
     // same without back-EMF and without the force clamp, to show how much

@@ -89,11 +89,10 @@ impl ArmPlant for HeldArm {
         if !(dt.is_finite() && dt > 0.0) {
             return;
         }
-        let (hand, target) = self.human.force(self.arm.geometry(), self.t);
+        let (hand, _) = self.human.force(self.arm.geometry(), self.t);
         self.arm.step(duty, dt, hand.as_ref());
         self.t += dt;
         self.target = self.human.script.at(self.t);
-        let _ = target;
     }
 
     fn encoder_counts(&self) -> [i32; 3] {
@@ -534,5 +533,69 @@ mod tests {
                 released[0]
             );
         }
+    }
+
+    #[test]
+    fn held_arm_follows_an_external_hand_and_reports_its_grip() {
+        use crate::human::ExternalHand;
+        let hand = ExternalHand::default();
+        let human = Human {
+            params: HandParams::default(),
+            script: Script::External(hand.clone()),
+            q_home: [0.0; 3],
+        };
+        let mut arm = HeldArm::new(ArmParams::default(), human);
+        assert_eq!(arm.grip_raw(), Some(GRIP_RELEASED_RAW));
+        assert!(hand.set([0.2, 0.0, -0.15], true));
+        // Motors off (duty 0): gravity pulls, the hand holds it near the target.
+        for _ in 0..2000 {
+            arm.step([0.0; 3], 0.001);
+        }
+        let q = arm.arm().q();
+        assert!(
+            (q[0] - 0.2).abs() < 0.02 && (q[2] + 0.15).abs() < 0.05,
+            "{q:?}"
+        );
+        assert_eq!(arm.grip_raw(), Some(GRIP_HELD_RAW));
+        let counts = arm.encoder_counts();
+        assert!(counts[0] > 0 && counts[2] < 0);
+        arm.set_grip_sensor_connected(false);
+        assert_eq!(arm.grip_raw(), None);
+        // Let go with the motors off: the arm falls under gravity, no hand force.
+        hand.set([0.2, 0.0, -0.15], false);
+        arm.step([0.0; 3], 0.001);
+        assert_eq!(arm.arm().tau_hand(), [0.0; 3]);
+    }
+
+    #[test]
+    fn lost_grip_signal_homes_the_handle_and_stops_the_car() {
+        let mut sim = Simulation::new(paper(100.0)).unwrap();
+        sim.run(3.0, |_| {});
+        assert!(sim.car().truth().v > 0.3);
+        sim.arm_mut().set_grip_sensor_connected(false);
+        let mut last = None;
+        sim.run(3.0, |s| last = Some(*s));
+        let last = last.unwrap();
+        assert_eq!(last.state, State::Homing);
+        assert_eq!(last.command, VehicleCommand::ZERO);
+        assert_eq!(last.car.v, 0.0);
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let mut cfg = SimConfig::default();
+        cfg.gains.kp = f64::NAN;
+        assert!(matches!(Simulation::new(cfg), Err(SimError::Gains(_))));
+        let cfg = SimConfig {
+            dt: 0.0,
+            ..SimConfig::default()
+        };
+        assert!(matches!(Simulation::new(cfg), Err(SimError::BadDt(_))));
+        let mut cfg = SimConfig::default();
+        cfg.car.sensors = vec![cfg.car.sensors[0]; MAX_SENSORS + 1];
+        assert!(matches!(
+            Simulation::new(cfg),
+            Err(SimError::TooManySensors(9))
+        ));
     }
 }

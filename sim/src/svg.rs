@@ -211,6 +211,13 @@ fn panel_svg(out: &mut String, panel: &Panel, ox: f64, oy: f64) {
         oy + MT + h / 2.0,
         esc(&panel.y_label)
     );
+    let dash = |s: &Series| {
+        if s.dashed {
+            r#" stroke-dasharray="5,3""#
+        } else {
+            ""
+        }
+    };
     for (i, s) in panel.series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         let mut pts = String::new();
@@ -219,24 +226,32 @@ fn panel_svg(out: &mut String, panel: &Panel, ox: f64, oy: f64) {
                 let _ = write!(pts, "{:.1},{:.1} ", px(x), py(y));
             }
         }
-        let dash = if s.dashed {
-            r#" stroke-dasharray="5,3""#
-        } else {
-            ""
-        };
         let _ = writeln!(
             out,
-            r#"<polyline fill="none" stroke="{color}" stroke-width="1.4"{dash} points="{}"/>"#,
+            r#"<polyline fill="none" stroke="{color}" stroke-width="1.4"{} points="{}"/>"#,
+            dash(s),
             pts.trim_end()
         );
+    }
+    // The legend last, on a veil, so lines never hide it.
+    let lx = ox + ML + w - 150.0;
+    let _ = writeln!(
+        out,
+        r#"<rect x="{:.1}" y="{:.1}" width="148" height="{:.1}" fill="white" fill-opacity="0.85"/>"#,
+        lx - 4.0,
+        oy + MT + 2.0,
+        13.0 * panel.series.len() as f64 + 4.0
+    );
+    for (i, s) in panel.series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
         let ly = oy + MT + 12.0 + 13.0 * i as f64;
-        let lx = ox + ML + w - 150.0;
         let _ = writeln!(
             out,
-            r#"<line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="2"{dash}/><text x="{:.1}" y="{ly:.1}">{}</text>"#,
+            r#"<line x1="{lx:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="2"{}/><text x="{:.1}" y="{ly:.1}">{}</text>"#,
             ly - 4.0,
             lx + 16.0,
             ly - 4.0,
+            dash(s),
             lx + 20.0,
             esc(&s.name)
         );

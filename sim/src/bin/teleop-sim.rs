@@ -38,13 +38,13 @@ enum Command {
 #[derive(Args, Debug)]
 struct LetGoArgs {
     /// Home spring stiffness K_p, N/m (eq 13).
-    #[arg(long, default_value_t = 15.0, value_parser = non_negative)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 15.0, value_parser = non_negative)]
     kp: f64,
     /// Home damping K_d, N·s/m (eq 13).
-    #[arg(long, default_value_t = 0.5, value_parser = non_negative)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.5, value_parser = non_negative)]
     kd: f64,
     /// Acceleration feedback gain A, N per m/s², on the car's x and y (eq 9); 0 turns it off.
-    #[arg(long, default_value_t = 20.0, value_parser = non_negative)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20.0, value_parser = non_negative)]
     accel: f64,
     /// Detect the release with the grip sensor and switch to pure PD homing
     /// (eq 21); without it the handle counts as held and eq 15 goes on.
@@ -54,22 +54,22 @@ struct LetGoArgs {
     #[arg(long)]
     json: bool,
     /// When the hand lets go, s (default: 3 s, car at speed and turning).
-    #[arg(long, default_value_t = 3.0, value_parser = positive)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 3.0, value_parser = positive)]
     release_at: f64,
     /// Simulated length of the whole run, s.
-    #[arg(long, default_value_t = 20.0, value_parser = positive)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20.0, value_parser = positive)]
     duration: f64,
     /// Seed of the car's IMU and range-sensor noise.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
     /// Scene: `indoor` (default, shipped), `obstacle`, or a .toml/.json file.
     #[arg(long, default_value = "indoor", value_parser = scene)]
     scene: Scene,
     /// Speed gain β of the joint mapping, m/s per rad of θ3 (eq 5).
-    #[arg(long, default_value_t = Gains::default().beta, value_parser = non_negative)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = Gains::default().beta, value_parser = non_negative)]
     beta: f64,
     /// Cartesian force clamp, N (the PHANToM 1.5 peak; a huge value turns it off).
-    #[arg(long, default_value_t = Config::default().force_limit, value_parser = positive)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = Config::default().force_limit, value_parser = positive)]
     force_limit: f64,
     /// Leave the motors' back-EMF out of the arm model.
     #[arg(long)]
@@ -82,13 +82,13 @@ struct FiguresArgs {
     #[arg(long)]
     out: PathBuf,
     /// Simulated length of each let-go run, s.
-    #[arg(long, default_value_t = 20.0, value_parser = positive)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 20.0, value_parser = positive)]
     duration: f64,
     /// Grid points per axis of the convergence sweep (K_p × A, and release times).
-    #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(u32).range(2..=40))]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 9, value_parser = clap::value_parser!(u32).range(2..=40))]
     sweep: u32,
     /// Seed of the car's sensor noise.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
 }
 
