@@ -230,6 +230,7 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
     let mut seq = SeqFilter::default();
     let mut seen = decoder.stats();
     let mut buf = [0u8; 1024];
+    let mut frames: Vec<Message> = Vec::with_capacity(64);
     // On stop the writer sends its last command and then sets `dead`; reading
     // goes on until then so that command's echo can be seen.
     while !dead.load(Ordering::SeqCst) {
@@ -250,7 +251,7 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
             }
         };
         let now = Instant::now();
-        let mut frames: Vec<Message> = Vec::new();
+        frames.clear();
         decoder.decode(&buf[..n], |m| frames.push(m));
         let mut st = lock(&sh.state);
         let stats = decoder.stats();
@@ -259,7 +260,7 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
         c.framing_errors += stats.framing_errors - seen.framing_errors;
         c.malformed += stats.malformed - seen.malformed;
         seen = stats;
-        for m in frames {
+        for m in frames.drain(..) {
             match m {
                 Message::HelloAck(ack) => {
                     st.firmware = Some(ack);

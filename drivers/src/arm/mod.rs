@@ -432,6 +432,29 @@ mod tests {
         assert_eq!(got, [Message::Command(c)]);
     }
 
+    fn hex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn sample_and_hello_ack_vectors() {
+        // Expected bytes from an independent (Python) CRC-16/XMODEM and COBS.
+        assert_eq!(
+            wire(&Message::Sample(sample())),
+            hex("09823412efbeadde01010109feffffff0403020103020402070376ac00")
+        );
+        let ack = Message::HelloAck(HelloAck {
+            version: 1,
+            firmware: 3,
+            rate_hz: 1000,
+            watchdog_ms: 50,
+        });
+        assert_eq!(wire(&ack), hex("0481010304e80332035df700"));
+    }
+
     #[test]
     fn sample_roundtrip_and_size() {
         let m = Message::Sample(sample());

@@ -434,6 +434,64 @@ mod tests {
         assert_eq!(decode(&out).unwrap(), p);
     }
 
+    fn hex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn heartbeat_and_telemetry_vectors() {
+        // Expected bytes from an independent (Python struct + zlib.crc32) encoder.
+        let hb = Packet {
+            header: hdr(),
+            body: Body::Heartbeat(Heartbeat {
+                echo_session: 9,
+                echo_seq: 8,
+                echo_time_us: 7,
+            }),
+        };
+        let mut out = Vec::new();
+        encode(&hb, &mut out);
+        assert_eq!(
+            out,
+            hex(concat!(
+                "48540102040302010500000040420f0000000000",
+                "09000000080000000700000000000000",
+                "4c9ac0fe"
+            ))
+        );
+        let mut t = Telemetry {
+            acc: [0.5, -0.25, 9.75],
+            gyro: [0.0, 0.0, 0.125],
+            count: 3,
+            wheel_speed: Some(1.25),
+            estop: true,
+            ..Telemetry::default()
+        };
+        t.ranges[..3].copy_from_slice(&[0.5, f64::MAX, 2.0]);
+        encode(
+            &Packet {
+                header: hdr(),
+                body: Body::Telemetry(t),
+            },
+            &mut out,
+        );
+        assert_eq!(
+            out,
+            hex(concat!(
+                "48540181040302010500000040420f0000000000",
+                "0000003f000080be00001c41",
+                "00000000000000000000003e",
+                "0503",
+                "0000003f0000807f00000040",
+                "0000a03f00000000",
+                "29e0f8dd"
+            ))
+        );
+    }
+
     #[test]
     fn heartbeat_and_telemetry_roundtrip() {
         let hb = Packet {

@@ -261,6 +261,7 @@ fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
     let mut generation = sh.generation.load(Ordering::SeqCst);
     let mut session = Session::new(boot);
     let mut rx = [0u8; 512];
+    let mut msgs = Vec::with_capacity(16);
     let mut out = Vec::with_capacity(64);
     let mut watchdog_was = false;
     let ack = HelloAck {
@@ -289,9 +290,9 @@ fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
             loop {
                 match p.read(&mut rx) {
                     Ok(n) if n > 0 => {
-                        let mut msgs = Vec::new();
+                        msgs.clear();
                         decoder.decode(&rx[..n], |m| msgs.push(m));
-                        for m in msgs {
+                        for m in msgs.drain(..) {
                             handle(m, &mut session, &ack, p, sh, now);
                         }
                     }
