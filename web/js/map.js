@@ -11,7 +11,7 @@ export class MapView {
   constructor(canvas) {
     this.surface = new Surface(canvas);
     this.scene = null;
-    this.span = 8; // metres across the canvas
+    this.span = 12; // metres across the canvas
     this.trailX = new Ring(TRAIL);
     this.trailY = new Ring(TRAIL);
     this.trueX = new Ring(TRAIL);

@@ -1,0 +1,333 @@
+//! The dashboard in a real headless Chromium against the real gateway (`--sim`).
+//!
+//! One browser and one gateway, checks in sequence (each waits for what a
+//! user would see, with generous timeouts only against hangs):
+//! telemetry moves on the page; the simulated hand drives from the keyboard;
+//! a gain typed on the page is what `/api/gains` returns; a refused gain shows
+//! its reason and changes nothing; a mode click reaches `/api/mode`; the
+//! E-STOP button and the Space key latch `/api/state`'s e-stop and the page
+//! shows it; a refused reset explains itself; stopping the gateway shows the
+//! disconnect. The page must raise no JavaScript error on the way.
+//!
+//! Without Chromium the test says so loudly and passes; under `CI=true` a
+//! missing browser fails it. `TELEOP_UPDATE_SCREENSHOT=1` also writes the
+//! screenshot to `docs/dashboard.png`.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use e2e::cdp::{Browser, Key, Page};
+use e2e::gateway::{Gateway, WAIT};
+use serde_json::Value;
+
+/// Poll `check` on `GET path` until it holds.
+async fn wait_api(
+    gw: &Gateway,
+    path: &str,
+    what: &str,
+    check: impl Fn(&Value) -> bool,
+) -> Result<Value> {
+    let deadline = tokio::time::Instant::now() + WAIT;
+    loop {
+        let v = gw.get(path).await?;
+        if check(&v) {
+            return Ok(v);
+        }
+        if tokio::time::Instant::now() > deadline {
+            bail!("GET {path}: waited {WAIT:?} for {what}; last {v}");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Text of the element with this id.
+fn text_of(id: &str) -> String {
+    format!("(document.getElementById('{id}')?.textContent ?? '')")
+}
+
+fn visible(id: &str) -> String {
+    format!(
+        "(() => {{ const e = document.getElementById('{id}'); return !!e && !e.hidden && e.offsetHeight > 0; }})()"
+    )
+}
+
+/// Replace a gain's number field by typing, then press Enter.
+async fn type_gain(page: &Page, field: &str, value: &str) -> Result<()> {
+    page.eval(&format!(
+        "(() => {{ const n = document.querySelector('[data-field=\"{field}\"] input[type=number]'); \
+         n.focus(); n.select(); return true; }})()"
+    ))
+    .await?;
+    page.insert_text(value).await?;
+    page.press(Key::ENTER).await
+}
+
+async fn key(page: &Page, kind: &str, key: &str, code: &str, key_code: u32) -> Result<()> {
+    page.call(
+        "Input.dispatchKeyEvent",
+        serde_json::json!({"type": kind, "key": key, "code": code, "windowsVirtualKeyCode": key_code}),
+    )
+    .await
+    .map(drop)
+}
+
+/// Hold W (forward) until the obstacle banner shows; its text.
+///
+/// If the supervisor leaves `Driving` on the way (a link hiccup on a loaded
+/// machine drops it to `Fault`, after which it re-arms only from home), let
+/// the handle come home and push again, as an operator would.
+async fn drive_until_obstacle(page: &Page) -> Result<Value> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+    let mut saw_speed = false;
+    loop {
+        page.wait_for(&format!("{} === 'Driving'", text_of("st-state")), WAIT)
+            .await
+            .context("gripping at home did not arm")?;
+        key(page, "keyDown", "w", "KeyW", 87).await?;
+        loop {
+            let v = page
+                .eval(&format!(
+                    "[{}, {}, parseFloat({})]",
+                    visible("banner-obstacle"),
+                    text_of("st-state"),
+                    text_of("ro-v")
+                ))
+                .await?;
+            saw_speed |= v[2].as_f64().is_some_and(|v| v > 0.05);
+            if v[0] == true {
+                assert!(saw_speed, "holding W never commanded a forward speed");
+                return page.eval(&text_of("banner-obstacle")).await;
+            }
+            if tokio::time::Instant::now() > deadline {
+                bail!("no obstacle warning while driving forward; last {v}");
+            }
+            if v[1] != "Driving" {
+                println!(
+                    "left Driving on the way ({}); homing and pushing again",
+                    v[1]
+                );
+                key(page, "keyUp", "w", "KeyW", 87).await?;
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_in_headless_chromium() {
+    let Some(exe) = Browser::find() else {
+        let msg = "\n\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
+                   !!  chromium NOT FOUND: the dashboard browser tests DID NOT RUN.    !!\n\
+                   !!  Install it (apt-get install chromium) or set CHROMIUM=/path.    !!\n\
+                   !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n";
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("{msg}under CI=true a missing browser is a failure");
+        }
+        eprintln!("{msg}");
+        return;
+    };
+    if let Err(e) = run(&exe).await {
+        panic!("{e:#}");
+    }
+}
+
+async fn run(exe: &std::path::Path) -> Result<()> {
+    let mut gw = Gateway::start(&["--sim", "--sim-scene", "obstacle"]).await?;
+    let addr = gw.addr();
+    let browser = Browser::launch(exe).await?;
+    let page = browser.new_page().await?;
+    page.set_viewport(1400, 1000, 1.0).await?;
+    page.navigate(&format!("http://{addr}/")).await?;
+
+    // Telemetry arrives and moves: the gateway clock readout changes.
+    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+        .await?;
+    let t0 = page
+        .wait_for(&format!("{} !== '' && {0}", text_of("ro-t")), WAIT)
+        .await?;
+    page.wait_for(&format!("{} !== {}", text_of("ro-t"), t0), WAIT)
+        .await
+        .context("the telemetry time on the page never changed")?;
+    let state = page.wait_for(&text_of("st-state"), WAIT).await?;
+    println!("page shows state {state}");
+    page.wait_for(
+        &format!(
+            "{} === 'up' && {} === 'up'",
+            text_of("st-arm"),
+            text_of("st-vehicle")
+        ),
+        WAIT,
+    )
+    .await
+    .context("the simulated links never showed up")?;
+
+    // A gain typed on the page is what the server has (a slower car, too,
+    // for the drive below).
+    type_gain(&page, "v_max", "1.2").await?;
+    wait_api(&gw, "/api/gains", "v_max = 1.2", |g| g["v_max"] == 1.2).await?;
+    page.wait_for(
+        "document.querySelector('[data-field=\"v_max\"] input[type=number]').value === '1.2'",
+        WAIT,
+    )
+    .await?;
+
+    // A refused value shows the server's reason next to the field; nothing changes.
+    let kp_before = gw.get("/api/gains").await?["kp"].clone();
+    type_gain(&page, "kp", "9999").await?;
+    let err = page
+        .wait_for(
+            "document.querySelector('[data-field=\"kp\"] .err').textContent",
+            WAIT,
+        )
+        .await?;
+    let err = err.as_str().unwrap_or_default().to_string();
+    assert!(
+        err.contains("kp") && err.contains("9999"),
+        "error shown: {err}"
+    );
+    assert_eq!(
+        gw.get("/api/gains").await?["kp"],
+        kp_before,
+        "a refused kp changed the gains"
+    );
+
+    // A mode switch on the page reaches the server.
+    page.click("#mode label:has(input[name=drive][value=steer_only])")
+        .await?;
+    wait_api(&gw, "/api/mode", "drive = steer_only", |m| {
+        m["drive"] == "steer_only"
+    })
+    .await?;
+    page.click("#mode label:has(input[name=drive][value=full])")
+        .await?;
+    wait_api(&gw, "/api/mode", "drive = full", |m| m["drive"] == "full").await?;
+
+    // The simulated hand: grip, push forward on the keyboard, the car moves
+    // down the corridor until the page warns of the wall ahead.
+    page.wait_for(&visible("hand"), WAIT).await?;
+    page.eval("document.getElementById('chart-window').value = '10'; true")
+        .await?;
+    page.click("#grip").await?;
+    let warning = drive_until_obstacle(&page).await?;
+    println!("obstacle banner: {warning}");
+    assert!(
+        warning
+            .as_str()
+            .is_some_and(|w| w.contains("sensor S") && w.contains(" m")),
+        "the banner should name the sensor and its distance: {warning}"
+    );
+
+    // The screenshot of the running dashboard.
+    page.eval("window.scrollTo(0, 0); new Promise((r) => requestAnimationFrame(() => r(true)))")
+        .await?;
+    let png = page.screenshot().await?;
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
+    std::fs::write(&out, &png)?;
+    if std::env::var("TELEOP_UPDATE_SCREENSHOT").is_ok_and(|v| v == "1") {
+        let docs = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/dashboard.png");
+        std::fs::write(&docs, &png)?;
+        println!("screenshot written to {}", docs.display());
+    }
+    key(&page, "keyUp", "w", "KeyW", 87).await?;
+
+    // E-STOP button: the server latches it and the page says so.
+    page.click("#estop").await?;
+    wait_api(&gw, "/api/state", "estop: true", |s| s["estop"] == true).await?;
+    page.wait_for(
+        &format!(
+            "{} && {} === 'EStopped'",
+            visible("banner-estop"),
+            text_of("st-state")
+        ),
+        WAIT,
+    )
+    .await?;
+
+    // The motors are off while stopped: the simulated hand, still gripping
+    // with its target back at zero, brings the handle home; then reset.
+    let deadline = tokio::time::Instant::now() + WAIT;
+    loop {
+        page.click("#reset").await?;
+        let msg = page.wait_for(&text_of("reset-msg"), WAIT).await?;
+        let msg = page
+            .wait_for(
+                &format!("{0} !== 'resetting…' && {0}", text_of("reset-msg")),
+                WAIT,
+            )
+            .await
+            .unwrap_or(msg);
+        if msg.as_str().is_some_and(|m| m.contains("accepted")) {
+            break;
+        }
+        if tokio::time::Instant::now() > deadline {
+            bail!("reset never accepted; last message {msg}");
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    wait_api(&gw, "/api/state", "estop: false", |s| s["estop"] == false).await?;
+    page.wait_for(&format!("!{}", visible("banner-estop")), WAIT)
+        .await?;
+
+    // Space stops too, and with the focus still on Reset it must not also
+    // press that button.
+    let focused = page.eval("document.activeElement?.id").await?;
+    assert_eq!(focused, "reset", "the focus should still be on Reset");
+    page.press(Key::SPACE).await?;
+    wait_api(&gw, "/api/state", "estop: true after Space", |s| {
+        s["estop"] == true
+    })
+    .await?;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(
+        gw.get("/api/state").await?["estop"],
+        true,
+        "Space released the e-stop it had just latched"
+    );
+    page.click("#grip").await?;
+
+    // A refused reset explains why: with the car's link cut it must refuse.
+    let (status, v) = gw
+        .request("POST", "/api/sim/vehicle/kill", &[], None)
+        .await?;
+    assert_eq!(status, 200, "kill the simulated car: {v}");
+    page.wait_for(&format!("{} === 'DOWN'", text_of("st-vehicle")), WAIT)
+        .await?;
+    page.click("#reset").await?;
+    let refusal = page
+        .wait_for(
+            &format!("{0}.includes('refused') && {0}", text_of("reset-msg")),
+            WAIT,
+        )
+        .await?;
+    println!("reset refusal shown: {refusal}");
+    assert!(
+        refusal.as_str().is_some_and(|r| r.contains("vehicle")),
+        "the refusal should name the vehicle link: {refusal}"
+    );
+    assert_eq!(gw.get("/api/state").await?["estop"], true);
+
+    // Stopping the gateway: the page shows the disconnect at once.
+    gw.stop().await?;
+    page.wait_for(
+        &format!(
+            "{} && {} === 'DOWN'",
+            visible("banner-disconnect"),
+            text_of("st-ws")
+        ),
+        WAIT,
+    )
+    .await
+    .context("the page did not show the lost connection")?;
+
+    let errors = browser.page_errors();
+    assert!(
+        errors.is_empty(),
+        "JavaScript errors on the page: {errors:#?}"
+    );
+    Ok(())
+}
