@@ -198,6 +198,7 @@ pub fn app(state: AppState) -> Router {
         )
         .route("/api/scene", get(scene))
         .route("/api/sim/vehicle/kill", post(kill_vehicle))
+        .route("/api/sim/panic", post(sim_panic))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
         .route("/ws", get(crate::ws::upgrade))
@@ -324,6 +325,24 @@ async fn kill_vehicle(
     (sim.kill_vehicle)();
     tracing::warn!("simulated car endpoint killed on request");
     Ok(Json(json!({"vehicle_endpoint": "killed"})))
+}
+
+/// Test hook (`--sim` only): a panic on another thread, to show the panic
+/// hook zeroing the car and the arm and ending the process.
+async fn sim_panic(
+    State(s): State<AppState>,
+    Operator(_): Operator,
+) -> Result<Json<Value>, ApiError> {
+    if s.sim.is_none() {
+        return Err(ApiError::NotFound("only in --sim".into()));
+    }
+    let _ = std::thread::Builder::new()
+        .name("sim-panic".into())
+        .spawn(|| {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            panic!("panic requested through POST /api/sim/panic");
+        });
+    Ok(Json(json!({"panic": "in 50 ms"})))
 }
 
 async fn metrics(State(s): State<AppState>) -> impl IntoResponse {

@@ -24,6 +24,16 @@ use tokio::sync::oneshot;
 use crate::devices::{ArmLink, LinkHealth, VehicleLink};
 use crate::metrics::Metrics;
 
+thread_local! {
+    static ON_LOOP_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the caller runs on the control loop's thread (allocation tests
+/// count what happens there; a const thread-local, so asking never allocates).
+pub fn on_loop_thread() -> bool {
+    ON_LOOP_THREAD.with(std::cell::Cell::get)
+}
+
 /// How many commands the API may queue for the loop.
 pub const COMMAND_QUEUE: usize = 64;
 /// How many loop events may wait for the telemetry task.
@@ -335,6 +345,7 @@ impl ControlLoop {
     }
 
     fn run(mut self) -> LoopReport {
+        ON_LOOP_THREAD.with(|c| c.set(true));
         tune_thread(&self.params);
         let period = Duration::from_secs_f64(1.0 / self.params.rate_hz);
         let mut pacer = Pacer::new(period, self.params.spin);

@@ -52,6 +52,17 @@ pub fn align_sensors(config: &mut Config, car: &CarParams) {
 
 /// Start the emulators and connect the drivers to them.
 pub fn start(config: &Config, human: SimHuman, scene: Option<&Path>) -> anyhow::Result<SimRig> {
+    start_via(config, human, scene, Ok)
+}
+
+/// As [`start`], with the drivers sent to `via(car endpoint address)` instead
+/// (benchmarks put a UDP tap there to timestamp what leaves the gateway).
+pub fn start_via(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+) -> anyhow::Result<SimRig> {
     let scene = match scene {
         Some(path) => Scene::by_name_or_path(&path.to_string_lossy())
             .map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
@@ -87,7 +98,7 @@ pub fn start(config: &Config, human: SimHuman, scene: Option<&Path>) -> anyhow::
         },
     )
     .context("starting the car endpoint")?;
-    let car_addr = endpoint.local_addr();
+    let car_addr = via(endpoint.local_addr())?;
 
     let mut vehicle = crate::hardware::vehicle_config(config, car_addr);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
@@ -97,6 +108,7 @@ pub fn start(config: &Config, human: SimHuman, scene: Option<&Path>) -> anyhow::
 
     let endpoint = Arc::new(Mutex::new(Some(endpoint)));
     let kill = endpoint.clone();
+    let stats = endpoint.clone();
     let firmware = Arc::new(firmware);
     let hand = matches!(human, SimHuman::Browser).then(|| {
         let h = external.clone();
@@ -113,6 +125,10 @@ pub fn start(config: &Config, human: SimHuman, scene: Option<&Path>) -> anyhow::
             (t.pose, t.v)
         }),
         hand,
+        car_stats: Box::new(move || {
+            let g = stats.lock().unwrap_or_else(|p| p.into_inner());
+            g.as_ref().map(|e| e.stats())
+        }),
         kill_vehicle: Box::new(move || {
             let taken = kill
                 .lock()

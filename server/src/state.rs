@@ -52,6 +52,8 @@ pub struct SimHooks {
     pub truth: Box<dyn Fn() -> ([f64; 3], f64) + Send + Sync>,
     /// Moves the simulated hand; `None` unless `--sim-human browser`.
     pub hand: Option<Box<dyn Fn(HandTarget) + Send + Sync>>,
+    /// The simulated car endpoint's counters (`None` once killed).
+    pub car_stats: Box<dyn Fn() -> Option<sim::emu::car::CarStats> + Send + Sync>,
     /// Kills the simulated car's UDP endpoint (test hook).
     pub kill_vehicle: Box<dyn Fn() + Send + Sync>,
 }

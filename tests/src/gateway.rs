@@ -179,6 +179,14 @@ impl Gateway {
             .context("the gateway did not exit after SIGTERM")??)
     }
 
+    /// Wait for it to exit by itself; its exit status.
+    pub async fn wait(&mut self) -> Result<std::process::ExitStatus> {
+        let mut child = self.child.take().context("already stopped")?;
+        Ok(tokio::time::timeout(WAIT, child.wait())
+            .await
+            .context("the gateway did not exit")??)
+    }
+
     /// Kill it at once.
     pub async fn stop(&mut self) -> Result<()> {
         if let Some(mut child) = self.child.take() {

@@ -498,3 +498,20 @@ async fn sigterm_ends_the_process_cleanly() {
     let status = gw.terminate().await.unwrap();
     assert!(status.success(), "{status}");
 }
+
+#[tokio::test]
+async fn a_panic_elsewhere_zeroes_the_outputs_and_ends_the_process() {
+    let mut gw = Gateway::start(&["--sim", "--sim-human", "script"])
+        .await
+        .unwrap();
+    let (status, v) = gw
+        .request("POST", "/api/sim/panic", &[], None)
+        .await
+        .unwrap();
+    assert_eq!(status, 200, "{v}");
+    let status = gw.wait().await.unwrap();
+    assert_eq!(status.code(), Some(101), "{status}");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let log = gw.log();
+    assert!(log.contains("commanded to zero"), "{log}");
+}

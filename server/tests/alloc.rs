@@ -1,0 +1,95 @@
+//! The control loop does not allocate per tick: a counting global allocator
+//! watches the loop's thread while it runs on the simulator.
+#![allow(clippy::unwrap_used)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use control_core::{Drive, Mode};
+use server::cli::SimHuman;
+use server::config::Config;
+use server::gateway::{self, Options};
+
+struct Counting;
+
+static LOOP_ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: delegates to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if server::control::on_loop_thread() {
+            LOOP_ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as ours.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as ours.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if server::control::on_loop_thread() {
+            LOOP_ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as ours.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_loop_does_not_allocate_per_tick() {
+    let mut config = Config::default();
+    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
+    // The scripted hand drives and releases: states change, forces act, events fire.
+    let rig = server::simrig::start(&config, SimHuman::Script, None).unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let g = gateway::start(
+        Options {
+            config,
+            token: None,
+            base_mode: Mode {
+                drive: Drive::Full,
+                ..Mode::default()
+            },
+        },
+        rig.devices,
+        Some(rig.hooks),
+        listener,
+    )
+    .await
+    .unwrap();
+    let shared = g.shared.clone();
+    let who = server::lease::Holder::Rest("t".into());
+    // A gain change allocates inside control-core (`Gains::validate` formats
+    // the field names of its report eagerly): a rare command, not a tick.
+    shared
+        .set_gains(&who, &serde_json::json!({"kp": 20.0}))
+        .await
+        .unwrap();
+    // Warm-up: thread start, first publication, first stats window.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let before = LOOP_ALLOCS.load(Ordering::Relaxed);
+    let ticks_before = shared.snapshot.load().tick;
+    // Commands from the API while we watch: a mode change, an e-stop, a refused reset.
+    shared
+        .set_mode(&who, &serde_json::json!({"feedback": {"obstacle": false}}))
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    shared.estop();
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let _ = shared.reset(&who).await;
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let ticks = shared.snapshot.load().tick - ticks_before;
+    let allocs = LOOP_ALLOCS.load(Ordering::Relaxed) - before;
+    g.stop().await;
+    assert!(ticks > 500, "{ticks} ticks");
+    assert_eq!(
+        allocs, 0,
+        "{allocs} allocations on the loop thread over {ticks} ticks"
+    );
+}

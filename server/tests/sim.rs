@@ -1,0 +1,114 @@
+//! The gateway library on the simulator, in process: what reaches the
+//! simulated car when the operator stops or the gateway shuts down.
+#![allow(clippy::unwrap_used)]
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use control_core::{Drive, Mode, VehicleCommand};
+use server::cli::SimHuman;
+use server::config::Config;
+use server::gateway::{self, Options, Running};
+use server::state::{HandTarget, Shared};
+
+async fn sim_gateway() -> Running {
+    let mut config = Config::default();
+    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
+    let rig = server::simrig::start(&config, SimHuman::Browser, None).unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    gateway::start(
+        Options {
+            config,
+            token: None,
+            base_mode: Mode {
+                drive: Drive::Full,
+                ..Mode::default()
+            },
+        },
+        rig.devices,
+        Some(rig.hooks),
+        listener,
+    )
+    .await
+    .unwrap()
+}
+
+async fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !cond() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+fn speed(s: &Shared) -> f64 {
+    (s.sim.as_ref().unwrap().truth)().1
+}
+
+fn last_command(s: &Shared) -> Option<VehicleCommand> {
+    (s.sim.as_ref().unwrap().car_stats)()
+        .and_then(|st| st.last_command)
+        .map(|c| c.effective())
+}
+
+async fn drive(shared: &Arc<Shared>) {
+    let me = server::lease::Holder::Ws(999);
+    let hand = |t: [f64; 3]| {
+        shared
+            .hand(
+                &me,
+                HandTarget {
+                    target: t,
+                    grip: true,
+                },
+            )
+            .unwrap()
+    };
+    hand([0.0; 3]);
+    wait_for("driving", || {
+        shared.snapshot.load().out.state == control_core::State::Driving
+    })
+    .await;
+    hand([0.0, 0.0, -0.25]);
+    wait_for("the car moving", || speed(shared) > 0.3).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estop_reaches_the_car_as_zero_and_it_stops() {
+    let g = sim_gateway().await;
+    let shared = g.shared.clone();
+    drive(&shared).await;
+    assert!(last_command(&shared).unwrap().v > 0.0);
+    shared.estop();
+    wait_for("zero at the car", || {
+        last_command(&shared) == Some(VehicleCommand::ZERO)
+    })
+    .await;
+    let flags = (shared.sim.as_ref().unwrap().car_stats)()
+        .unwrap()
+        .last_command
+        .unwrap()
+        .flags;
+    assert_ne!(
+        flags & drivers::vehicle::CMD_ESTOP,
+        0,
+        "the car is told it is an e-stop"
+    );
+    wait_for("the car at rest", || speed(&shared) == 0.0).await;
+    g.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_commands_zero_before_the_loop_ends() {
+    let g = sim_gateway().await;
+    let shared = g.shared.clone();
+    drive(&shared).await;
+    let report = g.stop().await.unwrap();
+    assert!(report.ticks > 100);
+    // The loop is gone; what the car last heard is zero, and it stops.
+    wait_for("zero at the car", || {
+        last_command(&shared) == Some(VehicleCommand::ZERO)
+    })
+    .await;
+    wait_for("the car at rest", || speed(&shared) == 0.0).await;
+}
