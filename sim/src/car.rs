@@ -19,7 +19,8 @@
 //!   brakes to zero and centres the wheels by itself, whatever the ground
 //!   station does. It starts engaged: no command, no motion.
 //! - **Collisions**: the body is a circle; a step that would bring it into a
-//!   wall is not taken and the speed drops to zero (a bumper, counted).
+//!   wall is not taken and the speed drops to zero (a bumper, counted); the
+//!   IMU reads that as a deceleration spread over `crash_time`.
 
 use control_core::VehicleCommand;
 use control_core::params::G;
@@ -118,6 +119,9 @@ pub struct CarParams {
     pub radius: f64,
     /// Centre of that circle ahead of the rear axle, m.
     pub body_center: f64,
+    /// A crash stops the car within one step, but the IMU reads the bumper's
+    /// deceleration spread over this long, s (not an impulse of `v/dt`).
+    pub crash_time: f64,
     /// Whether a wheel encoder reports speed.
     pub wheel_encoder: bool,
     /// IMU model.
@@ -145,6 +149,7 @@ impl Default for CarParams {
             failsafe_timeout: 0.25,
             radius: 0.4,
             body_center: 0.245,
+            crash_time: 0.02,
             wheel_encoder: true,
             imu: ImuParams::default(),
             sensors: vec![
@@ -412,7 +417,7 @@ impl Car {
         let t = &mut self.truth;
         if blocked {
             t.collisions += 1;
-            t.accel = [-v0 / dt, 0.0];
+            t.accel = [-v0 / dt.max(p.crash_time), 0.0];
             t.v = 0.0;
             t.omega = 0.0;
         } else {

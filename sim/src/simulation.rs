@@ -3,8 +3,10 @@
 //! and ranges → controller.
 //!
 //! One tick of length `dt` at time `t`:
-//! 1. sense: encoder counts → `q` (and `q̇` by a filtered difference, as a
-//!    gateway must), the grip sensor, the car's IMU sample and ranges;
+//! 1. sense: encoder counts and the grip reading go through the gateway's
+//!    own `drivers::arm::JointDecoder` (counts → `q`, low-passed difference
+//!    → `q̇`, grip hysteresis), as if they had crossed the serial link; the
+//!    car's IMU sample and ranges are read as the vehicle link delivers them;
 //! 2. `Controller::step` → duties and the vehicle command;
 //! 3. the car receives the command (time-stamped `t`);
 //! 4. the arm, with the hand acting inside its step, and the car advance by `dt`.
@@ -15,7 +17,8 @@
 use control_core::forces::ForceTerms;
 use control_core::params::{MAX_SENSORS, RangeSensor};
 use control_core::{Config, Controller, GainError, Gains, Inputs, Mode, State, VehicleCommand};
-use std::f64::consts::TAU;
+use drivers::arm::joints::{JointConfig, JointDecoder};
+use drivers::arm::{STATUS_ENABLED, STATUS_GRIP_ABSENT};
 
 use crate::arm::{Arm, ArmParams};
 use crate::car::{Car, CarParams, CarTruth};
@@ -27,8 +30,6 @@ use crate::scene::Scene;
 pub const GRIP_HELD_RAW: u16 = 780;
 /// Grip-sensor reading with the handle let go.
 pub const GRIP_RELEASED_RAW: u16 = 12;
-/// Readings at or above this count as held (what the in-process loop uses).
-pub const GRIP_THRESHOLD_RAW: u16 = 300;
 
 /// The arm with a hand on it: what the arm firmware emulator drives.
 #[derive(Clone, Debug)]
@@ -113,9 +114,9 @@ impl ArmPlant for HeldArm {
 pub enum Sensing {
     /// The true `q` and `q̇` (as the paper's simulation had).
     Ideal,
-    /// Quantised encoder angles and a first-order low-passed difference for `q̇`.
+    /// Quantised encoder angles and the decoder's low-passed difference for `q̇`.
     Encoders {
-        /// Cut-off of the velocity filter, Hz.
+        /// Cut-off of the rate filter, Hz (the drivers' default is 50).
         cutoff_hz: f64,
     },
 }
@@ -167,7 +168,9 @@ impl Default for SimConfig {
                 drive: control_core::Drive::Full,
                 ..Mode::default()
             },
-            sensing: Sensing::Encoders { cutoff_hz: 100.0 },
+            sensing: Sensing::Encoders {
+                cutoff_hz: JointConfig::default().rate_cutoff_hz,
+            },
             force_limit: Config::default().force_limit,
             imu_calibration_s: 0.5,
         }
@@ -251,8 +254,8 @@ pub struct Simulation {
     car: Car,
     controller: Controller,
     sensing: Sensing,
-    qd_filtered: [f64; 3],
-    q_prev: Option<[f64; 3]>,
+    decoder: JointDecoder,
+    seq: u16,
 }
 
 impl Simulation {
@@ -294,6 +297,17 @@ impl Simulation {
         let mut controller = Controller::new(config);
         controller.set_gains(cfg.gains).map_err(SimError::Gains)?;
         controller.set_mode(cfg.mode);
+        let m = &cfg.arm.model;
+        let cutoff = match cfg.sensing {
+            Sensing::Encoders { cutoff_hz } => cutoff_hz,
+            Sensing::Ideal => JointConfig::default().rate_cutoff_hz,
+        };
+        let decoder = JointDecoder::new(JointConfig {
+            counts_per_rev: [f64::from(m.counts_per_rev); 3],
+            gear: m.gear,
+            rate_cutoff_hz: cutoff,
+            ..JointConfig::default()
+        });
         let human = Human {
             params: cfg.hand,
             script: cfg.script,
@@ -306,8 +320,8 @@ impl Simulation {
             car,
             controller,
             sensing: cfg.sensing,
-            qd_filtered: [0.0; 3],
-            q_prev: None,
+            decoder,
+            seq: 0,
         })
     }
 
@@ -346,27 +360,23 @@ impl Simulation {
         &mut self.controller
     }
 
-    fn sense_joints(&mut self) -> ([f64; 3], [f64; 3]) {
-        let arm = self.arm.arm();
+    /// What the gateway would decode from the firmware's sample now.
+    fn sense_joints(&mut self) -> ([f64; 3], [f64; 3], Option<bool>) {
+        let raw = self.arm.grip_raw();
+        let sample = drivers::arm::Sample {
+            seq: self.seq,
+            // The firmware's µs clock, wrapping like the real one.
+            time_us: ((self.t * 1e6).round() as u64 & u64::from(u32::MAX)) as u32,
+            counts: self.arm.encoder_counts(),
+            grip: raw.unwrap_or(0),
+            status: STATUS_ENABLED | if raw.is_none() { STATUS_GRIP_ABSENT } else { 0 },
+            cmd_seq: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let decoded = self.decoder.update(&sample);
         match self.sensing {
-            Sensing::Ideal => (arm.q(), arm.qd()),
-            Sensing::Encoders { cutoff_hz } => {
-                let m = &arm.params().model;
-                let counts = arm.encoder_counts();
-                let q: [f64; 3] = std::array::from_fn(|j| {
-                    f64::from(counts[j]) * TAU / (f64::from(m.counts_per_rev) * m.gear[j])
-                });
-                if let Some(prev) = self.q_prev {
-                    let rc = 1.0 / (TAU * cutoff_hz);
-                    let alpha = self.dt / (self.dt + rc);
-                    for j in 0..3 {
-                        let raw = (q[j] - prev[j]) / self.dt;
-                        self.qd_filtered[j] += alpha * (raw - self.qd_filtered[j]);
-                    }
-                }
-                self.q_prev = Some(q);
-                (q, self.qd_filtered)
-            }
+            Sensing::Ideal => (self.arm.arm().q(), self.arm.arm().qd(), decoded.grip),
+            Sensing::Encoders { .. } => (decoded.q, decoded.qd, decoded.grip),
         }
     }
 
@@ -374,8 +384,7 @@ impl Simulation {
     pub fn step(&mut self) -> Sample {
         let t = self.t;
         let dt = self.dt;
-        let (q_sensed, qd_sensed) = self.sense_joints();
-        let grip = self.arm.grip_raw().map(|raw| raw >= GRIP_THRESHOLD_RAW);
+        let (q_sensed, qd_sensed, grip) = self.sense_joints();
         let (acc, gyro) = self.car.imu();
         let mut ranges = [f64::MAX; MAX_SENSORS];
         let n_ranges = self.car.ranges(&mut ranges);
