@@ -105,8 +105,9 @@ async fn drive_until_obstacle(page: &Page) -> Result<Value> {
                 bail!("no obstacle warning while driving forward; last {v}");
             }
             if v[1] != "Driving" {
+                let why = page.eval(&text_of("st-reason")).await?;
                 println!(
-                    "left Driving on the way ({}); homing and pushing again",
+                    "left Driving on the way ({}: {why}); homing and pushing again",
                     v[1]
                 );
                 key(page, "keyUp", "w", "KeyW", 87).await?;
@@ -117,9 +118,25 @@ async fn drive_until_obstacle(page: &Page) -> Result<Value> {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn dashboard_in_headless_chromium() {
-    let Some(exe) = Browser::find() else {
+async fn mouse(page: &Page, kind: &str, x: f64, y: f64) -> Result<()> {
+    let mut p = serde_json::json!({"type": kind, "x": x, "y": y, "button": "left"});
+    if kind == "mouseMoved" {
+        p["buttons"] = serde_json::json!(1);
+    } else {
+        p["clickCount"] = serde_json::json!(1);
+    }
+    page.call("Input.dispatchMouseEvent", p).await.map(drop)
+}
+
+/// One browser and one gateway at a time: two 1 kHz gateways and two
+/// browsers at once overload a 2-core machine.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// The browser, or `None` (after a loud notice) when it is not installed.
+/// Under `CI=true` a missing browser fails the test.
+fn browser_or_skip() -> Option<PathBuf> {
+    let found = Browser::find();
+    if found.is_none() {
         let msg = "\n\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
                    !!  chromium NOT FOUND: the dashboard browser tests DID NOT RUN.    !!\n\
                    !!  Install it (apt-get install chromium) or set CHROMIUM=/path.    !!\n\
@@ -128,8 +145,89 @@ async fn dashboard_in_headless_chromium() {
             panic!("{msg}under CI=true a missing browser is a failure");
         }
         eprintln!("{msg}");
+    }
+    found
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_with_operator_token() {
+    let Some(exe) = browser_or_skip() else {
         return;
     };
+    let _one = ONE_AT_A_TIME.lock().await;
+    if let Err(e) = run_with_token(&exe).await {
+        panic!("{e:#}");
+    }
+}
+
+/// With `--token`: the page is refused until the token is entered, then its
+/// changes go through; the token survives a reload of the tab.
+async fn run_with_token(exe: &std::path::Path) -> Result<()> {
+    const TOKEN: &str = "s3cret-t0ken";
+    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--token", TOKEN]).await?;
+    let browser = Browser::launch(exe).await?;
+    let page = browser.new_page().await?;
+    page.navigate(&format!("http://{}/", gw.addr())).await?;
+    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+        .await?;
+    let before = gw.get("/api/gains").await?["v_max"].clone();
+
+    type_gain(&page, "v_max", "1.5").await?;
+    let err = page
+        .wait_for(
+            "document.querySelector('[data-field=\"v_max\"] .err').textContent",
+            WAIT,
+        )
+        .await?;
+    println!("without the token: {err}");
+    assert!(
+        err.as_str()
+            .is_some_and(|e| e.contains("auth") || e.contains("token")),
+        "a change without the token should say why it was refused: {err}"
+    );
+    assert_eq!(gw.get("/api/gains").await?["v_max"], before);
+
+    page.eval("document.getElementById('token').focus(); true")
+        .await?;
+    page.insert_text(TOKEN).await?;
+    page.press(Key::ENTER).await?;
+    page.wait_for(
+        &format!("sessionStorage.getItem('teleop-token') === '{TOKEN}'"),
+        WAIT,
+    )
+    .await?;
+    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+        .await?;
+    // The socket reconnects with the token; retry until the new one is in.
+    let deadline = tokio::time::Instant::now() + WAIT;
+    loop {
+        type_gain(&page, "v_max", "1.5").await?;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        if gw.get("/api/gains").await?["v_max"] == 1.5 {
+            break;
+        }
+        if tokio::time::Instant::now() > deadline {
+            bail!("v_max never accepted with the token");
+        }
+    }
+
+    page.navigate(&format!("http://{}/", gw.addr())).await?;
+    let kept = page.eval("document.getElementById('token').value").await?;
+    assert_eq!(kept, TOKEN, "the token should survive a reload of the tab");
+    let errors = browser.page_errors();
+    assert!(
+        errors.is_empty(),
+        "JavaScript errors on the page: {errors:#?}"
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_in_headless_chromium() {
+    let Some(exe) = browser_or_skip() else {
+        return;
+    };
+    let _one = ONE_AT_A_TIME.lock().await;
     if let Err(e) = run(&exe).await {
         panic!("{e:#}");
     }
@@ -234,6 +332,33 @@ async fn run(exe: &std::path::Path) -> Result<()> {
         println!("screenshot written to {}", docs.display());
     }
     key(&page, "keyUp", "w", "KeyW", 87).await?;
+
+    // The on-screen joystick takes the mouse: drag the knob forward.
+    let centre = page
+        .eval(
+            "(() => { const r = document.getElementById('joystick').getBoundingClientRect(); \
+             return [r.left + r.width / 2, r.top + r.height / 2]; })()",
+        )
+        .await?;
+    let (cx, cy) = (centre[0].as_f64().unwrap(), centre[1].as_f64().unwrap());
+    mouse(&page, "mousePressed", cx, cy).await?;
+    mouse(&page, "mouseMoved", cx, cy - 45.0).await?;
+    let target = page
+        .wait_for(
+            &format!(
+                "{}.includes('joystick') && {1}.includes('Δθ3 -0.') && {1}",
+                text_of("hand-src"),
+                text_of("hand-target")
+            ),
+            WAIT,
+        )
+        .await
+        .context("dragging the joystick forward should ask for a negative Δθ3 (eq 5)")?;
+    println!("joystick target: {target}");
+    mouse(&page, "mouseReleased", cx, cy - 45.0).await?;
+    page.wait_for(&format!("{}.includes('none')", text_of("hand-src")), WAIT)
+        .await
+        .context("the joystick did not spring back when let go")?;
 
     // E-STOP button: the server latches it and the page says so.
     page.click("#estop").await?;

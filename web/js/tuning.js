@@ -114,13 +114,21 @@ export class Tuning {
     slider.min = meta.min; slider.max = meta.max; slider.step = meta.step;
     slider.setAttribute('aria-label', name);
     number.step = 'any';
-    const row = { el, key, index, slider, number, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0 };
+    const row = { el, key, index, slider, number, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0, sentText: '', sentAt: -Infinity };
     slider.addEventListener('input', () => {
       number.value = slider.value;
       this.schedule(row);
     });
     slider.addEventListener('change', () => this.send(row, Number(slider.value)));
-    number.addEventListener('change', () => this.sendTyped(row));
+    // Enter always sends, even the same value again (say, after entering the
+    // token); leaving a changed field sends too.
+    number.addEventListener('keydown', (e) => {
+      if (e.key === 'Enter') { e.preventDefault(); this.sendTyped(row); }
+    });
+    number.addEventListener('change', () => {
+      if (row.number.value.trim() === row.sentText && performance.now() - row.sentAt < 1000) return;
+      this.sendTyped(row);
+    });
     this.rows.set(name, row);
     this.form.appendChild(el);
   }
@@ -135,6 +143,8 @@ export class Tuning {
 
   sendTyped(row) {
     const text = row.number.value.trim();
+    row.sentText = text;
+    row.sentAt = performance.now();
     const v = Number(text);
     if (text === '' || !Number.isFinite(v)) {
       row.el.classList.add('invalid');
