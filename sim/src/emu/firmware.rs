@@ -72,7 +72,8 @@ pub struct FirmwareStats {
     pub missed_ticks: u64,
     /// Samples written to the line.
     pub samples_sent: u64,
-    /// Samples that could not be written (nobody on the line, or its buffer full).
+    /// Samples that could not be written (nobody on the line, or no room for [`WRITE_TIMEOUT`]);
+    /// their sequence numbers are used anyway, so the gateway counts them as lost.
     pub tx_dropped: u64,
     /// Valid commands received.
     pub commands: u64,
@@ -369,7 +370,7 @@ fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
             raw[3] ^= 0x5A; // inside time_us: the CRC no longer matches
         }
         cobs::encode(&raw[..n], &mut out);
-        let ok = p.write_all(&out).is_ok();
+        let ok = write_frame(p, &out);
         let mut st = lock(&sh.stats);
         if ok {
             st.samples_sent += 1;
@@ -380,6 +381,18 @@ fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
             st.corrupted += 1;
         }
     }
+}
+
+/// Longest a write may wait for room on the line; beyond it the frame is dropped.
+pub const WRITE_TIMEOUT: Duration = Duration::from_millis(2);
+
+/// Write with a short timeout (reads stay non-blocking): a congested line
+/// costs a tick or two, a dead one drops the frame, neither stalls the loop.
+fn write_frame(port: &mut TTYPort, frame: &[u8]) -> bool {
+    let _ = port.set_timeout(WRITE_TIMEOUT);
+    let ok = port.write_all(frame).is_ok();
+    let _ = port.set_timeout(Duration::ZERO);
+    ok
 }
 
 fn applied_enabled(s: &Session, watchdog: bool) -> bool {
@@ -402,7 +415,7 @@ fn handle(
             session.active = h.version == PROTOCOL_VERSION;
             let mut out = Vec::with_capacity(16);
             arm::encode(&Message::HelloAck(*ack), &mut out);
-            let _ = port.write_all(&out);
+            let _ = write_frame(port, &out);
         }
         Message::Command(c) if session.active => {
             lock(&sh.stats).commands += 1;
