@@ -217,3 +217,66 @@ fn missing_port_is_down_and_comes_up_when_it_appears() {
     drop(link);
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn a_firmware_speaking_another_version_keeps_the_link_down() {
+    use drivers::arm::{Decoder, HelloAck, Message, Sample, encode};
+    use drivers::serialport::{SerialPort, TTYPort};
+    use std::io::{Read, Write};
+    // A hand-written far end: answers every Hello with version 2, then streams anyway.
+    let (mut master, slave) = TTYPort::pair().unwrap();
+    let path = slave.name().unwrap();
+    drop(slave);
+    master.set_timeout(Duration::from_millis(5)).unwrap();
+    let link = ArmLink::spawn(ArmLinkConfig::new(&path)).unwrap();
+    let mut dec = Decoder::new();
+    let mut buf = [0u8; 256];
+    let mut hellos = 0;
+    let t0 = Instant::now();
+    let mut seq = 0u16;
+    while t0.elapsed() < Duration::from_millis(400) {
+        if let Ok(n) = master.read(&mut buf) {
+            let mut msgs = Vec::new();
+            dec.decode(&buf[..n], |m| msgs.push(m));
+            for m in msgs {
+                if let Message::Hello(_) = m {
+                    hellos += 1;
+                    let mut out = Vec::new();
+                    let ack = HelloAck {
+                        version: 2,
+                        firmware: 9,
+                        rate_hz: 1000,
+                        watchdog_ms: 50,
+                    };
+                    encode(&Message::HelloAck(ack), &mut out);
+                    master.write_all(&out).unwrap();
+                }
+            }
+        }
+        seq = seq.wrapping_add(1);
+        let mut out = Vec::new();
+        let s = Sample {
+            seq,
+            time_us: u32::from(seq) * 1000,
+            counts: [0; 3],
+            grip: 0,
+            status: 0,
+            cmd_seq: 0,
+        };
+        encode(&Message::Sample(s), &mut out);
+        let _ = master.write_all(&out);
+        link.send([1.0; 3], true); // must never reach this firmware
+    }
+    let h = link.health();
+    assert!(hellos >= 2, "the gateway keeps asking: {hellos}");
+    assert!(h.version_mismatch && !h.up && !h.connected, "{h:?}");
+    assert_eq!(h.frames, 0);
+    assert!(
+        h.foreign > 0,
+        "samples outside a session are dropped: {h:?}"
+    );
+    assert!(link.latest().is_none());
+    assert_eq!(link.firmware().unwrap().version, 2);
+    // Nothing but Hello frames came from the gateway: no command was sent.
+    assert_eq!(dec.stats().frames, hellos);
+}
