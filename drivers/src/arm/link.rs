@@ -185,6 +185,8 @@ fn io_main(cfg: &ArmLinkConfig, sh: &Arc<Shared>) {
                 st.tracker.set_connected(false);
                 drop(st);
                 tracing::warn!(path = %cfg.path.display(), "arm port closed");
+                // A device that opens and fails at once must not make this a busy loop.
+                sleep_unless_stopped(sh, cfg.reconnect_interval.min(Duration::from_millis(50)));
             }
             Err(e) => {
                 if !logged_missing {
