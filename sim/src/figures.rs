@@ -379,6 +379,20 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         drive_secs,
     )?;
     write(dir, "fig7_obstacle.csv", &trace_csv(&obst))?;
+    // The same drive with the obstacle term off, to see what the spring did.
+    let free = driving(
+        Scene::obstacle(),
+        straight,
+        fig7_gains,
+        no_obstacle,
+        seed,
+        drive_secs,
+    )?;
+    let end_x = |s: &[Sample]| s.last().map_or(0.0, |s| s.car.pose[0]);
+    let peak_fc = obst
+        .iter()
+        .map(|s| s.forces.obstacle[1].abs())
+        .fold(0.0, f64::max);
     let threshold = fig7_gains.obstacle_threshold_m[0];
     let fig7 = Figure {
         caption: "Fig 7: throttle only toward a wall, K_p 15, K_d 5, A 20, D 60".into(),
@@ -571,6 +585,15 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         }
         let _ = writeln!(md);
     }
+
+    let _ = writeln!(
+        md,
+        "## Fig 7: the obstacle spring\n\nThrottle-only drive toward the corridor's wall at 6.3 m \
+         (front sonar threshold 1 m, D 60): the car ends at x = {:.2} m with the obstacle term on and \
+         {:.2} m with it off; the spring peaked at {peak_fc:.1} N before the clamp.\n",
+        end_x(&obst),
+        end_x(&free)
+    );
 
     // Sweeps: gains, and initial conditions (the state at the release).
     let kps = pick(

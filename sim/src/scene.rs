@@ -141,6 +141,11 @@ impl Scene {
         Ok(())
     }
 
+    /// The body of `GET /api/scene` (`docs/telemetry.md`): walls and boxes only.
+    pub fn api_json(&self) -> serde_json::Value {
+        serde_json::json!({ "walls": self.walls, "boxes": self.boxes })
+    }
+
     /// Every wall and box edge as a segment.
     pub fn segments(&self) -> Vec<Segment> {
         let mut out: Vec<Segment> = self
@@ -234,6 +239,10 @@ mod tests {
         let s = Scene::indoor();
         let json = serde_json::to_string(&s).unwrap();
         assert_eq!(Scene::from_json(&json).unwrap(), s);
+        let api = s.api_json();
+        assert_eq!(api.as_object().unwrap().len(), 2);
+        assert_eq!(api["walls"][0], serde_json::json!(s.walls[0]));
+        assert_eq!(api["boxes"][0].as_array().unwrap().len(), 5);
     }
 
     #[test]

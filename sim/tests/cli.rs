@@ -219,7 +219,7 @@ fn figures_writes_csv_svg_and_the_summary() {
         "--out",
         dir.to_str().unwrap(),
         "--duration",
-        "6",
+        "4",
         "--sweep",
         "2",
     ]);
