@@ -192,6 +192,15 @@ pub struct Human {
 }
 
 impl Human {
+    /// A hand of default stiffness on an arm whose home is `q = 0`.
+    pub fn new(script: Script) -> Self {
+        Self {
+            params: HandParams::default(),
+            script,
+            q_home: [0.0; 3],
+        }
+    }
+
     /// The hand's force law at time `t` for an arm of `geometry`, or `None`
     /// when it does not grip; also returns the target.
     pub fn force(&self, geometry: &ArmGeometry, t: f64) -> (Option<HandForce>, HandTarget) {

@@ -607,4 +607,31 @@ mod tests {
             Err(SimError::TooManySensors(9))
         ));
     }
+
+    #[test]
+    fn looping_demo_rearms_every_cycle_and_stays_in_the_room() {
+        let script = PaperScript::demo();
+        let cycle = script.release_at + script.rest;
+        let cfg = SimConfig {
+            script: Script::Paper(script),
+            ..SimConfig::default()
+        };
+        let mut sim = Simulation::new(cfg).unwrap();
+        let mut driving_in_cycle = [false; 4];
+        let mut max_speed_in_cycle = [0.0f64; 4];
+        sim.run(4.0 * cycle, |s| {
+            let k = ((s.t / cycle) as usize).min(3);
+            driving_in_cycle[k] |= s.state == State::Driving;
+            max_speed_in_cycle[k] = max_speed_in_cycle[k].max(s.car.v.abs());
+        });
+        assert_eq!(driving_in_cycle, [true; 4], "re-armed each cycle");
+        assert!(
+            max_speed_in_cycle.iter().all(|&v| v > 0.3),
+            "{max_speed_in_cycle:?}"
+        );
+        let car = sim.car().truth();
+        assert_eq!(car.collisions, 0);
+        // Forward, back, forward, back: it ends near where it started.
+        assert!(car.pose[0].hypot(car.pose[1]) < 4.0, "{:?}", car.pose);
+    }
 }
