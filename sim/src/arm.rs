@@ -19,11 +19,11 @@
 //! k4 = l1(l2·m_a + l3·m_c)
 //! ```
 //!
-//! These coefficients agree term by term with public C++, Java and MATLAB
-//! implementations of the same model (which differ among themselves only in
-//! whether `Idf,yy` enters `k1`; it does here, as the symmetry of the other
-//! bodies' terms requires); the tests check the properties any correct `H`
-//! has instead of comparing against them.
+//! These coefficients agree term by term with public C++ and Java
+//! implementations of the same model; a public MATLAB one leaves `Idf,yy`
+//! out of `k1`, which the symmetry of the other bodies' terms says is a slip.
+//! The tests check the properties any correct `H` must have rather than
+//! compare against them.
 //!
 //! `C` is not transcribed: it is built from the Christoffel symbols of `H`
 //! (`c_ijk = ½(∂H_ij/∂q_k + ∂H_ik/∂q_j − ∂H_jk/∂q_i)`), so `Ḣ − 2C` is skew
