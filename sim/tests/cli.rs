@@ -175,6 +175,13 @@ fn bad_flags_and_values_exit_2_with_a_clear_error() {
 }
 
 #[test]
+fn an_unwritable_output_directory_is_a_runtime_error() {
+    let out = sim(&["figures", "--out", "/proc/teleop-sim-cannot-write-here"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot create"));
+}
+
+#[test]
 fn scene_files_load_from_toml_and_json() {
     let dir = std::env::temp_dir().join(format!("teleop-sim-scene-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -16,9 +16,13 @@ use sim::experiments::{LetGo, LetGoResult};
 use sim::figures::{self, FigureOptions};
 use sim::scene::Scene;
 
-/// Simulated PHANToM 1.5 + RC car: the paper's experiments, reproduced.
+/// The paper's experiments on the simulated PHANToM 1.5 and RC car, with
+/// control-core's control law in the loop.
+///
+/// Exit codes: 0 ok, 2 bad flag or value, 1 other failure (e.g. an
+/// unwritable output directory).
 #[derive(Parser, Debug)]
-#[command(name = "teleop-sim", version, about, long_about = None)]
+#[command(name = "teleop-sim", version)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -26,12 +30,19 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// The release experiment of the paper's §III.C: the hand drives the
-    /// `paper` script, lets go while the car is moving and turning, and the
-    /// handle must home by itself and stop the car.
+    /// The release experiment of the paper's §III.C.
+    ///
+    /// The hand drives the `paper` script, lets go while the car is moving and turning, and the
+    /// handle must home by itself and stop the car. Reports stop_distance_m
+    /// (car travel from the release until it stays below 0.01 m/s),
+    /// settle_time_s (null if never), converged, max_force_n (after the
+    /// release) and duration_s, among others.
     Letgo(LetGoArgs),
-    /// Regenerate the paper's Figs 4–11 (CSV + SVG), the gain/initial-condition
-    /// sweep, and summary.md with every gain set of the paper.
+    /// Regenerate the paper's Figs 4–11 and the summary table.
+    ///
+    /// Writes CSV and SVG for Figs 4–11, the gain and initial-condition
+    /// sweeps, and summary.md with every gain set of the paper, with and
+    /// without the grip sensor.
     Figures(FiguresArgs),
 }
 
@@ -53,7 +64,7 @@ struct LetGoArgs {
     /// Print one JSON object on stdout instead of a table.
     #[arg(long)]
     json: bool,
-    /// When the hand lets go, s (default: 3 s, car at speed and turning).
+    /// When the hand lets go, s; the default catches the car at speed and turning.
     #[arg(long, allow_negative_numbers = true, default_value_t = 3.0, value_parser = positive)]
     release_at: f64,
     /// Simulated length of the whole run, s.
