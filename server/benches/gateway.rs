@@ -1,2 +1,502 @@
-//! Gateway benchmarks (written below).
-fn main() {}
+//! Gateway benchmarks: loop lateness (beside an empty loop with the same
+//! pacing), telemetry fan-out CPU, and e-stop latency to the wire.
+//!
+//! ```text
+//! cargo bench -p server --bench gateway              # 10 s per loop run
+//! cargo bench -p server --bench gateway -- --secs 60 # the issue's 60 s runs
+//! cargo bench -p server --bench gateway -- --clients 50 --estops 300
+//! ```
+//!
+//! Everything runs in this process on the simulator through the real
+//! drivers (`server::simrig`), as `teleop-gateway --sim` does. The gateway's
+//! async side runs on its own runtime whose threads are named `gateway-io`,
+//! the WebSocket clients on another (`bench-client`), so the fan-out's CPU is
+//! read per thread from `/proc/self/task`.
+
+use std::io::{Read as _, Write as _};
+use std::net::{SocketAddr, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, bail};
+use control_core::{Drive, Mode};
+use hdrhistogram::Histogram;
+use server::cli::SimHuman;
+use server::config::Config;
+use server::control::{LoopReport, Pacer};
+use server::gateway::{self, Options, Running};
+
+struct Args {
+    secs: f64,
+    clients: usize,
+    estops: usize,
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        secs: 10.0,
+        clients: 50,
+        estops: 200,
+    };
+    let argv: Vec<String> = std::env::args().collect();
+    let mut i = 1;
+    while i < argv.len() {
+        let next = argv.get(i + 1).and_then(|v| v.parse::<f64>().ok());
+        match (argv[i].as_str(), next) {
+            ("--secs", Some(v)) => a.secs = v.max(1.0),
+            ("--clients", Some(v)) => a.clients = v as usize,
+            ("--estops", Some(v)) => a.estops = (v as usize).max(10),
+            _ => {
+                i += 1;
+                continue;
+            }
+        }
+        i += 2;
+    }
+    a
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
+}
+
+/// The same pacing as the control loop, doing nothing, on its own thread.
+fn empty_loop(secs: f64) -> std::thread::JoinHandle<LoopReport> {
+    let period = Duration::from_micros(1000);
+    let mut pacer = Pacer::new(period, Duration::from_micros(100));
+    let mut report = LoopReport {
+        lateness_ns: histogram(),
+        compute_ns: histogram(),
+        ticks: 0,
+        missed: 0,
+        overruns: 0,
+    };
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    std::thread::Builder::new()
+        .name("empty-loop".into())
+        .spawn(move || {
+            // SAFETY: only this thread's timer slack, as the control loop does.
+            unsafe {
+                libc::prctl(libc::PR_SET_TIMERSLACK, 1usize, 0usize, 0usize, 0usize);
+            }
+            while Instant::now() < end {
+                let w = pacer.wait();
+                report
+                    .lateness_ns
+                    .saturating_record((w.late.as_nanos() as u64).max(1));
+                report.missed += w.missed;
+                report.ticks += 1;
+            }
+            report
+        })
+        .expect("spawn")
+}
+
+/// CPU seconds used so far by this process's threads whose name starts with `prefix`.
+fn thread_cpu(prefix: &str) -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let mut total = 0.0;
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return f64::NAN;
+    };
+    for t in tasks.flatten() {
+        let Ok(stat) = std::fs::read_to_string(t.path().join("stat")) else {
+            continue;
+        };
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        if !stat[open + 1..close].starts_with(prefix) {
+            continue;
+        }
+        let fields: Vec<&str> = stat[close + 2..].split_whitespace().collect();
+        // After "pid (comm) ": state is field 3, utime 14, stime 15.
+        let ticks = |i: usize| {
+            fields
+                .get(i)
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0)
+        };
+        total += (ticks(11) + ticks(12)) / hz;
+    }
+    total
+}
+
+fn config() -> Config {
+    let mut config = Config::default();
+    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
+    config
+}
+
+fn start(
+    rt: &tokio::runtime::Runtime,
+    human: SimHuman,
+    via: impl FnOnce(SocketAddr) -> Result<SocketAddr>,
+) -> Result<Running> {
+    let config = config();
+    let rig = server::simrig::start_via(&config, human, None, via)?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        gateway::start(
+            Options {
+                config,
+                token: None,
+                base_mode: Mode {
+                    drive: Drive::Full,
+                    ..Mode::default()
+                },
+            },
+            rig.devices,
+            Some(rig.hooks),
+            listener,
+        )
+        .await
+    })
+}
+
+struct LoopRun {
+    report: LoopReport,
+    beside: LoopReport,
+    io_cpu: f64,
+    loop_cpu: f64,
+    wall: f64,
+    frames: u64,
+    built: u64,
+    sent: u64,
+    dropped: u64,
+}
+
+fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Result<LoopRun> {
+    let g = start(rt, SimHuman::Script, Ok)?;
+    let addr = g.addr;
+    let client_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("bench-client")
+        .enable_all()
+        .build()?;
+    let frames = Arc::new(AtomicU64::new(0));
+    let stop = Arc::new(AtomicBool::new(false));
+    for _ in 0..clients {
+        let (frames, stop) = (frames.clone(), stop.clone());
+        client_rt.spawn(async move {
+            use futures_util::StreamExt as _;
+            let Ok((mut ws, _)) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws")).await
+            else {
+                return;
+            };
+            while let Some(Ok(msg)) = ws.next().await {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                if msg.is_text() {
+                    frames.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        });
+    }
+    // Let the links come up and the clients connect.
+    std::thread::sleep(Duration::from_millis(500));
+    let frames0 = frames.load(Ordering::Relaxed);
+    let m = &g.shared.metrics;
+    let (built0, sent0, dropped0) = (
+        m.telemetry_frames.load(Ordering::Relaxed),
+        m.ws_frames_sent.load(Ordering::Relaxed),
+        m.ws_frames_dropped.load(Ordering::Relaxed),
+    );
+    g.shared.flags.restart_report.store(true, Ordering::Relaxed);
+    let (io0, loop0, t0) = (
+        thread_cpu("gateway-io"),
+        thread_cpu("control-loop"),
+        Instant::now(),
+    );
+    // The empty loop runs at the same time, so both see the same machine.
+    let beside = empty_loop(secs);
+    std::thread::sleep(Duration::from_secs_f64(secs));
+    let (io1, loop1, wall) = (
+        thread_cpu("gateway-io"),
+        thread_cpu("control-loop"),
+        t0.elapsed().as_secs_f64(),
+    );
+    let got = frames.load(Ordering::Relaxed) - frames0;
+    let built = m.telemetry_frames.load(Ordering::Relaxed) - built0;
+    let sent = m.ws_frames_sent.load(Ordering::Relaxed) - sent0;
+    let dropped = m.ws_frames_dropped.load(Ordering::Relaxed) - dropped0;
+    let beside = beside
+        .join()
+        .map_err(|_| anyhow::anyhow!("empty loop panicked"))?;
+    stop.store(true, Ordering::Relaxed);
+    let report = rt.block_on(g.stop()).context("loop report")?;
+    client_rt.shutdown_timeout(Duration::from_secs(1));
+    Ok(LoopRun {
+        report,
+        beside,
+        io_cpu: io1 - io0,
+        loop_cpu: loop1 - loop0,
+        wall,
+        frames: got,
+        built,
+        sent,
+        dropped,
+    })
+}
+
+/// A UDP tap between the gateway's vehicle link and the car endpoint: it
+/// forwards both ways and timestamps the first e-stop command it sees.
+struct Tap {
+    front: SocketAddr,
+    estop_at: Mutex<Option<Instant>>,
+    armed: AtomicBool,
+    plain_seen: AtomicBool,
+    stop: AtomicBool,
+}
+
+fn tap(car: SocketAddr) -> Result<Arc<Tap>> {
+    let front = UdpSocket::bind("127.0.0.1:0")?;
+    let back = UdpSocket::bind("127.0.0.1:0")?;
+    back.connect(car)?;
+    for s in [&front, &back] {
+        s.set_read_timeout(Some(Duration::from_millis(50)))?;
+    }
+    let t = Arc::new(Tap {
+        front: front.local_addr()?,
+        estop_at: Mutex::new(None),
+        armed: AtomicBool::new(false),
+        plain_seen: AtomicBool::new(false),
+        stop: AtomicBool::new(false),
+    });
+    let gateway: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
+    let (front2, back2) = (front.try_clone()?, back.try_clone()?);
+    let (t1, g1) = (t.clone(), gateway.clone());
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while !t1.stop.load(Ordering::Relaxed) {
+            let Ok((n, from)) = front.recv_from(&mut buf) else {
+                continue;
+            };
+            let now = Instant::now();
+            if let Ok(mut g) = g1.lock() {
+                *g = Some(from);
+            }
+            if let Ok(p) = drivers::vehicle::decode(&buf[..n])
+                && let drivers::vehicle::Body::Command(c) = p.body
+            {
+                if c.flags & drivers::vehicle::CMD_ESTOP != 0 {
+                    if t1.armed.load(Ordering::Acquire)
+                        && let Ok(mut at) = t1.estop_at.lock()
+                    {
+                        at.get_or_insert(now);
+                    }
+                } else {
+                    t1.plain_seen.store(true, Ordering::Release);
+                }
+            }
+            let _ = back2.send(&buf[..n]);
+        }
+    });
+    let t2 = t.clone();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while !t2.stop.load(Ordering::Relaxed) {
+            let Ok(n) = back.recv(&mut buf) else { continue };
+            let to = gateway.lock().ok().and_then(|g| *g);
+            if let Some(to) = to {
+                let _ = front2.send_to(&buf[..n], to);
+            }
+        }
+    });
+    Ok(t)
+}
+
+fn http(addr: SocketAddr, method: &str, path: &str) -> Result<u16> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_nodelay(true)?;
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n"
+    )?;
+    let mut out = String::new();
+    s.read_to_string(&mut out)?;
+    Ok(out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0))
+}
+
+fn wait_until(what: &str, mut cond: impl FnMut() -> bool) -> Result<()> {
+    let end = Instant::now() + Duration::from_secs(5);
+    while !cond() {
+        if Instant::now() > end {
+            bail!("timed out waiting for {what}");
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    Ok(())
+}
+
+fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u64>, f64)> {
+    let tap_cell: Arc<Mutex<Option<Arc<Tap>>>> = Arc::default();
+    let cell = tap_cell.clone();
+    let g = start(rt, SimHuman::Idle, move |car| {
+        let t = tap(car)?;
+        let front = t.front;
+        *cell.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Some(t);
+        Ok(front)
+    })?;
+    let t = tap_cell
+        .lock()
+        .ok()
+        .and_then(|g| g.clone())
+        .context("tap not started")?;
+    let addr = g.addr;
+    wait_until("links up", || {
+        let s = g.shared.snapshot.load();
+        s.arm.up && s.vehicle.up
+    })?;
+    let commands = |g: &Running| {
+        g.shared
+            .sim
+            .as_ref()
+            .and_then(|s| (s.car_stats)())
+            .map_or(0, |c| c.commands)
+    };
+    let (c0, t0) = (commands(&g), Instant::now());
+    std::thread::sleep(Duration::from_secs(1));
+    let rate = (commands(&g) - c0) as f64 / t0.elapsed().as_secs_f64();
+    eprintln!("commands reaching the car: {rate:.0} per second (configured 1000)");
+    let mut h = histogram();
+    for _ in 0..n {
+        // Released and flowing: plain (non-e-stop) commands on the wire again.
+        if http(addr, "POST", "/api/estop/reset")? != 200 {
+            bail!("reset refused during the benchmark");
+        }
+        t.plain_seen.store(false, Ordering::Release);
+        wait_until("plain commands", || t.plain_seen.load(Ordering::Acquire))?;
+        if let Ok(mut at) = t.estop_at.lock() {
+            *at = None;
+        }
+        t.armed.store(true, Ordering::Release);
+        let mut s = TcpStream::connect(addr)?;
+        s.set_nodelay(true)?;
+        let req = format!(
+            "POST /api/estop HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n"
+        );
+        let t0 = Instant::now();
+        s.write_all(req.as_bytes())?;
+        wait_until("the e-stop on the wire", || {
+            t.estop_at.lock().map(|a| a.is_some()).unwrap_or(false)
+        })?;
+        let at = t
+            .estop_at
+            .lock()
+            .ok()
+            .and_then(|a| *a)
+            .context("no e-stop time")?;
+        h.saturating_record((at.saturating_duration_since(t0).as_nanos() as u64).max(1));
+        t.armed.store(false, Ordering::Release);
+        let mut sink = Vec::new();
+        let _ = s.read_to_end(&mut sink);
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    rt.block_on(g.stop());
+    t.stop.store(true, Ordering::Relaxed);
+    Ok((h, rate))
+}
+
+fn us(h: &Histogram<u64>, q: f64) -> f64 {
+    h.value_at_quantile(q) as f64 / 1e3
+}
+
+fn row(name: &str, r: &LoopReport) -> String {
+    let h = &r.lateness_ns;
+    format!(
+        "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {} |",
+        r.ticks,
+        us(h, 0.5),
+        us(h, 0.99),
+        us(h, 0.999),
+        h.max() as f64 / 1e3,
+        r.missed,
+        r.overruns
+    )
+}
+
+fn main() -> Result<()> {
+    let a = args();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("gateway-io")
+        .enable_all()
+        .build()?;
+    eprintln!("empty loop, {} s ...", a.secs);
+    let empty = empty_loop(a.secs)
+        .join()
+        .map_err(|_| anyhow::anyhow!("empty loop panicked"))?;
+    eprintln!("gateway, no clients, {} s ...", a.secs);
+    let idle = gateway_loop(&rt, a.secs, 0)?;
+    eprintln!("gateway, {} clients, {} s ...", a.clients, a.secs);
+    let busy = gateway_loop(&rt, a.secs, a.clients)?;
+    eprintln!("e-stop latency, {} stops ...", a.estops);
+    let (estop, command_rate) = estop_latency(&rt, a.estops)?;
+
+    println!("Loop lateness at 1 kHz, µs ({} s each):\n", a.secs);
+    println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("{}", row("empty loop alone", &empty));
+    println!("{}", row("gateway --sim, no clients", &idle.report));
+    println!("{}", row("  empty loop beside it", &idle.beside));
+    println!(
+        "{}",
+        row(
+            &format!("gateway --sim, {} WS clients", a.clients),
+            &busy.report
+        )
+    );
+    println!("{}", row("  empty loop beside it", &busy.beside));
+    let p99 = |r: &LoopReport| us(&r.lateness_ns, 0.99);
+    println!(
+        "\np99 ratio gateway / empty loop run beside it: {:.2} idle, {:.2} with clients",
+        p99(&idle.report) / p99(&idle.beside),
+        p99(&busy.report) / p99(&busy.beside)
+    );
+    println!(
+        "compute per tick: p50 {:.1} µs, p99 {:.1} µs, max {:.0} µs (with clients)",
+        us(&busy.report.compute_ns, 0.5),
+        us(&busy.report.compute_ns, 0.99),
+        busy.report.compute_ns.max() as f64 / 1e3
+    );
+    let core = |cpu: f64, wall: f64| 100.0 * cpu / wall;
+    println!(
+        "\nCPU, % of one core: gateway-io {:.1} % idle, {:.1} % with {} clients \
+         (fan-out ≈ {:.1} %); control-loop thread {:.1} % (sleep + spin)",
+        core(idle.io_cpu, idle.wall),
+        core(busy.io_cpu, busy.wall),
+        a.clients,
+        core(busy.io_cpu, busy.wall) - core(idle.io_cpu, idle.wall),
+        core(busy.loop_cpu, busy.wall)
+    );
+    println!(
+        "telemetry: {} frames built ({:.1} Hz), {} messages sent to {} clients, {} dropped; \
+         the clients read {} messages",
+        busy.built,
+        busy.built as f64 / busy.wall,
+        busy.sent,
+        a.clients,
+        busy.dropped,
+        busy.frames
+    );
+    println!(
+        "\nE-stop, HTTP request written → e-stop command on the vehicle socket ({} stops): \
+         p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+        estop.len(),
+        us(&estop, 0.5),
+        us(&estop, 0.99),
+        estop.max() as f64 / 1e3
+    );
+    println!(
+        "commands reaching the simulated car: {command_rate:.0} per second (vehicle.command_rate_hz = 1000)"
+    );
+    Ok(())
+}

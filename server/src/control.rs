@@ -291,6 +291,8 @@ pub struct LoopFlags {
     pub estop: AtomicBool,
     /// End the loop (it then zeroes the outputs).
     pub stop: AtomicBool,
+    /// Clear the whole-run figures of the [`LoopReport`] (benchmarks start their window).
+    pub restart_report: AtomicBool,
 }
 
 /// Whole-run histograms, handed back when the loop ends (benchmarks read them).
@@ -371,6 +373,13 @@ impl ControlLoop {
 
         while !self.flags.stop.load(Ordering::Relaxed) && !crate::safety::halted() {
             let wake = pacer.wait();
+            if self.flags.restart_report.swap(false, Ordering::Relaxed) {
+                report.lateness_ns.reset();
+                report.compute_ns.reset();
+                report.ticks = 0;
+                report.missed = 0;
+                report.overruns = 0;
+            }
             let late_ns = wake.late.as_nanos() as u64;
             self.metrics.lateness.record_ns(late_ns);
             report.lateness_ns.saturating_record(late_ns.max(1));
