@@ -99,6 +99,9 @@ impl VehicleLink {
     pub fn spawn(config: VehicleLinkConfig) -> io::Result<Self> {
         let socket = UdpSocket::bind(config.bind)?;
         let local = socket.local_addr()?;
+        // Paced by park_timeout (a precise futex wait), not SO_RCVTIMEO, whose
+        // timeout is rounded up to the kernel tick (4–10 ms): see `run`.
+        socket.set_nonblocking(true)?;
         let mut tracker = HealthTracker::new(config.silence_timeout);
         tracker.set_connected(true);
         let shared = Arc::new(Shared {
@@ -147,6 +150,10 @@ impl VehicleLink {
             }
         };
         lock(&self.shared.state).wanted = Some((c, Instant::now()));
+        if estop && let Some(t) = &self.thread {
+            // Do not wait for the next command period: send the stop now.
+            t.thread().unpark();
+        }
     }
 
     /// The newest telemetry and how old it is (`None` before the first).
@@ -239,8 +246,18 @@ fn run(cfg: &VehicleLinkConfig, sock: &UdpSocket, sh: &Shared) {
     let mut next_cmd = Instant::now();
     let mut next_hb = Instant::now();
     let mut buf = [0u8; 2048];
+    let mut idle = false;
+    let mut last_estop = false;
     while !sh.stop.load(Ordering::SeqCst) {
         let now = Instant::now();
+        // A fresh e-stop goes out at once (send() unparks this thread for it).
+        let estop_now = lock(&sh.state)
+            .wanted
+            .is_some_and(|(c, _)| c.flags & super::CMD_ESTOP != 0);
+        if estop_now && !last_estop {
+            next_cmd = now;
+        }
+        last_estop = estop_now;
         if now >= next_cmd {
             let cmd = {
                 let st = lock(&sh.state);
@@ -270,25 +287,31 @@ fn run(cfg: &VehicleLinkConfig, sock: &UdpSocket, sh: &Shared) {
                 next_hb = now + hb_period;
             }
         }
-        let wait = next_cmd
-            .min(next_hb)
-            .saturating_duration_since(Instant::now())
-            .max(Duration::from_micros(200));
-        if sock.set_read_timeout(Some(wait)).is_err() {
-            thread::sleep(wait);
-            continue;
+        if idle {
+            // Nothing queued: sleep to the next send, at most 1 ms so telemetry
+            // is read within a millisecond whatever the command rate.
+            let wait = next_cmd
+                .min(next_hb)
+                .saturating_duration_since(Instant::now())
+                .min(Duration::from_millis(1));
+            thread::park_timeout(wait);
         }
         let (n, from) = match sock.recv_from(&mut buf) {
-            Ok(r) => r,
+            Ok(r) => {
+                idle = false;
+                r
+            }
             Err(e)
                 if matches!(
                     e.kind(),
                     io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
                 ) =>
             {
+                idle = true;
                 continue;
             }
             Err(e) => {
+                idle = true;
                 // e.g. ICMP port unreachable reported on the socket: the car is not there.
                 tracing::debug!(error = %e, "vehicle recv");
                 continue;
