@@ -10,9 +10,10 @@
 //!   `a_y = ω·v`, `a_z = +g` on level ground, plus a per-axis bias drawn once
 //!   from the seeded RNG and white noise each step; the gyro likewise.
 //! - **Ultrasonic sensors**: each has a mount point and bearing on the body,
-//!   a cone, a maximum range and an update rate. A reading is the nearest of
-//!   a fan of rays across the cone (an echo comes from the nearest surface in
-//!   the beam), plus noise; no echo reads the maximum range. Readings are
+//!   a cone, a maximum range and an update rate. A reading is the distance
+//!   to the nearest surface anywhere in the cone (the first echo; computed
+//!   exactly, not by sampling rays), plus noise; no echo reads the maximum
+//!   range. Readings are
 //!   held between updates; sensors fire in turn, not all at once, so they do
 //!   not hear each other.
 //! - **Failsafe**: when no command arrived for `failsafe_timeout`, the car
@@ -29,7 +30,7 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::{Arc, Mutex};
 
 use crate::plant::CarPlant;
-use crate::scene::{Scene, Segment, clearance, ray_cast};
+use crate::scene::{Scene, Segment, clearance, cone_cast};
 
 /// One ultrasonic range sensor on the car.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -456,16 +457,16 @@ impl Car {
                 x + c * us.mount[0] - s * us.mount[1],
                 y + s * us.mount[0] + c * us.mount[1],
             ];
-            const RAYS: usize = 7;
-            let mut nearest = us.max_range;
-            for r in 0..RAYS {
-                let frac = r as f64 / (RAYS - 1) as f64 * 2.0 - 1.0;
-                let a = th + us.bearing + frac * us.half_cone;
-                if let Some(d) = ray_cast(&self.segments, origin, [a.cos(), a.sin()], us.max_range)
-                {
-                    nearest = nearest.min(d);
-                }
-            }
+            let axis = th + us.bearing;
+            let nearest = cone_cast(
+                &self.segments,
+                origin,
+                [axis.cos(), axis.sin()],
+                us.half_cone,
+                us.max_range,
+            )
+            .unwrap_or(us.max_range);
+            let mut nearest = nearest;
             if nearest < us.max_range {
                 nearest =
                     (nearest + us.noise * self.rng.sample()).clamp(us.min_range, us.max_range);
@@ -718,5 +719,50 @@ mod tests {
         drive(&mut car, &mut t, VehicleCommand { v: 1.0, steer: 0.0 }, 1.0);
         assert_eq!(probe.get(), car.truth());
         assert!(probe.get().pose[0] > 0.5);
+    }
+
+    #[test]
+    fn sonar_updates_at_its_rate_and_sees_across_its_cone() {
+        // A post 2 m ahead and 0.4 m to the left of the front sensor's axis:
+        // 11° off axis, inside the 15° half-cone.
+        let scene = Scene {
+            boxes: vec![[2.55, 0.4, 0.1, 0.1, 0.0]],
+            ..empty()
+        };
+        let mut params = quiet();
+        params.sensors[0].noise = 0.0;
+        let mut car = Car::new(params.clone(), scene, 3);
+        let mut out = [0.0; 4];
+        let mut t = 0.0;
+        drive(&mut car, &mut t, VehicleCommand::ZERO, 0.1);
+        car.ranges(&mut out);
+        assert!(out[0] < 2.1 && out[0] > 1.9, "front {}", out[0]);
+        // Creeping toward the post the reading changes at 20 Hz, not 1 kHz.
+        let mut changes = 0;
+        let mut last = out[0];
+        for i in 0..1000 {
+            if i % 10 == 0 {
+                car.command(VehicleCommand { v: 0.2, steer: 0.0 }, t);
+            }
+            t += 0.001;
+            car.step(t, 0.001);
+            car.ranges(&mut out);
+            if out[0] != last {
+                changes += 1;
+                last = out[0];
+            }
+        }
+        assert!((18..=21).contains(&changes), "{changes} readings in 1 s");
+        // Beyond the cone (0.9 m off axis at 2 m: 24°) it is not seen.
+        let far = Scene {
+            boxes: vec![[2.55, 0.9, 0.1, 0.1, 0.0]],
+            ..empty()
+        };
+        let mut car = Car::new(params, far, 3);
+        for i in 1..=100 {
+            car.step(i as f64 * 0.001, 0.001);
+        }
+        car.ranges(&mut out);
+        assert_eq!(out[0], 4.0);
     }
 }

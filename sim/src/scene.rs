@@ -201,6 +201,60 @@ pub fn ray_cast(segments: &[Segment], origin: [f64; 2], dir: [f64; 2], max: f64)
     hit.then_some(best)
 }
 
+/// Distance from `origin` to the nearest point of any segment inside the
+/// cone of half-angle `half` (< 90°) around unit direction `dir`, or `None`
+/// if none is within `max`: what an ultrasonic sensor's first echo measures.
+///
+/// Exact, not sampled by rays: along a segment the distance is convex and
+/// the part inside the cone is one interval, so the nearest point is the
+/// foot of the perpendicular or an end of that interval (a segment end
+/// inside the cone, or where a cone edge crosses the segment).
+pub fn cone_cast(
+    segments: &[Segment],
+    origin: [f64; 2],
+    dir: [f64; 2],
+    half: f64,
+    max: f64,
+) -> Option<f64> {
+    let cos_half = half.cos();
+    let (sh, ch) = half.sin_cos();
+    let edges = [
+        [dir[0] * ch - dir[1] * sh, dir[0] * sh + dir[1] * ch],
+        [dir[0] * ch + dir[1] * sh, -dir[0] * sh + dir[1] * ch],
+    ];
+    let inside = |p: [f64; 2]| {
+        let (x, y) = (p[0] - origin[0], p[1] - origin[1]);
+        let r = x.hypot(y);
+        (x * dir[0] + y * dir[1] >= r * cos_half - 1e-12).then_some(r)
+    };
+    let mut best = max;
+    let mut hit = false;
+    let consider = |best: &mut f64, hit: &mut bool, d: Option<f64>| {
+        if let Some(d) = d.filter(|d| d < best) {
+            *best = d;
+            *hit = true;
+        }
+    };
+    for s in segments {
+        let end = [s.p[0] + s.d[0], s.p[1] + s.d[1]];
+        consider(&mut best, &mut hit, inside(s.p));
+        consider(&mut best, &mut hit, inside(end));
+        let len2 = s.d[0] * s.d[0] + s.d[1] * s.d[1];
+        if len2 > 0.0 {
+            let u = ((origin[0] - s.p[0]) * s.d[0] + (origin[1] - s.p[1]) * s.d[1]) / len2;
+            if (0.0..=1.0).contains(&u) {
+                let foot = [s.p[0] + u * s.d[0], s.p[1] + u * s.d[1]];
+                consider(&mut best, &mut hit, inside(foot));
+            }
+        }
+        for e in &edges {
+            let crossing = ray_cast(std::slice::from_ref(s), origin, *e, best);
+            consider(&mut best, &mut hit, crossing);
+        }
+    }
+    hit.then_some(best)
+}
+
 /// Distance from point `c` to the nearest segment.
 pub fn clearance(segments: &[Segment], c: [f64; 2]) -> f64 {
     segments
@@ -259,6 +313,52 @@ mod tests {
             Scene::by_name_or_path("/nonexistent/scene.toml"),
             Err(SceneError::Io(..))
         ));
+    }
+
+    #[test]
+    fn cone_sees_the_nearest_point_inside_it_only() {
+        let wall = |x0: f64, y0: f64, x1: f64, y1: f64| Segment {
+            p: [x0, y0],
+            d: [x1 - x0, y1 - y0],
+        };
+        let half = 15f64.to_radians();
+        // A wall across the axis: the foot of the perpendicular.
+        let d = cone_cast(
+            &[wall(2.0, -1.0, 2.0, 1.0)],
+            [0.0; 2],
+            [1.0, 0.0],
+            half,
+            4.0,
+        );
+        assert!((d.unwrap() - 2.0).abs() < 1e-12);
+        // A short post off axis but inside the cone: its near end.
+        let d = cone_cast(&[wall(2.0, 0.3, 2.0, 0.4)], [0.0; 2], [1.0, 0.0], half, 4.0);
+        assert!((d.unwrap() - 2.0f64.hypot(0.3)).abs() < 1e-12);
+        // A wall crossing only the cone's edge: where the edge meets it.
+        let d = cone_cast(&[wall(1.0, 2.0, 3.0, 0.2)], [0.0; 2], [1.0, 0.0], half, 4.0);
+        assert!(d.is_some());
+        // Outside the cone, or beyond range: nothing.
+        assert!(cone_cast(&[wall(2.0, 0.9, 2.0, 1.5)], [0.0; 2], [1.0, 0.0], half, 4.0).is_none());
+        assert!(
+            cone_cast(
+                &[wall(5.0, -1.0, 5.0, 1.0)],
+                [0.0; 2],
+                [1.0, 0.0],
+                half,
+                4.0
+            )
+            .is_none()
+        );
+        assert!(
+            cone_cast(
+                &[wall(-2.0, -1.0, -2.0, 1.0)],
+                [0.0; 2],
+                [1.0, 0.0],
+                half,
+                4.0
+            )
+            .is_none()
+        );
     }
 
     #[test]
