@@ -95,12 +95,12 @@ async fn wait_for_signal() {
 }
 
 fn list_ports() -> anyhow::Result<()> {
-    let ports = serialport::available_ports().context("listing serial ports")?;
+    let ports = drivers::serial::list_ports().context("listing serial ports")?;
     if ports.is_empty() {
         println!("no serial ports found");
     }
     for p in ports {
-        println!("{}\t{:?}", p.port_name, p.port_type);
+        println!("{}\t{}", p.path, p.kind);
     }
     Ok(())
 }
