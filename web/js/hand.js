@@ -105,7 +105,10 @@ export class Hand {
   }
 
   readGamepad() {
-    const pads = navigator.getGamepads ? navigator.getGamepads() : [];
+    // Browsers may withhold gamepads outside a secure context (http:// to a
+    // LAN address); localhost counts as secure.
+    let pads = [];
+    try { pads = navigator.getGamepads ? navigator.getGamepads() : []; } catch { pads = []; }
     for (const p of pads) {
       if (!p || !p.connected || p.axes.length < 2) continue;
       const dz = (v) => (Math.abs(v) < PAD_DEADZONE ? 0 : v);

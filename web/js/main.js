@@ -92,7 +92,7 @@ function onMessage(msg, now) {
     log(msg.kind || 'event', msg.detail, bad ? 'bad' : good ? 'ok' : '');
     if (msg.kind === 'gains') tuning.load();
   } else if (msg.type === 'error') {
-    if (msg.of === 'hand') hand.refused(msg.error || '');
+    if (msg.of === 'hand') { if (!probingHand) hand.refused(msg.error || ''); }
     else log(`error${msg.of ? ` (${msg.of})` : ''}`, msg.error, 'bad');
   }
 }
@@ -188,8 +188,19 @@ async function loadState() {
   // targets otherwise, and the panel then hides itself).
   const human = b.sim_human ?? (b.sim && b.sim.human);
   if (human !== undefined) hand.setEnabled(human === 'browser');
-  else hand.setEnabled(!!map.scene);
+  else if (!map.scene || !link.connected) hand.setEnabled(false);
+  else {
+    // The gateway does not say; ask it with a target it must refuse (out of
+    // ±1.5 rad): "only in --sim-human browser" means the hand is not ours,
+    // a range error means it is. The hand never moves on a refused target.
+    probingHand = true;
+    const res = await link.request('hand', { type: 'hand', target: [9, 9, 9], grip: false });
+    probingHand = false;
+    const why = (res.body && res.body.error) || '';
+    hand.setEnabled(!/only driven|not simulated|--sim-human/.test(why));
+  }
 }
+let probingHand = false;
 
 // Round-trip time of a tiny REST call, and the health answer as a second
 // opinion on the links when telemetry is quiet.
