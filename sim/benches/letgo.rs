@@ -27,8 +27,21 @@ fn tick(c: &mut Criterion) {
         }),
         ..SimConfig::default()
     };
-    let mut sim = Simulation::new(cfg).expect("valid config");
-    c.bench_function("simulation_tick", |b| b.iter(|| black_box(sim.step())));
+    let start = Simulation::new(cfg).expect("valid config");
+    let mut sim = start.clone();
+    let mut n = 0u32;
+    // Restart every 20 s of simulated time, so the tick measured is one of
+    // the experiment's, not one of a car that drove into a wall long ago.
+    c.bench_function("simulation_tick", |b| {
+        b.iter(|| {
+            n += 1;
+            if n == 20_000 {
+                n = 0;
+                sim = start.clone();
+            }
+            black_box(sim.step())
+        })
+    });
 }
 
 criterion_group!(benches, letgo, tick);
