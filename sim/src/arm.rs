@@ -322,6 +322,8 @@ impl Arm {
             return;
         }
         let duty = duty.map(|u| if u.is_finite() { u } else { 0.0 });
+        // A stall longer than a second is not replayed: the arm waits.
+        let dt = dt.min(1.0);
         let n = (dt / self.params.max_substep).ceil().max(1.0);
         let h = dt / n;
         for _ in 0..n as u32 {
@@ -574,5 +576,40 @@ mod tests {
         // One count is 2π/(4096·13.3) rad of joint.
         arm.set_state([q1 + TAU / (4096.0 * m.gear[0]), -0.1, 0.0], [0.0; 3]);
         assert_eq!(arm.encoder_counts()[0], expect + 1);
+    }
+
+    #[test]
+    fn garbage_duties_and_steps_never_make_nan() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut arm = Arm::new(ArmParams::default(), [0.0; 3]);
+        let odd = [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300, -5.0, 5.0];
+        for i in 0..3000 {
+            let duty: [f64; 3] = std::array::from_fn(|_| {
+                if rng.random::<f64>() < 0.1 {
+                    odd[i % odd.len()]
+                } else {
+                    2.0 * (rng.random::<f64>() - 0.5)
+                }
+            });
+            let dt = match i % 100 {
+                0 => f64::NAN,
+                1 => -0.001,
+                2 => 1e12,
+                3 => 0.03,
+                _ => 0.001,
+            };
+            arm.step(duty, dt, None);
+            assert!(arm.q().iter().chain(&arm.qd()).all(|v| v.is_finite()));
+            // Never far through a stop, even slammed at full duty.
+            let m = Phantom15::cavusoglu();
+            for j in 0..3 {
+                let [lo, hi] = m.joint_limits[j];
+                assert!(
+                    arm.q()[j] > lo - 0.15 && arm.q()[j] < hi + 0.15,
+                    "{:?}",
+                    arm.q()
+                );
+            }
+        }
     }
 }

@@ -476,6 +476,11 @@ impl Car {
     }
 }
 
+/// Longest internal motion step, s.
+const MAX_STEP: f64 = 0.01;
+/// Longest stretch of time one `step` simulates, s.
+pub const MAX_CATCH_UP: f64 = 1.0;
+
 /// Wrap an angle into (−π, π].
 fn wrap(a: f64) -> f64 {
     control_core::estimator::wrap_angle(a)
@@ -496,7 +501,14 @@ impl CarPlant for Car {
         if !(dt.is_finite() && dt > 0.0 && now.is_finite()) {
             return;
         }
-        self.advance(now, dt);
+        // Long steps are split so a fast car cannot jump through a wall; a
+        // stall longer than `MAX_CATCH_UP` is not replayed (the world waits).
+        let dt = dt.min(MAX_CATCH_UP);
+        let n = (dt / MAX_STEP).ceil().max(1.0);
+        let h = dt / n;
+        for i in 0..n as u32 {
+            self.advance(now - dt + h * f64::from(i + 1), h);
+        }
         self.sense(now);
         if let Some(p) = &self.probe {
             p.set(self.truth);
@@ -522,6 +534,7 @@ impl CarPlant for Car {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use rand::{Rng, SeedableRng};
 
     fn quiet() -> CarParams {
         CarParams {
@@ -764,5 +777,62 @@ mod tests {
         }
         car.ranges(&mut out);
         assert_eq!(out[0], 4.0);
+    }
+
+    #[test]
+    fn garbage_commands_and_steps_never_make_nan_or_tunnel() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut car = Car::new(CarParams::default(), Scene::obstacle(), 5);
+        let odd = [
+            f64::NAN,
+            f64::INFINITY,
+            -f64::INFINITY,
+            1e300,
+            -1e300,
+            0.0,
+            -0.0,
+        ];
+        let mut t = 0.0;
+        let mut out = [0.0; 4];
+        for i in 0..5000 {
+            let pick = |rng: &mut ChaCha8Rng| {
+                if rng.random::<f64>() < 0.2 {
+                    odd[(rng.random::<f64>() * odd.len() as f64) as usize % odd.len()]
+                } else {
+                    20.0 * (rng.random::<f64>() - 0.5)
+                }
+            };
+            let cmd = VehicleCommand {
+                v: pick(&mut rng),
+                steer: pick(&mut rng),
+            };
+            car.command(cmd, t);
+            // Mostly ticks, sometimes stalls, sometimes nonsense.
+            let dt = match i % 50 {
+                0 => 0.7,
+                1 => f64::NAN,
+                2 => -1.0,
+                3 => 1e9,
+                _ => 0.001,
+            };
+            if dt.is_finite() && dt > 0.0 {
+                t += dt;
+            }
+            car.step(t, dt);
+            let tr = car.truth();
+            assert!(
+                tr.pose.iter().all(|v| v.is_finite()) && tr.v.is_finite(),
+                "{tr:?}"
+            );
+            // Still inside the corridor.
+            assert!(
+                tr.pose[0] > -1.0 && tr.pose[0] < 6.3 && tr.pose[1].abs() < 1.2,
+                "{tr:?}"
+            );
+            let (acc, gyro) = car.imu();
+            assert!(acc.iter().chain(&gyro).all(|v| v.is_finite()));
+            car.ranges(&mut out);
+            assert!(out.iter().all(|d| (0.0..=4.0).contains(d)));
+        }
     }
 }
