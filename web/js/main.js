@@ -417,7 +417,11 @@ $('chip-lease').addEventListener('click', async () => {
   const res = await command('lease', { type: 'lease', action }, yours ? 'DELETE' : 'POST', '/api/lease');
   log('lease', res.ok ? `${action}d` : `refused: ${errorText(res)}`, res.ok ? '' : 'bad');
 });
-$('estop').addEventListener('click', estop);
+// Stop on the press itself (mouse, touch or pen), not on the release: no
+// tap delay, and a press that slides off the button still stops. A click
+// from the keyboard (Enter on the focused button) has detail 0.
+$('estop').addEventListener('pointerdown', (e) => { if (e.button === 0 || e.pointerType !== 'mouse') estop(); });
+$('estop').addEventListener('click', (e) => { if (e.detail === 0) estop(); });
 $('reset').addEventListener('click', reset);
 // Space stops, from anywhere except a text field; its keyup is swallowed so
 // it never also "clicks" whatever button has the focus (e.g. Reset).
