@@ -30,6 +30,8 @@ const CALL_TIMEOUT: Duration = Duration::from_secs(20);
 const LAUNCH_TIMEOUT: Duration = Duration::from_secs(30);
 /// Most page errors kept per browser (older ones are dropped).
 const MAX_ERRORS: usize = 200;
+/// Most request URLs kept per browser (older ones are dropped).
+const MAX_REQUESTS: usize = 2000;
 
 type Pending = Mutex<HashMap<u64, oneshot::Sender<Result<Value, String>>>>;
 
@@ -39,6 +41,7 @@ struct Conn {
     pending: Pending,
     next_id: AtomicU64,
     errors: Mutex<Vec<String>>,
+    requests: Mutex<Vec<String>>,
 }
 
 impl Conn {
@@ -80,7 +83,20 @@ impl Conn {
             return;
         }
         let params = v.get("params").cloned().unwrap_or(Value::Null);
-        let error = match v.get("method").and_then(Value::as_str) {
+        let method = v.get("method").and_then(Value::as_str);
+        let url = match method {
+            Some("Network.requestWillBeSent") => params["request"]["url"].as_str(),
+            Some("Network.webSocketCreated") => params["url"].as_str(),
+            _ => None,
+        };
+        if let Some(url) = url {
+            let mut requests = lock(&self.requests);
+            if requests.len() >= MAX_REQUESTS {
+                requests.remove(0);
+            }
+            requests.push(url.to_string());
+        }
+        let error = match method {
             Some("Runtime.exceptionThrown") => {
                 let d = &params["exceptionDetails"];
                 let text = d["exception"]["description"]
@@ -192,6 +208,7 @@ impl Browser {
             pending: Mutex::new(HashMap::new()),
             next_id: AtomicU64::new(1),
             errors: Mutex::new(Vec::new()),
+            requests: Mutex::new(Vec::new()),
         });
         let writer = tokio::spawn(async move {
             while let Some(m) = out_rx.recv().await {
@@ -252,6 +269,12 @@ impl Browser {
     /// Uncaught exceptions and `console.error` calls seen on any page so far.
     pub fn page_errors(&self) -> Vec<String> {
         lock(&self.conn.errors).clone()
+    }
+
+    /// URLs of every request and WebSocket the pages opened so far
+    /// (recorded once a page has called `Network.enable`).
+    pub fn requests(&self) -> Vec<String> {
+        lock(&self.conn.requests).clone()
     }
 }
 

@@ -239,6 +239,7 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
     page.set_viewport(1400, 1000, 1.0).await?;
+    page.call("Network.enable", serde_json::json!({})).await?;
     page.navigate(&format!("http://{addr}/")).await?;
 
     // Telemetry arrives and moves: the gateway clock readout changes.
@@ -453,6 +454,22 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     assert!(
         errors.is_empty(),
         "JavaScript errors on the page: {errors:#?}"
+    );
+
+    // Nothing but the gateway itself: the page works offline.
+    let requests = browser.requests();
+    assert!(
+        requests.iter().any(|u| u.ends_with("/ws")),
+        "no WebSocket recorded: {requests:?}"
+    );
+    let own = [format!("http://{addr}/"), format!("ws://{addr}/")];
+    let foreign: Vec<&String> = requests
+        .iter()
+        .filter(|u| !own.iter().any(|o| u.starts_with(o.as_str())) && !u.starts_with("data:"))
+        .collect();
+    assert!(
+        foreign.is_empty(),
+        "requests outside the gateway: {foreign:?}"
     );
     Ok(())
 }
