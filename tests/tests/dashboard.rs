@@ -128,6 +128,32 @@ async fn mouse(page: &Page, kind: &str, x: f64, y: f64) -> Result<()> {
     page.call("Input.dispatchMouseEvent", p).await.map(drop)
 }
 
+/// Start the gateway on a given address (the helper always picks a free
+/// port); killed on drop.
+async fn start_on(addr: std::net::SocketAddr) -> Result<tokio::process::Child> {
+    use tokio::io::AsyncBufReadExt;
+    let exe = tokio::task::spawn_blocking(e2e::gateway::binary).await??;
+    let mut child = tokio::process::Command::new(exe)
+        .args(["--sim", "--bind", &addr.to_string()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .kill_on_drop(true)
+        .spawn()?;
+    let stdout = child.stdout.take().context("no stdout")?;
+    let mut lines = tokio::io::BufReader::new(stdout).lines();
+    let line = tokio::time::timeout(WAIT, lines.next_line())
+        .await
+        .context("the restarted gateway printed nothing")??
+        .context("the restarted gateway exited")?;
+    anyhow::ensure!(
+        line == format!("listening on http://{addr}"),
+        "unexpected first line: {line}"
+    );
+    // Keep reading so the gateway never blocks on a full pipe.
+    tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+    Ok(child)
+}
+
 /// One browser and one gateway at a time: two 1 kHz gateways and two
 /// browsers at once overload a 2-core machine.
 static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
@@ -449,6 +475,31 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     )
     .await
     .context("the page did not show the lost connection")?;
+
+    // A gateway back on the same address: the page reconnects by itself
+    // (backoff), the banner goes, and the charts restart with its clock.
+    let t_before: f64 = page
+        .eval(&format!("parseFloat({})", text_of("ro-t")))
+        .await?
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let _again = start_on(addr).await?;
+    page.wait_for(
+        &format!(
+            "{} === 'live' && !{}",
+            text_of("st-ws"),
+            visible("banner-disconnect")
+        ),
+        Duration::from_secs(20),
+    )
+    .await
+    .context("the page did not reconnect to the restarted gateway")?;
+    page.wait_for(
+        &format!("parseFloat({}) < {t_before}", text_of("ro-t")),
+        WAIT,
+    )
+    .await
+    .context("the page did not follow the restarted gateway's clock")?;
 
     let errors = browser.page_errors();
     assert!(
