@@ -170,7 +170,9 @@ fn browser_or_skip() -> Option<PathBuf> {
         if std::env::var("CI").is_ok_and(|v| v == "true") {
             panic!("{msg}under CI=true a missing browser is a failure");
         }
-        eprintln!("{msg}");
+        // Straight to stderr: the test harness captures eprintln! of passing tests.
+        use std::io::Write;
+        let _ = std::io::stderr().write_all(msg.as_bytes());
     }
     found
 }
