@@ -5,6 +5,7 @@
 //! cargo bench -p server --bench gateway              # 10 s per loop run
 //! cargo bench -p server --bench gateway -- --secs 60 # the issue's 60 s runs
 //! cargo bench -p server --bench gateway -- --clients 50 --estops 300
+//! cargo bench -p server --bench gateway -- --realtime   # both loops SCHED_FIFO (needs root)
 //! ```
 //!
 //! Everything runs in this process on the simulator through the real
@@ -28,6 +29,7 @@ use server::control::{LoopReport, Pacer};
 use server::gateway::{self, Options, Running};
 
 struct Args {
+    realtime: bool,
     secs: f64,
     clients: usize,
     estops: usize,
@@ -35,6 +37,7 @@ struct Args {
 
 fn args() -> Args {
     let mut a = Args {
+        realtime: false,
         secs: 10.0,
         clients: 50,
         estops: 200,
@@ -47,6 +50,11 @@ fn args() -> Args {
             ("--secs", Some(v)) => a.secs = v.max(1.0),
             ("--clients", Some(v)) => a.clients = v as usize,
             ("--estops", Some(v)) => a.estops = (v as usize).max(10),
+            ("--realtime", _) => {
+                a.realtime = true;
+                i += 1;
+                continue;
+            }
             _ => {
                 i += 1;
                 continue;
@@ -60,6 +68,8 @@ fn args() -> Args {
 fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
 }
+
+static REALTIME: AtomicBool = AtomicBool::new(false);
 
 /// The same pacing as the control loop, doing nothing, on its own thread.
 fn empty_loop(secs: f64) -> std::thread::JoinHandle<LoopReport> {
@@ -79,6 +89,16 @@ fn empty_loop(secs: f64) -> std::thread::JoinHandle<LoopReport> {
             // SAFETY: only this thread's timer slack, as the control loop does.
             unsafe {
                 libc::prctl(libc::PR_SET_TIMERSLACK, 1usize, 0usize, 0usize, 0usize);
+            }
+            if REALTIME.load(Ordering::Relaxed) {
+                let param = libc::sched_param { sched_priority: 50 };
+                // SAFETY: valid pointer to a local; acts on this thread.
+                let rc = unsafe {
+                    libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param)
+                };
+                if rc != 0 {
+                    eprintln!("empty loop: SCHED_FIFO refused ({rc})");
+                }
             }
             while Instant::now() < end {
                 let w = pacer.wait();
@@ -126,6 +146,7 @@ fn thread_cpu(prefix: &str) -> f64 {
 
 fn config() -> Config {
     let mut config = Config::default();
+    config.control.realtime = REALTIME.load(Ordering::Relaxed);
     server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
     config
 }
@@ -425,6 +446,7 @@ fn row(name: &str, r: &LoopReport) -> String {
 
 fn main() -> Result<()> {
     let a = args();
+    REALTIME.store(a.realtime, Ordering::Relaxed);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("gateway-io")
@@ -441,7 +463,15 @@ fn main() -> Result<()> {
     eprintln!("e-stop latency, {} stops ...", a.estops);
     let (estop, command_rate) = estop_latency(&rt, a.estops)?;
 
-    println!("Loop lateness at 1 kHz, µs ({} s each):\n", a.secs);
+    println!(
+        "Loop lateness at 1 kHz, µs ({} s each, {}):\n",
+        a.secs,
+        if a.realtime {
+            "SCHED_FIFO 50"
+        } else {
+            "normal scheduling"
+        }
+    );
     println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     println!("{}", row("empty loop alone", &empty));
