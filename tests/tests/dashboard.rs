@@ -56,6 +56,12 @@ fn visible(id: &str) -> String {
 
 /// Replace a gain's number field by typing, then press Enter.
 async fn type_gain(page: &Page, field: &str, value: &str) -> Result<()> {
+    // The rows appear once the page has the gain set from the gateway.
+    page.wait_for(
+        &format!("!!document.querySelector('[data-field=\"{field}\"] input[type=number]')"),
+        WAIT,
+    )
+    .await?;
     page.eval(&format!(
         "(() => {{ const n = document.querySelector('[data-field=\"{field}\"] input[type=number]'); \
          n.focus(); n.select(); return true; }})()"
@@ -442,9 +448,10 @@ async fn run(exe: &std::path::Path) -> Result<()> {
         true,
         "Space released the e-stop it had just latched"
     );
-    page.click("#grip").await?;
 
-    // A refused reset explains why: with the car's link cut it must refuse.
+    // A refused reset explains why: with the car's link cut it must refuse
+    // (the hand still grips, holding the handle home, so that is the only
+    // reason).
     let (status, v) = gw
         .request("POST", "/api/sim/vehicle/kill", &[], None)
         .await?;
