@@ -265,6 +265,10 @@ function renderStatus() {
   if (now - fpsAt >= 1000) { fps = (fpsCount * 1000) / (now - fpsAt); fpsCount = 0; fpsAt = now; }
   renderConnection();
   const f = frame;
+  // The tab title tells the state even when the tab is in the background.
+  const title = !connected ? 'DISCONNECTED' : f ? (f.estop ? 'E-STOP' : f.state) : 'connecting';
+  const wanted = `${title} · teleop gateway`;
+  if (document.title !== wanted) document.title = wanted;
   if (!f) return;
 
   $('st-state').textContent = f.state || '—';
@@ -314,7 +318,7 @@ function renderStatus() {
     row.fill.style.width = `${Math.max(0, Math.min(1, d / max)) * 100}%`;
     row.fill.style.background = rangeColour(d, s.threshold);
     row.th.style.left = `${Math.min(1, s.threshold / max) * 100}%`;
-    row.val.textContent = d < max ? `${fmt(d, 2)} m` : `> ${fmt(max, 1)}`;
+    row.val.textContent = d < max ? `${fmt(d, 2)} m` : `> ${fmt(max, 1)} m`;
     row.el.classList.toggle('near', d < s.threshold);
   });
 
