@@ -11,8 +11,10 @@
 //!   joint θ3 pulls the car up to speed and back,
 //!   `Δθ3 = −A_thr·(1 − cos(2πt/T))/2` (negative Δθ3 is forward, eq 5). At
 //!   `release_at` the hand lets go. The looping variant regrips after `rest`
-//!   seconds (the handle is home by then) and drives again, alternating
-//!   forward and reverse so the car stays in its room.
+//!   seconds (the handle is home by then) and drives again: forward, back,
+//!   then both with the yaw mirrored, so the car stays in its room.
+//! - `demo`: the looping drive by a human who watches the car and drives it
+//!   back toward its start ([`Demo`]), for a demo that runs for hours.
 //! - `idle`: nobody holds the handle.
 //! - `external`: the target and grip are set from outside through an
 //!   [`ExternalHand`] (the dashboard in `--sim-human browser`).
@@ -24,6 +26,7 @@ use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex};
 
 use crate::arm::HandForce;
+use crate::car::CarProbe;
 
 /// How stiff the hand is.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -97,31 +100,114 @@ impl PaperScript {
 
     /// The target at time `t` since the script started.
     pub fn at(&self, t: f64) -> HandTarget {
-        let (t, sign) = if self.looping {
-            let cycle = self.release_at + self.rest;
-            let k = (t / cycle).floor();
-            let sign = if (k as i64) % 2 == 0 { 1.0 } else { -1.0 };
-            (t - k * cycle, sign)
-        } else {
-            (t, 1.0)
-        };
+        if !self.looping {
+            return self.drive(t, 1.0, 1.0);
+        }
+        let cycle = self.release_at + self.rest;
+        let k = (t / cycle).floor();
+        // Forward, back, then the same mirrored: the heading each pair
+        // turns is undone by the next.
+        let n = (k as i64).rem_euclid(4);
+        let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
+        let yaw_sign = if n < 2 { 1.0 } else { -1.0 };
+        self.drive(t - k * cycle, sign, yaw_sign)
+    }
+
+    /// One drive, `t` into it: throttle forward (`sign` 1) or back (−1),
+    /// first turn right (`yaw_sign` 1) or left (−1); let go at `release_at`.
+    fn drive(&self, t: f64, sign: f64, yaw_sign: f64) -> HandTarget {
         if t >= self.release_at || t < 0.0 {
             return HandTarget::default();
         }
         let w = TAU / self.period;
         let (s, c) = (w * t).sin_cos();
+        let (yaw, thr) = (yaw_sign * self.yaw_amp, -sign * self.throttle_amp * 0.5);
         HandTarget {
-            offset: [
-                self.yaw_amp * s,
-                0.0,
-                -sign * self.throttle_amp * 0.5 * (1.0 - c),
-            ],
-            rate: [
-                self.yaw_amp * w * c,
-                0.0,
-                -sign * self.throttle_amp * 0.5 * w * s,
-            ],
+            offset: [yaw * s, 0.0, thr * (1.0 - c)],
+            rate: [yaw * w * c, 0.0, thr * w * s],
             grip: true,
+        }
+    }
+}
+
+/// The looping drive of a human who watches the car: before each drive they
+/// choose forward or back, and which way to turn first, so the car heads
+/// back toward where it was when they started. A blind loop
+/// ([`PaperScript::demo`]) drifts a few metres in ten minutes and ends
+/// against a wall; this one stays near its start for as long as it runs.
+#[derive(Clone, Debug)]
+pub struct Demo {
+    /// The drive profile and its timing (`looping` is implied).
+    pub paper: PaperScript,
+    car: Option<CarProbe>,
+    /// Where the car was first seen, and the plan of the current drive:
+    /// (drive index, throttle sign, yaw sign).
+    plan: Arc<Mutex<(Option<[f64; 3]>, i64, f64, f64)>>,
+}
+
+impl Demo {
+    /// A demo that watches the car through `car` (from [`crate::car::Car::probe`]).
+    pub fn watching(car: CarProbe) -> Self {
+        Self {
+            car: Some(car),
+            ..Self::default()
+        }
+    }
+
+    /// Give it eyes, if it has none yet.
+    pub fn attach(&mut self, car: CarProbe) {
+        self.car.get_or_insert(car);
+    }
+
+    /// The target at time `t` since the start.
+    pub fn at(&self, t: f64) -> HandTarget {
+        let p = &self.paper;
+        let cycle = p.release_at + p.rest;
+        let k = (t / cycle).floor();
+        let mut plan = match self.plan.lock() {
+            Ok(g) => g,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        if plan.1 != k as i64 {
+            let (sign, yaw) = match &self.car {
+                Some(car) => {
+                    let pose = car.get().pose;
+                    let home = *plan.0.get_or_insert(pose);
+                    let (dx, dy) = (pose[0] - home[0], pose[1] - home[1]);
+                    let (s, c) = pose[2].sin_cos();
+                    let ahead = dx * c + dy * s;
+                    let left = -dx * s + dy * c;
+                    // A drive's S ends to the right of where it began when
+                    // its first turn is to the right, in either direction.
+                    (
+                        if ahead > 0.0 { -1.0 } else { 1.0 },
+                        if left > 0.0 { 1.0 } else { -1.0 },
+                    )
+                }
+                // Blind: the fixed pattern of the looping paper script.
+                None => {
+                    let n = (k as i64).rem_euclid(4);
+                    (
+                        if n % 2 == 0 { 1.0 } else { -1.0 },
+                        if n < 2 { 1.0 } else { -1.0 },
+                    )
+                }
+            };
+            *plan = (plan.0, k as i64, sign, yaw);
+        }
+        let (sign, yaw) = (plan.2, plan.3);
+        drop(plan);
+        p.drive(t - k * cycle, sign, yaw)
+    }
+}
+
+impl Default for Demo {
+    /// Blind until [`Demo::attach`]ed, with the timing of [`PaperScript::demo`].
+    fn default() -> Self {
+        Self {
+            paper: PaperScript::demo(),
+            car: None,
+            plan: Arc::new(Mutex::new((None, -1, 1.0, 1.0))),
         }
     }
 }
@@ -167,6 +253,8 @@ pub enum Script {
     Paper(PaperScript),
     /// A target set from outside.
     External(ExternalHand),
+    /// The looping drive of a human who watches the car.
+    Demo(Demo),
 }
 
 impl Script {
@@ -176,6 +264,7 @@ impl Script {
             Script::Idle => HandTarget::default(),
             Script::Paper(p) => p.at(t),
             Script::External(h) => h.get(),
+            Script::Demo(d) => d.at(t),
         }
     }
 }
@@ -258,6 +347,16 @@ mod tests {
         assert!(fwd < 0.0 && back > 0.0 && (fwd + back).abs() < 1e-12);
         assert!(!p.at(p.release_at + 1.0).grip);
         assert!(p.at(2.0 * cycle + 1.0).grip);
+    }
+
+    #[test]
+    fn a_blind_demo_follows_the_looping_pattern() {
+        let demo = Demo::default();
+        let p = PaperScript::demo();
+        for i in 0..500 {
+            let t = i as f64 * 0.25;
+            assert_eq!(demo.at(t), p.at(t), "t = {t}");
+        }
     }
 
     #[test]

@@ -308,9 +308,14 @@ impl Simulation {
             rate_cutoff_hz: cutoff,
             ..JointConfig::default()
         });
+        let mut script = cfg.script;
+        if let Script::Demo(demo) = &mut script {
+            // The demo's human watches this car.
+            demo.attach(car.probe());
+        }
         let human = Human {
             params: cfg.hand,
-            script: cfg.script,
+            script,
             q_home: config.q_home,
         };
         Ok(Self {
@@ -633,5 +638,30 @@ mod tests {
         assert_eq!(car.collisions, 0);
         // Forward, back, forward, back: it ends near where it started.
         assert!(car.pose[0].hypot(car.pose[1]) < 4.0, "{:?}", car.pose);
+    }
+
+    #[test]
+    fn watching_demo_brings_the_car_back_toward_its_start() {
+        use crate::human::Demo;
+        let demo = Demo::default();
+        let cycle = demo.paper.release_at + demo.paper.rest;
+        let cfg = SimConfig {
+            script: Script::Demo(demo),
+            ..SimConfig::default()
+        };
+        let mut sim = Simulation::new(cfg).unwrap();
+        let mut farthest = 0.0f64;
+        let mut armed = 0;
+        let mut was = State::Disarmed;
+        sim.run(6.0 * cycle, |s| {
+            farthest = farthest.max(s.car.pose[0].hypot(s.car.pose[1]));
+            if s.state == State::Driving && was != State::Driving {
+                armed += 1;
+            }
+            was = s.state;
+        });
+        assert_eq!(armed, 6, "one drive per cycle");
+        assert!(farthest < 5.0, "wandered {farthest} m away");
+        assert_eq!(sim.car().truth().collisions, 0);
     }
 }
