@@ -140,9 +140,20 @@ pub struct Demo {
     /// The drive profile and its timing (`looping` is implied).
     pub paper: PaperScript,
     car: Option<CarProbe>,
-    /// Where the car was first seen, and the plan of the current drive:
-    /// (drive index, throttle sign, yaw sign).
-    plan: Arc<Mutex<(Option<[f64; 3]>, i64, f64, f64)>>,
+    plan: Arc<Mutex<Plan>>,
+}
+
+/// What the demo's human decided.
+#[derive(Clone, Copy, Debug)]
+struct Plan {
+    /// Where the car was first seen.
+    home: Option<[f64; 3]>,
+    /// Which drive the plan is for.
+    drive: i64,
+    /// Throttle: 1 forward, −1 back.
+    sign: f64,
+    /// First turn: 1 right, −1 left.
+    yaw: f64,
 }
 
 impl Demo {
@@ -168,11 +179,11 @@ impl Demo {
             Ok(g) => g,
             Err(poisoned) => poisoned.into_inner(),
         };
-        if plan.1 != k as i64 {
+        if plan.drive != k as i64 {
             let (sign, yaw) = match &self.car {
                 Some(car) => {
                     let pose = car.get().pose;
-                    let home = *plan.0.get_or_insert(pose);
+                    let home = *plan.home.get_or_insert(pose);
                     let (dx, dy) = (pose[0] - home[0], pose[1] - home[1]);
                     let (s, c) = pose[2].sin_cos();
                     let ahead = dx * c + dy * s;
@@ -193,9 +204,14 @@ impl Demo {
                     )
                 }
             };
-            *plan = (plan.0, k as i64, sign, yaw);
+            *plan = Plan {
+                drive: k as i64,
+                sign,
+                yaw,
+                ..*plan
+            };
         }
-        let (sign, yaw) = (plan.2, plan.3);
+        let (sign, yaw) = (plan.sign, plan.yaw);
         drop(plan);
         p.drive(t - k * cycle, sign, yaw)
     }
@@ -207,7 +223,12 @@ impl Default for Demo {
         Self {
             paper: PaperScript::demo(),
             car: None,
-            plan: Arc::new(Mutex::new((None, -1, 1.0, 1.0))),
+            plan: Arc::new(Mutex::new(Plan {
+                home: None,
+                drive: -1,
+                sign: 1.0,
+                yaw: 1.0,
+            })),
         }
     }
 }
