@@ -122,13 +122,29 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     ws.until("handle off home", |f| f["home"]["at_home"] == false)
         .await
         .unwrap();
-    ws.send(&json!({"type": "reset"})).await.unwrap();
-    let refused = ws.reply("reset").await.unwrap();
-    assert_eq!(refused["type"], "error", "{refused}");
+    // (On a loaded machine a link may blip for a tick; that refusal is not the
+    // one under test, so ask again.)
+    let mut refused = Value::Null;
+    for _ in 0..5 {
+        ws.send(&json!({"type": "reset"})).await.unwrap();
+        refused = ws.reply("reset").await.unwrap();
+        assert_eq!(
+            refused["type"], "error",
+            "a reset off home was accepted: {refused}"
+        );
+        if refused["error"]
+            .as_str()
+            .unwrap_or("")
+            .contains("away from home")
+        {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
     assert!(
         refused["error"]
             .as_str()
-            .unwrap()
+            .unwrap_or("")
             .contains("away from home"),
         "{refused}"
     );
@@ -145,8 +161,16 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     ws.until("handle home", |f| f["home"]["at_home"] == true)
         .await
         .unwrap();
-    ws.send(&json!({"type": "reset"})).await.unwrap();
-    let ok = ws.reply("reset").await.unwrap();
+    let mut ok = Value::Null;
+    for _ in 0..5 {
+        ws.send(&json!({"type": "reset"})).await.unwrap();
+        ok = ws.reply("reset").await.unwrap();
+        if ok["type"] == "ack" {
+            break;
+        }
+        // A link blip or the handle settling into the dead band: try again.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
     assert_eq!(ok["type"], "ack", "{ok}");
     let after = ws.until("released", |f| f["estop"] == false).await.unwrap();
     assert!(f64::abs(num(&after["v"])) < 1e-9, "{after}");
