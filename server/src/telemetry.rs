@@ -258,8 +258,7 @@ impl RateMeter {
     }
 }
 
-fn loop_event_json(shared: &Shared, e: &LoopEvent) -> Option<(String, String, Value)> {
-    let _ = shared;
+fn loop_event_json(e: &LoopEvent) -> Option<(String, String, Value)> {
     match *e {
         LoopEvent::State { state, reason, .. } => {
             let kind = match (state, reason) {
@@ -301,7 +300,7 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
             break;
         }
         while let Ok(e) = events.try_recv() {
-            if let Some((kind, detail, extra)) = loop_event_json(&shared, &e) {
+            if let Some((kind, detail, extra)) = loop_event_json(&e) {
                 shared.event(&kind, &detail, extra);
             }
         }

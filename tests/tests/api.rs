@@ -415,12 +415,10 @@ async fn a_client_that_never_reads_does_not_stop_the_others() {
     let mut ws = gw.ws("").await.unwrap();
     // Until the server has lost frames to the silent clients, the reader keeps up.
     let deadline = Instant::now() + WAIT;
-    let mut frames = 0u64;
     let mut dropped = 0.0;
     while Instant::now() < deadline {
         for _ in 0..50 {
             ws.next_of("telemetry").await.unwrap();
-            frames += 1;
         }
         let (_, Value::String(m)) = gw.request("GET", "/metrics", &[], None).await.unwrap() else {
             panic!("metrics not text")
@@ -452,7 +450,6 @@ async fn a_client_that_never_reads_does_not_stop_the_others() {
         "the loop was slowed: {health}"
     );
     drop(silent);
-    let _ = frames;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
