@@ -12,6 +12,7 @@
 //! ```
 
 use std::collections::HashMap;
+use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -190,6 +191,8 @@ impl Browser {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(log)
+            // Its own process group, so its helpers (zygote, renderers) go with it.
+            .process_group(0)
             .spawn()
             .with_context(|| format!("starting {}", exe.display()))?;
         // From here on, Drop cleans up the process and the profile.
@@ -283,9 +286,27 @@ impl Drop for Browser {
         for t in &self.tasks {
             t.abort();
         }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.profile);
+        shut_down(&mut self.child, &self.profile);
+    }
+}
+
+/// Kill Chromium's whole process group, reap it, and remove its profile.
+fn shut_down(child: &mut Child, profile: &Path) {
+    if let Ok(pid) = libc::pid_t::try_from(child.id()) {
+        // SAFETY: signalling the process group of our own child, which
+        // `process_group(0)` made it the leader of.
+        unsafe {
+            libc::kill(-pid, libc::SIGKILL);
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    // Helpers may still be writing for a moment after the leader is gone.
+    for _ in 0..20 {
+        if std::fs::remove_dir_all(profile).is_ok() || !profile.exists() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
 
@@ -331,9 +352,7 @@ impl Launching {
 impl Drop for Launching {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-            let _ = std::fs::remove_dir_all(&self.profile);
+            shut_down(&mut c, &self.profile);
         }
     }
 }
