@@ -19,7 +19,7 @@ use sim::arm::ArmParams;
 use sim::car::{Car, CarParams};
 use sim::emu::car::{CarEndpoint, CarEndpointConfig};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
-use sim::human::{ExternalHand, HandParams, Human, PaperScript, Script};
+use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
 use sim::scene::Scene;
 use sim::simulation::HeldArm;
 
@@ -68,9 +68,14 @@ pub fn start_via(
             .map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
         None => Scene::indoor(),
     };
+    let mut car = Car::new(CarParams::default(), scene.clone(), 1);
+    let probe = car.probe();
     let external = ExternalHand::default();
     let script = match human {
-        SimHuman::Script => Script::Paper(PaperScript::demo()),
+        // The paper's drive-then-release cycle, looping, by a human who
+        // watches the car and drives it back toward its start, so the demo
+        // keeps moving without ending against a wall.
+        SimHuman::Script => Script::Demo(Demo::watching(probe.clone())),
         SimHuman::Idle => Script::Idle,
         SimHuman::Browser => Script::External(external.clone()),
     };
@@ -88,8 +93,6 @@ pub fn start_via(
         .path()
         .context("the firmware emulator has no pty")?;
 
-    let mut car = Car::new(CarParams::default(), scene.clone(), 1);
-    let probe = car.probe();
     let endpoint = CarEndpoint::spawn(
         car,
         CarEndpointConfig {
