@@ -2,7 +2,8 @@
 //! an IMU, ultrasonic range sensors against a [`Scene`], and its own failsafe.
 //!
 //! - **Motion**: the commanded speed passes a first-order lag (the ESC and
-//!   drivetrain, `τ_v`) with acceleration and braking limits; the steering a
+//!   drivetrain, `τ_v`) with acceleration and braking limits, plus rolling
+//!   resistance while the command is zero (so a stop ends); the steering a
 //!   first-order lag (the servo, `τ_φ`) with a slew limit. Then
 //!   `ω = v·tan φ / L` (eq 1) and the pose follows eqs 3–4, integrated along
 //!   the exact arc over the step. The pose is the rear-axle centre.
@@ -112,8 +113,9 @@ pub struct CarParams {
     pub accel_max: f64,
     /// Largest braking deceleration, m/s².
     pub brake_max: f64,
-    /// Below this speed a car commanded to zero stops dead, m/s.
-    pub stop_speed: f64,
+    /// Rolling resistance while the command is zero, m/s²: it ends the
+    /// lag's exponential tail, so a car told to stop comes to rest.
+    pub rolling_decel: f64,
     /// Brake to zero when no command came for this long, s.
     pub failsafe_timeout: f64,
     /// Radius of the body circle for collisions, m.
@@ -146,7 +148,7 @@ impl Default for CarParams {
             steer_rate: 4.0,
             accel_max: 6.0,
             brake_max: 8.0,
-            stop_speed: 0.02,
+            rolling_decel: 0.15,
             failsafe_timeout: 0.25,
             radius: 0.4,
             body_center: 0.245,
@@ -367,11 +369,11 @@ impl Car {
         if slowing && v * v0 < 0.0 {
             // Braking ends at zero; reversing is a new acceleration.
             v = 0.0;
-        } else if v_target == 0.0 && v.abs() < p.stop_speed {
-            // A crawling car told to stop brakes the rest of the way (rolling
-            // resistance and the ESC's brake), within its braking limit.
-            let b = p.brake_max * dt;
-            v -= v.clamp(-b, b);
+        } else if v_target == 0.0 {
+            // Rolling resistance (μ_rr·g for rubber on a hard floor), never
+            // past zero: the car stops in finite time, gently.
+            let r = p.rolling_decel * dt;
+            v -= v.clamp(-r, r);
         }
         let ds =
             ((steer_target - self.truth.steer) * slag).clamp(-p.steer_rate * dt, p.steer_rate * dt);
