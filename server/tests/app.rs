@@ -1,7 +1,9 @@
 //! The HTTP surface through `oneshot`: validation, auth, lease, errors.
 //!
-//! The control loop runs for real; nothing is connected to it (both links
-//! down), which is all these paths need: they are about what the API accepts.
+//! The control loop runs for real on the real drivers, configured for
+//! hardware that is not there (a serial port that does not exist, a UDP port
+//! nobody answers): both links down, which is all these paths need, since
+//! they are about what the API accepts.
 #![allow(clippy::unwrap_used)]
 
 use axum::body::Body;
@@ -10,19 +12,26 @@ use control_core::{Drive, Mode};
 use http_body_util::BodyExt as _;
 use serde_json::{Value, json};
 use server::config::Config;
-use server::devices::Devices;
 use server::gateway::{self, Options, Running};
 use tower::ServiceExt as _;
 
 async fn gateway(token: Option<&str>) -> Running {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let mut config = Config::default();
+    config.arm.port = "/nonexistent/ttyACM-teleop-test".into();
+    // A port on loopback that nobody serves: commands go out, nothing answers.
+    let nobody = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    config.vehicle.address = nobody.local_addr().unwrap();
+    drop(nobody);
+    config.vehicle.local = "127.0.0.1:0".parse().unwrap();
+    let devices = server::hardware::devices(&config).unwrap();
     gateway::start(
         Options {
-            config: Config::default(),
+            config,
             token: token.map(String::from),
             base_mode: Mode::default(),
         },
-        Devices::unconnected(),
+        devices,
         None,
         listener,
     )

@@ -536,3 +536,32 @@ async fn a_panic_elsewhere_zeroes_the_outputs_and_ends_the_process() {
     let log = gw.log();
     assert!(log.contains("commanded to zero"), "{log}");
 }
+
+#[tokio::test]
+async fn sim_scene_picks_the_world_and_a_bad_one_refuses_to_start() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--sim-scene", "obstacle"])
+        .await
+        .unwrap();
+    let scene = gw.get("/api/scene").await.unwrap();
+    assert_eq!(scene["name"], "obstacle", "{scene}");
+    drop(gw);
+    let exe = tokio::task::spawn_blocking(e2e::gateway::binary)
+        .await
+        .unwrap()
+        .unwrap();
+    let out = tokio::process::Command::new(exe)
+        .args([
+            "--sim",
+            "--bind",
+            "127.0.0.1:0",
+            "--sim-scene",
+            "/nonexistent/scene.toml",
+        ])
+        .output()
+        .await
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(out.stdout.is_empty());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--sim-scene"), "{err}");
+}
