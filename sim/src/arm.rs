@@ -142,23 +142,31 @@ impl Dynamics {
 
     /// Mass matrix `H(q)`.
     pub fn mass(&self, q: &Vector3<f64>) -> Matrix3<f64> {
-        let c2 = q.y.cos();
-        let s3 = q.z.sin();
-        let h11 =
-            self.k1 + self.k2 * (2.0 * q.y).cos() + self.k3 * (2.0 * q.z).cos() + self.k4 * c2 * s3;
-        let h23 = -0.5 * self.k4 * (q.y - q.z).sin();
-        Matrix3::new(h11, 0.0, 0.0, 0.0, self.h22, h23, 0.0, h23, self.h33)
+        self.mass_and_partials(q).0
     }
 
     /// `∂H/∂q_k` for k = 0, 1, 2.
     pub fn mass_partials(&self, q: &Vector3<f64>) -> [Matrix3<f64>; 3] {
+        self.mass_and_partials(q).1
+    }
+
+    /// `H(q)` and its partials from one `sin_cos` of θ2 and of θ3 (the
+    /// double and difference angles by identity: this runs every substep).
+    pub fn mass_and_partials(&self, q: &Vector3<f64>) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
         let (s2, c2) = q.y.sin_cos();
         let (s3, c3) = q.z.sin_cos();
-        let d23 = 0.5 * self.k4 * (q.y - q.z).cos();
-        let d11_2 = -2.0 * self.k2 * (2.0 * q.y).sin() - self.k4 * s2 * s3;
-        let d11_3 = -2.0 * self.k3 * (2.0 * q.z).sin() + self.k4 * c2 * c3;
+        let (cos_2q2, sin_2q2) = (c2 * c2 - s2 * s2, 2.0 * s2 * c2);
+        let (cos_2q3, sin_2q3) = (c3 * c3 - s3 * s3, 2.0 * s3 * c3);
+        let sin_23 = s2 * c3 - c2 * s3;
+        let cos_23 = c2 * c3 + s2 * s3;
+        let h11 = self.k1 + self.k2 * cos_2q2 + self.k3 * cos_2q3 + self.k4 * c2 * s3;
+        let h23 = -0.5 * self.k4 * sin_23;
+        let h = Matrix3::new(h11, 0.0, 0.0, 0.0, self.h22, h23, 0.0, h23, self.h33);
+        let d23 = 0.5 * self.k4 * cos_23;
+        let d11_2 = -2.0 * self.k2 * sin_2q2 - self.k4 * s2 * s3;
+        let d11_3 = -2.0 * self.k3 * sin_2q3 + self.k4 * c2 * c3;
         let sym = |h11: f64, h23: f64| Matrix3::new(h11, 0.0, 0.0, 0.0, 0.0, h23, 0.0, h23, 0.0);
-        [Matrix3::zeros(), sym(d11_2, -d23), sym(d11_3, d23)]
+        (h, [Matrix3::zeros(), sym(d11_2, -d23), sym(d11_3, d23)])
     }
 
     /// Coriolis and centrifugal matrix `C(q, q̇)` from the Christoffel symbols of `H`.
@@ -180,7 +188,10 @@ impl Dynamics {
     /// The Coriolis and centrifugal torque `C(q, q̇)·q̇`, computed directly as
     /// `Ḣ·q̇ − ½·(q̇ᵀ·∂H/∂q_i·q̇)_i` (the same Christoffel sum, fewer flops).
     pub fn coriolis_torque(&self, q: &Vector3<f64>, qd: &Vector3<f64>) -> Vector3<f64> {
-        let dh = self.mass_partials(q);
+        Self::coriolis_from_partials(&self.mass_partials(q), qd)
+    }
+
+    fn coriolis_from_partials(dh: &[Matrix3<f64>; 3], qd: &Vector3<f64>) -> Vector3<f64> {
         let hdot = dh[1] * qd[1] + dh[2] * qd[2];
         let quad = Vector3::new(0.0, qd.dot(&(dh[1] * qd)), qd.dot(&(dh[2] * qd)));
         hdot * qd - 0.5 * quad
@@ -336,9 +347,9 @@ impl Arm {
         let model = &p.model;
         let q = self.q;
         let qd = self.qd;
-        let hm = self.dynamics.mass(&q);
+        let (hm, dh) = self.dynamics.mass_and_partials(&q);
         // f: generalised force at (q, q̇); d, k: its slopes −∂f/∂q̇, −∂f/∂q of the stiff parts.
-        let mut f = -self.dynamics.coriolis_torque(&q, &qd) - self.dynamics.gravity(&q);
+        let mut f = -Dynamics::coriolis_from_partials(&dh, &qd) - self.dynamics.gravity(&q);
         let mut d = Matrix3::zeros();
         let mut k = Matrix3::zeros();
         for j in 0..3 {

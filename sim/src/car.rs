@@ -404,7 +404,7 @@ impl Car {
         };
         // The body centre moves at most this far; while the clearance bound
         // stays above the radius no wall can be reached and none is searched.
-        let moved = dx.hypot(dy) + p.body_center * dth.abs();
+        let moved = (dx * dx + dy * dy).sqrt() + p.body_center * dth.abs();
         let blocked = if self.gap_bound - moved > p.radius {
             self.gap_bound -= moved;
             false

@@ -222,37 +222,39 @@ pub fn cone_cast(
         [dir[0] * ch - dir[1] * sh, dir[0] * sh + dir[1] * ch],
         [dir[0] * ch + dir[1] * sh, -dir[0] * sh + dir[1] * ch],
     ];
+    // Squared distances throughout; one square root at the end.
     let inside = |p: [f64; 2]| {
         let (x, y) = (p[0] - origin[0], p[1] - origin[1]);
-        let r = x.hypot(y);
-        (x * dir[0] + y * dir[1] >= r * cos_half - 1e-12).then_some(r)
+        let r2 = x * x + y * y;
+        let along = x * dir[0] + y * dir[1];
+        (along >= 0.0 && along * along >= r2 * cos_half * cos_half * (1.0 - 1e-12)).then_some(r2)
     };
-    let mut best = max;
+    let mut best2 = max * max;
     let mut hit = false;
-    let consider = |best: &mut f64, hit: &mut bool, d: Option<f64>| {
-        if let Some(d) = d.filter(|d| d < best) {
-            *best = d;
+    let consider = |best2: &mut f64, hit: &mut bool, d2: Option<f64>| {
+        if let Some(d2) = d2.filter(|d2| d2 < best2) {
+            *best2 = d2;
             *hit = true;
         }
     };
     for s in segments {
         let end = [s.p[0] + s.d[0], s.p[1] + s.d[1]];
-        consider(&mut best, &mut hit, inside(s.p));
-        consider(&mut best, &mut hit, inside(end));
+        consider(&mut best2, &mut hit, inside(s.p));
+        consider(&mut best2, &mut hit, inside(end));
         let len2 = s.d[0] * s.d[0] + s.d[1] * s.d[1];
         if len2 > 0.0 {
             let u = ((origin[0] - s.p[0]) * s.d[0] + (origin[1] - s.p[1]) * s.d[1]) / len2;
             if (0.0..=1.0).contains(&u) {
                 let foot = [s.p[0] + u * s.d[0], s.p[1] + u * s.d[1]];
-                consider(&mut best, &mut hit, inside(foot));
+                consider(&mut best2, &mut hit, inside(foot));
             }
         }
         for e in &edges {
-            let crossing = ray_cast(std::slice::from_ref(s), origin, *e, best);
-            consider(&mut best, &mut hit, crossing);
+            let crossing = ray_cast(std::slice::from_ref(s), origin, *e, best2.sqrt());
+            consider(&mut best2, &mut hit, crossing.map(|t| t * t));
         }
     }
-    hit.then_some(best)
+    hit.then(|| best2.sqrt())
 }
 
 /// Distance from point `c` to the nearest segment.
