@@ -217,6 +217,22 @@ async fn bad_gains_are_refused_by_field_and_change_nothing() {
     assert_eq!(state["gains"], before);
 
     // Over the WebSocket the same rules, as an error reply naming the field.
+    // A message over 64 KiB closes that socket (and only that one).
+    let mut big = gw.ws("").await.unwrap();
+    let pad = "x".repeat(70 * 1024);
+    let _ = big
+        .send(&json!({"type": "set_gains", "gains": {"pad": pad}}))
+        .await;
+    let deadline = Instant::now() + WAIT;
+    loop {
+        match big.next().await {
+            Ok(None) | Err(_) => break,
+            Ok(Some(_)) => assert!(
+                Instant::now() < deadline,
+                "an oversized message was accepted"
+            ),
+        }
+    }
     let mut ws = gw.ws("").await.unwrap();
     ws.send(&json!({"type": "set_gains", "gains": {"v_max": -1}}))
         .await
