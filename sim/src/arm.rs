@@ -355,7 +355,9 @@ impl Arm {
         for j in 0..3 {
             let (tau_m, emf) = motor_torque(model, p.back_emf, j, duty[j], qd[j]);
             let eps = p.coulomb_epsilon;
-            let th = (qd[j] / eps).tanh();
+            let x = qd[j] / eps;
+            // tanh is exactly ±1 in f64 beyond |x| ≈ 19.1: skip the call.
+            let th = if x.abs() > 20.0 { x.signum() } else { x.tanh() };
             let coulomb = model.friction * th;
             let coulomb_slope = model.friction * (1.0 - th * th) / eps;
             f[j] += tau_m - model.damping * qd[j] - coulomb;

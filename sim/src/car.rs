@@ -207,7 +207,8 @@ impl CarProbe {
     }
 }
 
-/// Standard normal samples from a seeded RNG (Box–Muller, both halves used).
+/// Standard normal samples from a seeded RNG: Marsaglia's polar method, both
+/// halves used (exact, and no trigonometry on the hot path).
 #[derive(Clone, Debug)]
 pub(crate) struct Normal {
     rng: ChaCha8Rng,
@@ -226,12 +227,16 @@ impl Normal {
         if let Some(z) = self.spare.take() {
             return z;
         }
-        let u1: f64 = self.rng.random::<f64>().max(1e-300);
-        let u2: f64 = self.rng.random();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-        self.spare = Some(r * s);
-        r * c
+        loop {
+            let u = 2.0 * self.rng.random::<f64>() - 1.0;
+            let v = 2.0 * self.rng.random::<f64>() - 1.0;
+            let s = u * u + v * v;
+            if s > 0.0 && s < 1.0 {
+                let k = (-2.0 * s.ln() / s).sqrt();
+                self.spare = Some(v * k);
+                return u * k;
+            }
+        }
     }
 }
 
@@ -446,11 +451,13 @@ impl Car {
         self.imu = (acc, gyro);
 
         let [x, y, th] = t.pose;
-        let (s, c) = th.sin_cos();
+        let mut trig = None;
         for i in 0..self.params.sensors.len() {
             if now + 1e-12 < self.next_reading[i] {
                 continue;
             }
+            // Only on the ticks a sensor fires (20 Hz), not every tick.
+            let (s, c) = *trig.get_or_insert_with(|| th.sin_cos());
             let us = self.params.sensors[i];
             let period = 1.0 / us.rate_hz.max(1e-3);
             // Fixed cadence; after a long pause resume instead of bursting.
@@ -836,5 +843,18 @@ mod tests {
             car.ranges(&mut out);
             assert!(out.iter().all(|d| (0.0..=4.0).contains(d)));
         }
+    }
+
+    #[test]
+    fn normal_samples_have_unit_variance() {
+        let mut n = Normal::new(11);
+        let xs: Vec<f64> = (0..200_000).map(|_| n.sample()).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / xs.len() as f64;
+        let tail = xs.iter().filter(|x| x.abs() > 2.0).count() as f64 / xs.len() as f64;
+        assert!(mean.abs() < 0.01, "{mean}");
+        assert!((var - 1.0).abs() < 0.01, "{var}");
+        // P(|z| > 2) = 4.55 % for a normal.
+        assert!((tail - 0.0455).abs() < 0.003, "{tail}");
     }
 }

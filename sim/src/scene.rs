@@ -238,6 +238,16 @@ pub fn cone_cast(
         }
     };
     for s in segments {
+        // Quick reject: the whole segment lies farther than the best echo.
+        let half = 0.5 * (s.d[0] * s.d[0] + s.d[1] * s.d[1]).sqrt();
+        let (mx, my) = (
+            s.p[0] + 0.5 * s.d[0] - origin[0],
+            s.p[1] + 0.5 * s.d[1] - origin[1],
+        );
+        let reach = best2.sqrt() + half;
+        if mx * mx + my * my > reach * reach {
+            continue;
+        }
         let end = [s.p[0] + s.d[0], s.p[1] + s.d[1]];
         consider(&mut best2, &mut hit, inside(s.p));
         consider(&mut best2, &mut hit, inside(end));
