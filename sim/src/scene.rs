@@ -328,6 +328,36 @@ mod tests {
     }
 
     #[test]
+    fn arbitrary_text_never_panics_the_loaders() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let alphabet = b"[]{}=,.:\"-0123456789eE walls boxes start name\n";
+        let valid = INDOOR.as_bytes();
+        for i in 0..2000 {
+            let text: Vec<u8> = if i % 2 == 0 {
+                (0..rng.random_range(0..80))
+                    .map(|_| alphabet[rng.random_range(0..alphabet.len())])
+                    .collect()
+            } else {
+                // The shipped scene, cut and with one byte changed.
+                let mut t = valid[..rng.random_range(0..valid.len())].to_vec();
+                if !t.is_empty() {
+                    let k = rng.random_range(0..t.len());
+                    t[k] = alphabet[rng.random_range(0..alphabet.len())];
+                }
+                t
+            };
+            let text = String::from_utf8_lossy(&text);
+            for parsed in [Scene::from_toml(&text), Scene::from_json(&text)] {
+                if let Ok(scene) = parsed {
+                    // Whatever parses is valid: finite, positive boxes.
+                    assert!(scene.validate().is_ok());
+                }
+            }
+        }
+    }
+
+    #[test]
     fn cone_sees_the_nearest_point_inside_it_only() {
         let wall = |x0: f64, y0: f64, x1: f64, y1: f64| Segment {
             p: [x0, y0],
