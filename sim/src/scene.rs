@@ -348,11 +348,12 @@ mod tests {
                 t
             };
             let text = String::from_utf8_lossy(&text);
-            for parsed in [Scene::from_toml(&text), Scene::from_json(&text)] {
-                if let Ok(scene) = parsed {
-                    // Whatever parses is valid: finite, positive boxes.
-                    assert!(scene.validate().is_ok());
-                }
+            // Whatever parses is valid: finite, positive boxes.
+            for scene in [Scene::from_toml(&text), Scene::from_json(&text)]
+                .into_iter()
+                .flatten()
+            {
+                assert!(scene.validate().is_ok());
             }
         }
     }
