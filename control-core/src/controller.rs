@@ -7,7 +7,7 @@ use crate::estimator::{Estimate, Estimator, EstimatorParams};
 use crate::forces::{self, ForceTerms};
 use crate::gains::{Drive, GainError, Gains, Mode};
 use crate::kinematics;
-use crate::mapping::{self, VehicleCommand};
+use crate::mapping::{self, MappingSigns, VehicleCommand};
 use crate::params::{ArmGeometry, G, MAX_SENSORS, Phantom15, RangeSensor};
 use crate::supervisor::{Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor};
 
@@ -20,6 +20,8 @@ pub struct Config {
     pub arm: Phantom15,
     /// The handle's rest pose, commanding zero velocity, rad.
     pub q_home: [f64; 3],
+    /// Which way the handle drives forward and steers left.
+    pub signs: MappingSigns,
     /// The car's range sensors; only the first `n_sensors` are used.
     pub sensors: [RangeSensor; MAX_SENSORS],
     /// How many range sensors the car has.
@@ -44,6 +46,7 @@ impl Default for Config {
             geometry: ArmGeometry::default(),
             arm: Phantom15::cavusoglu(),
             q_home: [0.0; 3],
+            signs: MappingSigns::PAPER,
             sensors,
             n_sensors: 4,
             force_limit: 8.5,
@@ -329,8 +332,14 @@ impl Controller {
         out.pwm_saturated = pwm_saturated;
 
         if decision.state == State::Driving {
-            let mut target =
-                mapping::map_handle(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+            let mut target = mapping::map_handle(
+                self.mode.mapping,
+                cfg.signs,
+                &self.gains,
+                &cfg.geometry,
+                &q,
+                &q_home,
+            );
             if self.mode.drive == Drive::SteerOnly {
                 target.v = 0.0;
             }

@@ -25,5 +25,5 @@ pub mod supervisor;
 
 pub use controller::{Config, Controller, Inputs, ObstacleWarning, Outputs};
 pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
-pub use mapping::VehicleCommand;
+pub use mapping::{MappingSigns, VehicleCommand};
 pub use supervisor::{Input, Reason, ResetRefusal, State};

@@ -20,6 +20,41 @@ impl VehicleCommand {
     pub const ZERO: Self = Self { v: 0.0, steer: 0.0 };
 }
 
+/// Which way the handle moves to drive forward and to steer left (spec §3:
+/// "signs are configuration"). The command is `φ = steer·α·Δθ1` and
+/// `v = speed·β·Δθ3` (or `speed·β_r·Δr`); each sign is +1 or −1.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MappingSigns {
+    /// Sign of the steering mapping.
+    pub steer: f64,
+    /// Sign of the speed mapping.
+    pub speed: f64,
+}
+
+impl MappingSigns {
+    /// Eq 5 as the paper prints it: `φ = −α·Δθ1`, `v = −β·Δθ3`. With `R` of
+    /// eq 10 this makes `F_a` and `F_c` push the handle toward *more* speed
+    /// and steering (see `docs/control-core.md`); kept to reproduce the paper.
+    pub const PAPER: Self = Self {
+        steer: -1.0,
+        speed: -1.0,
+    };
+    /// Consistent with `R` (eq 10): moving the handle toward the Phantom's +y
+    /// (where `R` puts the car's forward axis) drives forward, toward −x (the
+    /// car's left) steers left, so every force term pushes against the
+    /// motion that caused it.
+    pub const CONSISTENT_WITH_R: Self = Self {
+        steer: 1.0,
+        speed: 1.0,
+    };
+
+    /// Whether both signs are exactly +1 or −1.
+    pub fn is_valid(&self) -> bool {
+        [self.steer, self.speed].iter().all(|s| s.abs() == 1.0)
+    }
+}
+
 /// Zero inside `±band`, continuous outside it (the band is subtracted, so
 /// leaving it does not jump).
 pub fn dead_band(x: f64, band: f64) -> f64 {
@@ -50,6 +85,7 @@ fn offsets(
 /// The command the handle asks for, with dead band and saturation but no rate limit (eqs 5–7).
 pub fn map_handle(
     mapping: Mapping,
+    signs: MappingSigns,
     gains: &Gains,
     geom: &ArmGeometry,
     q: &Vector3<f64>,
@@ -60,8 +96,8 @@ pub fn map_handle(
         Mapping::Joint => gains.beta,
         Mapping::Cylindrical => gains.beta_r,
     };
-    let steer = -gains.alpha * dead_band(steer_axis, gains.dead_band);
-    let v = -speed_gain * dead_band(speed_axis, gains.dead_band);
+    let steer = signs.steer * gains.alpha * dead_band(steer_axis, gains.dead_band);
+    let v = signs.speed * speed_gain * dead_band(speed_axis, gains.dead_band);
     VehicleCommand {
         v: v.clamp(-gains.v_max, gains.v_max),
         steer: steer.clamp(-gains.steer_max, gains.steer_max),

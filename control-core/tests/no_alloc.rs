@@ -2,16 +2,23 @@
 
 use control_core::{Config, Controller, Drive, Inputs, Mode};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // Per thread: the test harness allocates on its own threads meanwhile.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
 
 // SAFETY: forwards to the system allocator, only counting calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -32,7 +39,7 @@ fn step_does_not_allocate() {
         ..Mode::default()
     });
     let mut inputs = Inputs::default();
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     for k in 0..10_000 {
         let t = k as f64 * 0.001;
         inputs.q = [0.3 * t.sin(), 0.0, -0.3 * (0.5 * t).sin()];
@@ -42,5 +49,5 @@ fn step_does_not_allocate() {
         inputs.acc[0] = if k == 5000 { f64::NAN } else { 0.5 };
         std::hint::black_box(c.step(&inputs, 0.001));
     }
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), before);
+    assert_eq!(allocations(), before);
 }
