@@ -29,6 +29,7 @@ use server::control::{LoopReport, Pacer};
 use server::gateway::{self, Options, Running};
 
 struct Args {
+    cpu: i32,
     realtime: bool,
     secs: f64,
     clients: usize,
@@ -37,6 +38,7 @@ struct Args {
 
 fn args() -> Args {
     let mut a = Args {
+        cpu: -1,
         realtime: false,
         secs: 10.0,
         clients: 50,
@@ -50,6 +52,7 @@ fn args() -> Args {
             ("--secs", Some(v)) => a.secs = v.max(1.0),
             ("--clients", Some(v)) => a.clients = v as usize,
             ("--estops", Some(v)) => a.estops = (v as usize).max(10),
+            ("--cpu", Some(v)) => a.cpu = v as i32,
             ("--realtime", _) => {
                 a.realtime = true;
                 i += 1;
@@ -70,6 +73,7 @@ fn histogram() -> Histogram<u64> {
 }
 
 static REALTIME: AtomicBool = AtomicBool::new(false);
+static CPU: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(-1);
 
 /// The same pacing as the control loop, doing nothing, on its own thread.
 fn empty_loop(secs: f64) -> std::thread::JoinHandle<LoopReport> {
@@ -147,6 +151,7 @@ fn thread_cpu(prefix: &str) -> f64 {
 fn config() -> Config {
     let mut config = Config::default();
     config.control.realtime = REALTIME.load(Ordering::Relaxed);
+    config.control.cpu = CPU.load(Ordering::Relaxed);
     server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
     config
 }
@@ -192,9 +197,11 @@ struct LoopRun {
 fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Result<LoopRun> {
     let g = start(rt, SimHuman::Script, Ok)?;
     let addr = g.addr;
+    let loop_cpu = usize::try_from(CPU.load(Ordering::Relaxed)).ok();
     let client_rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("bench-client")
+        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
         .enable_all()
         .build()?;
     let frames = Arc::new(AtomicU64::new(0));
@@ -447,9 +454,12 @@ fn row(name: &str, r: &LoopReport) -> String {
 fn main() -> Result<()> {
     let a = args();
     REALTIME.store(a.realtime, Ordering::Relaxed);
+    CPU.store(a.cpu, Ordering::Relaxed);
+    let loop_cpu = usize::try_from(a.cpu).ok();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("gateway-io")
+        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
         .enable_all()
         .build()?;
     eprintln!("empty loop, {} s ...", a.secs);

@@ -76,6 +76,8 @@ pub struct ControlConfig {
     pub realtime_priority: i32,
     /// Longest `dt` handed to the control law, s; a longer stall is clipped to it.
     pub max_dt_s: f64,
+    /// Pin the loop thread to this CPU (Linux); `-1` leaves it to the scheduler.
+    pub cpu: i32,
 }
 
 impl Default for ControlConfig {
@@ -86,6 +88,7 @@ impl Default for ControlConfig {
             realtime: false,
             realtime_priority: 50,
             max_dt_s: 0.02,
+            cpu: -1,
         }
     }
 }
@@ -292,6 +295,9 @@ impl Config {
             return Err(bad("control.realtime_priority", "must be within [1, 99]"));
         }
         check_range("control.max_dt_s", c.max_dt_s, 1.0 / c.rate_hz, 1.0)?;
+        if !(-1..=1023).contains(&c.cpu) {
+            return Err(bad("control.cpu", "must be a CPU number, or -1 for none"));
+        }
         let a = &self.arm;
         if a.port.is_empty() {
             return Err(bad("arm.port", "must not be empty"));

@@ -282,6 +282,8 @@ pub struct LoopParams {
     pub priority: i32,
     /// Longest `dt` given to the control law, s.
     pub max_dt_s: f64,
+    /// CPU to pin the loop to, if any.
+    pub cpu: Option<usize>,
 }
 
 /// Flags shared with the loop.
@@ -546,6 +548,20 @@ fn tune_thread(params: &LoopParams) {
         unsafe {
             libc::prctl(libc::PR_SET_TIMERSLACK, 1usize, 0usize, 0usize, 0usize);
         }
+        if let Some(cpu) = params.cpu {
+            // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and
+            // sched_setaffinity act on it and on this thread only.
+            let rc = unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            };
+            if rc == 0 {
+                tracing::info!(cpu, "control loop pinned");
+            } else {
+                tracing::warn!(cpu, error = %std::io::Error::last_os_error(), "cannot pin the control loop");
+            }
+        }
         if params.realtime {
             let param = libc::sched_param {
                 sched_priority: params.priority,
@@ -568,6 +584,29 @@ fn tune_thread(params: &LoopParams) {
     if params.realtime {
         tracing::warn!("realtime scheduling is only supported on Linux");
     }
+}
+
+/// Keep the calling thread off the control loop's CPU (when it is pinned),
+/// so that the async side's socket work, and the kernel's network processing
+/// it triggers on its CPU, never delays the loop. For the runtime's threads.
+pub fn avoid_loop_cpu(loop_cpu: Option<usize>) {
+    #[cfg(target_os = "linux")]
+    if let Some(cpu) = loop_cpu {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if n < 2 {
+            return;
+        }
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; this thread only.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for c in (0..n).filter(|&c| c != cpu) {
+                libc::CPU_SET(c, &mut set);
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = loop_cpu;
 }
 
 /// What a published [`Outputs`] says about the e-stop.

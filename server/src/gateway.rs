@@ -91,6 +91,7 @@ pub async fn start(
             realtime: config.control.realtime,
             priority: config.control.realtime_priority,
             max_dt_s: config.control.max_dt_s,
+            cpu: usize::try_from(config.control.cpu).ok(),
         },
         flags: flags.clone(),
         metrics: metrics.clone(),

@@ -42,10 +42,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     gateway::check_bind(&config.server.bind, token.as_deref())?;
     server::safety::install_panic_hook();
 
+    let loop_cpu = usize::try_from(config.control.cpu).ok();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .thread_name("gateway-io")
+        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(async move {
