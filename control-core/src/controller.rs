@@ -28,7 +28,8 @@ pub struct Config {
     pub n_sensors: usize,
     /// Cartesian force limit of the device, N.
     pub force_limit: f64,
-    /// What the accelerometer reads at rest on level ground (removed before eq 9), m/s².
+    /// What the accelerometer reads at rest on level ground (removed before
+    /// eq 9), m/s²: the starting value; the estimator refines it while parked.
     pub accel_at_rest: [f64; 3],
     /// Dead-reckoning tuning.
     pub estimator: EstimatorParams,
@@ -165,7 +166,7 @@ impl Controller {
             gains: Gains::default(),
             mode: Mode::default(),
             supervisor: Supervisor::default(),
-            estimator: Estimator::new(config.estimator),
+            estimator: Estimator::with_rest(config.estimator, config.accel_at_rest),
             x_home,
             v_cmd: 0.0,
         }
@@ -182,8 +183,11 @@ impl Controller {
     }
 
     /// Replace the gains; refused whole, changing nothing, if any field is invalid.
+    /// Allocates only to describe a refusal, so it may be called from the loop.
     pub fn set_gains(&mut self, gains: Gains) -> Result<(), Vec<GainError>> {
-        gains.validate()?;
+        if !gains.is_valid() {
+            return gains.validate();
+        }
         self.gains = gains;
         Ok(())
     }
@@ -206,6 +210,11 @@ impl Controller {
     /// Current supervisor state.
     pub fn state(&self) -> State {
         self.supervisor.state()
+    }
+
+    /// What the accelerometer is taken to read at rest (configured, then learnt while parked).
+    pub fn accel_at_rest(&self) -> [f64; 3] {
+        self.estimator.rest()
     }
 
     /// Put the dead-reckoned pose back at the origin.
@@ -261,11 +270,12 @@ impl Controller {
             return out;
         }
 
-        let acc_body = Vector3::from(inputs.acc) - Vector3::from(cfg.accel_at_rest);
+        let acc_raw = Vector3::from(inputs.acc);
+        let acc_body = self.estimator.body_acceleration(&acc_raw);
         if inputs.vehicle_link_up {
             out.estimate = self
                 .estimator
-                .update(&acc_body, inputs.gyro[2], self.v_cmd, dt);
+                .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
         }
         out.obstacle_warning = forces::nearest(ranges)
             .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])

@@ -13,6 +13,13 @@
 //!   yaw rate under `zupt_gyro`), the velocity is set to zero exactly.
 //!
 //! Pose drift is then bounded per unit of distance driven, not per second.
+//!
+//! The accelerometer's reading at rest (gravity plus bias) is also learnt
+//! here: once the command has been zero for `rest_hold` and the gyro is quiet,
+//! the rest vector follows the raw reading with time constant `rest_tau`. An
+//! unremoved bias `b` would otherwise push the handle off home by `A·b/K_p`
+//! through eq 9. Readings further than `rest_max_dev` from the current rest
+//! vector are not learnt (the car is being moved, or the sensor is wrong).
 
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -28,6 +35,12 @@ pub struct EstimatorParams {
     pub zupt_acc: f64,
     /// Yaw rate below which the car counts as quiet, rad/s.
     pub zupt_gyro: f64,
+    /// Time constant of learning the rest reading, s; 0 keeps the configured one.
+    pub rest_tau: f64,
+    /// How long the command must be zero before the rest reading is learnt, s.
+    pub rest_hold: f64,
+    /// Largest deviation from the current rest reading that is learnt, m/s².
+    pub rest_max_dev: f64,
 }
 
 impl Default for EstimatorParams {
@@ -37,6 +50,9 @@ impl Default for EstimatorParams {
             zupt_hold: 0.3,
             zupt_acc: 0.3,
             zupt_gyro: 0.05,
+            rest_tau: 2.0,
+            rest_hold: 1.0,
+            rest_max_dev: 1.5,
         }
     }
 }
@@ -51,21 +67,40 @@ pub struct Estimate {
 }
 
 /// The running estimator.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug)]
 pub struct Estimator {
     /// Tuning.
     pub params: EstimatorParams,
     state: Estimate,
     zero_cmd_time: f64,
+    rest: Vector3<f64>,
 }
 
 impl Estimator {
-    /// A new estimator at the origin, at rest.
+    /// A new estimator at the origin, at rest, with an accelerometer that
+    /// reads `[0, 0, g]` at rest until it learns better.
     pub fn new(params: EstimatorParams) -> Self {
+        Self::with_rest(params, [0.0, 0.0, crate::params::G])
+    }
+
+    /// A new estimator whose accelerometer reads `rest` at rest.
+    pub fn with_rest(params: EstimatorParams, rest: [f64; 3]) -> Self {
         Self {
             params,
-            ..Self::default()
+            state: Estimate::default(),
+            zero_cmd_time: 0.0,
+            rest: Vector3::from(rest),
         }
+    }
+
+    /// What the accelerometer reads at rest, as configured or learnt, m/s².
+    pub fn rest(&self) -> [f64; 3] {
+        self.rest.into()
+    }
+
+    /// The body acceleration in a raw (specific-force) reading: the rest reading removed.
+    pub fn body_acceleration(&self, acc_raw: &Vector3<f64>) -> Vector3<f64> {
+        acc_raw - self.rest
     }
 
     /// The current estimate.
@@ -79,10 +114,11 @@ impl Estimator {
         self.zero_cmd_time = 0.0;
     }
 
-    /// Advance by `dt` with body acceleration `acc` (gravity removed), yaw rate
-    /// `gyro_z` and the speed currently commanded.
-    pub fn update(&mut self, acc: &Vector3<f64>, gyro_z: f64, v_cmd: f64, dt: f64) -> Estimate {
+    /// Advance by `dt` with the raw accelerometer reading `acc_raw` (specific
+    /// force, gravity included), yaw rate `gyro_z` and the speed commanded.
+    pub fn update(&mut self, acc_raw: &Vector3<f64>, gyro_z: f64, v_cmd: f64, dt: f64) -> Estimate {
         let p = self.params;
+        let acc = &self.body_acceleration(acc_raw);
         let [mut vx, mut vy] = self.state.v_body;
         let w = gyro_z;
         // Semi-implicit in the Coriolis coupling: stays bounded for large ω·dt.
@@ -101,6 +137,10 @@ impl Estimator {
         if self.zero_cmd_time >= p.zupt_hold && quiet {
             vx = 0.0;
             vy = 0.0;
+        }
+        let parked = self.zero_cmd_time >= p.rest_hold && w.abs() < p.zupt_gyro;
+        if p.rest_tau > 0.0 && parked && acc.norm() < p.rest_max_dev {
+            self.rest += (dt / p.rest_tau).min(1.0) * acc;
         }
 
         let [x, y, theta] = self.state.pose;

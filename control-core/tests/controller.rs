@@ -474,3 +474,27 @@ fn mode_changes_never_release_a_latched_estop() {
     assert_eq!(out.state, State::EStopped);
     assert_eq!(out.command, VehicleCommand::ZERO);
 }
+
+#[test]
+fn a_biased_accelerometer_stops_pushing_once_parked() {
+    let mut c = armed();
+    let biased = Inputs {
+        acc: [0.3, 0.2, 9.9],
+        ..Inputs::default()
+    };
+    let first = c.step(&biased, DT);
+    assert!(
+        first.forces.accel[1].abs() > 1.0,
+        "the bias is felt at first: {:?}",
+        first.forces.accel
+    );
+    // At home the command is zero: the car is parked and the rest reading is learnt.
+    let out = run(&mut c, &biased, 20_000);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+    assert!(
+        out.forces.accel.iter().all(|f| f.abs() < 0.01),
+        "{:?}",
+        out.forces.accel
+    );
+    assert!((c.accel_at_rest()[0] - 0.3).abs() < 1e-3);
+}

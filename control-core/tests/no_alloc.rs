@@ -51,3 +51,15 @@ fn step_does_not_allocate() {
     }
     assert_eq!(allocations(), before);
 }
+
+#[test]
+fn accepting_gains_does_not_allocate() {
+    let mut c = Controller::new(Config::default());
+    let gains = control_core::Gains {
+        kp: 30.0,
+        ..control_core::Gains::default()
+    };
+    let before = allocations();
+    assert!(c.set_gains(gains).is_ok());
+    assert_eq!(allocations(), before);
+}
