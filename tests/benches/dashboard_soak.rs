@@ -24,6 +24,14 @@ struct Sample {
     draws: f64,
     draw_ms_total: f64,
     draw_ms_max: f64,
+    /// Renderer main-thread busy time so far, s (CDP `Performance` metrics).
+    task_s: f64,
+    /// Of which running JavaScript, s.
+    script_s: f64,
+    /// Of which layout, s.
+    layout_s: f64,
+    /// Of which style recalculation, s.
+    style_s: f64,
 }
 
 async fn sample(page: &Page, start: Instant) -> Result<Sample> {
@@ -36,6 +44,14 @@ async fn sample(page: &Page, start: Instant) -> Result<Sample> {
         )
         .await?;
     let f = |i: usize| v[i].as_f64().unwrap_or(f64::NAN);
+    let metrics = page.call("Performance.getMetrics", json!({})).await?;
+    let metric = |name: &str| {
+        metrics["metrics"]
+            .as_array()
+            .and_then(|m| m.iter().find(|x| x["name"] == name))
+            .and_then(|x| x["value"].as_f64())
+            .unwrap_or(f64::NAN)
+    };
     Ok(Sample {
         at_s: start.elapsed().as_secs_f64(),
         heap_mb: heap["usedSize"].as_f64().unwrap_or(f64::NAN) / 1e6,
@@ -44,6 +60,10 @@ async fn sample(page: &Page, start: Instant) -> Result<Sample> {
         draws: f(2),
         draw_ms_total: f(3),
         draw_ms_max: f(4),
+        task_s: metric("TaskDuration"),
+        script_s: metric("ScriptDuration"),
+        layout_s: metric("LayoutDuration"),
+        style_s: metric("RecalcStyleDuration"),
     })
 }
 
@@ -53,6 +73,7 @@ async fn run(exe: &std::path::Path, secs: u64) -> Result<()> {
     let page = browser.new_page().await?;
     page.set_viewport(1400, 1000, 1.0).await?;
     page.call("HeapProfiler.enable", json!({})).await?;
+    page.call("Performance.enable", json!({})).await?;
     page.navigate(&format!("http://{}/", gw.addr())).await?;
     page.wait_for(
         "document.getElementById('st-ws').textContent === 'live'",
@@ -83,6 +104,14 @@ async fn run(exe: &std::path::Path, secs: u64) -> Result<()> {
     println!(
         "  redraw cost, mean / max       {draw_avg:.2} ms / {:.2} ms",
         b.draw_ms_max
+    );
+    let span = b.at_s - a.at_s;
+    println!(
+        "  renderer main thread busy     {:.0} % (JavaScript {:.0} %, layout {:.0} %, style {:.0} %)",
+        100.0 * (b.task_s - a.task_s) / span,
+        100.0 * (b.script_s - a.script_s) / span,
+        100.0 * (b.layout_s - a.layout_s) / span,
+        100.0 * (b.style_s - a.style_s) / span
     );
     println!(
         "  {:>8} {:>14} {:>12}",

@@ -1,5 +1,8 @@
 // Canvas helpers shared by the charts, the map and the handle view.
 
+/** Canvas background, as in style.css. */
+export const BACKGROUND = '#0c0f13';
+
 /**
  * Keeps a canvas's backing store matched to its CSS size and the device
  * pixel ratio; `fit()` returns the drawing context scaled to CSS pixels.
@@ -7,16 +10,28 @@
 export class Surface {
   constructor(canvas) {
     this.canvas = canvas;
-    this.ctx = canvas.getContext('2d');
+    // Opaque: cheaper to composite than a transparent canvas over the page.
+    this.ctx = canvas.getContext('2d', { alpha: false });
     this.w = 0;
     this.h = 0;
     this.dirtySize = true;
     new ResizeObserver(() => { this.dirtySize = true; }).observe(canvas);
   }
 
+  /** How many times any canvas was resized (a diagnostic: it should stay small). */
+  static resizes = 0;
+
+  /** Paint the whole canvas in its background colour (it is opaque). */
+  clear() {
+    const ctx = this.ctx;
+    ctx.fillStyle = BACKGROUND;
+    ctx.fillRect(0, 0, this.w, this.h);
+  }
+
   fit() {
     if (this.dirtySize) {
       this.dirtySize = false;
+      Surface.resizes += 1;
       const dpr = window.devicePixelRatio || 1;
       const w = Math.max(1, this.canvas.clientWidth);
       const h = Math.max(1, this.canvas.clientHeight);

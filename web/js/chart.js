@@ -59,7 +59,7 @@ export class StripChart {
   draw(windowS) {
     const ctx = this.surface.fit();
     const { w, h } = this.surface;
-    ctx.clearRect(0, 0, w, h);
+    this.surface.clear();
     const n = this.data.length;
     const padL = 40, padR = 6, padT = 6, padB = 16;
     const pw = w - padL - padR, ph = h - padT - padB;
@@ -125,16 +125,36 @@ export class StripChart {
     ctx.beginPath(); ctx.rect(padL, padT, pw, ph); ctx.clip();
     ctx.lineWidth = 1.5;
     ctx.lineJoin = 'round';
+    // At most one vertical stroke per pixel column: the column's first,
+    // lowest, highest and last values, so spikes survive and a 30 s window
+    // costs no more to draw than a 10 s one.
+    const t = this.data.t;
     this.data.series.forEach((s, k) => {
       ctx.strokeStyle = this.opts.series[k].colour;
       ctx.beginPath();
       let pen = false;
+      let col = NaN, lo = 0, hi = 0, last = 0;
+      const flush = () => {
+        if (!pen || Number.isNaN(col)) return;
+        ctx.lineTo(col, y(lo));
+        ctx.lineTo(col, y(hi));
+        ctx.lineTo(col, y(last));
+      };
       for (let i = first; i < n; i++) {
         const v = s.at(i);
-        if (!Number.isFinite(v)) { pen = false; continue; }
-        const xx = x(this.data.t.at(i)), yy = y(v);
-        if (pen) ctx.lineTo(xx, yy); else { ctx.moveTo(xx, yy); pen = true; }
+        if (!Number.isFinite(v)) { flush(); pen = false; col = NaN; continue; }
+        const xx = Math.round(x(t.at(i)));
+        if (xx !== col) {
+          flush();
+          if (pen) ctx.lineTo(xx, y(v)); else { ctx.moveTo(xx, y(v)); pen = true; }
+          col = xx; lo = hi = last = v;
+        } else {
+          if (v < lo) lo = v;
+          if (v > hi) hi = v;
+          last = v;
+        }
       }
+      flush();
       ctx.stroke();
     });
     ctx.restore();

@@ -48,7 +48,7 @@ export class HandleView {
   draw() {
     const ctx = this.surface.fit();
     const { w, h } = this.surface;
-    ctx.clearRect(0, 0, w, h);
+    this.surface.clear();
     const f = this.frame;
     const cx = w / 2, cy = h / 2;
     const half = Math.min(w, h) / 2 - 14;

@@ -9,7 +9,7 @@ import { MapView } from './map.js';
 import { HandleView, mappedAxes } from './handle.js';
 import { Tuning } from './tuning.js';
 import { Hand } from './hand.js';
-import { fmt, rangeColour } from './canvas.js';
+import { fmt, rangeColour, Surface } from './canvas.js';
 
 const $ = (id) => document.getElementById(id);
 const STALE_MS = 600;        // no telemetry for this long counts as lost
@@ -370,6 +370,7 @@ function draw() {
     if (ms > stats.drawMsMax) stats.drawMsMax = ms;
   }
   stats.frames = frames;
+  stats.resizes = Surface.resizes;
   requestAnimationFrame(draw);
 }
 requestAnimationFrame(draw);

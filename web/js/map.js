@@ -45,7 +45,7 @@ export class MapView {
   draw() {
     const ctx = this.surface.fit();
     const { w, h } = this.surface;
-    ctx.clearRect(0, 0, w, h);
+    this.surface.clear();
     const f = this.frame;
     const pose = f && Array.isArray(f.pose) ? f.pose : [0, 0, 0];
     const truth = f && Array.isArray(f.true_pose) ? f.true_pose : null;
