@@ -18,9 +18,10 @@
 //! band, rate limit, `K_f`, the 8.5 N force clamp). The acceleration gain
 //! `A` is applied on the car's planar axes, `A = diag(A, A, 0)`: on a level
 //! floor `a_z` carries only noise. The obstacle term is off (the paper's
-//! let-go runs have no obstacles) and the scene is only the car's room.
+//! let-go runs have no obstacles) and the scene is only the car's room. The
+//! mapping signs default to eq 5 as printed ([`MappingSigns::PAPER`]).
 
-use control_core::{Drive, Feedback, Gains, GripMode, Mapping, Mode, State};
+use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode, State};
 use serde::Serialize;
 
 use crate::human::{PaperScript, Script};
@@ -52,6 +53,9 @@ pub struct LetGo {
     pub scene: Scene,
     /// Speed gain β of the joint mapping, m/s per rad (eq 5).
     pub beta: f64,
+    /// The mapping signs (spec §3); the hand drives forward and turns the
+    /// same way under either.
+    pub signs: MappingSigns,
     /// Cartesian force clamp, N.
     pub force_limit: f64,
     /// Model the motors' back-EMF.
@@ -73,6 +77,9 @@ impl Default for LetGo {
             seed: 1,
             scene: Scene::indoor(),
             beta: Gains::default().beta,
+            // Eq 5 as printed, so the reproduction stays the paper's
+            // whatever control-core's default becomes.
+            signs: MappingSigns::PAPER,
             force_limit: control_core::Config::default().force_limit,
             back_emf: true,
             settle_margin: 1.0,
@@ -93,6 +100,8 @@ pub struct LetGoResult {
     pub grip_sensor: bool,
     /// β used, m/s per rad.
     pub beta: f64,
+    /// Mapping signs used.
+    pub signs: MappingSigns,
     /// Force clamp used, N.
     pub force_limit_n: f64,
     /// Release time, s.
@@ -136,6 +145,7 @@ impl LetGo {
                 beta: self.beta,
                 ..Gains::default()
             },
+            signs: self.signs,
             mode: Mode {
                 mapping: Mapping::Joint,
                 drive: Drive::Full,
@@ -255,6 +265,7 @@ impl Metrics {
             accel: exp.accel,
             grip_sensor: exp.grip_sensor,
             beta: exp.beta,
+            signs: exp.signs,
             force_limit_n: exp.force_limit,
             release_at_s: r,
             release_speed_mps: self.release_speed,
@@ -268,6 +279,120 @@ impl Metrics {
             duration_s: exp.duration,
             collisions: end.map_or(0, |s| s.car.collisions),
         }
+    }
+}
+
+/// The obstacle experiment with the hand holding the throttle (Fig 7's
+/// setup, K_p 15, K_d 5, A 20, D 60): the hand pushes the handle to a fixed
+/// forward offset and keeps it there while the car drives down the
+/// `obstacle` corridor toward its wall. Whether the obstacle spring (eq 11)
+/// holds the car back depends on which way it pushes the command (the
+/// mapping signs) and on whether 8.5 N can move the hand far enough.
+#[derive(Clone, Debug)]
+pub struct ObstacleApproach {
+    /// Mapping signs; the push is `Δθ3 = signs.speed·push_rad` (forward).
+    pub signs: MappingSigns,
+    /// How far the hand holds the throttle joint from home, rad.
+    pub push_rad: f64,
+    /// Obstacle term on.
+    pub obstacle: bool,
+    /// Front-sonar warning distance, m.
+    pub threshold_m: f64,
+    /// Length of the run, s.
+    pub duration: f64,
+    /// Seed of the car's sensor noise.
+    pub seed: u64,
+}
+
+impl Default for ObstacleApproach {
+    /// Paper signs, a 0.1 rad push (about 0.27 m/s), the spring on from 1 m, 30 s.
+    fn default() -> Self {
+        Self {
+            signs: MappingSigns::PAPER,
+            push_rad: 0.1,
+            obstacle: true,
+            threshold_m: 1.0,
+            duration: 30.0,
+            seed: 1,
+        }
+    }
+}
+
+/// What an [`ObstacleApproach`] measured.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ApproachResult {
+    /// The farthest the car got down the corridor, m.
+    pub max_x_m: f64,
+    /// The shortest front-sonar reading, m.
+    pub min_front_range_m: f64,
+    /// Ticks the car spent pressed against a wall.
+    pub collisions: u64,
+    /// Largest car speed, m/s.
+    pub max_speed_mps: f64,
+    /// Car speed at the end, m/s.
+    pub end_speed_mps: f64,
+}
+
+impl ObstacleApproach {
+    /// The simulation this experiment runs.
+    pub fn config(&self) -> SimConfig {
+        let hand = crate::human::ExternalHand::default();
+        // Finite by construction for any finite push; a NaN push is refused
+        // by the hand and leaves it at home.
+        hand.set([0.0, 0.0, self.signs.speed * self.push_rad], true);
+        let mut gains = Gains {
+            kp: 15.0,
+            kd: 5.0,
+            accel: [20.0, 20.0, 0.0],
+            obstacle_k: 60.0,
+            ..Gains::default()
+        };
+        gains.obstacle_threshold_m[0] = self.threshold_m;
+        SimConfig {
+            seed: self.seed,
+            scene: Scene::obstacle(),
+            script: Script::External(hand),
+            gains,
+            signs: self.signs,
+            mode: Mode {
+                mapping: Mapping::Joint,
+                drive: Drive::Full,
+                feedback: Feedback {
+                    obstacle: self.obstacle,
+                    ..Feedback::default()
+                },
+                grip: GripMode::Sensor,
+            },
+            ..SimConfig::default()
+        }
+    }
+
+    /// Run it, handing every sample to `each` (for plots).
+    pub fn run_with(&self, mut each: impl FnMut(&Sample)) -> Result<ApproachResult, SimError> {
+        let mut sim = Simulation::new(self.config())?;
+        let mut r = ApproachResult {
+            max_x_m: f64::MIN,
+            min_front_range_m: f64::MAX,
+            collisions: 0,
+            max_speed_mps: 0.0,
+            end_speed_mps: 0.0,
+        };
+        sim.run(self.duration, |s| {
+            r.max_x_m = r.max_x_m.max(s.car.pose[0]);
+            if s.n_ranges > 0 {
+                r.min_front_range_m = r.min_front_range_m.min(s.ranges[0]);
+            }
+            r.collisions = s.car.collisions;
+            r.max_speed_mps = r.max_speed_mps.max(s.car.v.abs());
+            r.end_speed_mps = s.car.v;
+            each(s);
+        });
+        Ok(r)
+    }
+
+    /// Run it.
+    pub fn run(&self) -> Result<ApproachResult, SimError> {
+        self.run_with(|_| {})
     }
 }
 
@@ -305,6 +430,56 @@ mod tests {
         let coast = r.release_speed_mps * 0.25;
         assert!(r.stop_distance_m <= coast + 0.02, "{r:?}");
         assert!(r.stop_distance_m > 0.5 * coast, "{r:?}");
+    }
+
+    #[test]
+    fn consistent_signs_the_obstacle_spring_holds_the_car_back_from_the_wall() {
+        let run = |signs, obstacle| {
+            ObstacleApproach {
+                signs,
+                obstacle,
+                ..ObstacleApproach::default()
+            }
+            .run()
+            .unwrap()
+        };
+        let on = run(MappingSigns::CONSISTENT_WITH_R, true);
+        let off = run(MappingSigns::CONSISTENT_WITH_R, false);
+        assert!(
+            off.collisions > 0,
+            "without the spring it reaches the wall: {off:?}"
+        );
+        assert_eq!(on.collisions, 0, "{on:?}");
+        assert!(on.max_x_m < off.max_x_m - 0.3, "{on:?} vs {off:?}");
+        assert!(on.min_front_range_m > 0.5, "{on:?}");
+        // With eq 5 as printed the same spring speeds the car up instead.
+        let on = run(MappingSigns::PAPER, true);
+        let off = run(MappingSigns::PAPER, false);
+        assert!(on.collisions > 0 && on.max_speed_mps > off.max_speed_mps + 0.05);
+    }
+
+    #[test]
+    fn consistent_signs_let_go_with_acceleration_feedback_converges() {
+        // Fig 11's gains: K_p 100, K_d 5, A 5.
+        let run = |signs| {
+            LetGo {
+                kp: 100.0,
+                kd: 5.0,
+                accel: 5.0,
+                signs,
+                duration: 10.0,
+                ..LetGo::default()
+            }
+            .run()
+            .unwrap()
+        };
+        let r = run(MappingSigns::CONSISTENT_WITH_R);
+        assert!(r.converged, "{r:?}");
+        assert!(r.stop_distance_m < 1.0, "{r:?}");
+        assert_eq!(r.signs, MappingSigns::CONSISTENT_WITH_R);
+        // With eq 5 as printed it does not (the negative damping of §II.F).
+        let r = run(MappingSigns::PAPER);
+        assert!(!r.converged, "{r:?}");
     }
 
     #[test]

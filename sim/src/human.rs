@@ -9,8 +9,13 @@
 //! - `paper`: the paper's Fig 4. Over one period `T` the yaw joint θ1 goes
 //!   through one full sine, `Δθ1 = A_yaw·sin(2πt/T)`, while the throttle
 //!   joint θ3 pulls the car up to speed and back,
-//!   `Δθ3 = −A_thr·(1 − cos(2πt/T))/2` (negative Δθ3 is forward, eq 5). At
-//!   `release_at` the hand lets go. The looping variant regrips after `rest`
+//!   `Δθ3 = s_v·A_thr·(1 − cos(2πt/T))/2`. At `release_at` the hand lets go.
+//!   The scripts think in car motions, forward and left, and turn them into
+//!   joint offsets with the mapping signs in force
+//!   ([`control_core::MappingSigns`], spec §3: `v = s_v·β·Δθ3`,
+//!   `φ = s_φ·α·Δθ1`): forward is `Δθ3 = s_v·A`, a left turn `Δθ1 = s_φ·A`.
+//!   With the paper's signs (eq 5 as printed, both −1) forward is negative
+//!   Δθ3 and the first turn, to the right, positive Δθ1, as in Fig 4. The looping variant regrips after `rest`
 //!   seconds (the handle is home by then) and drives again: forward, back,
 //!   then both with the yaw mirrored, so the car stays in its room.
 //! - `demo`: the looping drive by a human who watches the car and drives it
@@ -21,6 +26,7 @@
 
 use control_core::kinematics;
 use control_core::params::ArmGeometry;
+use control_core::{Config, MappingSigns};
 use nalgebra::Vector3;
 use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex};
@@ -64,7 +70,7 @@ pub struct PaperScript {
     pub period: f64,
     /// Yaw amplitude, rad.
     pub yaw_amp: f64,
-    /// Peak throttle offset, rad (applied as −Δθ3: forward).
+    /// Peak throttle offset, rad (applied as `Δθ3 = signs.speed·amp`: forward).
     pub throttle_amp: f64,
     /// When the hand lets go, s after the start of a drive.
     pub release_at: f64,
@@ -72,6 +78,9 @@ pub struct PaperScript {
     pub rest: f64,
     /// Drive again after each release, alternating forward and reverse.
     pub looping: bool,
+    /// The mapping signs the controller uses, so that forward and left mean
+    /// the same car motion under either convention.
+    pub signs: MappingSigns,
 }
 
 impl Default for PaperScript {
@@ -84,16 +93,32 @@ impl Default for PaperScript {
             release_at: 3.0,
             rest: 6.0,
             looping: false,
+            signs: Config::default().signs,
         }
     }
 }
 
 impl PaperScript {
-    /// The looping demo: drive 6 s, let go, wait, drive back.
+    /// The default drive for a controller whose mapping has `signs`.
+    pub fn with_signs(signs: MappingSigns) -> Self {
+        Self {
+            signs,
+            ..Self::default()
+        }
+    }
+
+    /// The looping demo: drive 6 s, let go, wait, drive back (with
+    /// control-core's default signs).
     pub fn demo() -> Self {
+        Self::demo_with_signs(Config::default().signs)
+    }
+
+    /// The looping demo for a controller whose mapping has `signs`.
+    pub fn demo_with_signs(signs: MappingSigns) -> Self {
         Self {
             release_at: 6.0,
             looping: true,
+            signs,
             ..Self::default()
         }
     }
@@ -121,7 +146,10 @@ impl PaperScript {
         }
         let w = TAU / self.period;
         let (s, c) = (w * t).sin_cos();
-        let (yaw, thr) = (yaw_sign * self.yaw_amp, -sign * self.throttle_amp * 0.5);
+        // Car terms to joint offsets (spec §3): forward is `speed·Δθ3 > 0`,
+        // left is `steer·Δθ1 > 0`, and the first turn is right for yaw_sign 1.
+        let yaw = -self.signs.steer * yaw_sign * self.yaw_amp;
+        let thr = self.signs.speed * sign * self.throttle_amp * 0.5;
         HandTarget {
             offset: [yaw * s, 0.0, thr * (1.0 - c)],
             rate: [yaw * w * c, 0.0, thr * w * s],
@@ -157,12 +185,25 @@ struct Plan {
 }
 
 impl Demo {
-    /// A demo that watches the car through `car` (from [`crate::car::Car::probe`]).
+    /// A demo that watches the car through `car` (from [`crate::car::Car::probe`]),
+    /// for a controller with control-core's default mapping signs.
     pub fn watching(car: CarProbe) -> Self {
+        Self::watching_with_signs(car, Config::default().signs)
+    }
+
+    /// A demo that watches the car, for a controller whose mapping has `signs`.
+    pub fn watching_with_signs(car: CarProbe, signs: MappingSigns) -> Self {
         Self {
             car: Some(car),
-            ..Self::default()
+            ..Self::with_signs(signs)
         }
+    }
+
+    /// A blind demo (until [`Demo::attach`]ed) for a mapping with `signs`.
+    pub fn with_signs(signs: MappingSigns) -> Self {
+        let mut demo = Self::default();
+        demo.paper.signs = signs;
+        demo
     }
 
     /// Give it eyes, if it has none yet.
@@ -278,7 +319,29 @@ pub enum Script {
     Demo(Demo),
 }
 
+impl From<PaperScript> for Script {
+    fn from(p: PaperScript) -> Self {
+        Script::Paper(p)
+    }
+}
+
 impl Script {
+    /// Make the scripted hand drive for a controller whose mapping has
+    /// `signs` (an external hand's offsets are taken as given).
+    pub fn set_signs(&mut self, signs: MappingSigns) {
+        match self {
+            Script::Paper(p) => p.signs = signs,
+            Script::Demo(d) => d.paper.signs = signs,
+            Script::Idle | Script::External(_) => {}
+        }
+    }
+
+    /// This script, driving for a mapping with `signs` (see [`Script::set_signs`]).
+    pub fn with_signs(mut self, signs: MappingSigns) -> Self {
+        self.set_signs(signs);
+        self
+    }
+
     /// The target at time `t` since the start.
     pub fn at(&self, t: f64) -> HandTarget {
         match self {
@@ -339,7 +402,7 @@ mod tests {
     fn paper_script_drives_one_period_then_lets_go() {
         let p = PaperScript {
             release_at: 100.0,
-            ..PaperScript::default()
+            ..PaperScript::with_signs(MappingSigns::PAPER)
         };
         assert_eq!(p.at(0.0).offset, [0.0; 3]);
         let quarter = p.at(2.5);
@@ -359,9 +422,59 @@ mod tests {
         assert!(PaperScript::default().at(2.999).grip);
     }
 
+    /// The command control-core's joint mapping makes of a target.
+    fn command(signs: MappingSigns, target: &HandTarget) -> control_core::VehicleCommand {
+        let gains = control_core::Gains::default();
+        let home = Vector3::zeros();
+        control_core::mapping::map_handle(
+            control_core::Mapping::Joint,
+            signs,
+            &gains,
+            &ArmGeometry::default(),
+            &(home + Vector3::from(target.offset)),
+            &home,
+        )
+    }
+
+    #[test]
+    fn scripts_mean_the_same_car_motion_under_either_sign_convention() {
+        for signs in [MappingSigns::PAPER, MappingSigns::CONSISTENT_WITH_R] {
+            let p = PaperScript {
+                release_at: 100.0,
+                ..PaperScript::with_signs(signs)
+            };
+            // Fig 4: forward all period, right turn first, then left.
+            let (a, b) = (command(signs, &p.at(2.0)), command(signs, &p.at(7.5)));
+            assert!(a.v > 0.0 && a.steer < 0.0, "{signs:?}: {a:?}");
+            assert!(b.v > 0.0 && b.steer > 0.0, "{signs:?}: {b:?}");
+            // The looping demo: forward, back, then mirrored.
+            let d = PaperScript::demo_with_signs(signs);
+            let cycle = d.release_at + d.rest;
+            let cmds: Vec<_> = (0..4)
+                .map(|k| command(signs, &d.at(f64::from(k) * cycle + 2.0)))
+                .collect();
+            let v: Vec<f64> = cmds.iter().map(|c| c.v.signum()).collect();
+            let steer: Vec<f64> = cmds.iter().map(|c| c.steer.signum()).collect();
+            assert_eq!(v, [1.0, -1.0, 1.0, -1.0], "{signs:?}");
+            assert_eq!(steer, [-1.0, -1.0, 1.0, 1.0], "{signs:?}");
+            // A blind Demo and a Script set to these signs follow the same.
+            let demo = Demo::with_signs(signs);
+            let script = Script::Paper(PaperScript::demo()).with_signs(signs);
+            for k in 0..4 {
+                let t = f64::from(k) * cycle + 2.0;
+                assert_eq!(demo.at(t), d.at(t));
+                assert_eq!(script.at(t), d.at(t));
+            }
+        }
+        // Only the joint offsets differ between the conventions.
+        let paper = PaperScript::with_signs(MappingSigns::PAPER).at(2.0);
+        let consistent = PaperScript::with_signs(MappingSigns::CONSISTENT_WITH_R).at(2.0);
+        assert_eq!(paper.offset.map(|v| -v), consistent.offset);
+    }
+
     #[test]
     fn looping_script_alternates_direction() {
-        let p = PaperScript::demo();
+        let p = PaperScript::demo_with_signs(MappingSigns::PAPER);
         let cycle = p.release_at + p.rest;
         let fwd = p.at(2.0).offset[2];
         let back = p.at(cycle + 2.0).offset[2];

@@ -16,7 +16,9 @@
 
 use control_core::forces::ForceTerms;
 use control_core::params::{MAX_SENSORS, RangeSensor};
-use control_core::{Config, Controller, GainError, Gains, Inputs, Mode, State, VehicleCommand};
+use control_core::{
+    Config, Controller, GainError, Gains, Inputs, MappingSigns, Mode, State, VehicleCommand,
+};
 use drivers::arm::joints::{JointConfig, JointDecoder};
 use drivers::arm::{STATUS_ENABLED, STATUS_GRIP_ABSENT};
 
@@ -142,6 +144,10 @@ pub struct SimConfig {
     pub gains: Gains,
     /// Controller mode.
     pub mode: Mode,
+    /// The mapping signs of the controller (control-core's `Config::signs`,
+    /// spec §3). The scripted hand drives with the same signs: the
+    /// simulation sets them on the script, so forward stays forward.
+    pub signs: MappingSigns,
     /// Joint sensing.
     pub sensing: Sensing,
     /// Cartesian force clamp, N (control-core's `Config::force_limit`).
@@ -168,6 +174,7 @@ impl Default for SimConfig {
                 drive: control_core::Drive::Full,
                 ..Mode::default()
             },
+            signs: Config::default().signs,
             sensing: Sensing::Encoders {
                 cutoff_hz: JointConfig::default().rate_cutoff_hz,
             },
@@ -186,6 +193,8 @@ pub enum SimError {
     TooManySensors(usize),
     /// `dt` must be finite and positive.
     BadDt(f64),
+    /// Each mapping sign must be exactly +1 or −1.
+    BadSigns(MappingSigns),
 }
 
 impl std::fmt::Display for SimError {
@@ -202,6 +211,11 @@ impl std::fmt::Display for SimError {
                 )
             }
             SimError::BadDt(dt) => write!(f, "dt must be finite and positive, got {dt}"),
+            SimError::BadSigns(s) => write!(
+                f,
+                "mapping signs must be +1 or -1, got steer {} and speed {}",
+                s.steer, s.speed
+            ),
         }
     }
 }
@@ -264,6 +278,9 @@ impl Simulation {
         if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
             return Err(SimError::BadDt(cfg.dt));
         }
+        if !cfg.signs.is_valid() {
+            return Err(SimError::BadSigns(cfg.signs));
+        }
         let n = cfg.car.sensors.len();
         if n > MAX_SENSORS {
             return Err(SimError::TooManySensors(n));
@@ -272,6 +289,7 @@ impl Simulation {
             arm: cfg.arm.model,
             force_limit: cfg.force_limit,
             n_sensors: n,
+            signs: cfg.signs,
             ..Config::default()
         };
         config.geometry.a = cfg.arm.model.l1;
@@ -309,6 +327,7 @@ impl Simulation {
             ..JointConfig::default()
         });
         let mut script = cfg.script;
+        script.set_signs(cfg.signs);
         if let Script::Demo(demo) = &mut script {
             // The demo's human watches this car.
             demo.attach(car.probe());
@@ -605,12 +624,60 @@ mod tests {
             ..SimConfig::default()
         };
         assert!(matches!(Simulation::new(cfg), Err(SimError::BadDt(_))));
+        let cfg = SimConfig {
+            signs: MappingSigns {
+                steer: 0.0,
+                speed: 1.0,
+            },
+            ..SimConfig::default()
+        };
+        assert!(matches!(Simulation::new(cfg), Err(SimError::BadSigns(_))));
         let mut cfg = SimConfig::default();
         cfg.car.sensors = vec![cfg.car.sensors[0]; MAX_SENSORS + 1];
         assert!(matches!(
             Simulation::new(cfg),
             Err(SimError::TooManySensors(9))
         ));
+    }
+
+    #[test]
+    fn every_script_drives_forward_under_either_sign_convention() {
+        use crate::human::{Demo, ExternalHand};
+        for signs in [MappingSigns::PAPER, MappingSigns::CONSISTENT_WITH_R] {
+            // The dashboard's part for an external hand: forward is
+            // Δθ3 = signs.speed·amp.
+            let external = ExternalHand::default();
+            assert!(external.set([0.0, 0.0, signs.speed * 0.15], true));
+            let scripts = [
+                ("paper", Script::Paper(PaperScript::default())),
+                ("looping", Script::Paper(PaperScript::demo())),
+                ("demo", Script::Demo(Demo::default())),
+                ("external", Script::External(external)),
+                ("idle", Script::Idle),
+            ];
+            for (name, script) in scripts {
+                let cfg = SimConfig {
+                    script,
+                    signs,
+                    ..SimConfig::default()
+                };
+                let mut sim = Simulation::new(cfg).unwrap();
+                let (mut v_min, mut v_max) = (0.0f64, 0.0f64);
+                sim.run(3.0, |s| {
+                    v_min = v_min.min(s.car.v);
+                    v_max = v_max.max(s.car.v);
+                });
+                let x = sim.car().truth().pose[0];
+                if name == "idle" {
+                    assert!(v_min == 0.0 && v_max == 0.0, "{signs:?} idle moved");
+                } else {
+                    assert!(
+                        v_max > 0.3 && v_min > -0.01 && x > 0.2,
+                        "{signs:?} {name}: v {v_min}..{v_max}, x {x}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

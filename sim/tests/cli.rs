@@ -106,6 +106,48 @@ fn same_seed_same_output_and_the_seed_matters() {
 }
 
 #[test]
+fn signs_flag_selects_the_mapping_convention() {
+    // Fig 11's gains, where the conventions part ways.
+    let run = |signs: &str| {
+        json(&sim(&[
+            "letgo",
+            "--kp",
+            "100",
+            "--kd",
+            "5",
+            "--accel",
+            "5",
+            "--duration",
+            "8",
+            "--json",
+            "--signs",
+            signs,
+        ]))
+    };
+    let consistent = run("consistent");
+    assert_eq!(consistent["signs"]["speed"], 1.0);
+    assert_eq!(consistent["signs"]["steer"], 1.0);
+    assert_eq!(consistent["converged"], true, "{consistent}");
+    let paper = run("paper");
+    assert_eq!(paper["signs"]["speed"], -1.0);
+    assert_eq!(paper["converged"], false, "{paper}");
+    // The default is the paper's.
+    let default = json(&sim(&[
+        "letgo",
+        "--kp",
+        "100",
+        "--kd",
+        "5",
+        "--accel",
+        "5",
+        "--duration",
+        "8",
+        "--json",
+    ]));
+    assert_eq!(default, paper);
+}
+
+#[test]
 fn table_output_without_json() {
     let out = sim(&["letgo", "--accel", "0", "--duration", "5", "--grip-sensor"]);
     assert!(out.status.success());
@@ -134,16 +176,20 @@ fn help_documents_every_flag() {
         "--beta",
         "--force-limit",
         "--no-back-emf",
+        "--signs",
     ] {
         assert!(text.contains(flag), "{flag} missing from help:\n{text}");
     }
     assert!(
-        text.contains("[default: 3]") && text.contains("[default: 20]"),
+        text.contains("[default: 3]")
+            && text.contains("[default: 20]")
+            && text.contains("[default: paper]"),
         "{text}"
     );
     let out = sim(&["figures", "--help"]);
     let text = String::from_utf8(out.stdout).unwrap();
-    for flag in ["--out", "--duration", "--sweep", "--seed"] {
+    assert!(text.contains("[default: paper]"), "{text}");
+    for flag in ["--out", "--duration", "--sweep", "--seed", "--signs"] {
         assert!(text.contains(flag), "{flag} missing from help:\n{text}");
     }
 }
@@ -164,6 +210,11 @@ fn bad_flags_and_values_exit_2_with_a_clear_error() {
         ),
         (vec!["figures"], "--out"),
         (vec!["figures", "--out", "/tmp/x", "--sweep", "1"], "sweep"),
+        (vec!["letgo", "--signs", "sideways"], "sideways"),
+        (
+            vec!["figures", "--out", "/tmp/x", "--signs", "both"],
+            "possible values",
+        ),
         (vec!["fly"], "fly"),
     ] {
         let out = sim(&args);
@@ -267,5 +318,15 @@ fn figures_writes_csv_svg_and_the_summary() {
         assert!(summary.contains(set), "{set} missing:\n{summary}");
     }
     assert!(summary.contains("grip sensor: stop (m)"));
+    // Both conventions: the let-go table, Fig 7 and its held-throttle variant.
+    assert!(summary.contains("paper's signs") && summary.contains("consistent with R"));
+    assert!(summary.contains("| consistent | 1 |") && summary.contains("| consistent | 0.1 |"));
+    for f in [
+        "fig7_obstacle_consistent.svg",
+        "fig7_hold.svg",
+        "fig8_letgo_consistent.svg",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,14 +1,14 @@
 //! `teleop-sim`: run the paper's experiments in the simulator.
 //!
 //! ```text
-//! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--grip-sensor] [--json]
-//! teleop-sim figures --out docs/figures
+//! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--grip-sensor] [--json] [--signs paper|consistent]
+//! teleop-sim figures --out docs/figures [--signs paper|consistent]
 //! ```
 //!
 //! Usage errors and bad values exit with code 2, other failures with 1.
 
-use clap::{Args, Parser, Subcommand};
-use control_core::{Config, Gains};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use control_core::{Config, Gains, MappingSigns};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -44,6 +44,25 @@ enum Command {
     /// sweeps, and summary.md with every gain set of the paper, with and
     /// without the grip sensor.
     Figures(FiguresArgs),
+}
+
+/// Which way the handle drives forward and steers left (spec §3).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Signs {
+    /// Eq 5 as printed: φ = −α·Δθ1, v = −β·Δθ3 (handle toward −y drives forward).
+    Paper,
+    /// Consistent with R (eq 10): φ = +α·Δθ1, v = +β·Δθ3 (handle toward +y
+    /// drives forward, toward −x steers left); every force opposes its cause.
+    Consistent,
+}
+
+impl Signs {
+    fn mapping(self) -> MappingSigns {
+        match self {
+            Signs::Paper => MappingSigns::PAPER,
+            Signs::Consistent => MappingSigns::CONSISTENT_WITH_R,
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -85,6 +104,10 @@ struct LetGoArgs {
     /// Leave the motors' back-EMF out of the arm model.
     #[arg(long)]
     no_back_emf: bool,
+    /// Mapping signs; `paper` by default, so the paper's experiment runs as
+    /// published (the scripted hand drives forward and turns the same way under either).
+    #[arg(long, value_enum, default_value_t = Signs::Paper)]
+    signs: Signs,
 }
 
 #[derive(Args, Debug)]
@@ -101,6 +124,11 @@ struct FiguresArgs {
     /// Seed of the car's sensor noise.
     #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
     seed: u64,
+    /// Mapping signs of the figures and main tables; `paper` by default, so
+    /// the paper's experiments stay as published. The summary reports the
+    /// let-go table, Fig 7 and the sweeps under the other convention too.
+    #[arg(long, value_enum, default_value_t = Signs::Paper)]
+    signs: Signs,
 }
 
 fn number(s: &str) -> Result<f64, String> {
@@ -137,8 +165,12 @@ fn scene(s: &str) -> Result<Scene, String> {
 fn print_table(r: &LetGoResult) {
     let settle = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.3} s"));
     println!(
-        "K_p {} N/m, K_d {} N·s/m, A {} N/(m/s²), grip sensor {}",
-        r.kp, r.kd, r.accel, r.grip_sensor
+        "K_p {} N/m, K_d {} N·s/m, A {} N/(m/s²), grip sensor {}, {} signs",
+        r.kp,
+        r.kd,
+        r.accel,
+        r.grip_sensor,
+        sim::figures::convention_name(r.signs)
     );
     println!(
         "released at        {:.3} s at {:.3} m/s, steering {:.3} rad",
@@ -176,6 +208,7 @@ fn letgo(a: LetGoArgs) -> ExitCode {
         beta: a.beta,
         force_limit: a.force_limit,
         back_emf: !a.no_back_emf,
+        signs: a.signs.mapping(),
         ..LetGo::default()
     };
     match exp.run() {
@@ -210,6 +243,7 @@ fn main() -> ExitCode {
                 duration: a.duration,
                 sweep: a.sweep as usize,
                 seed: a.seed,
+                signs: a.signs.mapping(),
             };
             match figures::generate(&a.out, &opts) {
                 Ok(summary) => {
