@@ -121,6 +121,20 @@ pub struct ArmConfig {
     pub grip_held_above: u16,
     /// Grip sensor raw value at or below which the handle is released.
     pub grip_released_below: u16,
+    /// Sign of the steering mapping, +1 or −1 (`control_core::MappingSigns`).
+    pub steer_sign: f64,
+    /// Sign of the speed mapping, +1 or −1.
+    pub speed_sign: f64,
+}
+
+impl ArmConfig {
+    /// The mapping signs these keys describe.
+    pub fn signs(&self) -> control_core::MappingSigns {
+        control_core::MappingSigns {
+            steer: self.steer_sign,
+            speed: self.speed_sign,
+        }
+    }
 }
 
 impl Default for ArmConfig {
@@ -141,6 +155,8 @@ impl Default for ArmConfig {
             gear: p.gear,
             grip_held_above: 600,
             grip_released_below: 400,
+            steer_sign: c.signs.steer,
+            speed_sign: c.signs.speed,
         }
     }
 }
@@ -319,6 +335,14 @@ impl Config {
             )?;
         }
         check_range("arm.force_limit", a.force_limit, 0.0, 50.0)?;
+        for (key, sign) in [
+            ("arm.steer_sign", a.steer_sign),
+            ("arm.speed_sign", a.speed_sign),
+        ] {
+            if sign.abs() != 1.0 {
+                return Err(bad(key, "must be 1 or -1"));
+            }
+        }
         for i in 0..3 {
             let pi = std::f64::consts::PI;
             check_range(
@@ -399,6 +423,7 @@ impl Config {
                 b: self.arm.b,
             },
             q_home: self.arm.q_home,
+            signs: self.arm.signs(),
             force_limit: self.arm.force_limit,
             accel_at_rest: self.vehicle.accel_at_rest,
             n_sensors: self.vehicle.sensors.len(),
@@ -501,6 +526,8 @@ mod tests {
             ("[gains]\nkp = nan\n", "gains.kp"),
             ("[gains]\nwhat = 1.0\n", "gains.what"),
             ("[mode]\ndrive = \"fast\"\n", "mode.drive"),
+            ("[arm]\nsteer_sign = 0.5\n", "arm.steer_sign"),
+            ("[arm]\nspeed_sign = 0\n", "arm.speed_sign"),
             (
                 "[[vehicle.sensors]]\nbearing = 0.0\nthreshold = 9.0\n",
                 "vehicle.sensors[0].threshold",

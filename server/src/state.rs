@@ -106,6 +106,8 @@ pub struct Shared {
     pub rate_hz: f64,
     /// The handle's home pose, rad.
     pub q_home: [f64; 3],
+    /// Which way the handle drives forward and steers left.
+    pub signs: control_core::MappingSigns,
     /// Link lengths.
     pub geometry: control_core::params::ArmGeometry,
     /// Configured telemetry rate, Hz.
@@ -178,6 +180,7 @@ impl Shared {
             sensors: config.vehicle.sensors.clone(),
             rate_hz: config.control.rate_hz,
             q_home: config.arm.q_home,
+            signs: config.arm.signs(),
             geometry: config.core_config().geometry,
             telemetry_hz: config.server.telemetry_hz,
             sim: parts.sim,

@@ -22,6 +22,7 @@ struct Home {
     q_home: [f64; 3],
     at_home: bool,
     dead_band: f64,
+    signs: control_core::MappingSigns,
 }
 
 #[derive(Serialize)]
@@ -167,6 +168,7 @@ impl Frame {
                 q_home,
                 at_home: out.at_home,
                 dead_band: snap.gains.dead_band,
+                signs: shared.signs,
             },
             v: out.command.v,
             steer: out.command.steer,
