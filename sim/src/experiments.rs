@@ -285,7 +285,7 @@ impl Metrics {
 /// The obstacle experiment with the hand holding the throttle (Fig 7's
 /// setup, K_p 15, K_d 5, A 20, D 60): the hand pushes the handle to a fixed
 /// forward offset and keeps it there while the car drives down the
-/// `obstacle` corridor toward its wall. Whether the obstacle spring (eq 11)
+/// `obstacle` corridor toward its wall. Whether the obstacle spring (eq 12)
 /// holds the car back depends on which way it pushes the command (the
 /// mapping signs) and on whether 8.5 N can move the hand far enough.
 #[derive(Clone, Debug)]

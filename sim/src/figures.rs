@@ -6,7 +6,7 @@
 //! | `fig5_path` | Fig 5 | the car's path while driven (true and dead-reckoned) |
 //! | `fig6_forces` | Fig 6 | force terms felt while driving, K_p 15, K_d 5, A 20 |
 //! | `fig7_obstacle` | Fig 7 | throttle only, toward a wall, D 60 |
-//! | `fig7_hold` | Fig 7 | the same with the hand holding the throttle, both sign conventions |
+//! | `fig7_hold` | Fig 7 | the same with the hand holding the throttle, both sign conventions (SVG only) |
 //! | `fig8_letgo` | Fig 8 | joints after release, K_p 15, K_d 0.5, A 0 vs 20 |
 //! | `fig9_paths` | Fig 9 | car paths after that release |
 //! | `fig10_letgo` | Fig 10 | K_p 10, K_d 5, A 0 vs 20 |

@@ -22,7 +22,9 @@
 //!   back toward its start ([`Demo`]), for a demo that runs for hours.
 //! - `idle`: nobody holds the handle.
 //! - `external`: the target and grip are set from outside through an
-//!   [`ExternalHand`] (the dashboard in `--sim-human browser`).
+//!   [`ExternalHand`] (the dashboard in `--sim-human browser`), taken as
+//!   given: whoever sets them applies the signs (the dashboard uses the
+//!   ones the gateway publishes).
 
 use control_core::kinematics;
 use control_core::params::ArmGeometry;
