@@ -17,6 +17,17 @@ pub enum SimHuman {
     Browser,
 }
 
+impl SimHuman {
+    /// The name used on the command line and in `/api/state`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SimHuman::Script => "script",
+            SimHuman::Idle => "idle",
+            SimHuman::Browser => "browser",
+        }
+    }
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]

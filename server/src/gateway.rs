@@ -39,6 +39,7 @@ pub struct Running {
     control: Option<JoinHandle<LoopReport>>,
     server: tokio::task::JoinHandle<()>,
     telemetry: tokio::task::JoinHandle<()>,
+    dead_man: tokio::task::JoinHandle<()>,
     shutdown: tokio::sync::watch::Sender<bool>,
 }
 
@@ -118,6 +119,7 @@ pub async fn start(
         token,
     ));
     let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
+    let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
     let (shutdown, mut shutdown_rx) = tokio::sync::watch::channel(false);
     let app = crate::api::app(shared.clone());
     let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
@@ -140,8 +142,23 @@ pub async fn start(
         control: Some(control),
         server,
         telemetry,
+        dead_man,
         shutdown,
     })
+}
+
+/// Let go of the simulated hand when its client falls silent
+/// ([`crate::state::HAND_TIMEOUT`]); checked every 50 ms.
+async fn hand_dead_man(shared: AppState) {
+    if shared.sim.as_ref().is_none_or(|s| s.hand.is_none()) {
+        return;
+    }
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tick.tick().await;
+        shared.hand_dead_man(None, Instant::now());
+    }
 }
 
 impl Running {
@@ -164,6 +181,7 @@ impl Running {
         let _ = tokio::time::timeout(Duration::from_secs(2), &mut self.server).await;
         self.server.abort();
         self.telemetry.abort();
+        self.dead_man.abort();
         report
     }
 

@@ -68,32 +68,47 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             listener,
         )
         .await?;
+        // Handlers first: a SIGTERM right after the address is printed must
+        // still stop the gateway cleanly, not kill it with the default action.
+        let signals = Signals::install();
         let mut out = std::io::stdout().lock();
         writeln!(out, "listening on http://{}", running.addr)?;
         out.flush()?;
         drop(out);
         tracing::info!(addr = %running.addr, "serving");
-        wait_for_signal().await;
+        signals.wait().await;
         tracing::info!("stopping: commanding zero");
         running.stop().await;
         Ok(())
     })
 }
 
-async fn wait_for_signal() {
-    use tokio::signal::unix::{SignalKind, signal};
-    match (
-        signal(SignalKind::interrupt()),
-        signal(SignalKind::terminate()),
-    ) {
-        (Ok(mut int), Ok(mut term)) => {
-            tokio::select! {
-                _ = int.recv() => {}
-                _ = term.recv() => {}
-            }
+/// SIGINT and SIGTERM, listened for from the moment they are installed.
+struct Signals(Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>);
+
+impl Signals {
+    fn install() -> Self {
+        use tokio::signal::unix::{SignalKind, signal};
+        match (
+            signal(SignalKind::interrupt()),
+            signal(SignalKind::terminate()),
+        ) {
+            (Ok(int), Ok(term)) => Self(Some((int, term))),
+            _ => Self(None),
         }
-        _ => {
-            let _ = tokio::signal::ctrl_c().await;
+    }
+
+    async fn wait(self) {
+        match self.0 {
+            Some((mut int, mut term)) => {
+                tokio::select! {
+                    _ = int.recv() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            None => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
         }
     }
 }

@@ -120,6 +120,7 @@ pub fn start_via(
         }) as Box<dyn Fn(HandTarget) + Send + Sync>
     });
     let hooks = SimHooks {
+        human,
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         truth: Box::new(move || {
             // The firmware and endpoint live as long as this closure (the gateway).

@@ -44,8 +44,34 @@ pub struct HandTarget {
     pub grip: bool,
 }
 
+/// A simulated hand that hears nothing for this long lets go (the page
+/// streams its target at 30 Hz while it grips).
+pub const HAND_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Who last moved the simulated hand, and when: the dead-man's memory.
+#[derive(Debug, Default)]
+struct HandWatch {
+    /// The client whose target the hand holds.
+    sender: Option<Holder>,
+    /// When that target arrived.
+    at: Option<Instant>,
+    /// Whether the hand grips or is away from home (something to let go of).
+    active: bool,
+}
+
+/// Why the simulated hand was let go.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LetGo {
+    /// The WebSocket of the client that moved it closed.
+    Closed,
+    /// No target for [`HAND_TIMEOUT`].
+    Silent,
+}
+
 /// What only `--sim` offers.
 pub struct SimHooks {
+    /// Who holds the simulated handle (`--sim-human`).
+    pub human: crate::cli::SimHuman,
     /// The world, as served by `/api/scene`.
     pub scene: Value,
     /// Ground truth of the car: pose `[x, y, θ]` and forward speed, m/s.
@@ -118,6 +144,7 @@ pub struct Shared {
     pub epoch: Instant,
     /// Link rates.
     pub rates: Mutex<Rates>,
+    hand_watch: Mutex<HandWatch>,
     next_client: AtomicU64,
 }
 
@@ -186,6 +213,7 @@ impl Shared {
             sim: parts.sim,
             epoch: parts.epoch,
             rates: Mutex::new(Rates::default()),
+            hand_watch: Mutex::new(HandWatch::default()),
             next_client: AtomicU64::new(1),
         }
     }
@@ -355,14 +383,75 @@ impl Shared {
             }]));
         }
         self.acquire(who)?;
+        // Under the watch's lock, so the dead-man never interleaves with a target.
+        let mut watch = lock(&self.hand_watch);
         hand(target);
+        *watch = HandWatch {
+            sender: Some(who.clone()),
+            at: Some(Instant::now()),
+            active: target.grip || target.target.iter().any(|v| *v != 0.0),
+        };
         Ok(())
+    }
+
+    /// The dead-man of the simulated hand: let go of the grip and send the
+    /// target home when `gone` (a closed WebSocket) is the client that last
+    /// moved it, or, with `gone = None`, when its last target is older than
+    /// [`HAND_TIMEOUT`] at `now`. Whether it let go.
+    pub fn hand_dead_man(&self, gone: Option<&Holder>, now: Instant) -> Option<LetGo> {
+        let hand = self.sim.as_ref().and_then(|s| s.hand.as_ref())?;
+        let mut watch = lock(&self.hand_watch);
+        if !watch.active {
+            return None;
+        }
+        let why = match gone {
+            Some(who) if watch.sender.as_ref() == Some(who) => LetGo::Closed,
+            Some(_) => return None,
+            None if watch
+                .at
+                .is_some_and(|at| now.saturating_duration_since(at) > HAND_TIMEOUT) =>
+            {
+                LetGo::Silent
+            }
+            None => return None,
+        };
+        hand(HandTarget {
+            target: [0.0; 3],
+            grip: false,
+        });
+        watch.active = false;
+        let who = watch
+            .sender
+            .as_ref()
+            .map_or_else(|| "?".to_string(), |h| h.to_string());
+        drop(watch);
+        let detail = match why {
+            LetGo::Closed => format!("simulated hand let go: {who} closed its WebSocket"),
+            LetGo::Silent => format!(
+                "simulated hand let go: no target from {who} for {} ms",
+                HAND_TIMEOUT.as_millis()
+            ),
+        };
+        tracing::info!("{detail}");
+        self.event(
+            "hand",
+            &detail,
+            json!({"grip": false, "holder": who, "why": match why {
+                LetGo::Closed => "closed",
+                LetGo::Silent => "silent",
+            }}),
+        );
+        Some(why)
     }
 
     /// The gains as the API shows them.
     pub fn gains_json(&self, g: &Gains) -> Value {
         patch::gains_json(g, self.sensors.len())
     }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 fn join(fields: &[&String]) -> String {

@@ -311,6 +311,8 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
         () = writing => {}
         () = receiving => {}
     }
+    // A browser that went away cannot let go of the simulated handle itself.
+    state.hand_dead_man(Some(&me), std::time::Instant::now());
     state.release(&me);
     metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
     tracing::debug!(client = id, "websocket client gone");

@@ -216,6 +216,7 @@ async fn reset_is_refused_with_a_reason_while_links_are_down() {
     let (_, state) = call(&g, req("GET", "/api/state", "")).await;
     assert_eq!(state["estop"], true);
     assert_eq!(state["state"], "EStopped");
+    assert_eq!(state["sim_human"], serde_json::Value::Null, "not simulated");
     g.stop().await;
 }
 

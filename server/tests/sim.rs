@@ -51,25 +51,34 @@ fn last_command(s: &Shared) -> Option<VehicleCommand> {
         .map(|c| c.effective())
 }
 
+/// Grip at home, then push the throttle forward (`Δθ3` of the speed sign),
+/// repeating the target as the dashboard streams it (a silent hand lets go).
 async fn drive(shared: &Arc<Shared>) {
-    let me = server::lease::Holder::Ws(999);
-    let hand = |t: [f64; 3]| {
-        shared
-            .hand(
+    let target = Arc::new(std::sync::Mutex::new([0.0; 3]));
+    let (s, t) = (shared.clone(), target.clone());
+    tokio::spawn(async move {
+        let me = server::lease::Holder::Ws(999);
+        loop {
+            let now = *t.lock().unwrap();
+            if s.hand(
                 &me,
                 HandTarget {
-                    target: t,
+                    target: now,
                     grip: true,
                 },
             )
-            .unwrap()
-    };
-    hand([0.0; 3]);
+            .is_err()
+            {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(33)).await;
+        }
+    });
     wait_for("driving", || {
         shared.snapshot.load().out.state == control_core::State::Driving
     })
     .await;
-    hand([0.0, 0.0, -0.25]);
+    *target.lock().unwrap() = [0.0, 0.0, shared.signs.speed * 0.25];
     wait_for("the car moving", || speed(shared) > 0.3).await;
 }
 

@@ -292,12 +292,20 @@ fn dechunk(mut s: &str) -> Result<String> {
 type WsStream =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
+type WsSink = futures_util::stream::SplitSink<WsStream, Message>;
+
 /// A WebSocket client of `/ws`.
 pub struct Ws {
-    inner: WsStream,
+    sink: Arc<tokio::sync::Mutex<WsSink>>,
+    stream: futures_util::stream::SplitStream<WsStream>,
     /// Events passed over while waiting for something else, oldest first.
     events: std::collections::VecDeque<Value>,
+    /// The hand target streamed in the background, and its task.
+    hand: Option<(Arc<Mutex<Value>>, tokio::task::JoinHandle<()>)>,
 }
+
+/// How often [`Ws::hold`] repeats the hand target (as the dashboard does).
+pub const HAND_PERIOD: Duration = Duration::from_millis(33);
 
 impl Ws {
     /// Connect to `ws://addr/ws{query}` with extra request headers.
@@ -313,22 +321,77 @@ impl Ws {
         let (inner, _) = tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(req))
             .await
             .context("WebSocket connect timed out")??;
+        let (sink, stream) = inner.split();
         Ok(Self {
-            inner,
+            sink: Arc::new(tokio::sync::Mutex::new(sink)),
+            stream,
             events: Default::default(),
+            hand: None,
         })
     }
 
     /// Send a JSON message.
     pub async fn send(&mut self, v: &Value) -> Result<()> {
-        self.inner.send(Message::text(v.to_string())).await?;
+        self.sink
+            .lock()
+            .await
+            .send(Message::text(v.to_string()))
+            .await?;
+        Ok(())
+    }
+
+    /// Hold the simulated hand at `target` (joint offsets from home) with
+    /// `grip`, repeating it every [`HAND_PERIOD`] in the background, as the
+    /// dashboard streams it, until [`go_silent`](Self::go_silent) or drop.
+    pub async fn hold(&mut self, target: [f64; 3], grip: bool) -> Result<()> {
+        let msg = serde_json::json!({"type": "hand", "target": target, "grip": grip});
+        self.send(&msg).await?;
+        match &self.hand {
+            Some((current, _)) => {
+                if let Ok(mut c) = current.lock() {
+                    *c = msg;
+                }
+            }
+            None => {
+                let current = Arc::new(Mutex::new(msg));
+                let (shared, sink) = (current.clone(), self.sink.clone());
+                let task = tokio::spawn(async move {
+                    let mut tick = tokio::time::interval(HAND_PERIOD);
+                    loop {
+                        tick.tick().await;
+                        let text = match shared.lock() {
+                            Ok(m) => m.to_string(),
+                            Err(_) => return,
+                        };
+                        if sink.lock().await.send(Message::text(text)).await.is_err() {
+                            return;
+                        }
+                    }
+                });
+                self.hand = Some((current, task));
+            }
+        }
+        Ok(())
+    }
+
+    /// Stop streaming the hand target, leaving the socket open and quiet.
+    pub fn go_silent(&mut self) {
+        if let Some((_, task)) = self.hand.take() {
+            task.abort();
+        }
+    }
+
+    /// Close the socket (a close frame, as a browser leaving the page sends).
+    pub async fn close(mut self) -> Result<()> {
+        self.go_silent();
+        self.sink.lock().await.close().await?;
         Ok(())
     }
 
     /// The next JSON text message (`None` when the server closed).
     pub async fn next(&mut self) -> Result<Option<Value>> {
         loop {
-            let msg = tokio::time::timeout(WAIT, self.inner.next())
+            let msg = tokio::time::timeout(WAIT, self.stream.next())
                 .await
                 .context("no WebSocket message in time")?;
             match msg {
@@ -404,5 +467,11 @@ impl Ws {
             }
         }
         bail!("no reply to {of}")
+    }
+}
+
+impl Drop for Ws {
+    fn drop(&mut self) {
+        self.go_silent();
     }
 }

@@ -17,11 +17,20 @@ fn num(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
-/// Take the lease and hold the simulated hand at `target` (joint offsets from home).
+/// Take the lease and hold the simulated hand at `target` (joint offsets
+/// from home), streaming it as the dashboard does.
 async fn hand(ws: &mut Ws, target: [f64; 3], grip: bool) {
-    ws.send(&json!({"type": "hand", "target": target, "grip": grip}))
-        .await
-        .unwrap();
+    ws.hold(target, grip).await.unwrap();
+}
+
+/// The Δθ3 offset that asks for forward speed, `amount` rad from home: its
+/// sign is the mapping's speed sign (`v = signs.speed·β·Δθ3`), read from
+/// the telemetry, so the tests hold under either convention.
+async fn forward(ws: &mut Ws, amount: f64) -> [f64; 3] {
+    let f = ws.next_of("telemetry").await.unwrap();
+    let sign = num(&f["home"]["signs"]["speed"]);
+    assert!(sign.abs() == 1.0, "telemetry lacks home.signs: {f}");
+    [0.0, 0.0, sign * amount]
 }
 
 #[tokio::test]
@@ -88,7 +97,8 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     ws.until("Driving", |f| f["state"] == "Driving")
         .await
         .unwrap();
-    hand(&mut ws, [0.0, 0.0, -0.25], true).await;
+    let ahead = forward(&mut ws, 0.25).await;
+    hand(&mut ws, ahead, true).await;
     let moving = ws
         .until("the car moving", |f| f64::abs(num(&f["true_speed"])) > 0.3)
         .await
@@ -174,6 +184,78 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     assert_eq!(ok["type"], "ack", "{ok}");
     let after = ws.until("released", |f| f["estop"] == false).await.unwrap();
     assert!(f64::abs(num(&after["v"])) < 1e-9, "{after}");
+}
+
+/// The dead-man of `--sim-human browser`: a client grips and drives the car
+/// forward, then closes its socket (and, the second time, goes silent
+/// instead); the gateway lets go of the simulated grip and sends the hand
+/// home, the supervisor goes `Homing`, the command is zero and the car stops.
+#[tokio::test]
+async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
+    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+        .await
+        .unwrap();
+    let state = gw.get("/api/state").await.unwrap();
+    assert_eq!(state["sim_human"], "browser", "{state}");
+    for how in ["closed", "silent"] {
+        let mut ws = gw.ws("").await.unwrap();
+        hand(&mut ws, [0.0, 0.0, 0.0], true).await;
+        ws.until("Driving", |f| f["state"] == "Driving")
+            .await
+            .unwrap();
+        let ahead = forward(&mut ws, 0.25).await;
+        hand(&mut ws, ahead, true).await;
+        let moving = ws
+            .until("the car moving forward", |f| num(&f["true_speed"]) > 0.3)
+            .await
+            .unwrap();
+        assert!(num(&moving["v"]) > 0.0, "{moving}");
+        assert_eq!(moving["grip"], true);
+
+        // Another client watches what follows.
+        let mut watch = gw.ws("").await.unwrap();
+        let quiet = Instant::now();
+        let silent_ws = match how {
+            "closed" => {
+                ws.close().await.unwrap();
+                None
+            }
+            _ => {
+                ws.go_silent();
+                Some(ws)
+            }
+        };
+        let let_go = watch.event("hand").await.unwrap();
+        assert_eq!(let_go["why"], how, "{let_go}");
+        assert_eq!(let_go["grip"], false, "{let_go}");
+        if how == "silent" {
+            assert!(
+                quiet.elapsed() >= Duration::from_millis(450),
+                "let go before the hand had been silent for 0.5 s"
+            );
+        }
+        let homing = watch
+            .until("grip released and Homing", |f| {
+                f["grip"] == false && f["state"] == "Homing"
+            })
+            .await
+            .unwrap();
+        assert_eq!(num(&homing["v"]), 0.0, "zero command once let go: {homing}");
+        let still = watch
+            .until("the simulated car at rest", |f| {
+                num(&f["true_speed"]) == 0.0
+            })
+            .await
+            .unwrap();
+        assert_eq!(num(&still["v"]), 0.0, "{still}");
+        assert_eq!(still["state"], "Homing", "{still}");
+        // The hand was sent home: the homing spring brings the handle there.
+        watch
+            .until("the handle back home", |f| f["home"]["at_home"] == true)
+            .await
+            .unwrap();
+        drop(silent_ws);
+    }
 }
 
 #[tokio::test]
@@ -479,7 +561,8 @@ async fn killing_the_car_endpoint_faults_and_commands_zero() {
     ws.until("Driving", |f| f["state"] == "Driving")
         .await
         .unwrap();
-    hand(&mut ws, [0.0, 0.0, -0.2], true).await;
+    let ahead = forward(&mut ws, 0.2).await;
+    hand(&mut ws, ahead, true).await;
     ws.until("a command", |f| num(&f["v"]) > 0.05)
         .await
         .unwrap();
@@ -560,6 +643,8 @@ async fn sim_scene_picks_the_world_and_a_bad_one_refuses_to_start() {
         .unwrap();
     let scene = gw.get("/api/scene").await.unwrap();
     assert_eq!(scene["name"], "obstacle", "{scene}");
+    let state = gw.get("/api/state").await.unwrap();
+    assert_eq!(state["sim_human"], "idle", "{state}");
     drop(gw);
     let exe = tokio::task::spawn_blocking(e2e::gateway::binary)
         .await
