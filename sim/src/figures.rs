@@ -902,7 +902,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     let _ = writeln!(
         md,
         "## Fig 7: the obstacle spring\n\nThrottle-only drive toward the corridor's wall at x = 6.3 m \
-         (D 60, K_p 15, K_d 5, A 20, hand on throughout; the sonar reads 6.3 m − x). Peak F_c,y: the \
+         (D 60, K_p 15, K_d 5, A 20, hand on throughout; x is the rear axle's, the front sonar sits 0.55 m ahead of it, and the car's body touches the wall at x = 5.65 m). Peak F_c,y: the \
          largest fore-aft obstacle force before the clamp, + toward the Phantom's +y:\n"
     );
     let _ = writeln!(
