@@ -47,7 +47,7 @@ impl Default for Config {
             geometry: ArmGeometry::default(),
             arm: Phantom15::cavusoglu(),
             q_home: [0.0; 3],
-            signs: MappingSigns::PAPER,
+            signs: MappingSigns::CONSISTENT_WITH_R,
             sensors,
             n_sensors: 4,
             force_limit: 8.5,

@@ -2,8 +2,8 @@
 #![allow(clippy::unwrap_used)]
 
 use control_core::{
-    Config, Controller, Drive, Feedback, Gains, GripMode, Input, Inputs, Mapping, Mode, Reason,
-    ResetRefusal, State, VehicleCommand,
+    Config, Controller, Drive, Feedback, Gains, GripMode, Input, Inputs, Mapping, MappingSigns,
+    Mode, Reason, ResetRefusal, State, VehicleCommand,
 };
 
 const DT: f64 = 0.001;
@@ -24,10 +24,23 @@ fn armed() -> Controller {
     c
 }
 
-/// Handle pushed forward on the throttle joint (Δθ3 < 0 commands forward speed, eq 5).
-fn pushed(dq3: f64) -> Inputs {
+/// The default mapping signs: which way of θ1 steers left, of θ3 drives forward.
+fn signs() -> MappingSigns {
+    Config::default().signs
+}
+
+/// Handle pushed `forward` rad on the throttle joint (positive drives forward).
+fn pushed(forward: f64) -> Inputs {
     Inputs {
-        q: [0.0, 0.0, dq3],
+        q: [0.0, 0.0, signs().speed * forward],
+        ..Inputs::default()
+    }
+}
+
+/// Handle turned `left` rad on the yaw joint and pushed `forward` rad.
+fn handle(left: f64, forward: f64) -> Inputs {
+    Inputs {
+        q: [signs().steer * left, 0.0, signs().speed * forward],
         ..Inputs::default()
     }
 }
@@ -49,7 +62,7 @@ fn assert_all_zero(out: &control_core::Outputs, why: &str) {
 #[test]
 fn starts_disarmed_with_drive_disabled_and_commands_zero() {
     let mut c = Controller::new(Config::default());
-    let out = run(&mut c, &pushed(-0.3), 10);
+    let out = run(&mut c, &pushed(0.3), 10);
     assert_eq!(out.state, State::Disarmed);
     assert_eq!(out.reason, Reason::DriveDisabled);
     assert_eq!(out.command, VehicleCommand::ZERO);
@@ -59,7 +72,7 @@ fn starts_disarmed_with_drive_disabled_and_commands_zero() {
 fn refuses_to_arm_off_home() {
     let mut c = Controller::new(Config::default());
     c.set_mode(driving_mode());
-    let out = run(&mut c, &pushed(-0.3), 100);
+    let out = run(&mut c, &pushed(0.3), 100);
     assert_eq!(out.state, State::Disarmed);
     assert_eq!(out.reason, Reason::WaitingForHome);
     assert_eq!(out.command, VehicleCommand::ZERO);
@@ -71,27 +84,18 @@ fn refuses_to_arm_off_home() {
 fn drives_with_the_signs_of_eq_5_inside_the_limits() {
     let mut c = armed();
     let g = *c.gains();
-    // Δθ3 = −0.2 → v = −β·(Δθ3 + band) = 4·0.17 = 0.68 m/s, after the rate limit settles.
-    let out = run(&mut c, &pushed(-0.2), 1000);
+    // 0.2 rad forward → v = β·(0.2 − band) = 4·0.17 = 0.68 m/s, after the rate limit settles.
+    let out = run(&mut c, &pushed(0.2), 1000);
     assert!(
         (out.command.v - g.beta * (0.2 - g.dead_band)).abs() < 1e-9,
         "{:?}",
         out.command
     );
-    // Δθ1 = +0.1 → φ = −α·(0.1 − band).
-    let out = c.step(
-        &Inputs {
-            q: [0.1, 0.0, -0.2],
-            ..Inputs::default()
-        },
-        DT,
-    );
-    assert!((out.command.steer + g.alpha * (0.1 - g.dead_band)).abs() < 1e-9);
+    // 0.1 rad to the left → φ = α·(0.1 − band).
+    let out = c.step(&handle(0.1, 0.2), DT);
+    assert!((out.command.steer - g.alpha * (0.1 - g.dead_band)).abs() < 1e-9);
     // Far out: saturated at v_max and steer_max.
-    let far = Inputs {
-        q: [-1.0, 0.0, -1.5],
-        ..Inputs::default()
-    };
+    let far = handle(1.0, 1.5);
     let out = run(&mut c, &far, 2000);
     assert_eq!(out.command.v, g.v_max);
     assert_eq!(out.command.steer, g.steer_max);
@@ -113,18 +117,18 @@ fn dead_band_commands_exactly_zero() {
 fn speed_is_rate_limited_up_but_stops_at_once() {
     let mut c = armed();
     let rate = c.gains().v_rate;
-    let out = c.step(&pushed(-1.0), DT);
+    let out = c.step(&pushed(1.0), DT);
     assert!(
         (out.command.v - rate * DT).abs() < 1e-12,
         "first tick moves by rate·dt"
     );
-    let out = run(&mut c, &pushed(-1.0), 100);
+    let out = run(&mut c, &pushed(1.0), 100);
     assert!((out.command.v - 101.0 * rate * DT).abs() < 1e-9);
     // E-stop: zero on the very tick, not ramped down.
     let out = c.step(
         &Inputs {
             estop: true,
-            ..pushed(-1.0)
+            ..pushed(1.0)
         },
         DT,
     );
@@ -135,22 +139,22 @@ fn speed_is_rate_limited_up_but_stops_at_once() {
 #[test]
 fn estop_latches_and_reset_is_refused_off_home_then_accepted_at_home() {
     let mut c = armed();
-    run(&mut c, &pushed(-0.5), 200);
+    run(&mut c, &pushed(0.5), 200);
     let out = c.step(
         &Inputs {
             estop: true,
-            ..pushed(-0.5)
+            ..pushed(0.5)
         },
         DT,
     );
     assert_all_zero(&out, "e-stop tick");
-    let out = run(&mut c, &pushed(-0.5), 50);
+    let out = run(&mut c, &pushed(0.5), 50);
     assert_eq!(out.state, State::EStopped);
     assert_all_zero(&out, "latched");
     let out = c.step(
         &Inputs {
             reset: true,
-            ..pushed(-0.5)
+            ..pushed(0.5)
         },
         DT,
     );
@@ -185,19 +189,19 @@ fn lost_links_command_zero() {
         (true, false, Reason::VehicleLinkDown),
     ] {
         let mut c = armed();
-        run(&mut c, &pushed(-0.5), 200);
+        run(&mut c, &pushed(0.5), 200);
         let out = c.step(
             &Inputs {
                 arm_link_up: arm,
                 vehicle_link_up: vehicle,
-                ..pushed(-0.5)
+                ..pushed(0.5)
             },
             DT,
         );
         assert_eq!((out.state, out.reason), (State::Fault, reason));
         assert_all_zero(&out, "link down");
         // Coming back off home does not resume driving.
-        let out = run(&mut c, &pushed(-0.5), 10);
+        let out = run(&mut c, &pushed(0.5), 10);
         assert_eq!(out.state, State::Disarmed);
         assert_eq!(out.command, VehicleCommand::ZERO);
     }
@@ -206,7 +210,7 @@ fn lost_links_command_zero() {
 #[test]
 fn dropped_handle_homes_with_pure_pd_and_commands_zero() {
     let mut c = armed();
-    let mut inputs = pushed(-0.5);
+    let mut inputs = pushed(0.5);
     inputs.acc = [3.0, 1.0, 9.81];
     inputs.ranges[0] = 0.2;
     let held = run(&mut c, &inputs, 300);
@@ -237,7 +241,7 @@ fn without_grip_sensor_the_loop_keeps_eq_15() {
     let inputs = Inputs {
         grip: None,
         acc: [2.0, 0.0, 9.81],
-        ..pushed(-0.3)
+        ..pushed(0.3)
     };
     c.step(&Inputs::default(), DT);
     let out = run(&mut c, &inputs, 100);
@@ -262,8 +266,8 @@ fn every_non_finite_input_faults_names_it_and_commands_zero() {
     ];
     for (poison, input) in cases {
         let mut c = armed();
-        run(&mut c, &pushed(-0.4), 200);
-        let mut inputs = pushed(-0.4);
+        run(&mut c, &pushed(0.4), 200);
+        let mut inputs = pushed(0.4);
         poison(&mut inputs);
         let dt = if input == Input::Dt { f64::NAN } else { DT };
         let out = c.step(&inputs, dt);
@@ -344,7 +348,7 @@ fn force_is_clamped_at_the_device_limit() {
 #[test]
 fn feedback_terms_switch_off_one_by_one() {
     let inputs = {
-        let mut i = pushed(-0.3);
+        let mut i = pushed(0.3);
         i.acc = [2.0, 1.0, 9.81];
         i.ranges[1] = 0.1;
         i
@@ -412,17 +416,10 @@ fn steer_only_never_commands_speed() {
         ..driving_mode()
     });
     c.step(&Inputs::default(), DT);
-    let out = run(
-        &mut c,
-        &Inputs {
-            q: [0.3, 0.0, -0.8],
-            ..Inputs::default()
-        },
-        500,
-    );
+    let out = run(&mut c, &handle(-0.3, 0.8), 500);
     assert_eq!(out.state, State::Driving);
     assert_eq!(out.command.v, 0.0);
-    assert!(out.command.steer < 0.0);
+    assert!(out.command.steer < 0.0, "turned right");
 }
 
 #[test]
@@ -433,21 +430,28 @@ fn cylindrical_mapping_drives_on_the_radius() {
         ..driving_mode()
     });
     c.step(&Inputs::default(), DT);
-    // Pulling θ3 up swings the forearm out: r grows, v = −β_r·(r − r_home) < 0.
-    let out = run(&mut c, &pushed(0.6), 2000);
+    // Raising θ3 swings the forearm out: r grows, v = speed·β_r·(r − r_home).
+    let out = run(
+        &mut c,
+        &Inputs {
+            q: [0.0, 0.0, 0.6],
+            ..Inputs::default()
+        },
+        2000,
+    );
     assert_eq!(out.state, State::Driving);
-    assert!(out.command.v < 0.0, "{:?}", out.command);
+    assert!(out.command.v * signs().speed > 0.0, "{:?}", out.command);
 }
 
 #[test]
 fn changing_the_mapping_re_arms_from_home() {
     let mut c = armed();
-    run(&mut c, &pushed(-0.5), 100);
+    run(&mut c, &pushed(0.5), 100);
     c.set_mode(Mode {
         mapping: Mapping::Cylindrical,
         ..driving_mode()
     });
-    let out = c.step(&pushed(-0.5), DT);
+    let out = c.step(&pushed(0.5), DT);
     assert_ne!(out.state, State::Driving);
     assert_eq!(out.command, VehicleCommand::ZERO);
 }

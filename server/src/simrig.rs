@@ -75,7 +75,9 @@ pub fn start_via(
         // The paper's drive-then-release cycle, looping, by a human who
         // watches the car and drives it back toward its start, so the demo
         // keeps moving without ending against a wall.
-        SimHuman::Script => Script::Demo(Demo::watching(probe.clone())),
+        SimHuman::Script => {
+            Script::Demo(Demo::watching_with_signs(probe.clone(), config.arm.signs()))
+        }
         SimHuman::Idle => Script::Idle,
         SimHuman::Browser => Script::External(external.clone()),
     };
