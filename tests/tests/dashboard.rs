@@ -134,6 +134,53 @@ async fn mouse(page: &Page, kind: &str, x: f64, y: f64) -> Result<()> {
     page.call("Input.dispatchMouseEvent", p).await.map(drop)
 }
 
+/// Hand messages the page sends during `span`.
+async fn hand_messages_in(page: &Page, span: Duration) -> Result<i64> {
+    let count = "window.dashboard.hand.sent";
+    let before = page.eval(count).await?.as_i64().context("hand.sent")?;
+    tokio::time::sleep(span).await;
+    let after = page.eval(count).await?.as_i64().context("hand.sent")?;
+    Ok(after - before)
+}
+
+/// Checks of `handTarget` (hand.js) and `mappedAxes` (handle.js) run in the
+/// page: forward asks for v > 0 and right for φ < 0 under both sign
+/// conventions (φ = steer·α·Δθ1, v = speed·β·Δθ3 or speed·β_r·Δr), nothing
+/// without the signs, and the view shows a forward, rightward handle up and
+/// right. Evaluates to the list of failures.
+const MAPPING_CHECKS: &str = r#"(async () => {
+  const { handTarget } = await import('/js/hand.js');
+  const { mappedAxes } = await import('/js/handle.js');
+  const fails = [];
+  const g = { dead_band: 0.03, alpha: 1, steer_max: 0.35, beta: 4, beta_r: 20, v_max: 2 };
+  const a = 0.215, b = 0.17;
+  const r = (q) => a * Math.cos(q[1]) + b * Math.sin(q[2]);
+  for (const signs of [{ steer: -1, speed: -1 }, { steer: 1, speed: 1 }, { steer: 1, speed: -1 }]) {
+    for (const mapping of ['joint', 'cylindrical']) {
+      const home = { q_home: [0, 0.1, 0.05], signs };
+      home.x0 = [0, r(home.q_home), a * Math.sin(0.1) - b * Math.cos(0.05)];
+      const f = { home, mode: { mapping } };
+      const t = handTarget({ x: 1, y: 1 }, f, g);
+      const name = `${mapping} ${JSON.stringify(signs)}`;
+      if (!t) { fails.push(`${name}: no target`); continue; }
+      const q = home.q_home.map((v, i) => v + t.target[i]);
+      const speedAxis = mapping === 'joint' ? t.target[2] : r(q) - r(home.q_home);
+      const v = signs.speed * g.beta * speedAxis;
+      const phi = signs.steer * g.alpha * t.target[0];
+      if (!(v > 0)) fails.push(`${name}: forward gives v = ${v}`);
+      if (!(phi < 0)) fails.push(`${name}: right gives phi = ${phi}`);
+      if (!(t.view[0] > 0 && t.view[1] > 0)) fails.push(`${name}: view ${t.view}`);
+      const s1 = Math.sin(q[0]), c1 = Math.cos(q[0]);
+      const x = [-s1 * r(q), c1 * r(q), a * Math.sin(q[1]) - b * Math.cos(q[2])];
+      const ax = mappedAxes({ q, x, home, mode: { mapping } });
+      if (!ax || !(ax.across > 0 && ax.up > 0)) fails.push(`${name}: handle view ${JSON.stringify(ax)}`);
+      if (handTarget({ x: 1, y: 1 }, { mode: { mapping }, home: { ...home, signs: undefined } }, g))
+        fails.push(`${name}: a target without the signs`);
+    }
+  }
+  return fails;
+})()"#;
+
 /// Start the gateway on a given address (the helper always picks a free
 /// port); killed on drop.
 async fn start_on(addr: std::net::SocketAddr) -> Result<tokio::process::Child> {
@@ -262,12 +309,77 @@ async fn dashboard_in_headless_chromium() {
         return;
     };
     let _one = ONE_AT_A_TIME.lock().await;
-    if let Err(e) = run(&exe).await {
+    let signs = match run(&exe).await {
+        Ok(signs) => signs,
+        Err(e) => panic!("{e:#}"),
+    };
+    if let Err(e) = forward_under_the_other_signs(&exe, &signs).await {
         panic!("{e:#}");
     }
 }
 
-async fn run(exe: &std::path::Path) -> Result<()> {
+/// The gateway with the other mapping convention than its default (both
+/// signs flipped, from a `--config` file): the page reads the signs from
+/// the telemetry, so Grip + W still drives forward, toward the obstacle
+/// ahead, and the handle view names its axes accordingly.
+async fn forward_under_the_other_signs(exe: &std::path::Path, default: &Value) -> Result<()> {
+    let flip = |k: &str| -default[k].as_f64().unwrap_or(f64::NAN);
+    let (steer, speed) = (flip("steer"), flip("speed"));
+    anyhow::ensure!(
+        steer.abs() == 1.0 && speed.abs() == 1.0,
+        "default signs unknown: {default}"
+    );
+    let config = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("signs-{}.toml", std::process::id()));
+    std::fs::write(
+        &config,
+        format!("[arm]\nsteer_sign = {steer}\nspeed_sign = {speed}\n"),
+    )?;
+    let config_arg = config.to_string_lossy().into_owned();
+    let gw = Gateway::start(&["--sim", "--sim-scene", "obstacle", "--config", &config_arg]).await?;
+    let signs = gw.get("/api/state").await?["telemetry"]["home"]["signs"].clone();
+    assert_eq!(
+        signs,
+        serde_json::json!({"steer": steer, "speed": speed}),
+        "the config's signs are not in the telemetry"
+    );
+    let browser = Browser::launch(exe).await?;
+    let page = browser.new_page().await?;
+    page.set_viewport(1400, 1000, 1.0).await?;
+    page.navigate(&format!("http://{}/", gw.addr())).await?;
+    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+        .await?;
+    page.wait_for(&visible("hand"), WAIT).await?;
+    let up = if speed > 0.0 {
+        "+Δθ3 up"
+    } else {
+        "−Δθ3 up"
+    };
+    page.wait_for(
+        &format!("{}.includes('{up}')", text_of("handle-hint")),
+        WAIT,
+    )
+    .await
+    .context("the handle view does not name the speed axis by its sign")?;
+    page.click("#grip").await?;
+    let warning = drive_until_obstacle(&page).await?;
+    println!("signs {signs}: obstacle banner: {warning}");
+    assert!(
+        warning.as_str().is_some_and(|w| w.contains("front")),
+        "W should drive toward the obstacle ahead under signs {signs}: {warning}"
+    );
+    key(&page, "keyUp", "w", "KeyW", 87).await?;
+    let errors = browser.page_errors();
+    assert!(
+        errors.is_empty(),
+        "JavaScript errors on the page: {errors:#?}"
+    );
+    let _ = std::fs::remove_file(&config);
+    Ok(())
+}
+
+/// The main walk through the page; the gateway's default mapping signs.
+async fn run(exe: &std::path::Path) -> Result<Value> {
     let mut gw = Gateway::start(&["--sim", "--sim-scene", "obstacle"]).await?;
     let addr = gw.addr();
     let browser = Browser::launch(exe).await?;
@@ -297,6 +409,16 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     )
     .await
     .context("the simulated links never showed up")?;
+    let default_signs = gw.get("/api/state").await?["telemetry"]["home"]["signs"].clone();
+
+    // The hand's and the handle view's mapping under both conventions and
+    // both mappings, from the page's own modules.
+    let checks = page.eval(MAPPING_CHECKS).await?;
+    assert_eq!(
+        checks,
+        Value::Array(vec![]),
+        "mapping checks failed: {checks}"
+    );
 
     // A gain typed on the page is what the server has (a slower car, too,
     // for the drive below).
@@ -350,8 +472,20 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     assert!(
         warning
             .as_str()
-            .is_some_and(|w| w.contains("sensor S") && w.contains(" m")),
-        "the banner should name the sensor and its distance: {warning}"
+            .is_some_and(|w| w.contains("sensor S") && w.contains("front") && w.contains(" m")),
+        "the banner should name the front sensor and its distance: {warning}"
+    );
+    // W held still, grip held: the page keeps streaming its target (the
+    // gateway lets go of a hand silent for 0.5 s).
+    let streamed = hand_messages_in(&page, Duration::from_secs(1)).await?;
+    assert!(
+        streamed >= 15,
+        "{streamed} hand messages in 1 s with W held still (30 Hz expected)"
+    );
+    assert_eq!(
+        page.eval(&text_of("ro-grip")).await?,
+        "held",
+        "the grip was let go while W was held still"
     );
 
     // The screenshot of the running dashboard.
@@ -376,19 +510,23 @@ async fn run(exe: &std::path::Path) -> Result<()> {
         )
         .await?;
     let (cx, cy) = (centre[0].as_f64().unwrap(), centre[1].as_f64().unwrap());
+    let signs = gw.get("/api/state").await?["telemetry"]["home"]["signs"].clone();
+    let speed = signs["speed"]
+        .as_f64()
+        .context("no home.signs in the telemetry")?;
     mouse(&page, "mousePressed", cx, cy).await?;
     mouse(&page, "mouseMoved", cx, cy - 45.0).await?;
     let target = page
         .wait_for(
             &format!(
-                "{}.includes('joystick') && {1}.includes('Δθ3 -0.') && {1}",
+                "{}.includes('joystick') && {speed} * parseFloat({1}.split('Δθ3 ')[1]) > 0.1 && {1}",
                 text_of("hand-src"),
                 text_of("hand-target")
             ),
             WAIT,
         )
         .await
-        .context("dragging the joystick forward should ask for a negative Δθ3 (eq 5)")?;
+        .context("dragging the joystick forward should ask for Δθ3 of the speed sign (v = speed·β·Δθ3)")?;
     println!("joystick target: {target}");
     mouse(&page, "mouseReleased", cx, cy - 45.0).await?;
     page.wait_for(&format!("{}.includes('none')", text_of("hand-src")), WAIT)
@@ -531,5 +669,5 @@ async fn run(exe: &std::path::Path) -> Result<()> {
         foreign.is_empty(),
         "requests outside the gateway: {foreign:?}"
     );
-    Ok(())
+    Ok(default_signs)
 }

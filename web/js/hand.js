@@ -6,6 +6,58 @@ const SEND_HZ = 30;
 const KEY_RATE = 2.5;   // full deflection per second while a key is held
 const RETURN_RATE = 4;  // back to centre per second when released
 const PAD_DEADZONE = 0.08;
+const MIN_SPAN = 0.15;  // rad: full deflection asks for at least this offset
+const MAX_SPAN = 0.8;   // rad: and at most this, within the arm's reach
+
+const clampSpan = (v) => Math.min(MAX_SPAN, Math.max(MIN_SPAN, v));
+
+/**
+ * The forearm length b, from the home pose the telemetry gives: x0 is
+ * forward(q_home) (eq 22), r0 = a·cosθ2 + b·sinθ3 and z0 = a·sinθ2 − b·cosθ3,
+ * so b = (r0·sinθ2 − z0·cosθ2) / cos(θ2 − θ3).
+ */
+export function forearm(home) {
+  if (!home || !Array.isArray(home.q_home) || !Array.isArray(home.x0)) return NaN;
+  const [, q2, q3] = home.q_home;
+  const r0 = Math.hypot(home.x0[0], home.x0[1]), z0 = home.x0[2];
+  const d = Math.cos(q2 - q3);
+  return Math.abs(d) < 1e-6 ? NaN : (r0 * Math.sin(q2) - z0 * Math.cos(q2)) / d;
+}
+
+/**
+ * Where the hand puts the handle for a stick deflection `stick` ({x right,
+ * y forward}, each within ±1), under the mapping and signs of the telemetry
+ * frame `f` (`home.signs`: φ = steer·α·Δθ1, v = speed·β·Δθ3 or speed·β_r·Δr,
+ * eqs 5–7). Full deflection asks for the full command. Returns `target`
+ * (joint offsets from home, rad, as `{"type":"hand"}` takes them) and `view`
+ * ([across, up] on the handle view), or null while the signs are unknown:
+ * a hand that does not know which way is forward must not push.
+ */
+export function handTarget(stick, f, gains) {
+  const signs = f && f.home && f.home.signs;
+  if (!signs || Math.abs(signs.steer) !== 1 || Math.abs(signs.speed) !== 1) return null;
+  const g = gains || {};
+  const band = g.dead_band ?? 0.03;
+  const spanX = clampSpan(g.alpha > 0 ? band + (g.steer_max ?? 0.35) / g.alpha : 0.5);
+  // Steering right is φ < 0: Δθ1 of sign −steer.
+  const d1 = -signs.steer * stick.x * spanX;
+  if (!(f.mode && f.mode.mapping === 'cylindrical')) {
+    const spanY = clampSpan(g.beta > 0 ? band + (g.v_max ?? 2) / g.beta : 0.5);
+    // Forward is v > 0: Δθ3 of sign speed.
+    return { target: [d1, 0, signs.speed * stick.y * spanY], view: [stick.x * spanX, stick.y * spanY] };
+  }
+  // Cylindrical (eq 7): forward is Δr of sign speed. With θ2 left at home,
+  // Δr = b·(sin(θ3h + Δθ3) − sin θ3h), solved for Δθ3 (home within ±90°).
+  const b = forearm(f.home);
+  const q3h = f.home.q_home[2];
+  if (!(b > 0) || Math.cos(q3h) < 0.1) return null;
+  const spanR = g.beta_r > 0 ? band + (g.v_max ?? 2) / g.beta_r : 0.05;
+  const dr = signs.speed * stick.y * spanR;
+  const s = Math.max(-1, Math.min(1, Math.sin(q3h) + dr / b));
+  const d3 = Math.max(-MAX_SPAN, Math.min(MAX_SPAN, Math.asin(s) - q3h));
+  const up = signs.speed * b * (Math.sin(q3h + d3) - Math.sin(q3h));
+  return { target: [d1, 0, d3], view: [stick.x * spanX, up] };
+}
 
 const KEYS = {
   ArrowUp: [0, 1], KeyW: [0, 1],
@@ -21,12 +73,14 @@ function isTyping(el) {
 export class Hand {
   /**
    * @param {(msg: object) => boolean} send
-   * @param {() => {x: number, y: number}} spans full-deflection offsets, rad
+   * @param {() => {frame: object|null, gains: object|null}} context the
+   *   newest telemetry frame (mapping, home, signs) and the gains in force
    */
-  constructor(root, send, spans) {
+  constructor(root, send, context) {
     this.root = root;
     this.send = send;
-    this.spans = spans;
+    this.context = context;
+    this.sent = 0; // hand messages sent since load (diagnostics, tests)
     this.pad = root.querySelector('#joystick');
     this.knob = root.querySelector('#knob');
     this.gripBtn = root.querySelector('#grip');
@@ -141,20 +195,28 @@ export class Hand {
     else if (this.keys.size || this.keyStick.x || this.keyStick.y) { s = this.keyStick; source = 'keyboard'; }
     else if (pad && (pad.x || pad.y)) { s = pad; source = 'gamepad'; }
     this.knob.style.transform = `translate(${s.x * 52}px, ${-s.y * 52}px)`;
-    const span = this.spans();
-    // right steers right (+Δθ1); forward is −Δθ3 (eq 5: v = −β·Δθ3)
-    const target = [s.x * span.x, 0, -s.y * span.y];
-    this.target = [target[0], -target[2]];
-    // Stream while the hand does something; once it rests (released and
-    // centred) send one last target and go quiet, so an idle page does not
-    // keep the operator lease forever.
+    const { frame, gains } = this.context();
+    const aim = handTarget(s, frame, gains);
+    if (source !== this.source) { this.source = source; this.srcEl.textContent = `source: ${source}`; }
+    if (!aim) {
+      // No telemetry yet, so no signs: which way is forward is unknown.
+      this.target = null;
+      this.targetEl.textContent = 'waiting for telemetry (mapping signs)';
+      return;
+    }
+    const target = aim.target;
+    this.target = aim.view;
+    // Stream while the hand does something (every tick, also while a key is
+    // held still: the gateway lets go of a hand silent for 0.5 s); once it
+    // rests (released and centred) send one last target and go quiet, so an
+    // idle page does not keep the operator lease forever.
     const active = this.grip || s.x !== 0 || s.y !== 0;
     let ok = true;
     if (active || !this.idleSent) {
       ok = this.send({ type: 'hand', target, grip: this.grip });
+      if (ok) this.sent += 1;
       this.idleSent = !active && ok;
     }
-    if (source !== this.source) { this.source = source; this.srcEl.textContent = `source: ${source}`; }
     if (!(now - this.refusedAt < 3000)) this.targetEl.textContent = `Δθ1 ${target[0].toFixed(2)}  Δθ3 ${target[2].toFixed(2)} rad${ok ? '' : ' (not sent)'}`;
   }
 }

@@ -12,28 +12,39 @@ function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
 /**
  * Offsets of the handle on the mapped axes and the two unit directions in
- * the Phantom frame that move along them (spec §3; eqs 5–7).
- * Right = +Δθ1 (steers right, since φ = −α·Δθ1); up = the direction that
- * commands positive speed (−Δθ3, or −Δr for the cylindrical mapping).
+ * the Phantom frame that move along them (spec §3; eqs 5–7), under the
+ * mapping signs of the telemetry (`home.signs`: φ = steer·α·Δθ1,
+ * v = speed·β·Δθ3 or speed·β_r·Δr). Across: steering right (φ < 0), i.e.
+ * −steer·Δθ1. Up: forward (v > 0), i.e. speed·Δθ3, or speed·Δr for the
+ * cylindrical mapping. null until a frame with the signs has arrived.
  */
 export function mappedAxes(f) {
-  const q = f.q, qh = f.home && f.home.q_home;
-  if (!Array.isArray(q) || !Array.isArray(qh)) return null;
+  const q = f.q, qh = f.home && f.home.q_home, signs = f.home && f.home.signs;
+  if (!Array.isArray(q) || !Array.isArray(qh) || !signs) return null;
+  const { steer, speed } = signs;
+  if (Math.abs(steer) !== 1 || Math.abs(speed) !== 1) return null;
   const [s1, c1] = [Math.sin(q[0]), Math.cos(q[0])];
-  const right = [-c1, -s1, 0];
+  // ∂x/∂θ1 is along (−c1, −s1, 0) (eq 24); right is −steer times that.
+  const right = [steer * c1, steer * s1, 0];
+  const across = -steer * (q[0] - qh[0]);
   const cyl = f.mode && f.mode.mapping === 'cylindrical';
-  let fwd, across = q[0] - qh[0], up;
+  const sign = (k) => (k > 0 ? '+' : '−');
+  let fwd, up, label;
   if (cyl && Array.isArray(f.x) && Array.isArray(f.home.x0)) {
     const r = Math.hypot(f.x[0], f.x[1]);
     const r0 = Math.hypot(f.home.x0[0], f.home.x0[1]);
-    up = -(r - r0);
-    fwd = [s1, -c1, 0];
+    up = speed * (r - r0);
+    // +r is along (−s1, c1, 0).
+    fwd = [-speed * s1, speed * c1, 0];
+    label = `cylindrical: ${sign(-steer)}Δθ across, ${sign(speed)}Δr up`;
   } else {
     const [s3, c3] = [Math.sin(q[2]), Math.cos(q[2])];
-    up = -(q[2] - qh[2]);
-    fwd = [s1 * c3, -c1 * c3, -s3];
+    up = speed * (q[2] - qh[2]);
+    // ∂x/∂θ3 is along (−s1·c3, c1·c3, s3) (eq 24).
+    fwd = [-speed * s1 * c3, speed * c1 * c3, speed * s3];
+    label = `joint: ${sign(-steer)}Δθ1 across, ${sign(speed)}Δθ3 up`;
   }
-  return { across, up, right, fwd, cyl };
+  return { across, up, right, fwd, cyl, label };
 }
 
 export class HandleView {

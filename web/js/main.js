@@ -73,15 +73,8 @@ function command(of, wsMsg, method, path, body) {
   return api(method, path, body);
 }
 const tuning = new Tuning($('gains'), $('mode'), $('mode-error'), log, command);
-const hand = new Hand($('hand'), (msg) => link.send(msg), () => {
-  // Full stick deflection asks for the full command (eq 5), within reason.
-  const g = tuning.gains || {};
-  const band = g.dead_band ?? 0.03;
-  const x = g.alpha > 0 ? band + (g.steer_max ?? 0.35) / g.alpha : 0.5;
-  const y = g.beta > 0 ? band + (g.v_max ?? 2) / g.beta : 0.5;
-  const clamp = (v) => Math.min(0.8, Math.max(0.15, v));
-  return { x: clamp(x), y: clamp(y) };
-});
+// The hand aims by the newest telemetry (mapping, home, signs) and the gains.
+const hand = new Hand($('hand'), (msg) => link.send(msg), () => ({ frame, gains: tuning.gains }));
 
 // ---------- telemetry ----------
 function onMessage(msg, now) {
@@ -92,7 +85,7 @@ function onMessage(msg, now) {
     log(msg.kind || 'event', msg.detail, bad ? 'bad' : good ? 'ok' : '');
     if (msg.kind === 'gains') tuning.load();
   } else if (msg.type === 'error') {
-    if (msg.of === 'hand') { if (!probingHand) hand.refused(msg.error || ''); }
+    if (msg.of === 'hand') hand.refused(msg.error || '');
     else log(`error${msg.of ? ` (${msg.of})` : ''}`, msg.error, 'bad');
   }
 }
@@ -183,24 +176,10 @@ async function loadState() {
   const res = await api('GET', '/api/state');
   if (!res.ok || !res.body) return;
   const b = res.body;
-  // Which hand drives the simulated handle: the gateway's word if it says,
-  // else offer the joystick whenever simulated (the gateway refuses hand
-  // targets otherwise, and the panel then hides itself).
-  const human = b.sim_human ?? (b.sim && b.sim.human);
-  if (human !== undefined) hand.setEnabled(human === 'browser');
-  else if (!map.scene || !link.connected) hand.setEnabled(false);
-  else {
-    // The gateway does not say; ask it with a target it must refuse (out of
-    // ±1.5 rad): "only in --sim-human browser" means the hand is not ours,
-    // a range error means it is. The hand never moves on a refused target.
-    probingHand = true;
-    const res = await link.request('hand', { type: 'hand', target: [9, 9, 9], grip: false });
-    probingHand = false;
-    const why = (res.body && res.body.error) || '';
-    hand.setEnabled(!/only driven|not simulated|--sim-human/.test(why));
-  }
+  // The hand panel is for --sim-human browser only (the gateway says who
+  // holds the simulated handle; null when not simulated).
+  hand.setEnabled(b.sim_human === 'browser');
 }
-let probingHand = false;
 
 // Round-trip time of a tiny REST call, and the health answer as a second
 // opinion on the links when telemetry is quiet.
@@ -337,7 +316,7 @@ function renderStatus() {
 
   const ax = mappedAxes(f);
   const F = f.force && f.force.total;
-  $('handle-hint').textContent = ax ? (ax.cyl ? 'cylindrical: θ across, r up' : 'joint: θ1 across, θ3 up') : '';
+  $('handle-hint').textContent = ax ? ax.label : '';
   readouts($('handle-readouts'), [
     ['across', ax ? `${fmt(ax.across, 3)} rad` : '—', 'ro-across'],
     ['forward', ax ? `${fmt(ax.up, 3)} ${ax.cyl ? 'm' : 'rad'}` : '—', 'ro-up'],
@@ -353,7 +332,7 @@ setInterval(renderStatus, DOM_EVERY_MS);
 // ---------- drawing (requestAnimationFrame) ----------
 // Figures for diagnostics and the soak measurement (docs/benchmarks.md).
 const stats = { frames: 0, draws: 0, drawMsTotal: 0, drawMsMax: 0 };
-window.dashboard = { stats };
+window.dashboard = { stats, hand };
 
 function draw() {
   if (dirty) {
