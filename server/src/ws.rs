@@ -86,6 +86,7 @@ enum ClientMsg {
     SetMode { mode: Value },
     Hand { target: [f64; 3], grip: bool },
     Lease { action: LeaseAction },
+    Ping { id: serde_json::Number },
 }
 
 #[derive(Deserialize)]
@@ -151,6 +152,11 @@ impl Session {
                 }
             };
         }
+        if let ClientMsg::Ping { id } = msg {
+            // Anyone may measure the round trip; it commands nothing. The
+            // pong queues behind this client's telemetry, as a reply would.
+            return (Some(json!({"type": "pong", "id": id})), false);
+        }
         if let ClientMsg::Estop = msg {
             // Anyone may stop.
             self.state.estop();
@@ -165,7 +171,7 @@ impl Session {
             ClientMsg::SetMode { .. } => "set_mode",
             ClientMsg::Hand { .. } => "hand",
             ClientMsg::Lease { .. } => "lease",
-            ClientMsg::Auth { .. } | ClientMsg::Estop => "",
+            ClientMsg::Auth { .. } | ClientMsg::Estop | ClientMsg::Ping { .. } => "",
         };
         if !self.authed {
             return (
@@ -205,7 +211,9 @@ impl Session {
                 s.release(&self.me);
                 Ok(json!({"type": "ack", "of": of, "lease": {"yours": false}}))
             }
-            ClientMsg::Auth { .. } | ClientMsg::Estop => return (None, false),
+            ClientMsg::Auth { .. } | ClientMsg::Estop | ClientMsg::Ping { .. } => {
+                return (None, false);
+            }
         };
         (Some(reply.unwrap_or_else(|e| op_error(of, e))), false)
     }

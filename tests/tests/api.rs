@@ -399,6 +399,16 @@ async fn auth_rules_with_a_token() {
     assert!(e["error"].as_str().unwrap().contains("auth"), "{e}");
     ro.send(&json!({"type": "estop"})).await.unwrap();
     assert_eq!(ro.reply("estop").await.unwrap()["type"], "ack");
+    // Ping needs no token and takes no lease: the pong echoes the id.
+    ro.send(&json!({"type": "ping", "id": 41})).await.unwrap();
+    assert_eq!(
+        ro.next_of("pong").await.unwrap(),
+        json!({"type": "pong", "id": 41})
+    );
+    ro.send(&json!({"type": "ping", "id": "x"})).await.unwrap();
+    let e = ro.next_of("error").await.unwrap();
+    assert!(e["error"].as_str().unwrap().contains("bad message"), "{e}");
+    assert_eq!(gw.get("/api/lease").await.unwrap()["held"], false);
     // The token in the first message...
     ro.send(&json!({"type": "auth", "token": "hunter2"}))
         .await

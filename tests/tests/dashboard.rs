@@ -410,6 +410,18 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     .await
     .context("the simulated links never showed up")?;
     let default_signs = gw.get("/api/state").await?["telemetry"]["home"]["signs"].clone();
+    // The WebSocket round trip (ping → pong) is shown next to the REST one.
+    let sub = page
+        .wait_for(
+            &format!(
+                "{0}.includes('rtt ') && {0}.includes('http ') && {0}",
+                text_of("st-ws-sub")
+            ),
+            WAIT,
+        )
+        .await
+        .context("no WebSocket round trip on the page")?;
+    println!("websocket chip: {sub}");
 
     // The hand's and the handle view's mapping under both conventions and
     // both mappings, from the page's own modules.

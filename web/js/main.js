@@ -34,7 +34,7 @@ let fpsCount = 0, fpsAt = performance.now(), fps = 0;
 // One-way delay: (arrival − server time) minus the smallest such offset seen
 // recently, i.e. how late a frame is compared to the quickest frame.
 let offMin = Infinity, offMinPrev = Infinity, offBucketAt = 0, delayMs = NaN;
-let rttMs = NaN;
+let httpMs = NaN; // round trip of GET /api/health
 
 // ---------- views ----------
 const charts = $('charts');
@@ -130,6 +130,7 @@ function onLinkState(s) {
     $('banner-error').hidden = true;
     tuning.load();
     loadScene().then(loadState);
+    link.ping();
   } else if (s.attempt === 1) {
     log('ws', `lost: ${s.reason}`, 'bad');
   }
@@ -160,7 +161,8 @@ function renderConnection() {
     parts.push(`${fps.toFixed(0)} fps`);
     if (Number.isFinite(delayMs)) parts.push(`+${delayMs.toFixed(1)} ms`);
   }
-  if (Number.isFinite(rttMs)) parts.push(`rtt ${rttMs.toFixed(0)} ms`);
+  if (connected && Number.isFinite(link.rttMs)) parts.push(`rtt ${link.rttMs.toFixed(1)} ms`);
+  if (Number.isFinite(httpMs)) parts.push(`http ${httpMs.toFixed(0)} ms`);
   $('st-ws-sub').textContent = parts.join(' · ');
 }
 
@@ -181,15 +183,17 @@ async function loadState() {
   hand.setEnabled(b.sim_human === 'browser');
 }
 
-// Round-trip time of a tiny REST call, and the health answer as a second
-// opinion on the links when telemetry is quiet.
+// Round trips: the WebSocket's (ping → pong, the path commands take) every
+// second, and a tiny REST call's every 2 s (also a second opinion on the
+// gateway when telemetry is quiet).
 async function pollHealth() {
   const t0 = performance.now();
   const res = await api('GET', '/api/health', undefined, 2000);
-  if (res.ok) rttMs = performance.now() - t0;
-  else rttMs = NaN;
+  if (res.ok) httpMs = performance.now() - t0;
+  else httpMs = NaN;
 }
 setInterval(pollHealth, 2000);
+setInterval(() => { if (link.connected) link.ping(); }, 1000);
 
 // ---------- status rendering (10 Hz) ----------
 const STATE_CLASS = { Driving: 'ok', Homing: 'info', Disarmed: '', EStopped: 'bad', Fault: 'bad' };

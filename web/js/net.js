@@ -68,6 +68,21 @@ export class Link {
     this.timer = 0;
     this.connected = false;
     this.waiting = new Map(); // "of" → FIFO of resolvers; replies come in order
+    this.pingId = 0;
+    this.pingSent = new Map(); // id → performance.now() when sent
+    this.rttMs = NaN;          // last WebSocket round trip (ping → pong)
+  }
+
+  /**
+   * Send {"type":"ping","id":n}; the gateway's pong (queued behind this
+   * client's telemetry, like any reply) sets `rttMs`. Pings unanswered for
+   * 5 s are forgotten, and the figure is void.
+   */
+  ping() {
+    const now = performance.now();
+    for (const [id, t] of this.pingSent) if (now - t > 5000) { this.pingSent.delete(id); this.rttMs = NaN; }
+    const id = ++this.pingId;
+    if (this.send({ type: 'ping', id })) this.pingSent.set(id, now);
   }
 
   url() {
@@ -98,6 +113,11 @@ export class Link {
       let msg;
       try { msg = JSON.parse(ev.data); } catch { return; }
       if (!msg || typeof msg !== 'object') return;
+      if (msg.type === 'pong') {
+        const sent = this.pingSent.get(msg.id);
+        if (sent !== undefined) { this.pingSent.delete(msg.id); this.rttMs = now - sent; }
+        return;
+      }
       if ((msg.type === 'ack' || msg.type === 'error') && typeof msg.of === 'string') {
         const queue = this.waiting.get(msg.of);
         const pending = queue && queue.shift();
@@ -109,6 +129,8 @@ export class Link {
       if (this.ws !== ws) return;
       this.ws = null;
       this.connected = false;
+      this.pingSent.clear();
+      this.rttMs = NaN;
       this.failWaiting('connection lost before the gateway answered');
       this.retry(ev.reason || (ev.code === 1006 ? 'connection dropped' : `closed (${ev.code})`));
     };
