@@ -73,8 +73,13 @@ function command(of, wsMsg, method, path, body) {
   return api(method, path, body);
 }
 const tuning = new Tuning($('gains'), $('mode'), $('mode-error'), log, command);
-// The hand aims by the newest telemetry (mapping, home, signs) and the gains.
-const hand = new Hand($('hand'), (msg) => link.send(msg), () => ({ frame, gains: tuning.gains }));
+// The hand aims by the newest telemetry (mapping, home, signs) and the
+// gains; only by a frame of this connection: a restarted gateway may have
+// other signs.
+const hand = new Hand($('hand'), (msg) => link.send(msg), () => ({
+  frame: connected && frame && frameAt >= connectedAt ? frame : null,
+  gains: tuning.gains,
+}));
 
 // ---------- telemetry ----------
 function onMessage(msg, now) {
