@@ -121,3 +121,60 @@ async fn shutdown_commands_zero_before_the_loop_ends() {
     .await;
     wait_for("the car at rest", || speed(&shared) == 0.0).await;
 }
+
+/// The dead-man's rules, with the time given: a gripping hand silent for
+/// more than 0.5 s is let go once; an idle one (released, centred) never;
+/// a closed socket lets go only for the client that last moved the hand.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_hand_dead_man_lets_go_once_and_only_for_its_client() {
+    use server::lease::Holder;
+    use server::state::{HAND_TIMEOUT, LetGo};
+    let g = sim_gateway().await;
+    let s = g.shared.clone();
+    let (me, other) = (Holder::Ws(1), Holder::Ws(2));
+    let grip = |target: [f64; 3], grip: bool| {
+        s.hand(&me, HandTarget { target, grip }).unwrap();
+        Instant::now()
+    };
+    let mut events = s.outgoing.subscribe();
+
+    let at = grip([0.0; 3], true);
+    assert_eq!(s.hand_dead_man(None, at + HAND_TIMEOUT / 2), None);
+    assert_eq!(s.hand_dead_man(Some(&other), at), None, "not its client");
+    let later = at + HAND_TIMEOUT + Duration::from_millis(10);
+    assert_eq!(s.hand_dead_man(None, later), Some(LetGo::Silent));
+    assert_eq!(s.hand_dead_man(None, later), None, "let go once");
+    assert_eq!(
+        s.hand_dead_man(Some(&me), later),
+        None,
+        "nothing left to let go"
+    );
+
+    let at = grip([0.0, 0.0, 0.1], false);
+    assert_eq!(
+        s.hand_dead_man(Some(&me), at),
+        Some(LetGo::Closed),
+        "off home"
+    );
+
+    let at = grip([0.0; 3], false);
+    assert_eq!(
+        s.hand_dead_man(None, at + HAND_TIMEOUT * 4),
+        None,
+        "at rest"
+    );
+    assert_eq!(s.hand_dead_man(Some(&me), at), None, "at rest");
+
+    // Each let-go is an event naming why.
+    let mut whys = Vec::new();
+    while let Ok(e) = events.try_recv() {
+        if let server::state::Outgoing::Event(text) = e {
+            let v: serde_json::Value = serde_json::from_str(text.as_str()).unwrap();
+            if v["kind"] == "hand" {
+                whys.push(v["why"].as_str().unwrap().to_string());
+            }
+        }
+    }
+    assert_eq!(whys, ["silent", "closed"]);
+    g.stop().await;
+}

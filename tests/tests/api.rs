@@ -187,8 +187,8 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
 }
 
 /// The dead-man of `--sim-human browser`: a client grips and drives the car
-/// forward, then closes its socket (and, the second time, goes silent
-/// instead); the gateway lets go of the simulated grip and sends the hand
+/// forward, then closes its socket (then, the next times, drops the
+/// connection without a close frame, or goes silent instead); the gateway lets go of the simulated grip and sends the hand
 /// home, the supervisor goes `Homing`, the command is zero and the car stops.
 #[tokio::test]
 async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
@@ -197,7 +197,9 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
         .unwrap();
     let state = gw.get("/api/state").await.unwrap();
     assert_eq!(state["sim_human"], "browser", "{state}");
-    for how in ["closed", "silent"] {
+    // "dropped": the TCP connection ends without a close frame (a crashed
+    // browser); the gateway sees the socket close all the same.
+    for how in ["closed", "dropped", "silent"] {
         let mut ws = gw.ws("").await.unwrap();
         hand(&mut ws, [0.0, 0.0, 0.0], true).await;
         ws.until("Driving", |f| f["state"] == "Driving")
@@ -220,13 +222,18 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
                 ws.close().await.unwrap();
                 None
             }
+            "dropped" => {
+                drop(ws);
+                None
+            }
             _ => {
                 ws.go_silent();
                 Some(ws)
             }
         };
         let let_go = watch.event("hand").await.unwrap();
-        assert_eq!(let_go["why"], how, "{let_go}");
+        let why = if how == "dropped" { "closed" } else { how };
+        assert_eq!(let_go["why"], why, "{let_go}");
         assert_eq!(let_go["grip"], false, "{let_go}");
         if how == "silent" {
             assert!(
