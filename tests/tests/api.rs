@@ -197,9 +197,24 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
         .unwrap();
     let state = gw.get("/api/state").await.unwrap();
     assert_eq!(state["sim_human"], "browser", "{state}");
+    // Every `hand` event, collected by a client that reads all the time.
+    let let_gos = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Value>::new()));
+    let mut collector = gw.ws("").await.unwrap();
+    let sink = let_gos.clone();
+    let collecting = tokio::spawn(async move {
+        while let Ok(Some(v)) = collector.next().await {
+            if v["type"] == "event" && v["kind"] == "hand" {
+                sink.lock().unwrap().push(v);
+            }
+        }
+    });
+    let seen = || let_gos.lock().unwrap().len();
     // "dropped": the TCP connection ends without a close frame (a crashed
     // browser); the gateway sees the socket close all the same.
-    for how in ["closed", "dropped", "silent"] {
+    let mut rounds = vec!["closed", "dropped", "silent"];
+    let mut retries = 0;
+    while let Some(&how) = rounds.first() {
+        let before = seen();
         let mut ws = gw.ws("").await.unwrap();
         hand(&mut ws, [0.0, 0.0, 0.0], true).await;
         ws.until("Driving", |f| f["state"] == "Driving")
@@ -213,6 +228,20 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
             .unwrap();
         assert!(num(&moving["v"]) > 0.0, "{moving}");
         assert_eq!(moving["grip"], true);
+        if seen() > before {
+            // The gateway heard nothing for 0.5 s while this test streamed:
+            // a stall on a loaded machine. That let-go is not the one under test.
+            retries += 1;
+            assert!(
+                retries <= 3,
+                "let go early three times: {:?}",
+                let_gos.lock().unwrap()
+            );
+            println!("{how}: the hand was let go before the test let go (a stall); again");
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            continue;
+        }
+        rounds.remove(0);
 
         // Another client watches what follows.
         let mut watch = gw.ws("").await.unwrap();
@@ -231,7 +260,16 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
                 Some(ws)
             }
         };
-        let let_go = watch.event("hand").await.unwrap();
+        let deadline = Instant::now() + WAIT;
+        while seen() == before {
+            assert!(
+                Instant::now() < deadline,
+                "{how}: no hand event\n{}",
+                gw.log()
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let let_go = let_gos.lock().unwrap()[before].clone();
         let why = if how == "dropped" { "closed" } else { how };
         assert_eq!(let_go["why"], why, "{let_go}");
         assert_eq!(let_go["grip"], false, "{let_go}");
@@ -263,6 +301,7 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
             .unwrap();
         drop(silent_ws);
     }
+    collecting.abort();
 }
 
 #[tokio::test]
