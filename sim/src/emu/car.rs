@@ -14,7 +14,7 @@
 //! stops calling `command()`, and the plant's failsafe brakes (as the real
 //! car's firmware does). E-stop and hold commands reach the plant as zero.
 
-use super::Ticker;
+use super::{Ticker, Worker, lock};
 use crate::plant::CarPlant;
 use control_core::params::MAX_SENSORS;
 use drivers::health::SeqVerdict;
@@ -25,8 +25,7 @@ use drivers::vehicle::{
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::thread::{self, JoinHandle};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Most physics sub-steps after a stall.
@@ -77,19 +76,14 @@ pub struct CarStats {
 }
 
 struct Shared {
-    stop: AtomicBool,
     stats: Mutex<CarStats>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// A running car endpoint; stops when dropped.
 pub struct CarEndpoint {
     shared: Arc<Shared>,
     local: SocketAddr,
-    thread: Option<JoinHandle<()>>,
+    worker: Worker,
 }
 
 impl CarEndpoint {
@@ -99,17 +93,14 @@ impl CarEndpoint {
         let local = sock.local_addr()?;
         sock.set_nonblocking(true)?;
         let shared = Arc::new(Shared {
-            stop: AtomicBool::new(false),
             stats: Mutex::new(CarStats::default()),
         });
         let sh = Arc::clone(&shared);
-        let thread = thread::Builder::new()
-            .name("car-emu".into())
-            .spawn(move || run(plant, &config, &sock, &sh))?;
+        let worker = Worker::spawn("car-emu", move |stop| run(plant, &config, &sock, &sh, stop))?;
         Ok(Self {
             shared,
             local,
-            thread: Some(thread),
+            worker,
         })
     }
 
@@ -125,20 +116,7 @@ impl CarEndpoint {
 
     /// Stop the endpoint and close its socket (the car goes silent).
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for CarEndpoint {
-    fn drop(&mut self) {
-        self.shutdown();
+        self.worker.stop();
     }
 }
 
@@ -146,7 +124,13 @@ fn every(step_rate: u32, rate: u32) -> u64 {
     u64::from((step_rate / rate.max(1)).max(1))
 }
 
-fn run(mut plant: impl CarPlant, cfg: &CarEndpointConfig, sock: &UdpSocket, sh: &Shared) {
+fn run(
+    mut plant: impl CarPlant,
+    cfg: &CarEndpointConfig,
+    sock: &UdpSocket,
+    sh: &Shared,
+    stop: &AtomicBool,
+) {
     let step_rate = cfg.step_rate_hz.max(1);
     let period = Duration::from_secs_f64(1.0 / f64::from(step_rate));
     let dt = period.as_secs_f64();
@@ -164,7 +148,7 @@ fn run(mut plant: impl CarPlant, cfg: &CarEndpointConfig, sock: &UdpSocket, sh: 
     let mut sim_time = 0.0;
     let mut rx = [0u8; 2048];
     let mut out = Vec::with_capacity(MAX_PACKET);
-    while !sh.stop.load(Ordering::SeqCst) {
+    while !stop.load(Ordering::SeqCst) {
         let elapsed = ticker.wait();
         tick += u64::from(elapsed);
 

@@ -20,7 +20,7 @@
 //! an unplug (its encoder counts and clock continue); the gateway must say
 //! Hello again.
 
-use super::Ticker;
+use super::{Ticker, Worker, lock};
 use crate::plant::ArmPlant;
 use drivers::arm::{
     self, Command, Decoder, HelloAck, Message, PROTOCOL_VERSION, STATUS_ENABLED,
@@ -31,8 +31,7 @@ use drivers::serialport::{SerialPort, TTYPort};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::thread::{self, JoinHandle};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Most 1 ms sub-steps the plant is advanced by after a stall.
@@ -98,7 +97,6 @@ pub struct FirmwareStats {
 }
 
 struct Shared {
-    stop: AtomicBool,
     port: Mutex<Option<TTYPort>>,
     pts: Mutex<Option<PathBuf>>,
     generation: AtomicU64,
@@ -107,22 +105,17 @@ struct Shared {
     inject: Mutex<Vec<u8>>,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
 /// A running emulated firmware; stops when dropped.
 pub struct Firmware {
     shared: Arc<Shared>,
     config: FirmwareConfig,
-    thread: Option<JoinHandle<()>>,
+    worker: Option<Worker>,
 }
 
 impl Firmware {
     /// Open a pty and start serving `plant` on it.
     pub fn spawn(plant: impl ArmPlant + 'static, config: FirmwareConfig) -> io::Result<Self> {
         let shared = Arc::new(Shared {
-            stop: AtomicBool::new(false),
             port: Mutex::new(None),
             pts: Mutex::new(None),
             generation: AtomicU64::new(0),
@@ -133,14 +126,12 @@ impl Firmware {
         let mut fw = Self {
             shared: Arc::clone(&shared),
             config: config.clone(),
-            thread: None,
+            worker: None,
         };
         fw.plug()?;
-        fw.thread = Some(
-            thread::Builder::new()
-                .name("firmware-emu".into())
-                .spawn(move || run(plant, &config, &shared))?,
-        );
+        fw.worker = Some(Worker::spawn("firmware-emu", move |stop| {
+            run(plant, &config, &shared, stop)
+        })?);
         Ok(fw)
     }
 
@@ -210,9 +201,8 @@ impl Firmware {
     }
 
     fn shutdown(&mut self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+        if let Some(mut w) = self.worker.take() {
+            w.stop();
         }
         self.unplug();
     }
@@ -253,7 +243,7 @@ impl Session {
     }
 }
 
-fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
+fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared, stop: &AtomicBool) {
     let period = Duration::from_secs_f64(1.0 / f64::from(cfg.rate_hz.max(1)));
     let dt = period.as_secs_f64();
     let boot = Instant::now();
@@ -272,7 +262,7 @@ fn run(mut plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared) {
         watchdog_ms: u16::try_from(cfg.watchdog.as_millis()).unwrap_or(u16::MAX),
     };
     let mut overrun = false;
-    while !sh.stop.load(Ordering::SeqCst) {
+    while !stop.load(Ordering::SeqCst) {
         let elapsed = ticker.wait();
         let now = Instant::now();
         if elapsed > 1 {

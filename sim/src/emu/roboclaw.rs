@@ -17,8 +17,10 @@ use drivers::serialport::{SerialPort, TTYPort};
 use std::io::{self, Read, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
-use std::thread::{self, JoinHandle};
+use std::sync::{Arc, Mutex};
+use std::thread;
+
+use super::{Worker, lock};
 use std::time::{Duration, Instant};
 
 /// Quiet time after which a partial packet is discarded.
@@ -75,20 +77,15 @@ struct Motors {
 }
 
 struct Shared {
-    stop: AtomicBool,
     motors: Mutex<Motors>,
     stats: Mutex<RoboclawStats>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// A running emulated Roboclaw; stops when dropped.
 pub struct RoboclawEmu {
     shared: Arc<Shared>,
     path: PathBuf,
-    thread: Option<JoinHandle<()>>,
+    worker: Worker,
 }
 
 impl RoboclawEmu {
@@ -105,7 +102,6 @@ impl RoboclawEmu {
             .set_timeout(Duration::from_millis(1))
             .map_err(io::Error::from)?;
         let shared = Arc::new(Shared {
-            stop: AtomicBool::new(false),
             motors: Mutex::new(Motors {
                 commanded: [0; 2],
                 pos: [0.0; 2],
@@ -117,13 +113,11 @@ impl RoboclawEmu {
             stats: Mutex::new(RoboclawStats::default()),
         });
         let sh = Arc::clone(&shared);
-        let thread = thread::Builder::new()
-            .name("roboclaw-emu".into())
-            .spawn(move || run(master, &config, &sh))?;
+        let worker = Worker::spawn("roboclaw-emu", move |stop| run(master, &config, &sh, stop))?;
         Ok(Self {
             shared,
             path,
-            thread: Some(thread),
+            worker,
         })
     }
 
@@ -157,30 +151,17 @@ impl RoboclawEmu {
 
     /// Stop the thread and close the pty.
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        self.worker.stop();
     }
 }
 
-impl Drop for RoboclawEmu {
-    fn drop(&mut self) {
-        self.shutdown();
-    }
-}
-
-fn run(mut port: TTYPort, cfg: &RoboclawConfig, sh: &Shared) {
+fn run(mut port: TTYPort, cfg: &RoboclawConfig, sh: &Shared, stop: &AtomicBool) {
     let mut dec = RequestDecoder::new(cfg.address);
     let mut buf = [0u8; 256];
     let mut last_byte = Instant::now();
     let mut last_step = Instant::now();
     let mut out = Vec::with_capacity(16);
-    while !sh.stop.load(Ordering::SeqCst) {
+    while !stop.load(Ordering::SeqCst) {
         // Reads wait at most 1 ms, which also paces the motor model.
         let n = match port.read(&mut buf) {
             Ok(n) => n,
