@@ -608,14 +608,29 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     assert_eq!(status, 200, "kill the simulated car: {v}");
     page.wait_for(&format!("{} === 'DOWN'", text_of("st-vehicle")), WAIT)
         .await?;
-    page.click("#reset").await?;
-    let refusal = page
-        .wait_for(
-            &format!("{0}.includes('refused') && {0}", text_of("reset-msg")),
-            WAIT,
-        )
-        .await?;
-    println!("reset refusal shown: {refusal}");
+    // On a loaded machine the arm link can blip too, and the supervisor then
+    // names it first (a correct refusal); ask again until the vehicle is named.
+    let mut refusal = Value::Null;
+    for attempt in 0..5 {
+        page.eval("document.getElementById('reset-msg').textContent = ''")
+            .await?;
+        page.click("#reset").await?;
+        refusal = page
+            .wait_for(
+                &format!("{0}.includes('refused') && {0}", text_of("reset-msg")),
+                WAIT,
+            )
+            .await?;
+        println!("reset refusal shown (attempt {attempt}): {refusal}");
+        if refusal.as_str().is_some_and(|r| r.contains("vehicle")) {
+            break;
+        }
+        assert!(
+            refusal.as_str().is_some_and(|r| r.contains("arm link")),
+            "a refusal names the link that is down: {refusal}"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
     assert!(
         refusal.as_str().is_some_and(|r| r.contains("vehicle")),
         "the refusal should name the vehicle link: {refusal}"
