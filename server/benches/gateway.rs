@@ -21,12 +21,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
-use control_core::{Drive, Mode};
 use hdrhistogram::Histogram;
 use server::cli::SimHuman;
 use server::config::Config;
 use server::control::{LoopReport, Pacer};
-use server::gateway::{self, Options, Running};
+use server::gateway::Running;
 
 struct Args {
     cpu: i32,
@@ -163,23 +162,7 @@ fn start(
 ) -> Result<Running> {
     let config = config();
     let rig = server::simrig::start_via(&config, human, None, via)?;
-    rt.block_on(async move {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        gateway::start(
-            Options {
-                config,
-                token: None,
-                base_mode: Mode {
-                    drive: Drive::Full,
-                    ..Mode::default()
-                },
-            },
-            rig.devices,
-            Some(rig.hooks),
-            listener,
-        )
-        .await
-    })
+    rt.block_on(rig.serve_loopback(config))
 }
 
 struct LoopRun {

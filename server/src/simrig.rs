@@ -36,6 +36,28 @@ pub struct SimRig {
     pub hooks: SimHooks,
 }
 
+impl SimRig {
+    /// Serve this rig on a free loopback port with drive `full` and no token,
+    /// as `--sim` does: the in-process gateway of tests and benchmarks.
+    pub async fn serve_loopback(self, config: Config) -> anyhow::Result<crate::gateway::Running> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        crate::gateway::start(
+            crate::gateway::Options {
+                config,
+                token: None,
+                base_mode: control_core::Mode {
+                    drive: control_core::Drive::Full,
+                    ..control_core::Mode::default()
+                },
+            },
+            self.devices,
+            Some(self.hooks),
+            listener,
+        )
+        .await
+    }
+}
+
 /// Make the configured sensors those of the simulated car.
 pub fn align_sensors(config: &mut Config, car: &CarParams) {
     let threshold = config.vehicle.sensors.first().map_or(0.5, |s| s.threshold);

@@ -6,10 +6,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use control_core::{Drive, Mode};
 use server::cli::SimHuman;
 use server::config::Config;
-use server::gateway::{self, Options};
 
 struct Counting;
 
@@ -46,22 +44,7 @@ async fn the_loop_does_not_allocate_per_tick() {
     server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
     // The scripted hand drives and releases: states change, forces act, events fire.
     let rig = server::simrig::start(&config, SimHuman::Script, None).unwrap();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let g = gateway::start(
-        Options {
-            config,
-            token: None,
-            base_mode: Mode {
-                drive: Drive::Full,
-                ..Mode::default()
-            },
-        },
-        rig.devices,
-        Some(rig.hooks),
-        listener,
-    )
-    .await
-    .unwrap();
+    let g = rig.serve_loopback(config).await.unwrap();
     let shared = g.shared.clone();
     let who = server::lease::Holder::Rest("t".into());
     // A gain change allocates inside control-core (`Gains::validate` formats

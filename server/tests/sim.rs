@@ -5,32 +5,17 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use control_core::{Drive, Mode, VehicleCommand};
+use control_core::VehicleCommand;
 use server::cli::SimHuman;
 use server::config::Config;
-use server::gateway::{self, Options, Running};
+use server::gateway::Running;
 use server::state::{HandTarget, Shared};
 
 async fn sim_gateway() -> Running {
     let mut config = Config::default();
     server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
     let rig = server::simrig::start(&config, SimHuman::Browser, None).unwrap();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    gateway::start(
-        Options {
-            config,
-            token: None,
-            base_mode: Mode {
-                drive: Drive::Full,
-                ..Mode::default()
-            },
-        },
-        rig.devices,
-        Some(rig.hooks),
-        listener,
-    )
-    .await
-    .unwrap()
+    rig.serve_loopback(config).await.unwrap()
 }
 
 async fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
