@@ -33,6 +33,17 @@ async fn forward(ws: &mut Ws, amount: f64) -> [f64; 3] {
     [0.0, 0.0, sign * amount]
 }
 
+/// Grip at home so the supervisor arms, wait for `Driving`, then hold the
+/// handle `amount` rad forward.
+async fn arm_and_push(ws: &mut Ws, amount: f64) {
+    hand(ws, [0.0, 0.0, 0.0], true).await;
+    ws.until("Driving", |f| f["state"] == "Driving")
+        .await
+        .unwrap();
+    let ahead = forward(ws, amount).await;
+    hand(ws, ahead, true).await;
+}
+
 #[tokio::test]
 async fn health_shows_both_links_up_and_telemetry_flows_at_its_rate() {
     let gw = Gateway::start(&["--sim", "--sim-human", "idle"])
@@ -93,12 +104,7 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     let mut ws = gw.ws("").await.unwrap();
     let mut watch = gw.ws("").await.unwrap();
     // Grip at home: the supervisor arms; push the throttle: the car drives.
-    hand(&mut ws, [0.0, 0.0, 0.0], true).await;
-    ws.until("Driving", |f| f["state"] == "Driving")
-        .await
-        .unwrap();
-    let ahead = forward(&mut ws, 0.25).await;
-    hand(&mut ws, ahead, true).await;
+    arm_and_push(&mut ws, 0.25).await;
     let moving = ws
         .until("the car moving", |f| f64::abs(num(&f["true_speed"])) > 0.3)
         .await
@@ -216,12 +222,7 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
     while let Some(&how) = rounds.first() {
         let before = seen();
         let mut ws = gw.ws("").await.unwrap();
-        hand(&mut ws, [0.0, 0.0, 0.0], true).await;
-        ws.until("Driving", |f| f["state"] == "Driving")
-            .await
-            .unwrap();
-        let ahead = forward(&mut ws, 0.25).await;
-        hand(&mut ws, ahead, true).await;
+        arm_and_push(&mut ws, 0.25).await;
         let moving = ws
             .until("the car moving forward", |f| num(&f["true_speed"]) > 0.3)
             .await
@@ -613,12 +614,7 @@ async fn killing_the_car_endpoint_faults_and_commands_zero() {
         .await
         .unwrap();
     let mut ws = gw.ws("").await.unwrap();
-    hand(&mut ws, [0.0, 0.0, 0.0], true).await;
-    ws.until("Driving", |f| f["state"] == "Driving")
-        .await
-        .unwrap();
-    let ahead = forward(&mut ws, 0.2).await;
-    hand(&mut ws, ahead, true).await;
+    arm_and_push(&mut ws, 0.2).await;
     ws.until("a command", |f| num(&f["v"]) > 0.05)
         .await
         .unwrap();
