@@ -7,6 +7,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use drivers::arm::joints::{JointConfig, JointDecoder};
 use drivers::arm::{self, Message, Sample};
 use drivers::roboclaw::{self, Reply, Request, RequestDecoder};
+use drivers::vehicle::auth::Key;
 use drivers::vehicle::{self, Body, CarCommand, Header, Packet, Telemetry};
 use std::hint::black_box;
 
@@ -53,6 +54,7 @@ fn arm_frames(c: &mut Criterion) {
 
 fn vehicle_packets(c: &mut Criterion) {
     let header = Header {
+        link_id: 1,
         session: 0xABCD,
         seq: 99,
         time_us: 1_234_567,
@@ -78,16 +80,23 @@ fn vehicle_packets(c: &mut Criterion) {
         header,
         body: Body::Telemetry(t),
     };
+    let key = Key::from_bytes(&[0x42; 32]);
     let mut out = Vec::with_capacity(vehicle::MAX_PACKET);
     for (name, p) in [
         ("vehicle command", command),
         ("vehicle telemetry (8 sensors)", telemetry),
     ] {
+        // Both include tagging and checking the HMAC-SHA256 (the cost of authentication).
         c.bench_function(&format!("{name} encode+decode"), |b| {
             b.iter(|| {
-                vehicle::encode(black_box(&p), &mut out);
-                black_box(vehicle::decode(black_box(&out)))
+                vehicle::encode(black_box(&p), &key, &mut out);
+                black_box(vehicle::decode(black_box(&out), &key))
             })
+        });
+        vehicle::encode(&p, &key, &mut out);
+        let content = out[..out.len() - vehicle::auth::TAG_LEN].to_vec();
+        c.bench_function(&format!("{name} HMAC tag only"), |b| {
+            b.iter(|| black_box(key.tag(&[black_box(&content)])))
         });
     }
 }

@@ -33,6 +33,14 @@ pub struct LinkHealth {
     pub foreign: u64,
     /// Frames dropped as duplicated or reordered (sequence number not newer).
     pub stale: u64,
+    /// Datagrams whose authentication tag does not verify (forged, corrupted, another key).
+    pub forged: u64,
+    /// Authentic datagrams seen before (this session's, or an earlier session's): replays.
+    pub replayed: u64,
+    /// Datagrams of no session admitted by the handshake, or unsigned (protocol version 1).
+    pub unauthenticated: u64,
+    /// Authentic datagrams carrying values no real sensor reports.
+    pub implausible: u64,
     /// Frames the peer sent that never arrived (gaps in the sequence numbers).
     pub lost: u64,
     /// Time since the last valid frame, `None` before the first.
@@ -50,7 +58,15 @@ pub struct LinkHealth {
 impl LinkHealth {
     /// All frames dropped for any reason (the dashboard's `dropped`).
     pub fn dropped(&self) -> u64 {
-        self.crc_errors + self.framing_errors + self.malformed + self.foreign + self.stale
+        self.crc_errors
+            + self.framing_errors
+            + self.malformed
+            + self.foreign
+            + self.stale
+            + self.forged
+            + self.replayed
+            + self.unauthenticated
+            + self.implausible
     }
 }
 
@@ -95,6 +111,8 @@ impl HealthTracker {
 
     /// A valid frame was accepted at `now`.
     pub fn on_frame(&mut self, now: Instant) {
+        // A silence nobody looked at is still a silence: a frame after it is a reconnect.
+        self.update_up(now);
         self.counters.frames += 1;
         self.last_frame = Some(now);
         let start = *self.window_start.get_or_insert(now);

@@ -12,7 +12,9 @@
 //! - [`health`]: link health tracking, sequence-number filter.
 //! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::link`]: serial adapter).
 //! - [`roboclaw`]: Basicmicro packet serial codec and a blocking client.
-//! - [`vehicle`]: the UDP protocol to the car ([`vehicle::link`]: gateway-side adapter).
+//! - [`vehicle`]: the authenticated UDP protocol to the car: [`vehicle::auth`] (keys, tags),
+//!   [`vehicle::session`] and [`vehicle::car`] (the two ends, sans-IO), [`vehicle::link`] (the
+//!   gateway's UDP adapter).
 //! - [`serial`]: listing serial ports.
 //!
 //! Protocol documents: `docs/protocols/{arm,roboclaw,vehicle}.md`.

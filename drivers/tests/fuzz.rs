@@ -5,6 +5,7 @@ use drivers::arm::joints::{JointConfig, JointDecoder};
 use drivers::arm::{self, Command, Decoder, Message, Sample};
 use drivers::cobs;
 use drivers::roboclaw::{self, Request, RequestDecoder};
+use drivers::vehicle::auth::Key;
 use drivers::vehicle::{self, Body, CarCommand, Header, Heartbeat, Packet, Telemetry};
 use proptest::prelude::*;
 
@@ -58,14 +59,19 @@ fn request() -> impl Strategy<Value = Request> {
 }
 
 fn packet() -> impl Strategy<Value = Packet> {
-    let header =
-        (any::<u32>(), any::<u32>(), any::<u64>()).prop_map(|(session, seq, time_us)| Header {
+    let header = (any::<u8>(), any::<u32>(), any::<u32>(), any::<u64>()).prop_map(
+        |(link_id, session, seq, time_us)| Header {
+            link_id,
             session,
             seq,
             time_us,
-        });
-    // Values that survive f32 exactly, so a round trip compares equal.
+        },
+    );
+    // Values that survive f32 exactly, so a round trip compares equal; within
+    // what a real IMU and wheel encoder report.
     let f = || (-1000i32..1000).prop_map(|x| f64::from(x) / 8.0);
+    let gyro = || (-270i32..270).prop_map(|x| f64::from(x) / 8.0);
+    let speed = || (-400i32..400).prop_map(|x| f64::from(x) / 8.0);
     let body = prop_oneof![
         (-400i32..400, -12i32..12, any::<u8>()).prop_map(|(s, t, flags)| Body::Command(
             CarCommand {
@@ -74,18 +80,21 @@ fn packet() -> impl Strategy<Value = Packet> {
                 flags
             }
         )),
-        (any::<u32>(), any::<u32>(), any::<u64>()).prop_map(|(a, b, c)| Body::Heartbeat(
+        (any::<u32>(), any::<u64>(), any::<u32>()).prop_map(|(a, b, c)| Body::Heartbeat(
             Heartbeat {
-                echo_session: a,
-                echo_seq: b,
-                echo_time_us: c
+                echo_seq: a,
+                echo_time_us: b,
+                hold_us: c
             }
         )),
+        any::<[u8; 16]>().prop_map(|nonce_g| Body::Hello { nonce_g }),
+        (any::<[u8; 16]>(), any::<[u8; 16]>())
+            .prop_map(|(nonce_g, nonce_c)| Body::Welcome { nonce_g, nonce_c }),
         (
             [f(), f(), f()],
-            [f(), f(), f()],
+            [gyro(), gyro(), gyro()],
             prop::collection::vec(0u32..4000, 0..=8),
-            proptest::option::of(f()),
+            proptest::option::of(speed()),
             proptest::option::of(f()),
             any::<bool>()
         )
@@ -190,24 +199,29 @@ proptest! {
 
     #[test]
     fn vehicle_decoder_survives_anything(bytes in prop::collection::vec(any::<u8>(), 0..200)) {
-        let _ = vehicle::decode(&bytes);
-        // Even with our magic and version in front.
-        let mut ours = b"HT\x01".to_vec();
+        let key = Key::insecure();
+        let _ = vehicle::decode(&bytes, &key);
+        // Even with our magic and version in front; and past the tag check.
+        let mut ours = b"HT\x02".to_vec();
         ours.extend_from_slice(&bytes);
-        let _ = vehicle::decode(&ours);
+        let _ = vehicle::decode(&ours, &key);
+        if let Ok(f) = vehicle::parse(&ours) {
+            let _ = f.body();
+        }
     }
 
     #[test]
     fn vehicle_packets_roundtrip_and_damage_is_caught(p in packet(), at in any::<prop::sample::Index>(),
                                                        x in 1u8..=255, cut in any::<prop::sample::Index>()) {
+        let key = Key::from_bytes(&[0x5a; 32]);
         let mut out = Vec::new();
-        vehicle::encode(&p, &mut out);
+        vehicle::encode(&p, &key, &mut out);
         prop_assert!(out.len() <= vehicle::MAX_PACKET);
-        prop_assert_eq!(vehicle::decode(&out).unwrap(), p);
+        prop_assert_eq!(vehicle::decode(&out, &key).unwrap(), p);
         let mut bad = out.clone();
         bad[at.index(out.len())] ^= x;
-        prop_assert!(vehicle::decode(&bad).is_err());
-        prop_assert!(vehicle::decode(&out[..cut.index(out.len())]).is_err());
+        prop_assert!(vehicle::decode(&bad, &key).is_err());
+        prop_assert!(vehicle::decode(&out[..cut.index(out.len())], &key).is_err());
     }
 
     #[test]

@@ -1,31 +1,45 @@
-//! The vehicle link over real UDP on loopback, against the emulated car endpoint and a raw fake car.
+//! The vehicle link's UDP adapter over real sockets on loopback, against the
+//! emulated car endpoint: the adapter's own proof (the protocol's rules are
+//! shown in virtual time in `vehicle_pair.rs`), and the attacks that found the
+//! link unauthenticated, replayed against the real car endpoint.
 #![allow(clippy::unwrap_used)]
 
 mod common;
 
 use common::{RecordingCar, wait_until};
 use control_core::VehicleCommand;
+use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink, VehicleLinkConfig};
-use drivers::vehicle::{
-    Body, CMD_ESTOP, CMD_HOLD, Header, Packet, Telemetry, decode, encode, new_session_id,
-};
+use drivers::vehicle::session::{GatewaySession, SessionConfig};
+use drivers::vehicle::{Body, CMD_ESTOP, CMD_HOLD, CarCommand, Header, Packet, encode};
 use sim::emu::car::{CarEndpoint, CarEndpointConfig};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 const HANG: Duration = Duration::from_secs(5);
 
+fn key() -> Key {
+    Key::from_bytes(&[0x77; 32])
+}
+
+fn car_config() -> CarEndpointConfig {
+    CarEndpointConfig {
+        key: key(),
+        ..CarEndpointConfig::default()
+    }
+}
+
 fn loopback_config(car: SocketAddr) -> VehicleLinkConfig {
     VehicleLinkConfig {
         bind: SocketAddr::from(([127, 0, 0, 1], 0)),
-        ..VehicleLinkConfig::new(car)
+        ..VehicleLinkConfig::new(car, key())
     }
 }
 
 #[test]
 fn commands_reach_the_plant_and_telemetry_comes_back() {
     let (plant, log) = RecordingCar::new();
-    let car = CarEndpoint::spawn(plant, CarEndpointConfig::default()).unwrap();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
     let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
     let cmd = VehicleCommand {
         v: 1.0,
@@ -54,7 +68,7 @@ fn commands_reach_the_plant_and_telemetry_comes_back() {
 #[test]
 fn silence_marks_the_link_down_and_a_restarted_car_brings_it_back() {
     let (plant, _) = RecordingCar::new();
-    let car = CarEndpoint::spawn(plant, CarEndpointConfig::default()).unwrap();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
     let addr = car.local_addr();
     let link = VehicleLink::spawn(loopback_config(addr)).unwrap();
     assert!(wait_until(HANG, || link.health().up));
@@ -80,7 +94,7 @@ fn silence_marks_the_link_down_and_a_restarted_car_brings_it_back() {
         plant,
         CarEndpointConfig {
             bind: addr,
-            ..CarEndpointConfig::default()
+            ..car_config()
         },
     )
     .unwrap();
@@ -93,7 +107,7 @@ fn silence_marks_the_link_down_and_a_restarted_car_brings_it_back() {
 #[test]
 fn a_stalled_control_loop_sends_hold_and_the_plant_sees_zero() {
     let (plant, log) = RecordingCar::new();
-    let car = CarEndpoint::spawn(plant, CarEndpointConfig::default()).unwrap();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
     let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
     link.send(VehicleCommand { v: 2.0, steer: 0.0 }, false);
     assert!(wait_until(HANG, || log
@@ -132,12 +146,13 @@ fn a_stalled_control_loop_sends_hold_and_the_plant_sees_zero() {
 #[test]
 fn dropping_the_handle_sends_estop() {
     let (plant, log) = RecordingCar::new();
-    let car = CarEndpoint::spawn(plant, CarEndpointConfig::default()).unwrap();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
     let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
     assert!(wait_until(HANG, || {
         link.send(VehicleCommand { v: 1.0, steer: 0.0 }, false);
         car.stats().commands > 5
     }));
+    let before = car.stats().commands;
     drop(link);
     assert!(wait_until(HANG, || {
         car.stats()
@@ -145,99 +160,110 @@ fn dropping_the_handle_sends_estop() {
             .is_some_and(|c| c.flags & CMD_ESTOP != 0)
     }));
     assert_eq!(log.lock().unwrap().last().unwrap().0, VehicleCommand::ZERO);
-}
-
-/// A raw socket playing the car, to send exactly the bad traffic we want.
-struct FakeCar {
-    sock: UdpSocket,
-    session: u32,
-}
-
-impl FakeCar {
-    fn new() -> Self {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(500)))
-            .unwrap();
-        Self {
-            sock,
-            session: new_session_id(),
-        }
-    }
-    fn telemetry(&self, seq: u32, acc_x: f64) -> Vec<u8> {
-        let t = Telemetry {
-            acc: [acc_x, 0.0, 9.81],
-            ..Telemetry::default()
-        };
-        let p = Packet {
-            header: Header {
-                session: self.session,
-                seq,
-                time_us: u64::from(seq) * 10_000,
-            },
-            body: Body::Telemetry(t),
-        };
-        let mut buf = Vec::new();
-        encode(&p, &mut buf);
-        buf
-    }
+    // The last words are three e-stops, whatever the command rate.
+    assert!(wait_until(HANG, || car.stats().commands >= before + 3));
+    std::thread::sleep(Duration::from_millis(50));
+    let words: Vec<_> = log.lock().unwrap().iter().rev().take(3).copied().collect();
+    assert!(
+        words.iter().all(|(c, _)| *c == VehicleCommand::ZERO),
+        "{words:?}"
+    );
 }
 
 #[test]
-fn foreign_truncated_duplicated_and_reordered_datagrams_are_dropped_and_counted() {
-    let fake = FakeCar::new();
-    let link = VehicleLink::spawn(loopback_config(fake.sock.local_addr().unwrap())).unwrap();
-    let gw = link.local_addr();
-    // The gateway talks to us: wait for its first command (and learn it is well-formed).
-    let mut rx = [0u8; 256];
-    let (n, from) = fake.sock.recv_from(&mut rx).unwrap();
-    assert_eq!(from.port(), gw.port());
-    assert!(matches!(
-        decode(&rx[..n]).unwrap().body,
-        Body::Command(_) | Body::Heartbeat(_)
-    ));
-
-    let send = |b: &[u8]| fake.sock.send_to(b, gw).unwrap();
-    let p5 = fake.telemetry(5, 1.0);
-    send(&p5);
-    assert!(wait_until(HANG, || link.health().frames == 1));
-    // Duplicate with different contents, an older one, a truncated one, a foreign one, a bad CRC.
-    let dup = fake.telemetry(5, 99.0);
-    let old = fake.telemetry(4, 99.0);
-    let mut truncated = fake.telemetry(6, 99.0);
-    truncated.truncate(truncated.len() - 3);
-    let mut foreign = fake.telemetry(7, 99.0);
-    foreign[0] = b'X';
-    let mut bad_crc = fake.telemetry(8, 99.0);
-    bad_crc[25] ^= 0x40;
-    let mut nan = fake.telemetry(9, 0.0);
-    nan[20..24].copy_from_slice(&f32::NAN.to_le_bytes());
-    let nan_fixed = {
-        let l = nan.len() - 4;
-        let crc = drivers::crc::crc32(&nan[..l]);
-        nan[l..].copy_from_slice(&crc.to_le_bytes());
-        nan
-    };
-    for b in [&dup, &old, &truncated, &foreign, &bad_crc, &nan_fixed] {
-        send(b);
-    }
-    // And a valid datagram from a stranger's address.
-    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stranger.send_to(&fake.telemetry(50, 99.0), gw).unwrap();
-    assert!(wait_until(HANG, || link.health().dropped() == 7));
-    let h = link.health();
-    assert_eq!(h.stale, 2, "{h:?}");
-    assert_eq!(h.framing_errors, 1, "{h:?}");
-    assert_eq!(h.foreign, 2, "{h:?}");
-    assert_eq!(h.crc_errors, 1, "{h:?}");
-    assert_eq!(h.malformed, 1, "{h:?}");
-    assert_eq!(h.frames, 1);
-    // None of them was acted on.
-    assert_eq!(link.latest().unwrap().value.telemetry.acc[0], 1.0);
-    // The next good one is.
-    send(&fake.telemetry(10, 2.0));
+fn another_process_cannot_drive_the_car_while_the_gateway_holds_an_estop() {
+    let (plant, log) = RecordingCar::new();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
+    let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
     assert!(wait_until(HANG, || {
-        link.latest().unwrap().value.telemetry.acc[0] == 2.0
+        link.send(VehicleCommand::ZERO, true);
+        car.stats().commands > 5
     }));
-    // Seq 6..9 never arrived intact: counted as lost, not as received.
-    assert_eq!(link.health().lost, 4);
+    // An attacker on the same host speaks the documented protocol, valid in
+    // every way but the key, at the car's real address.
+    let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
+    attacker.set_nonblocking(true).unwrap();
+    let mut evil = GatewaySession::new(
+        SessionConfig::default(),
+        Key::from_bytes(&[0x13; 32]),
+        car.local_addr(),
+        [9; 32],
+        std::time::Instant::now(),
+    );
+    let mut buf = Vec::new();
+    let mut rx = [0u8; 256];
+    let mut seq = 0;
+    let end = std::time::Instant::now() + Duration::from_millis(500);
+    while std::time::Instant::now() < end {
+        let now = std::time::Instant::now();
+        link.send(VehicleCommand::ZERO, true);
+        evil.set_command(now, VehicleCommand { v: 2.0, steer: 0.3 }, false);
+        while let Ok((n, from)) = attacker.recv_from(&mut rx) {
+            evil.handle_datagram(now, from, &rx[..n]);
+        }
+        while let Some(to) = evil.poll_transmit(now, &mut buf) {
+            attacker.send_to(&buf, to).unwrap();
+        }
+        // And commands in a session of its own making, as version 1 allowed.
+        seq += 1;
+        let p = Packet {
+            header: Header {
+                link_id: 0,
+                session: 0xBAD,
+                seq,
+                time_us: u64::from(seq) * 1000,
+            },
+            body: Body::Command(CarCommand {
+                speed: 2.0,
+                steer: 0.3,
+                flags: 0,
+            }),
+        };
+        encode(&p, &Key::from_bytes(&[0x13; 32]), &mut buf);
+        attacker.send_to(&buf, car.local_addr()).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(
+        !evil.is_established(),
+        "the car never answered the wrong key"
+    );
+    let applied = log.lock().unwrap().clone();
+    assert!(!applied.is_empty());
+    assert!(
+        applied.iter().all(|(c, _)| *c == VehicleCommand::ZERO),
+        "the car obeyed someone: {:?}",
+        applied.iter().find(|(c, _)| *c != VehicleCommand::ZERO)
+    );
+    let s = car.stats().link;
+    assert!(s.forged >= 3 && s.unauthenticated > 100, "{s:?}");
+}
+
+#[test]
+fn the_gateway_acts_on_nothing_the_car_did_not_sign() {
+    let (plant, _) = RecordingCar::new();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
+    let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
+    assert!(wait_until(HANG, || link.health().up));
+    let gw = link.local_addr();
+    let before = link.health();
+    // A stranger sends telemetry-shaped datagrams with the right magic and
+    // version from its own address, and garbage.
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut forged = vec![b'H', b'T', 2, 0x81, 0];
+    forged.extend_from_slice(&[0u8; 16 + 34 + 16]);
+    for _ in 0..10 {
+        stranger.send_to(&forged, gw).unwrap();
+        stranger.send_to(b"\x00\x01garbage", gw).unwrap();
+    }
+    assert!(wait_until(HANG, || link.health().foreign >= before.foreign + 20));
+    assert_eq!(
+        link.latest().unwrap().value.telemetry.acc,
+        [0.5, -0.25, 9.75]
+    );
+    assert_eq!(
+        link.health().forged,
+        0,
+        "strangers are stopped at the address"
+    );
+    drop(car);
 }

@@ -290,8 +290,9 @@ fn tap(car: SocketAddr) -> Result<Arc<Tap>> {
             if let Ok(mut g) = g1.lock() {
                 *g = Some(from);
             }
-            if let Ok(p) = drivers::vehicle::decode(&buf[..n])
-                && let drivers::vehicle::Body::Command(c) = p.body
+            // The tap has no key: it reads the frame without checking its tag.
+            if let Ok(f) = drivers::vehicle::parse(&buf[..n])
+                && let Ok(drivers::vehicle::Body::Command(c)) = f.body()
             {
                 if c.flags & drivers::vehicle::CMD_ESTOP != 0 {
                     if t1.armed.load(Ordering::Acquire)

@@ -3,7 +3,7 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use clap::{Parser, ValueEnum};
+use clap::{Parser, Subcommand, ValueEnum};
 
 /// Who holds the simulated handle.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
@@ -53,4 +53,18 @@ pub struct Cli {
     /// List the serial ports seen, then exit.
     #[arg(long)]
     pub list_ports: bool,
+    /// A tool instead of the gateway.
+    #[command(subcommand)]
+    pub command: Option<Tool>,
+}
+
+/// Tools that run and exit.
+#[derive(Clone, Debug, Subcommand)]
+pub enum Tool {
+    /// Write a fresh vehicle-link key to FILE (mode 0600; never overwrites) for `vehicle.key_file`
+    /// and the car.
+    Keygen {
+        /// Where to write it.
+        file: PathBuf,
+    },
 }

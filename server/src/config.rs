@@ -196,6 +196,12 @@ pub struct VehicleConfig {
     pub accel_at_rest: [f64; 3],
     /// The range sensors, in the order the car reports them.
     pub sensors: Vec<SensorConfig>,
+    /// The pre-shared key of the authenticated link (`teleop-gateway keygen FILE` writes one; mode 0600).
+    pub key_file: Option<std::path::PathBuf>,
+    /// Run the link with the well-known all-zero key: anyone on the network can drive the car. Bench only.
+    pub insecure: bool,
+    /// Link id, the same on the car (MAVLink's link id: tells two links sharing a key apart).
+    pub link_id: u8,
 }
 
 impl Default for VehicleConfig {
@@ -217,6 +223,9 @@ impl Default for VehicleConfig {
             heartbeat_rate_hz: 10.0,
             accel_at_rest: control_core::Config::default().accel_at_rest,
             sensors,
+            key_file: None,
+            insecure: false,
+            link_id: 0,
         }
     }
 }

@@ -10,6 +10,7 @@ use std::time::Duration;
 use control_core::VehicleCommand;
 use drivers::arm::joints::JointConfig;
 use drivers::arm::link::{ArmLink as SerialArmLink, ArmLinkConfig};
+use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
 use crate::config::Config;
@@ -47,6 +48,14 @@ impl ArmLink for SerialArm {
 
 /// The car over its UDP adapter.
 pub struct UdpCar(pub Arc<UdpVehicleLink>);
+
+impl Drop for UdpCar {
+    /// The loop is done with the car: send the link's last words (three
+    /// e-stops) now, though the stopper may keep the handle alive to exit.
+    fn drop(&mut self) {
+        self.0.shutdown();
+    }
+}
 
 impl VehicleLink for UdpCar {
     fn latest(&mut self) -> Option<CarSample> {
@@ -86,15 +95,36 @@ pub fn arm_config(config: &Config, path: impl Into<std::path::PathBuf>) -> ArmLi
     c
 }
 
-/// The UDP adapter's settings from `[vehicle]`.
-pub fn vehicle_config(config: &Config, car: std::net::SocketAddr) -> VehicleLinkConfig {
+/// The UDP adapter's settings from `[vehicle]`, with the link's key.
+pub fn vehicle_config(config: &Config, car: std::net::SocketAddr, key: Key) -> VehicleLinkConfig {
     let v = &config.vehicle;
-    let mut c = VehicleLinkConfig::new(car);
+    let mut c = VehicleLinkConfig::new(car, key);
     c.bind = v.local;
-    c.command_rate_hz = v.command_rate_hz;
-    c.heartbeat_rate_hz = v.heartbeat_rate_hz;
-    c.silence_timeout = Duration::from_millis(v.link_timeout_ms);
+    c.session.link_id = v.link_id;
+    c.session.command_rate_hz = v.command_rate_hz;
+    c.session.heartbeat_rate_hz = v.heartbeat_rate_hz;
+    c.session.silence_timeout = Duration::from_millis(v.link_timeout_ms);
     c
+}
+
+/// The vehicle link's key as configured: `vehicle.key_file`, or the insecure
+/// key when `vehicle.insecure = true`; neither is refused.
+pub fn vehicle_key(config: &Config) -> anyhow::Result<Key> {
+    let v = &config.vehicle;
+    match (&v.key_file, v.insecure) {
+        (Some(path), _) => Ok(Key::load(path)?),
+        (None, true) => {
+            tracing::warn!(
+                "vehicle.insecure = true: the vehicle link is not authenticated; anyone on the car's network can drive it"
+            );
+            Ok(Key::insecure())
+        }
+        (None, false) => anyhow::bail!(
+            "no vehicle key: the link to the car is authenticated with a pre-shared key. \
+             Write one with `teleop-gateway keygen /etc/teleop/vehicle.key`, give the car the same key, \
+             and set `key_file` under [vehicle] (or `insecure = true` for bench work without a car on a network)"
+        ),
+    }
 }
 
 /// Start both adapters and wrap them for the loop.
@@ -115,9 +145,10 @@ pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Resul
 
 /// Real hardware as configured.
 pub fn devices(config: &Config) -> anyhow::Result<Devices> {
+    let key = vehicle_key(config)?;
     let devices = connect(
         arm_config(config, &config.arm.port),
-        vehicle_config(config, config.vehicle.address),
+        vehicle_config(config, config.vehicle.address, key),
     )?;
     tracing::info!(
         arm = %config.arm.port,

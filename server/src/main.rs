@@ -29,6 +29,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     if cli.list_ports {
         return list_ports();
     }
+    if let Some(server::cli::Tool::Keygen { file }) = &cli.command {
+        drivers::vehicle::auth::Key::write_new(file)?;
+        println!(
+            "wrote a new vehicle-link key to {} (mode 0600): name it in [vehicle] key_file and give the car the same key",
+            file.display()
+        );
+        return Ok(());
+    }
     let mut config = match &cli.config {
         Some(path) => Config::load(path)?,
         None => Config::default(),

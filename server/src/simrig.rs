@@ -15,6 +15,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context as _;
+use drivers::vehicle::auth::Key;
 use sim::arm::ArmParams;
 use sim::car::{Car, CarParams};
 use sim::emu::car::{CarEndpoint, CarEndpointConfig};
@@ -117,17 +118,21 @@ pub fn start_via(
         .path()
         .context("the firmware emulator has no pty")?;
 
+    // A fresh key every run, shared by the simulated car and the gateway only.
+    let (_, key) = Key::generate().context("no randomness for the vehicle key")?;
     let endpoint = CarEndpoint::spawn(
         car,
         CarEndpointConfig {
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            key: key.clone(),
+            link_id: config.vehicle.link_id,
             ..CarEndpointConfig::default()
         },
     )
     .context("starting the car endpoint")?;
     let car_addr = via(endpoint.local_addr())?;
 
-    let mut vehicle = crate::hardware::vehicle_config(config, car_addr);
+    let mut vehicle = crate::hardware::vehicle_config(config, car_addr, key);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
     let devices = crate::hardware::connect(crate::hardware::arm_config(config, &pty), vehicle)
         .context("connecting the drivers to the emulators")?;

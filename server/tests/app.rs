@@ -24,6 +24,8 @@ async fn gateway(token: Option<&str>) -> Running {
     config.vehicle.address = nobody.local_addr().unwrap();
     drop(nobody);
     config.vehicle.local = "127.0.0.1:0".parse().unwrap();
+    // Nobody answers anyway; the key does not matter here.
+    config.vehicle.insecure = true;
     let devices = server::hardware::devices(&config).unwrap();
     gateway::start(
         Options {

@@ -1,54 +1,54 @@
-//! The gateway's end of the vehicle link: a UDP socket on its own thread, and a non-blocking handle.
+//! The gateway's UDP adapter for the vehicle link: a socket on its own thread
+//! driving a [`GatewaySession`], and a handle whose methods return at once.
 //!
 //! ```text
-//!  control loop                VehicleLink thread                          car
-//!  ────────────                ──────────────────                          ───
-//!  send(cmd) ──► Mutex<wanted> ──► every 1/command_rate: Command ────────► :port
-//!                                  (stale for command_stale_after → zero + HOLD)
-//!                                  every 1/heartbeat_rate: Heartbeat ────►
-//!  latest()  ◄── Mutex<latest> ◄── recv: magic, version, CRC, length,    ◄── Telemetry, Heartbeat
-//!  health()  ◄── HealthTracker       source address, session/seq checks
+//!  control loop                  vehicle-link thread                          car
+//!  ────────────                  ───────────────────                          ───
+//!  send(cmd) ──► Mutex<session> ◄── loop: recv_from → handle_datagram(now, from, bytes)
+//!  latest()  ◄──                     poll_transmit(now) → send_to ─────────► :port
+//!  health()  ◄──                     park until poll_timeout (≤ 1 ms)
 //! ```
 //!
-//! The link is up while valid datagrams from the car keep arriving within
-//! `silence_timeout` (default 100 ms) and goes up again on the first valid one
-//! after a silence. Anything dropped is counted by reason in [`LinkHealth`].
-//! Dropping the handle sends three e-stop commands before the socket closes.
+//! All protocol rules live in the session; this file only moves bytes and
+//! reads the clock. The handle's calls and the thread share one mutex, each
+//! holding it for one session call (a datagram's tag check, about a
+//! microsecond). [`VehicleLink::shutdown`] (and dropping the handle) sends
+//! the session's last words, three e-stops 2 ms apart, before the socket closes.
 
-use super::{
-    Body, CarCommand, Header, Heartbeat, MAX_PACKET, Packet, PacketError, PeerFilter, Telemetry,
-    decode, encode, new_session_id,
-};
-use crate::health::{HealthTracker, LinkHealth, Received, SeqVerdict};
+use super::auth::Key;
+use super::session::{CarReading, GatewaySession, SessionConfig};
+use super::{CarCommand, MAX_PACKET};
+use crate::health::{LinkHealth, Received};
 use crate::slot::lock;
 use control_core::VehicleCommand;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
+/// How long `shutdown` waits for the last words to leave.
+const SHUTDOWN_WAIT: Duration = Duration::from_millis(100);
+/// How often the insecure key is complained about.
+const INSECURE_WARNING_EVERY: Duration = Duration::from_secs(60);
+
 /// How to reach the car.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct VehicleLinkConfig {
     /// The car's address; datagrams from anywhere else are dropped as foreign.
     pub car: SocketAddr,
     /// Local address to bind (port 0: any free port).
     pub bind: SocketAddr,
-    /// Commands sent per second.
-    pub command_rate_hz: f64,
-    /// Heartbeats sent per second.
-    pub heartbeat_rate_hz: f64,
-    /// No valid datagram from the car for this long: link down.
-    pub silence_timeout: Duration,
-    /// A command not refreshed by `send` for this long is replaced by zero with `CMD_HOLD`.
-    pub command_stale_after: Duration,
+    /// The pre-shared key (see `auth`); [`Key::insecure`] only on the bench.
+    pub key: Key,
+    /// The session's timing and link id.
+    pub session: SessionConfig,
 }
 
 impl VehicleLinkConfig {
-    /// Defaults for a car at `car`: 100 Hz commands, 10 Hz heartbeats, 100 ms silence timeout.
-    pub fn new(car: SocketAddr) -> Self {
+    /// Defaults ([`SessionConfig::default`]) for a car at `car` sharing `key`.
+    pub fn new(car: SocketAddr, key: Key) -> Self {
         let bind = if car.is_ipv4() {
             SocketAddr::from(([0, 0, 0, 0], 0))
         } else {
@@ -57,41 +57,24 @@ impl VehicleLinkConfig {
         Self {
             car,
             bind,
-            command_rate_hz: 100.0,
-            heartbeat_rate_hz: 10.0,
-            silence_timeout: Duration::from_millis(100),
-            command_stale_after: Duration::from_millis(100),
+            key,
+            session: SessionConfig::default(),
         }
     }
 }
 
-/// The newest telemetry with the car's own timestamp.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CarReading {
-    /// Sensor values.
-    pub telemetry: Telemetry,
-    /// The car's clock when it sent them, µs.
-    pub car_time_us: u64,
-}
-
-struct State {
-    tracker: HealthTracker,
-    latest: Option<(CarReading, Instant)>,
-    wanted: Option<(CarCommand, Instant)>,
-    rtt: Option<Duration>,
-    last_sent: Option<CarCommand>,
-}
-
 struct Shared {
-    state: Mutex<State>,
+    session: Mutex<GatewaySession>,
     stop: AtomicBool,
+    closed: Mutex<bool>,
+    closed_cv: Condvar,
 }
 
-/// Handle to the vehicle link; every method returns at once.
+/// Handle to the vehicle link; every method returns at once, but `shutdown`.
 pub struct VehicleLink {
     shared: Arc<Shared>,
     local: SocketAddr,
-    thread: Option<JoinHandle<()>>,
+    thread: Mutex<Option<JoinHandle<()>>>,
 }
 
 impl VehicleLink {
@@ -100,28 +83,30 @@ impl VehicleLink {
         let socket = UdpSocket::bind(config.bind)?;
         let local = socket.local_addr()?;
         // Paced by park_timeout (a precise futex wait), not SO_RCVTIMEO, whose
-        // timeout is rounded up to the kernel tick (4–10 ms): see `run`.
+        // timeout is rounded up to the kernel tick (4–10 ms).
         socket.set_nonblocking(true)?;
-        let mut tracker = HealthTracker::new(config.silence_timeout);
-        tracker.set_connected(true);
+        let insecure = config.key.is_insecure();
+        let session = GatewaySession::new(
+            config.session,
+            config.key,
+            config.car,
+            super::os_seed()?,
+            Instant::now(),
+        );
         let shared = Arc::new(Shared {
-            state: Mutex::new(State {
-                tracker,
-                latest: None,
-                wanted: None,
-                rtt: None,
-                last_sent: None,
-            }),
+            session: Mutex::new(session),
             stop: AtomicBool::new(false),
+            closed: Mutex::new(false),
+            closed_cv: Condvar::new(),
         });
         let sh = Arc::clone(&shared);
         let thread = thread::Builder::new()
             .name("vehicle-link".into())
-            .spawn(move || run(&config, &socket, &sh))?;
+            .spawn(move || run(&socket, &sh, insecure))?;
         Ok(Self {
             shared,
             local,
-            thread: Some(thread),
+            thread: Mutex::new(Some(thread)),
         })
     }
 
@@ -131,26 +116,10 @@ impl VehicleLink {
     }
 
     /// Set the command to send (resent at the command rate until replaced or stale).
-    /// Non-finite values and e-stop become a zero command; values are clamped to the protocol limits.
+    /// Non-finite values become `HOLD`; an e-stop becomes zero with `ESTOP`, sent at once.
     pub fn send(&self, cmd: VehicleCommand, estop: bool) {
-        let c = if estop || !cmd.v.is_finite() || !cmd.steer.is_finite() {
-            CarCommand {
-                flags: if estop {
-                    super::CMD_ESTOP
-                } else {
-                    super::CMD_HOLD
-                },
-                ..CarCommand::ESTOP
-            }
-        } else {
-            CarCommand {
-                speed: cmd.v.clamp(-super::MAX_SPEED, super::MAX_SPEED) as f32,
-                steer: cmd.steer.clamp(-super::MAX_STEER, super::MAX_STEER) as f32,
-                flags: 0,
-            }
-        };
-        lock(&self.shared.state).wanted = Some((c, Instant::now()));
-        if estop && let Some(t) = &self.thread {
+        lock(&self.shared.session).set_command(Instant::now(), cmd, estop);
+        if estop && let Some(t) = lock(&self.thread).as_ref() {
             // Do not wait for the next command period: send the stop now.
             t.thread().unpark();
         }
@@ -158,229 +127,108 @@ impl VehicleLink {
 
     /// The newest telemetry and how old it is (`None` before the first).
     pub fn latest(&self) -> Option<Received<CarReading>> {
-        lock(&self.shared.state).latest.map(|(value, at)| Received {
-            value,
-            at,
-            age: at.elapsed(),
-        })
+        lock(&self.shared.session)
+            .latest()
+            .map(|(value, at)| Received {
+                value,
+                at,
+                age: at.elapsed(),
+            })
     }
 
     /// Health snapshot.
     pub fn health(&self) -> LinkHealth {
-        lock(&self.shared.state).tracker.snapshot(Instant::now())
+        lock(&self.shared.session).health(Instant::now())
     }
 
-    /// Round-trip time of the last echoed heartbeat.
+    /// The network's round trip, from the last echoed heartbeat.
     pub fn rtt(&self) -> Option<Duration> {
-        lock(&self.shared.state).rtt
+        lock(&self.shared.session).rtt()
     }
 
     /// The last command put on the wire (what the car was told).
     pub fn last_sent(&self) -> Option<CarCommand> {
-        lock(&self.shared.state).last_sent
+        lock(&self.shared.session).last_sent()
     }
-}
 
-impl Drop for VehicleLink {
-    fn drop(&mut self) {
+    /// Send the last words (three e-stops, 2 ms apart) and stop the thread;
+    /// waits at most 100 ms. Later calls return at once.
+    pub fn shutdown(&self) {
         self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
+        let Some(t) = lock(&self.thread).take() else {
+            return;
+        };
+        t.thread().unpark();
+        let closed = lock(&self.shared.closed);
+        let (closed, _) = self
+            .shared
+            .closed_cv
+            .wait_timeout_while(closed, SHUTDOWN_WAIT, |c| !*c)
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if *closed {
+            drop(closed);
+            // The thread never panics on data; a panic here is a bug already reported.
             let _ = t.join();
         }
     }
 }
 
-/// Outgoing side: our session, our sequence numbers, our clock.
-struct Sender {
-    session: u32,
-    seq: u32,
-    epoch: Instant,
-    buf: Vec<u8>,
-}
-
-impl Sender {
-    fn header(&mut self, now: Instant) -> Header {
-        self.seq = self.seq.wrapping_add(1);
-        Header {
-            session: self.session,
-            seq: self.seq,
-            time_us: now.duration_since(self.epoch).as_micros() as u64,
-        }
-    }
-
-    fn send(&mut self, sock: &UdpSocket, to: SocketAddr, body: Body, sh: &Shared, now: Instant) {
-        let p = Packet {
-            header: self.header(now),
-            body,
-        };
-        encode(&p, &mut self.buf);
-        let ok = sock.send_to(&self.buf, to).is_ok();
-        let mut st = lock(&sh.state);
-        let c = st.tracker.counters_mut();
-        if ok {
-            c.sent += 1;
-        } else {
-            c.send_errors += 1;
-        }
-        if let (true, Body::Command(cmd)) = (ok, body) {
-            st.last_sent = Some(cmd);
-        }
+impl Drop for VehicleLink {
+    fn drop(&mut self) {
+        self.shutdown();
     }
 }
 
-fn period(rate_hz: f64) -> Duration {
-    Duration::from_secs_f64(1.0 / rate_hz.clamp(0.1, 10_000.0))
-}
-
-fn run(cfg: &VehicleLinkConfig, sock: &UdpSocket, sh: &Shared) {
-    let cmd_period = period(cfg.command_rate_hz);
-    let hb_period = period(cfg.heartbeat_rate_hz);
-    let mut tx = Sender {
-        session: new_session_id(),
-        seq: 0,
-        epoch: Instant::now(),
-        buf: Vec::with_capacity(MAX_PACKET),
-    };
-    let mut peer = PeerFilter::default();
-    let mut echo = Heartbeat::default();
-    let mut next_cmd = Instant::now();
-    let mut next_hb = Instant::now();
-    let mut buf = [0u8; 2048];
-    let mut idle = false;
-    let mut last_estop = false;
-    while !sh.stop.load(Ordering::SeqCst) {
+fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
+    let mut rx = [0u8; 2048];
+    let mut tx = Vec::with_capacity(MAX_PACKET);
+    let mut next_warning = Instant::now();
+    loop {
         let now = Instant::now();
-        // A fresh e-stop goes out at once (send() unparks this thread for it).
-        let estop_now = lock(&sh.state)
-            .wanted
-            .is_some_and(|(c, _)| c.flags & super::CMD_ESTOP != 0);
-        if estop_now && !last_estop {
-            next_cmd = now;
+        if insecure && now >= next_warning {
+            tracing::warn!(
+                "vehicle.insecure = true: the vehicle link is NOT authenticated; anyone on the network can drive the car"
+            );
+            next_warning = now + INSECURE_WARNING_EVERY;
         }
-        last_estop = estop_now;
-        if now >= next_cmd {
-            let cmd = {
-                let st = lock(&sh.state);
-                match st.wanted {
-                    Some((c, at))
-                        if now.saturating_duration_since(at) <= cfg.command_stale_after =>
-                    {
-                        c
+        let stopping = sh.stop.load(Ordering::SeqCst);
+        let wake = {
+            let mut s = lock(&sh.session);
+            if stopping {
+                s.close(now);
+            }
+            loop {
+                match sock.recv_from(&mut rx) {
+                    Ok((n, from)) => s.handle_datagram(now, from, &rx[..n]),
+                    // e.g. ICMP port unreachable reported on the socket: the car is not there.
+                    Err(e) if e.kind() != io::ErrorKind::WouldBlock => {
+                        tracing::debug!(error = %e, "vehicle recv");
+                        break;
                     }
-                    // Nothing fresh from the control loop: tell the car to stand still.
-                    _ => CarCommand {
-                        flags: super::CMD_HOLD,
-                        ..CarCommand::ESTOP
-                    },
+                    Err(_) => break,
                 }
-            };
-            tx.send(sock, cfg.car, Body::Command(cmd), sh, now);
-            next_cmd += cmd_period;
-            if next_cmd <= now {
-                next_cmd = now + cmd_period; // after a stall: skip, do not burst
             }
-        }
-        if now >= next_hb {
-            tx.send(sock, cfg.car, Body::Heartbeat(echo), sh, now);
-            next_hb += hb_period;
-            if next_hb <= now {
-                next_hb = now + hb_period;
+            while let Some(to) = s.poll_transmit(now, &mut tx) {
+                if sock.send_to(&tx, to).is_err() {
+                    s.counters_mut().send_errors += 1;
+                }
             }
-        }
-        if idle {
-            // Nothing queued: sleep to the next send, at most 1 ms so telemetry
-            // is read within a millisecond whatever the command rate.
-            let wait = next_cmd
-                .min(next_hb)
-                .saturating_duration_since(Instant::now())
-                .min(Duration::from_millis(1));
+            if s.is_closed() {
+                break;
+            }
+            s.poll_timeout(now)
+        };
+        // Sleep to the next send, at most 1 ms so telemetry is read within a
+        // millisecond whatever the command rate.
+        let wait = wake
+            .map_or(Duration::from_millis(1), |w| {
+                w.saturating_duration_since(Instant::now())
+            })
+            .min(Duration::from_millis(1));
+        if !wait.is_zero() {
             thread::park_timeout(wait);
         }
-        let (n, from) = match sock.recv_from(&mut buf) {
-            Ok(r) => {
-                idle = false;
-                r
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-                ) =>
-            {
-                idle = true;
-                continue;
-            }
-            Err(e) => {
-                idle = true;
-                // e.g. ICMP port unreachable reported on the socket: the car is not there.
-                tracing::debug!(error = %e, "vehicle recv");
-                continue;
-            }
-        };
-        let now = Instant::now();
-        let mut st = lock(&sh.state);
-        if from != cfg.car {
-            st.tracker.counters_mut().foreign += 1;
-            continue;
-        }
-        let p = match decode(&buf[..n]) {
-            Ok(p) => p,
-            Err(e) => {
-                let c = st.tracker.counters_mut();
-                match e {
-                    PacketError::Truncated => c.framing_errors += 1,
-                    PacketError::Foreign | PacketError::Version(_) => c.foreign += 1,
-                    PacketError::Crc => c.crc_errors += 1,
-                    PacketError::Malformed => c.malformed += 1,
-                }
-                continue;
-            }
-        };
-        if matches!(p.body, Body::Command(_)) {
-            // Only the car sends to us; a command coming back is someone else's traffic.
-            st.tracker.counters_mut().foreign += 1;
-            continue;
-        }
-        match peer.check(&p.header) {
-            SeqVerdict::Stale => {
-                st.tracker.counters_mut().stale += 1;
-                continue;
-            }
-            SeqVerdict::Accept { lost } => st.tracker.counters_mut().lost += u64::from(lost),
-        }
-        st.tracker.on_frame(now);
-        match p.body {
-            Body::Telemetry(t) => {
-                st.latest = Some((
-                    CarReading {
-                        telemetry: t,
-                        car_time_us: p.header.time_us,
-                    },
-                    now,
-                ));
-            }
-            Body::Heartbeat(h) => {
-                echo = Heartbeat {
-                    echo_session: p.header.session,
-                    echo_seq: p.header.seq,
-                    echo_time_us: p.header.time_us,
-                };
-                if h.echo_session == tx.session {
-                    let sent = tx.epoch + Duration::from_micros(h.echo_time_us);
-                    st.rtt = Some(now.saturating_duration_since(sent));
-                }
-            }
-            Body::Command(_) => {}
-        }
     }
-    // Last words: the car brakes now instead of waiting for its own failsafe.
-    for _ in 0..3 {
-        tx.send(
-            sock,
-            cfg.car,
-            Body::Command(CarCommand::ESTOP),
-            sh,
-            Instant::now(),
-        );
-    }
+    *lock(&sh.closed) = true;
+    sh.closed_cv.notify_all();
 }

@@ -1,44 +1,54 @@
-//! The vehicle link: UDP datagrams between the gateway and the car, one message per datagram.
+//! The vehicle link: UDP datagrams between the gateway and the car, one message per datagram, each authenticated.
 //!
 //! ```text
-//!  0      2     3     4            8            12               20          20+n      24+n
-//!  ┌──────┬─────┬─────┬────────────┬────────────┬────────────────┬───────────┬─────────┐
-//!  │ "HT" │ ver │type │ session u32│  seq u32   │  time_us u64   │ payload n │ crc32   │
-//!  └──────┴─────┴─────┴────────────┴────────────┴────────────────┴───────────┴─────────┘
-//!  little-endian; crc32 (CRC-32/ISO-HDLC) over bytes 0..20+n; ver = 1
+//!  0      2     3     4       5            9            13               21          21+n       37+n
+//!  ┌──────┬─────┬─────┬───────┬────────────┬────────────┬────────────────┬───────────┬──────────┐
+//!  │ "HT" │ ver │type │link_id│ session u32│  seq u32   │  time_us u64   │ payload n │ tag 16 B │
+//!  └──────┴─────┴─────┴───────┴────────────┴────────────┴────────────────┴───────────┴──────────┘
+//!  little-endian; ver = 2; tag = HMAC-SHA256(key, bytes 0..21+n) truncated to 16 bytes
 //!
-//!  type 0x01 Command   G→C  speed f32 | steer f32 | flags u8 (bit0 ESTOP, bit1 HOLD)     n = 9
-//!  type 0x02 Heartbeat both echo_session u32 | echo_seq u32 | echo_time_us u64          n = 16
-//!  type 0x81 Telemetry C→G  acc f32×3 | gyro f32×3 | flags u8 | count u8 |
-//!                           range f32×count | wheel_speed f32 | battery_v f32           n = 34 + 4·count
-//!            telemetry flags: bit0 WHEEL_SPEED valid, bit1 BATTERY valid, bit2 ESTOP seen
+//!  type 0x10 Hello     G→C  nonce_g [16]                          key K          n = 16
+//!  type 0x11 Welcome   C→G  nonce_g [16] | nonce_c [16]           key K          n = 32
+//!  type 0x01 Command   G→C  speed f32 | steer f32 | flags u8       key K_g2c      n = 9
+//!  type 0x02 Heartbeat both echo_seq u32 | echo_time_us u64 |     K_g2c / K_c2g  n = 16
+//!                           hold_us u32
+//!  type 0x81 Telemetry C→G  acc f32×3 | gyro f32×3 | flags u8 |   key K_c2g      n = 34 + 4·count
+//!                           count u8 | range f32×count | wheel_speed f32 | battery_v f32
 //! ```
 //!
-//! `session` is chosen at random by each sender at start; `seq` counts every
-//! datagram it sends in that session. A receiver accepts only strictly newer
-//! sequence numbers per session, so duplicated and reordered datagrams are
-//! dropped, and a new session (the peer restarted) resets the count. `time_us`
-//! is the sender's monotonic clock. Full description: `docs/protocols/vehicle.md`.
+//! K is the pre-shared key; the Hello/Welcome handshake opens a session whose
+//! id and per-direction keys derive from both ends' fresh nonces
+//! ([`auth`]). `seq` counts every datagram a sender sends in a session and
+//! must grow: a datagram from an earlier session, or one already seen, is
+//! refused. The codec here only frames and tags; the rules are in the
+//! sans-IO sessions ([`session`] for the gateway, [`car`] for the car) and
+//! the UDP adapter is [`link`]. Full description: `docs/protocols/vehicle.md`.
 
+pub mod auth;
+pub mod car;
 pub mod link;
+pub mod session;
 
-use crate::crc::crc32;
-use crate::health::{SeqFilter, SeqVerdict};
+use auth::{Key, NONCE_LEN, TAG_LEN};
 use control_core::params::MAX_SENSORS;
 use thiserror::Error;
 
 /// First two bytes of every datagram.
 pub const MAGIC: [u8; 2] = *b"HT";
 /// Protocol version spoken by this crate.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Header bytes before the payload.
-pub const HEADER_LEN: usize = 20;
+pub const HEADER_LEN: usize = 21;
 /// Largest datagram (telemetry with every sensor).
-pub const MAX_PACKET: usize = HEADER_LEN + 34 + 4 * MAX_SENSORS + 4;
+pub const MAX_PACKET: usize = HEADER_LEN + 34 + 4 * MAX_SENSORS + TAG_LEN;
 /// Largest speed a command may carry, m/s; anything beyond is refused as malformed.
 pub const MAX_SPEED: f64 = 50.0;
 /// Largest steering angle a command may carry, rad.
 pub const MAX_STEER: f64 = std::f64::consts::FRAC_PI_2;
+/// Largest specific force an IMU reports, m/s² (16 g, the widest common full scale).
+pub const MAX_ACCEL: f64 = 16.0 * control_core::params::G;
+/// Largest rate a gyro reports, rad/s (2000 °/s, the widest common full scale).
+pub const MAX_GYRO: f64 = 2000.0 * std::f64::consts::PI / 180.0;
 
 /// Command flag: emergency stop; the car brakes and ignores speed/steer.
 pub const CMD_ESTOP: u8 = 1 << 0;
@@ -53,12 +63,16 @@ pub const TLM_ESTOP: u8 = 1 << 2;
 
 const T_COMMAND: u8 = 0x01;
 const T_HEARTBEAT: u8 = 0x02;
+const T_HELLO: u8 = 0x10;
+const T_WELCOME: u8 = 0x11;
 const T_TELEMETRY: u8 = 0x81;
 
-/// Who sent a datagram, when, and its place in the sender's sequence.
+/// Which link, in which session, which datagram, when.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Header {
-    /// Sender's session id (random at start).
+    /// Link id: both ends are configured with the same one; another is foreign.
+    pub link_id: u8,
+    /// Session id from the handshake (0 in Hello and Welcome).
     pub session: u32,
     /// Sender's datagram counter within the session.
     pub seq: u32,
@@ -85,6 +99,13 @@ impl CarCommand {
         flags: CMD_ESTOP,
     };
 
+    /// Stand still: zero speed, wheels straight, hold flag (nothing fresh to send).
+    pub const HOLD: Self = Self {
+        speed: 0.0,
+        steer: 0.0,
+        flags: CMD_HOLD,
+    };
+
     /// What the car should actually do: zero when an e-stop or hold flag is set.
     pub fn effective(&self) -> control_core::VehicleCommand {
         if self.flags & (CMD_ESTOP | CMD_HOLD) != 0 {
@@ -98,15 +119,16 @@ impl CarCommand {
     }
 }
 
-/// Both ways: proof of life, with an echo of the peer's last heartbeat for round-trip time.
+/// Both ways: proof of life, echoing the peer's last heartbeat for the round-trip time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Heartbeat {
-    /// Session of the peer heartbeat being echoed (0: none yet).
-    pub echo_session: u32,
-    /// Its sequence number.
+    /// `seq` of the peer heartbeat being echoed (0: none yet).
     pub echo_seq: u32,
     /// Its `time_us` (the peer's clock), so the peer can compute the round trip.
     pub echo_time_us: u64,
+    /// How long the echoed heartbeat was held here before this one left, µs
+    /// (the peer subtracts it, as NTP and RTCP do, to get the network's round trip).
+    pub hold_us: u32,
 }
 
 /// Car → gateway sensor readings.
@@ -145,6 +167,18 @@ impl Default for Telemetry {
 /// The payload of a datagram.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Body {
+    /// Gateway → car: open a session with this nonce.
+    Hello {
+        /// The gateway's fresh nonce.
+        nonce_g: [u8; NONCE_LEN],
+    },
+    /// Car → gateway: the session the two nonces open.
+    Welcome {
+        /// The gateway's nonce being answered.
+        nonce_g: [u8; NONCE_LEN],
+        /// The car's fresh nonce.
+        nonce_c: [u8; NONCE_LEN],
+    },
     /// Gateway → car command.
     Command(CarCommand),
     /// Heartbeat, either way.
@@ -153,10 +187,17 @@ pub enum Body {
     Telemetry(Telemetry),
 }
 
+impl Body {
+    /// Whether this travels under the pre-shared key (the handshake) rather than a session key.
+    pub fn is_handshake(&self) -> bool {
+        matches!(self, Self::Hello { .. } | Self::Welcome { .. })
+    }
+}
+
 /// One datagram.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Packet {
-    /// Sender, sequence and time.
+    /// Link, session, sequence and time.
     pub header: Header,
     /// Contents.
     pub body: Body,
@@ -166,47 +207,85 @@ pub struct Packet {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
 #[non_exhaustive]
 pub enum PacketError {
-    /// Shorter than its header and CRC, or its length does not match its type.
+    /// Shorter than its header and tag, or its length does not match its type.
     #[error("truncated datagram")]
     Truncated,
     /// Not ours: the magic bytes are wrong.
     #[error("foreign datagram (bad magic)")]
     Foreign,
-    /// Ours, but another protocol version.
+    /// Ours, but another protocol version (version 1 carries no signature).
     #[error("unsupported protocol version {0}")]
     Version(u8),
-    /// The CRC does not match.
-    #[error("CRC mismatch")]
-    Crc,
-    /// Unknown type, or a value that is not finite or out of range.
+    /// The tag does not verify: forged, corrupted, or made with another key.
+    #[error("authentication tag does not verify")]
+    Forged,
+    /// Unknown type, or a value that is not finite or out of the protocol's range.
     #[error("malformed datagram")]
     Malformed,
+    /// A sensor value no real sensor reports (beyond an IMU's full scale, say).
+    #[error("physically implausible value")]
+    Implausible,
 }
 
-/// Encode `p` into `out` (cleared first).
-pub fn encode(p: &Packet, out: &mut Vec<u8>) {
+/// A datagram whose framing is valid, before its tag is checked and its payload decoded.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'a> {
+    /// The header fields.
+    pub header: Header,
+    kind: u8,
+    content: &'a [u8],
+    tag: &'a [u8],
+}
+
+impl Frame<'_> {
+    /// Whether the datagram carries a handshake message (tagged with the pre-shared key).
+    pub fn is_handshake(&self) -> bool {
+        matches!(self.kind, T_HELLO | T_WELCOME)
+    }
+
+    /// Whether its tag verifies under `key`.
+    pub fn verify(&self, key: &Key) -> bool {
+        key.verify(self.content, self.tag)
+    }
+
+    /// Decode the payload, refusing non-finite, out-of-range and implausible values.
+    pub fn body(&self) -> Result<Body, PacketError> {
+        body(self.kind, &self.content[HEADER_LEN..])
+    }
+}
+
+/// Encode `p`, tagged with `key`, into `out` (cleared first).
+pub fn encode(p: &Packet, key: &Key, out: &mut Vec<u8>) {
     out.clear();
     out.extend_from_slice(&MAGIC);
     out.push(VERSION);
     out.push(match p.body {
+        Body::Hello { .. } => T_HELLO,
+        Body::Welcome { .. } => T_WELCOME,
         Body::Command(_) => T_COMMAND,
         Body::Heartbeat(_) => T_HEARTBEAT,
         Body::Telemetry(_) => T_TELEMETRY,
     });
+    out.push(p.header.link_id);
     out.extend_from_slice(&p.header.session.to_le_bytes());
     out.extend_from_slice(&p.header.seq.to_le_bytes());
     out.extend_from_slice(&p.header.time_us.to_le_bytes());
     let f32le = |out: &mut Vec<u8>, v: f64| out.extend_from_slice(&(v as f32).to_le_bytes());
     match &p.body {
+        Body::Hello { nonce_g } => out.extend_from_slice(nonce_g),
+        Body::Welcome { nonce_g, nonce_c } => {
+            out.extend_from_slice(nonce_g);
+            out.extend_from_slice(nonce_c);
+        }
         Body::Command(c) => {
             out.extend_from_slice(&c.speed.to_le_bytes());
             out.extend_from_slice(&c.steer.to_le_bytes());
             out.push(c.flags);
         }
         Body::Heartbeat(h) => {
-            out.extend_from_slice(&h.echo_session.to_le_bytes());
             out.extend_from_slice(&h.echo_seq.to_le_bytes());
             out.extend_from_slice(&h.echo_time_us.to_le_bytes());
+            out.extend_from_slice(&h.hold_us.to_le_bytes());
         }
         Body::Telemetry(t) => {
             for v in t.acc.iter().chain(&t.gyro) {
@@ -233,12 +312,12 @@ pub fn encode(p: &Packet, out: &mut Vec<u8>) {
             f32le(out, t.battery.unwrap_or(0.0));
         }
     }
-    let crc = crc32(out);
-    out.extend_from_slice(&crc.to_le_bytes());
+    let tag = key.tag(&[out]);
+    out.extend_from_slice(&tag);
 }
 
-/// Decode one datagram; every check is done before anything is returned.
-pub fn decode(d: &[u8]) -> Result<Packet, PacketError> {
+/// Check a datagram's framing (magic, version, length for its type); the tag is not checked yet.
+pub fn parse(d: &[u8]) -> Result<Frame<'_>, PacketError> {
     if d.len() < 4 {
         return Err(PacketError::Truncated);
     }
@@ -248,13 +327,14 @@ pub fn decode(d: &[u8]) -> Result<Packet, PacketError> {
     if d[2] != VERSION {
         return Err(PacketError::Version(d[2]));
     }
-    if d.len() < HEADER_LEN + 4 {
+    if d.len() < HEADER_LEN + TAG_LEN {
         return Err(PacketError::Truncated);
     }
-    let (content, crc) = d.split_at(d.len() - 4);
-    let crc = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
-    let (head, payload) = content.split_at(HEADER_LEN);
-    let expected_len = match head[3] {
+    let (content, tag) = d.split_at(d.len() - TAG_LEN);
+    let payload = &content[HEADER_LEN..];
+    let expected_len = match d[3] {
+        T_HELLO => NONCE_LEN,
+        T_WELCOME => 2 * NONCE_LEN,
         T_COMMAND => 9,
         T_HEARTBEAT => 16,
         T_TELEMETRY => match payload.get(25) {
@@ -267,17 +347,48 @@ pub fn decode(d: &[u8]) -> Result<Packet, PacketError> {
     if payload.len() != expected_len {
         return Err(PacketError::Truncated);
     }
-    if crc32(content) != crc {
-        return Err(PacketError::Crc);
-    }
-    let mut r = Reader { d: head, i: 4 };
+    let mut r = Reader { d: content, i: 4 };
     let header = Header {
+        link_id: r.u8(),
         session: r.u32(),
         seq: r.u32(),
         time_us: r.u64(),
     };
+    Ok(Frame {
+        header,
+        kind: d[3],
+        content,
+        tag,
+    })
+}
+
+/// Parse, verify under `key` and decode one datagram; every check is done before anything is returned.
+pub fn decode(d: &[u8], key: &Key) -> Result<Packet, PacketError> {
+    let f = parse(d)?;
+    if !f.verify(key) {
+        return Err(PacketError::Forged);
+    }
+    Ok(Packet {
+        header: f.header,
+        body: f.body()?,
+    })
+}
+
+fn nonce(r: &mut Reader<'_>) -> [u8; NONCE_LEN] {
+    r.take()
+}
+
+/// Decode a payload whose length `parse` has checked.
+fn body(kind: u8, payload: &[u8]) -> Result<Body, PacketError> {
     let mut r = Reader { d: payload, i: 0 };
-    let body = match head[3] {
+    Ok(match kind {
+        T_HELLO => Body::Hello {
+            nonce_g: nonce(&mut r),
+        },
+        T_WELCOME => Body::Welcome {
+            nonce_g: nonce(&mut r),
+            nonce_c: nonce(&mut r),
+        },
         T_COMMAND => {
             let (speed, steer, flags) = (r.f32(), r.f32(), r.u8());
             let ok = speed.is_finite()
@@ -294,11 +405,11 @@ pub fn decode(d: &[u8]) -> Result<Packet, PacketError> {
             })
         }
         T_HEARTBEAT => Body::Heartbeat(Heartbeat {
-            echo_session: r.u32(),
             echo_seq: r.u32(),
             echo_time_us: r.u64(),
+            hold_us: r.u32(),
         }),
-        _ => {
+        T_TELEMETRY => {
             let mut t = Telemetry::default();
             for v in t.acc.iter_mut().chain(t.gyro.iter_mut()) {
                 *v = finite(r.f32())?;
@@ -317,10 +428,16 @@ pub fn decode(d: &[u8]) -> Result<Packet, PacketError> {
             t.wheel_speed = (flags & TLM_WHEEL_SPEED != 0).then_some(ws);
             t.battery = (flags & TLM_BATTERY != 0).then_some(bat);
             t.estop = flags & TLM_ESTOP != 0;
+            let implausible = t.acc.iter().any(|a| a.abs() > MAX_ACCEL)
+                || t.gyro.iter().any(|w| w.abs() > MAX_GYRO)
+                || t.wheel_speed.is_some_and(|v| v.abs() > MAX_SPEED);
+            if implausible {
+                return Err(PacketError::Implausible);
+            }
             Body::Telemetry(t)
         }
-    };
-    Ok(Packet { header, body })
+        _ => return Err(PacketError::Malformed),
+    })
 }
 
 fn finite(x: f32) -> Result<f64, PacketError> {
@@ -358,42 +475,11 @@ impl Reader<'_> {
     }
 }
 
-/// Per-peer acceptance: a new session resets the count, older or repeated numbers are stale.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct PeerFilter {
-    session: Option<u32>,
-    seq: SeqFilter,
-}
-
-impl PeerFilter {
-    /// Whether to act on a datagram with this header. A new session is accepted and restarts the count.
-    pub fn check(&mut self, h: &Header) -> SeqVerdict {
-        if self.session != Some(h.session) {
-            self.session = Some(h.session);
-            self.seq.reset();
-        }
-        self.seq.check(h.seq)
-    }
-
-    /// The peer's current session, once one datagram was accepted.
-    pub fn session(&self) -> Option<u32> {
-        self.session
-    }
-}
-
-/// A session id for a new sender: different on every start (not cryptographic).
-pub fn new_session_id() -> u32 {
-    use std::hash::{BuildHasher, Hasher};
-    // RandomState is seeded from the OS per process; mixing the time covers two senders in one process.
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u128(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0),
-    );
-    // Zero means "none" in a heartbeat echo.
-    (h.finish() as u32).max(1)
+/// A fresh random seed for a session's nonces, from the operating system.
+pub fn os_seed() -> std::io::Result<[u8; 32]> {
+    let mut s = [0u8; 32];
+    getrandom::fill(&mut s).map_err(std::io::Error::other)?;
+    Ok(s)
 }
 
 #[cfg(test)]
@@ -403,35 +489,15 @@ mod tests {
 
     fn hdr() -> Header {
         Header {
+            link_id: 7,
             session: 0x0102_0304,
             seq: 5,
             time_us: 1_000_000,
         }
     }
 
-    #[test]
-    fn command_vector() {
-        let p = Packet {
-            header: hdr(),
-            body: Body::Command(CarCommand {
-                speed: 1.5,
-                steer: -0.25,
-                flags: 0,
-            }),
-        };
-        let mut out = Vec::new();
-        encode(&p, &mut out);
-        let mut expect = vec![
-            b'H', b'T', 1, 0x01, 0x04, 0x03, 0x02, 0x01, 5, 0, 0, 0, 0x40, 0x42, 0x0F, 0, 0, 0, 0,
-            0,
-        ];
-        expect.extend_from_slice(&1.5f32.to_le_bytes());
-        expect.extend_from_slice(&(-0.25f32).to_le_bytes());
-        expect.push(0);
-        expect.extend_from_slice(&crc32(&expect).to_le_bytes());
-        assert_eq!(out, expect);
-        assert_eq!(out.len(), 33);
-        assert_eq!(decode(&out).unwrap(), p);
+    fn key() -> Key {
+        Key::from_bytes(&std::array::from_fn(|i| i as u8))
     }
 
     fn hex(s: &str) -> Vec<u8> {
@@ -442,71 +508,55 @@ mod tests {
     }
 
     #[test]
-    fn heartbeat_and_telemetry_vectors() {
-        // Expected bytes from an independent (Python struct + zlib.crc32) encoder.
-        let hb = Packet {
-            header: hdr(),
-            body: Body::Heartbeat(Heartbeat {
-                echo_session: 9,
-                echo_seq: 8,
-                echo_time_us: 7,
-            }),
-        };
+    fn vectors_from_an_independent_encoder() {
+        // Expected bytes from Python's struct + hmac + hashlib (docs/protocols/vehicle.md);
+        // key = bytes(range(32)).
+        let cases = [
+            (
+                Body::Command(CarCommand {
+                    speed: 1.5,
+                    steer: -0.25,
+                    flags: 0,
+                }),
+                concat!(
+                    "4854020107040302010500000040420f0000000000",
+                    "0000c03f000080be00",
+                    "7298c01dac1099d4698b7bf7f6fb65ca"
+                ),
+            ),
+            (
+                Body::Heartbeat(Heartbeat {
+                    echo_seq: 8,
+                    echo_time_us: 7,
+                    hold_us: 300,
+                }),
+                concat!(
+                    "4854020207040302010500000040420f0000000000",
+                    "0800000007000000000000002c010000",
+                    "8f882211e9f4762bb9a45ede3d0c5b45"
+                ),
+            ),
+            (
+                Body::Hello {
+                    nonce_g: [0xAA; NONCE_LEN],
+                },
+                concat!(
+                    "4854021007040302010500000040420f0000000000",
+                    "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa",
+                    "d7bd068e20012c5ffe9575df20d5ea61"
+                ),
+            ),
+        ];
         let mut out = Vec::new();
-        encode(&hb, &mut out);
-        assert_eq!(
-            out,
-            hex(concat!(
-                "48540102040302010500000040420f0000000000",
-                "09000000080000000700000000000000",
-                "4c9ac0fe"
-            ))
-        );
-        let mut t = Telemetry {
-            acc: [0.5, -0.25, 9.75],
-            gyro: [0.0, 0.0, 0.125],
-            count: 3,
-            wheel_speed: Some(1.25),
-            estop: true,
-            ..Telemetry::default()
-        };
-        t.ranges[..3].copy_from_slice(&[0.5, f64::MAX, 2.0]);
-        encode(
-            &Packet {
+        for (body, want) in cases {
+            let p = Packet {
                 header: hdr(),
-                body: Body::Telemetry(t),
-            },
-            &mut out,
-        );
-        assert_eq!(
-            out,
-            hex(concat!(
-                "48540181040302010500000040420f0000000000",
-                "0000003f000080be00001c41",
-                "00000000000000000000003e",
-                "0503",
-                "0000003f0000807f00000040",
-                "0000a03f00000000",
-                "29e0f8dd"
-            ))
-        );
-    }
-
-    #[test]
-    fn heartbeat_and_telemetry_roundtrip() {
-        let hb = Packet {
-            header: hdr(),
-            body: Body::Heartbeat(Heartbeat {
-                echo_session: 9,
-                echo_seq: 8,
-                echo_time_us: 7,
-            }),
-        };
-        let mut out = Vec::new();
-        encode(&hb, &mut out);
-        assert_eq!(out.len(), 40);
-        assert_eq!(decode(&out).unwrap(), hb);
-
+                body,
+            };
+            encode(&p, &key(), &mut out);
+            assert_eq!(out, hex(want), "{body:?}");
+            assert_eq!(decode(&out, &key()).unwrap(), p);
+        }
         let mut t = Telemetry {
             acc: [0.5, -0.25, 9.75],
             gyro: [0.0, 0.0, 0.125],
@@ -520,9 +570,21 @@ mod tests {
             header: hdr(),
             body: Body::Telemetry(t),
         };
-        encode(&p, &mut out);
-        assert_eq!(out.len(), HEADER_LEN + 34 + 12 + 4);
-        assert_eq!(decode(&out).unwrap(), p);
+        encode(&p, &key(), &mut out);
+        assert_eq!(
+            out,
+            hex(concat!(
+                "4854028107040302010500000040420f0000000000",
+                "0000003f000080be00001c41",
+                "00000000000000000000003e",
+                "0503",
+                "0000003f0000807f00000040",
+                "0000a03f00000000",
+                "271471ce57719bffd8101f5a6de33837"
+            ))
+        );
+        assert_eq!(out.len(), HEADER_LEN + 34 + 12 + TAG_LEN);
+        assert_eq!(decode(&out, &key()).unwrap(), p);
     }
 
     #[test]
@@ -536,23 +598,33 @@ mod tests {
             }),
         };
         let mut good = Vec::new();
-        encode(&p, &mut good);
+        encode(&p, &key(), &mut good);
         for n in 0..good.len() {
-            assert!(decode(&good[..n]).is_err(), "truncated to {n}");
+            assert!(decode(&good[..n], &key()).is_err(), "truncated to {n}");
         }
         let mut foreign = good.clone();
         foreign[0] = b'X';
-        assert_eq!(decode(&foreign), Err(PacketError::Foreign));
-        let mut v2 = good.clone();
-        v2[2] = 2;
-        assert_eq!(decode(&v2), Err(PacketError::Version(2)));
+        assert_eq!(decode(&foreign, &key()), Err(PacketError::Foreign));
+        let mut v1 = good.clone();
+        v1[2] = 1;
+        assert_eq!(decode(&v1, &key()), Err(PacketError::Version(1)));
+        for i in [3, 4, 10, 22, good.len() - 1] {
+            let mut flipped = good.clone();
+            flipped[i] ^= 1;
+            assert!(decode(&flipped, &key()).is_err(), "bit flip at {i}");
+        }
         let mut flipped = good.clone();
-        flipped[21] ^= 1;
-        assert_eq!(decode(&flipped), Err(PacketError::Crc));
+        flipped[22] ^= 1;
+        assert_eq!(decode(&flipped, &key()), Err(PacketError::Forged));
+        assert_eq!(
+            decode(&good, &Key::insecure()),
+            Err(PacketError::Forged),
+            "another key"
+        );
         let mut long = good.clone();
         long.push(0);
-        assert_eq!(decode(&long), Err(PacketError::Truncated));
-        // Well-formed but dangerous values are refused, not clamped.
+        assert_eq!(decode(&long, &key()), Err(PacketError::Truncated));
+        // Well-formed, correctly tagged, but dangerous values are refused, not clamped.
         for (speed, steer) in [
             (f32::NAN, 0.0),
             (0.0, f32::INFINITY),
@@ -567,12 +639,38 @@ mod tests {
                 }),
                 ..p
             };
-            encode(&bad, &mut long);
+            encode(&bad, &key(), &mut long);
             assert_eq!(
-                decode(&long),
+                decode(&long, &key()),
                 Err(PacketError::Malformed),
                 "{speed} {steer}"
             );
+        }
+    }
+
+    #[test]
+    fn readings_no_imu_can_give_are_refused() {
+        let mut out = Vec::new();
+        for t in [
+            Telemetry {
+                acc: [0.0, 0.0, 200.0],
+                ..Telemetry::default()
+            },
+            Telemetry {
+                gyro: [40.0, 0.0, 0.0],
+                ..Telemetry::default()
+            },
+            Telemetry {
+                wheel_speed: Some(-80.0),
+                ..Telemetry::default()
+            },
+        ] {
+            let p = Packet {
+                header: hdr(),
+                body: Body::Telemetry(t),
+            };
+            encode(&p, &key(), &mut out);
+            assert_eq!(decode(&out, &key()), Err(PacketError::Implausible));
         }
     }
 
@@ -588,22 +686,5 @@ mod tests {
             CarCommand::ESTOP.effective(),
             control_core::VehicleCommand::ZERO
         );
-    }
-
-    #[test]
-    fn peer_filter_drops_stale_and_follows_new_sessions() {
-        let mut f = PeerFilter::default();
-        let h = |session, seq| Header {
-            session,
-            seq,
-            time_us: 0,
-        };
-        assert_eq!(f.check(&h(1, 10)), SeqVerdict::Accept { lost: 0 });
-        assert_eq!(f.check(&h(1, 10)), SeqVerdict::Stale);
-        assert_eq!(f.check(&h(1, 9)), SeqVerdict::Stale);
-        assert_eq!(f.check(&h(1, 13)), SeqVerdict::Accept { lost: 2 });
-        // The peer restarted: its count starts over and is accepted.
-        assert_eq!(f.check(&h(2, 0)), SeqVerdict::Accept { lost: 0 });
-        assert_eq!(f.session(), Some(2));
     }
 }

@@ -3,11 +3,11 @@
 //! ```text
 //!  gateway ──UDP──► bound socket (127.0.0.1:0 allowed; see local_addr)
 //!                    each tick (default 200 Hz, absolute deadlines, missed ticks skipped):
-//!                      drain datagrams: valid Command → plant.command(effective, now)
-//!                                       valid Heartbeat → remembered for the echo
+//!                      drain datagrams → drivers::vehicle::car::CarSession
+//!                                        (authenticated, new Command → plant.command)
 //!                      plant.step(now, dt)
-//!                      every 1/telemetry_rate: Telemetry → last valid sender
-//!                      every 1/heartbeat_rate: Heartbeat → last valid sender
+//!                      every 1/telemetry_rate: Telemetry → the session's gateway
+//!                      whatever the session polls: Welcome, Heartbeat
 //! ```
 //!
 //! The endpoint has no failsafe of its own: when commands stop it simply
@@ -17,11 +17,9 @@
 use super::{Ticker, Worker, lock};
 use crate::plant::CarPlant;
 use control_core::params::MAX_SENSORS;
-use drivers::health::SeqVerdict;
-use drivers::vehicle::{
-    Body, CarCommand, Header, Heartbeat, MAX_PACKET, Packet, PeerFilter, Telemetry, decode, encode,
-    new_session_id,
-};
+use drivers::vehicle::auth::Key;
+use drivers::vehicle::car::{CarLinkStats, CarSession, CarSessionConfig};
+use drivers::vehicle::{CarCommand, MAX_PACKET, Telemetry};
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,8 +30,12 @@ use std::time::{Duration, Instant};
 pub const MAX_CATCHUP: u32 = 20;
 
 /// How the emulated car endpoint behaves.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct CarEndpointConfig {
+    /// The pre-shared key (the gateway's `vehicle.key_file`; `--sim` makes a fresh one per run).
+    pub key: Key,
+    /// Link id, the same as the gateway's.
+    pub link_id: u8,
     /// Address to listen on.
     pub bind: SocketAddr,
     /// Physics steps per second.
@@ -45,9 +47,12 @@ pub struct CarEndpointConfig {
 }
 
 impl Default for CarEndpointConfig {
-    /// Loopback, any port; 200 Hz physics, 100 Hz telemetry, 10 Hz heartbeat.
+    /// Loopback, any port; 200 Hz physics, 100 Hz telemetry, 10 Hz heartbeat;
+    /// link 0 with the insecure all-zero key (give it a real one, as `--sim` does).
     fn default() -> Self {
         Self {
+            key: Key::insecure(),
+            link_id: 0,
             bind: SocketAddr::from(([127, 0, 0, 1], 0)),
             step_rate_hz: 200,
             telemetry_rate_hz: 100,
@@ -63,8 +68,10 @@ pub struct CarStats {
     pub commands: u64,
     /// Valid heartbeats received.
     pub heartbeats: u64,
-    /// Datagrams dropped (any reason: foreign, truncated, CRC, malformed, stale).
+    /// Datagrams dropped (any reason: see `link`).
     pub dropped: u64,
+    /// The link's counters by reason.
+    pub link: CarLinkStats,
     /// Telemetry datagrams sent.
     pub telemetry_sent: u64,
     /// Physics steps taken.
@@ -92,11 +99,14 @@ impl CarEndpoint {
         let sock = UdpSocket::bind(config.bind)?;
         let local = sock.local_addr()?;
         sock.set_nonblocking(true)?;
+        let seed = drivers::vehicle::os_seed()?;
         let shared = Arc::new(Shared {
             stats: Mutex::new(CarStats::default()),
         });
         let sh = Arc::clone(&shared);
-        let worker = Worker::spawn("car-emu", move |stop| run(plant, &config, &sock, &sh, stop))?;
+        let worker = Worker::spawn("car-emu", move |stop| {
+            run(plant, &config, &sock, &sh, seed, stop);
+        })?;
         Ok(Self {
             shared,
             local,
@@ -129,19 +139,22 @@ fn run(
     cfg: &CarEndpointConfig,
     sock: &UdpSocket,
     sh: &Shared,
+    seed: [u8; 32],
     stop: &AtomicBool,
 ) {
     let step_rate = cfg.step_rate_hz.max(1);
     let period = Duration::from_secs_f64(1.0 / f64::from(step_rate));
     let dt = period.as_secs_f64();
     let tlm_every = every(step_rate, cfg.telemetry_rate_hz);
-    let hb_every = every(step_rate, cfg.heartbeat_rate_hz);
-    let epoch = Instant::now();
-    let session = new_session_id();
-    let mut seq: u32 = 0;
-    let mut peer = PeerFilter::default();
-    let mut gateway: Option<SocketAddr> = None;
-    let mut echo = Heartbeat::default();
+    let mut link = CarSession::new(
+        CarSessionConfig {
+            link_id: cfg.link_id,
+            heartbeat_rate_hz: f64::from(cfg.heartbeat_rate_hz),
+        },
+        cfg.key.clone(),
+        seed,
+        Instant::now(),
+    );
     let mut estop_seen = false;
     let mut ticker = Ticker::new(period);
     let mut tick: u64 = 0;
@@ -151,40 +164,18 @@ fn run(
     while !stop.load(Ordering::SeqCst) {
         let elapsed = ticker.wait();
         tick += u64::from(elapsed);
+        let now = Instant::now();
 
-        // Every datagram waiting, each checked before it is acted on.
+        // Every datagram waiting; the session decides what may be acted on.
         loop {
             let (n, from) = match sock.recv_from(&mut rx) {
                 Ok(r) => r,
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                 Err(_) => break,
             };
-            let accepted = decode(&rx[..n])
-                .ok()
-                .filter(|p| !matches!(p.body, Body::Telemetry(_)))
-                .filter(|p| matches!(peer.check(&p.header), SeqVerdict::Accept { .. }));
-            let mut st = lock(&sh.stats);
-            let Some(p) = accepted else {
-                st.dropped += 1;
-                continue;
-            };
-            gateway = Some(from);
-            match p.body {
-                Body::Command(c) => {
-                    st.commands += 1;
-                    st.last_command = Some(c);
-                    estop_seen = c.flags & drivers::vehicle::CMD_ESTOP != 0;
-                    plant.command(c.effective(), sim_time);
-                }
-                Body::Heartbeat(_) => {
-                    st.heartbeats += 1;
-                    echo = Heartbeat {
-                        echo_session: p.header.session,
-                        echo_seq: p.header.seq,
-                        echo_time_us: p.header.time_us,
-                    };
-                }
-                Body::Telemetry(_) => {}
+            if let Some(c) = link.handle_datagram(now, from, &rx[..n]) {
+                estop_seen = c.flags & drivers::vehicle::CMD_ESTOP != 0;
+                plant.command(c.effective(), sim_time);
             }
         }
 
@@ -193,23 +184,10 @@ fn run(
             sim_time += dt;
             plant.step(sim_time, dt);
         }
-        {
-            let mut st = lock(&sh.stats);
-            st.steps += u64::from(steps);
-            st.missed_ticks += u64::from(elapsed - 1);
-        }
 
-        let Some(to) = gateway else { continue };
-        let header = |seq: &mut u32| {
-            *seq = seq.wrapping_add(1);
-            Header {
-                session,
-                seq: *seq,
-                time_us: epoch.elapsed().as_micros() as u64,
-            }
-        };
-        // A tick that skipped several periods still sends at most one of each.
+        // A tick that skipped several periods still sends at most one telemetry.
         let crossed = |k: u64| tick / k != (tick - u64::from(elapsed)) / k;
+        let mut telemetry_sent = 0;
         if crossed(tlm_every) {
             let (acc, gyro) = plant.imu();
             let mut t = Telemetry {
@@ -222,26 +200,24 @@ fn run(
             let mut ranges = [f64::MAX; MAX_SENSORS];
             t.count = plant.ranges(&mut ranges).min(MAX_SENSORS);
             t.ranges = ranges;
-            encode(
-                &Packet {
-                    header: header(&mut seq),
-                    body: Body::Telemetry(t),
-                },
-                &mut out,
-            );
-            if sock.send_to(&out, to).is_ok() {
-                lock(&sh.stats).telemetry_sent += 1;
+            if let Some(to) = link.send_telemetry(now, &t, &mut out)
+                && sock.send_to(&out, to).is_ok()
+            {
+                telemetry_sent = 1;
             }
         }
-        if crossed(hb_every) {
-            encode(
-                &Packet {
-                    header: header(&mut seq),
-                    body: Body::Heartbeat(echo),
-                },
-                &mut out,
-            );
+        while let Some(to) = link.poll_transmit(now, &mut out) {
             let _ = sock.send_to(&out, to);
         }
+        let mut st = lock(&sh.stats);
+        let l = link.stats();
+        st.commands = l.commands;
+        st.heartbeats = l.heartbeats;
+        st.dropped = l.dropped();
+        st.link = l;
+        st.last_command = link.last_command();
+        st.telemetry_sent += telemetry_sent;
+        st.steps += u64::from(steps);
+        st.missed_ticks += u64::from(elapsed - 1);
     }
 }
