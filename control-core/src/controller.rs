@@ -72,6 +72,8 @@ pub struct Inputs {
     pub gyro: [f64; 3],
     /// Range of each sensor, m; only the first `n_sensors` are read.
     pub ranges: [f64; MAX_SENSORS],
+    /// How many ranges the car reported; fewer than configured is a fault.
+    pub n_ranges: usize,
     /// The arm link is healthy.
     pub arm_link_up: bool,
     /// The vehicle link is healthy.
@@ -92,6 +94,7 @@ impl Default for Inputs {
             acc: [0.0, 0.0, G],
             gyro: [0.0; 3],
             ranges: [f64::MAX; MAX_SENSORS],
+            n_ranges: MAX_SENSORS,
             arm_link_up: true,
             vehicle_link_up: true,
             estop: false,
@@ -241,6 +244,9 @@ impl Controller {
             arm_link_up: inputs.arm_link_up,
             vehicle_link_up: inputs.vehicle_link_up,
             non_finite,
+            // Missing data on a down link is the link's fault, reported as such.
+            sensor_missing: (inputs.vehicle_link_up && inputs.n_ranges < n)
+                .then_some(inputs.n_ranges),
             drive: self.mode.drive,
             grip_mode: self.mode.grip,
             grip: inputs.grip,

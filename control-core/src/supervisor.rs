@@ -96,6 +96,11 @@ pub enum Reason {
         /// Which one.
         input: Input,
     },
+    /// The car stopped reporting a configured range sensor (never read as "clear road").
+    SensorMissing {
+        /// The first sensor missing, by index in the configuration.
+        sensor: usize,
+    },
     /// The e-stop was reset.
     ResetAccepted,
 }
@@ -113,6 +118,9 @@ impl std::fmt::Display for Reason {
             Reason::ArmLinkDown => write!(f, "arm link down"),
             Reason::VehicleLinkDown => write!(f, "vehicle link down"),
             Reason::NonFinite { input } => write!(f, "non-finite input: {input}"),
+            Reason::SensorMissing { sensor } => {
+                write!(f, "range sensor {sensor} not reported by the car")
+            }
             Reason::ResetAccepted => write!(f, "e-stop reset"),
         }
     }
@@ -133,6 +141,11 @@ pub enum ResetRefusal {
         /// Which one.
         input: Input,
     },
+    /// A configured range sensor is not reported.
+    SensorMissing {
+        /// The first one missing.
+        sensor: usize,
+    },
     /// An e-stop was requested in the same tick.
     EStopRequested,
 }
@@ -147,6 +160,9 @@ impl std::fmt::Display for ResetRefusal {
             ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
             ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
             ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+            ResetRefusal::SensorMissing { sensor } => {
+                write!(f, "range sensor {sensor} is not reported by the car")
+            }
             ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
         }
     }
@@ -165,6 +181,8 @@ pub struct Observation {
     pub vehicle_link_up: bool,
     /// The first non-finite input, if any.
     pub non_finite: Option<Input>,
+    /// The first configured range sensor the car did not report, if any.
+    pub sensor_missing: Option<usize>,
     /// The drive mode.
     pub drive: Drive,
     /// The grip mode.
@@ -217,6 +235,8 @@ impl Supervisor {
             Some(ResetRefusal::EStopRequested)
         } else if let Some(input) = o.non_finite {
             Some(ResetRefusal::NonFinite { input })
+        } else if let Some(sensor) = o.sensor_missing {
+            Some(ResetRefusal::SensorMissing { sensor })
         } else if !o.arm_link_up {
             Some(ResetRefusal::ArmLinkDown)
         } else if !o.vehicle_link_up {
@@ -271,6 +291,9 @@ impl Supervisor {
         }
         if let Some(input) = o.non_finite {
             return (State::Fault, Reason::NonFinite { input });
+        }
+        if let Some(sensor) = o.sensor_missing {
+            return (State::Fault, Reason::SensorMissing { sensor });
         }
         if !o.arm_link_up {
             return (State::Fault, Reason::ArmLinkDown);

@@ -502,3 +502,57 @@ fn a_biased_accelerometer_stops_pushing_once_parked() {
     );
     assert!((c.accel_at_rest()[0] - 0.3).abs() < 1e-3);
 }
+
+#[test]
+fn a_range_sensor_the_car_stops_reporting_is_a_fault_never_a_clear_road() {
+    let mut c = armed();
+    let near = {
+        let mut i = pushed(0.3);
+        i.ranges[0] = 0.2;
+        i
+    };
+    let out = run(&mut c, &near, 200);
+    assert_eq!(out.state, State::Driving);
+    assert!(out.obstacle_warning.is_some());
+    // The car sends a frame with no ranges while four sensors are configured.
+    let silent = Inputs {
+        n_ranges: 0,
+        ranges: [f64::MAX; control_core::params::MAX_SENSORS],
+        ..pushed(0.3)
+    };
+    let out = c.step(&silent, DT);
+    assert_eq!(out.state, State::Fault);
+    assert_eq!(out.reason, Reason::SensorMissing { sensor: 0 });
+    assert_all_zero(&out, "sensor missing");
+    // Only the last one missing is named as such.
+    let three = Inputs {
+        n_ranges: 3,
+        ..pushed(0.0)
+    };
+    assert_eq!(
+        c.step(&three, DT).reason,
+        Reason::SensorMissing { sensor: 3 }
+    );
+    // An e-stop latched meanwhile is not released while a sensor is missing.
+    c.step(
+        &Inputs {
+            estop: true,
+            ..three
+        },
+        DT,
+    );
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            ..three
+        },
+        DT,
+    );
+    assert_eq!(
+        out.reset,
+        Some(Err(ResetRefusal::SensorMissing { sensor: 3 }))
+    );
+    // Every sensor back: the fault clears to Disarmed; the handle must come home.
+    let out = c.step(&Inputs::default(), DT);
+    assert_ne!(out.state, State::Fault);
+}

@@ -13,6 +13,7 @@ fn ok() -> Observation {
         arm_link_up: true,
         vehicle_link_up: true,
         non_finite: None,
+        sensor_missing: None,
         drive: Drive::Full,
         grip_mode: GripMode::Sensor,
         grip: Some(true),

@@ -433,6 +433,7 @@ impl ControlLoop {
                 inputs.acc = c.acc;
                 inputs.gyro = c.gyro;
                 inputs.ranges = c.ranges;
+                inputs.n_ranges = c.n_ranges;
                 wheel_speed = c.wheel_speed;
             }
             let vehicle = self.vehicle.health();
