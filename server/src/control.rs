@@ -1,11 +1,25 @@
 //! The control loop: its own OS thread, absolute deadlines, one
-//! `Controller::step` per tick, nothing that can wait on I/O or a lock.
+//! `Controller::step` per tick, nothing that can wait on I/O.
 //!
-//! Each tick: take commands from the API (a bounded channel plus an e-stop
-//! flag), read the newest arm and car samples, step the control law with the
-//! measured `dt`, hand the duties and the car command to the drivers, publish
-//! a snapshot. Nothing on this path allocates: the channel is a preallocated
-//! ring, snapshots go into preallocated buffers, histograms are preallocated.
+//! Each tick reads like ros2_control's read → update → write:
+//! `drain_commands` (a bounded channel from the API) → `read_inputs` (the
+//! e-stop flag, the newest arm and car samples, link health) →
+//! `controller.step` with the measured `dt` → `write_outputs` (duties and the
+//! car command to the drivers) → `emit_events` → `publish` (a snapshot).
+//! [`TimingStats`] records each timing figure once. Nothing on this path
+//! allocates: the channel is a preallocated ring, snapshots go into
+//! preallocated buffers, histograms are preallocated.
+//!
+//! # Locks
+//! The loop takes no lock of its own, but the hardware drivers' handles are
+//! mutex-guarded: per tick, `latest()` and `health()` of each link and the
+//! vehicle's `send()` each lock that link's state mutex once, and the arm's
+//! `send_pwm()` locks its one-slot outbox. Each is held only to copy a few
+//! hundred bytes. The drivers' I/O threads hold the same mutexes only to
+//! update counters and store a decoded sample, never across a system call, so
+//! the longest the loop can wait is one such update (microseconds), and it
+//! can never wait on I/O. The snapshot goes out through `ArcSwap`
+//! (lock-free); counters are atomics.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -226,6 +240,25 @@ pub struct Wake {
     pub next: Instant,
 }
 
+impl Wake {
+    /// The pacer's arithmetic, without a clock: a thread that was due at
+    /// `deadline` and resumed at `woke` is `late` by the difference; every
+    /// whole period of lateness is a deadline skipped (never run back to
+    /// back), and the next deadline stays on the original grid.
+    pub fn settle(deadline: Instant, woke: Instant, period: Duration) -> Self {
+        let late = woke.saturating_duration_since(deadline);
+        let missed = (late.as_nanos() / period.as_nanos().max(1)) as u64;
+        let steps = u32::try_from(missed.saturating_add(1)).unwrap_or(u32::MAX);
+        Self {
+            deadline,
+            woke,
+            late,
+            missed,
+            next: deadline + period.saturating_mul(steps),
+        }
+    }
+}
+
 impl Pacer {
     /// A pacer whose first deadline is one period from now.
     pub fn new(period: Duration, spin: Duration) -> Self {
@@ -241,8 +274,7 @@ impl Pacer {
         self.period
     }
 
-    /// Wait for the next deadline. After a stall the deadlines that passed are
-    /// skipped and counted, never run back to back.
+    /// Wait for the next deadline; see [`Wake::settle`] for what is reported.
     pub fn wait(&mut self) -> Wake {
         let deadline = self.next;
         let now = Instant::now();
@@ -254,18 +286,9 @@ impl Pacer {
             std::hint::spin_loop();
             woke = Instant::now();
         }
-        let late = woke - deadline;
-        let period_ns = self.period.as_nanos().max(1);
-        let missed = (late.as_nanos() / period_ns) as u64;
-        // Stay on the original grid: the next deadline is the first one still ahead.
-        self.next = deadline + self.period * (missed as u32 + 1);
-        Wake {
-            deadline,
-            woke,
-            late,
-            missed,
-            next: self.next,
-        }
+        let wake = Wake::settle(deadline, woke, self.period);
+        self.next = wake.next;
+        wake
     }
 }
 
@@ -311,9 +334,128 @@ pub struct LoopReport {
     pub overruns: u64,
 }
 
+impl LoopReport {
+    fn new() -> Self {
+        Self {
+            lateness_ns: histogram(),
+            compute_ns: histogram(),
+            ticks: 0,
+            missed: 0,
+            overruns: 0,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.lateness_ns.reset();
+        self.compute_ns.reset();
+        self.ticks = 0;
+        self.missed = 0;
+        self.overruns = 0;
+    }
+}
+
 fn histogram() -> Histogram<u64> {
     // 1 ns … 10 s at 3 significant figures, allocated once.
     Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("static histogram bounds are valid")
+}
+
+/// How long the live figures of [`LoopStats`] are gathered before they are shown.
+pub const STATS_WINDOW: Duration = Duration::from_secs(1);
+
+/// The loop's self-measurement. Each figure is recorded once, here, and
+/// feeds its three readers: `/metrics` (atomics), the whole-run
+/// [`LoopReport`] and the [`STATS_WINDOW`] behind [`LoopStats`].
+pub struct TimingStats {
+    metrics: Arc<Metrics>,
+    run: LoopReport,
+    window_late: Histogram<u64>,
+    window_compute: Histogram<u64>,
+    window_start: Option<Instant>,
+    window_ticks: u64,
+}
+
+impl TimingStats {
+    /// Empty figures reporting to `metrics`; allocates its histograms now.
+    pub fn new(metrics: Arc<Metrics>) -> Self {
+        Self {
+            metrics,
+            run: LoopReport::new(),
+            window_late: histogram(),
+            window_compute: histogram(),
+            window_start: None,
+            window_ticks: 0,
+        }
+    }
+
+    /// A tick began: its lateness and the deadlines skipped before it.
+    pub fn begin(&mut self, wake: &Wake) {
+        let late_ns = u64::try_from(wake.late.as_nanos()).unwrap_or(u64::MAX);
+        self.metrics.lateness.record_ns(late_ns);
+        self.run.lateness_ns.saturating_record(late_ns.max(1));
+        self.window_late.saturating_record(late_ns.max(1));
+        if wake.missed > 0 {
+            self.run.missed += wake.missed;
+            self.metrics
+                .missed
+                .fetch_add(wake.missed, Ordering::Relaxed);
+        }
+        self.run.ticks += 1;
+        self.window_ticks += 1;
+        self.metrics.ticks.fetch_add(1, Ordering::Relaxed);
+        self.window_start.get_or_insert(wake.woke);
+    }
+
+    /// The tick's work ended at `done`: its compute time, and an overrun if
+    /// it ran past the next deadline.
+    pub fn end(&mut self, wake: &Wake, done: Instant) {
+        let ns =
+            u64::try_from(done.saturating_duration_since(wake.woke).as_nanos()).unwrap_or(u64::MAX);
+        self.metrics.compute.record_ns(ns);
+        self.run.compute_ns.saturating_record(ns.max(1));
+        self.window_compute.saturating_record(ns.max(1));
+        if done > wake.next {
+            self.run.overruns += 1;
+            self.metrics.overruns.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Ticks counted since start (or since the report was restarted).
+    pub fn ticks(&self) -> u64 {
+        self.run.ticks
+    }
+
+    /// The window's figures once [`STATS_WINDOW`] has passed at `now`
+    /// (a new window starts then), else `None`.
+    pub fn window(&mut self, now: Instant) -> Option<LoopStats> {
+        let span = now.saturating_duration_since(self.window_start?);
+        if span < STATS_WINDOW {
+            return None;
+        }
+        let us = |ns: u64| ns as f64 / 1e3;
+        let stats = LoopStats {
+            hz: self.window_ticks as f64 / span.as_secs_f64(),
+            lateness_p99_us: us(self.window_late.value_at_quantile(0.99)),
+            lateness_max_us: us(self.window_late.max()),
+            compute_p99_us: us(self.window_compute.value_at_quantile(0.99)),
+            overruns: self.run.overruns,
+            missed: self.run.missed,
+        };
+        self.window_late.reset();
+        self.window_compute.reset();
+        self.window_ticks = 0;
+        self.window_start = Some(now);
+        Some(stats)
+    }
+
+    /// Clear the whole-run report (not `/metrics`, not the window).
+    pub fn restart_report(&mut self) {
+        self.run.clear();
+    }
+
+    /// The whole-run report.
+    pub fn into_report(self) -> LoopReport {
+        self.run
+    }
 }
 
 /// Everything the loop thread owns.
@@ -348,195 +490,246 @@ impl ControlLoop {
             .spawn(move || self.run())
     }
 
-    fn run(mut self) -> LoopReport {
+    fn run(self) -> LoopReport {
         ON_LOOP_THREAD.with(|c| c.set(true));
         tune_thread(&self.params);
         let period = Duration::from_secs_f64(1.0 / self.params.rate_hz);
         let mut pacer = Pacer::new(period, self.params.spin);
-        let mut publisher = Publisher::new(self.snapshot.clone());
-        let mut snap = **self.snapshot.load();
-        let mut inputs = snap.inputs;
-        let mut report = LoopReport {
-            lateness_ns: histogram(),
-            compute_ns: histogram(),
-            ticks: 0,
-            missed: 0,
-            overruns: 0,
-        };
-        let mut window_late = histogram();
-        let mut window_compute = histogram();
-        let mut window_start = Instant::now();
-        let mut window_ticks = 0u64;
-        let mut last_wake: Option<Instant> = None;
-        let mut pending_reset: Option<oneshot::Sender<Result<(), ResetRefusal>>> = None;
-        let mut prev_state = snap.out.state;
-        let (mut prev_arm_up, mut prev_vehicle_up) = (false, false);
-        let mut wheel_speed = None;
-
-        while !self.flags.stop.load(Ordering::Relaxed) && !crate::safety::halted() {
+        let mut ticker = Ticker::new(self);
+        while !ticker.stopping() {
             let wake = pacer.wait();
-            if self.flags.restart_report.swap(false, Ordering::Relaxed) {
-                report.lateness_ns.reset();
-                report.compute_ns.reset();
-                report.ticks = 0;
-                report.missed = 0;
-                report.overruns = 0;
-            }
-            let late_ns = wake.late.as_nanos() as u64;
-            self.metrics.lateness.record_ns(late_ns);
-            report.lateness_ns.saturating_record(late_ns.max(1));
-            window_late.saturating_record(late_ns.max(1));
-            if wake.missed > 0 {
-                report.missed += wake.missed;
-                self.metrics
-                    .missed
-                    .fetch_add(wake.missed, Ordering::Relaxed);
-            }
-            let dt = last_wake
-                .map(|l| (wake.woke - l).as_secs_f64())
-                .unwrap_or(period.as_secs_f64())
-                .min(self.params.max_dt_s);
-            last_wake = Some(wake.woke);
-
-            // Commands: at most one reset per tick, so its answer is this tick's.
-            while pending_reset.is_none() {
-                match self.commands.try_recv() {
-                    Ok(Command::Reset(tx)) => pending_reset = Some(tx),
-                    Ok(Command::SetGains(g, tx)) => {
-                        let _ = tx.send(self.controller.set_gains(g));
-                    }
-                    Ok(Command::SetMode(m, tx)) => {
-                        self.controller.set_mode(m);
-                        let _ = tx.send(());
-                    }
-                    Err(_) => break,
-                }
-            }
-            inputs.estop = self.flags.estop.swap(false, Ordering::AcqRel);
-            // A reset meeting an e-stop in the same tick waits for the next one,
-            // so it is judged against the latched stop, never before it.
-            let reset_reply = if inputs.estop {
-                None
-            } else {
-                pending_reset.take()
-            };
-            inputs.reset = reset_reply.is_some();
-
-            if let Some(a) = self.arm.latest() {
-                inputs.q = a.q;
-                inputs.qd = a.qd;
-                inputs.grip = a.grip;
-            }
-            let arm = self.arm.health();
-            inputs.arm_link_up = arm.up;
-            if let Some(c) = self.vehicle.latest() {
-                inputs.acc = c.acc;
-                inputs.gyro = c.gyro;
-                inputs.ranges = c.ranges;
-                wheel_speed = c.wheel_speed;
-            }
-            let vehicle = self.vehicle.health();
-            inputs.vehicle_link_up = vehicle.up;
-
-            let out = self.controller.step(&inputs, dt);
-            if crate::safety::halted() {
+            if !ticker.tick(&wake) {
                 break;
             }
-            let stopped = out.state == State::EStopped;
-            let motors = !matches!(out.state, State::EStopped | State::Fault);
-            self.vehicle.send(out.command, stopped);
-            self.arm.send_pwm(out.pwm, motors);
+            ticker.timing.end(&wake, Instant::now());
+        }
+        ticker.shut_down()
+    }
+}
 
-            if let (Some(tx), Some(answer)) = (reset_reply, out.reset) {
-                let _ = tx.send(answer);
-            }
-            inputs.reset = false;
-            inputs.estop = false;
+type ResetReply = oneshot::Sender<Result<(), ResetRefusal>>;
 
-            let t = (wake.woke - self.epoch).as_secs_f64();
-            if out.state != prev_state {
-                prev_state = out.state;
-                self.event(LoopEvent::State {
-                    t,
-                    state: out.state,
-                    reason: out.reason,
-                });
-            }
-            if arm.up != prev_arm_up {
-                prev_arm_up = arm.up;
-                self.event(LoopEvent::Link {
-                    t,
-                    link: Link::Arm,
-                    up: arm.up,
-                });
-            }
-            if vehicle.up != prev_vehicle_up {
-                prev_vehicle_up = vehicle.up;
-                self.event(LoopEvent::Link {
-                    t,
-                    link: Link::Vehicle,
-                    up: vehicle.up,
-                });
-            }
+/// The loop's state between ticks, and the tick itself:
+/// `drain_commands → read_inputs → controller.step → write_outputs →
+/// emit_events → publish` (ros2_control's read → update → write). The time
+/// comes in as a [`Wake`], so a test ticks it by hand.
+struct Ticker {
+    lp: ControlLoop,
+    publisher: Publisher,
+    timing: TimingStats,
+    snap: Snapshot,
+    inputs: Inputs,
+    /// A reset taken off the queue and not yet answered.
+    pending_reset: Option<ResetReply>,
+    last_wake: Option<Instant>,
+    prev_state: State,
+    prev_arm_up: bool,
+    prev_vehicle_up: bool,
+    wheel_speed: Option<f64>,
+}
 
-            report.ticks += 1;
-            window_ticks += 1;
-            self.metrics.ticks.fetch_add(1, Ordering::Relaxed);
-            let window = wake.woke - window_start;
-            if window >= Duration::from_secs(1) {
-                snap.stats = LoopStats {
-                    hz: window_ticks as f64 / window.as_secs_f64(),
-                    lateness_p99_us: window_late.value_at_quantile(0.99) as f64 / 1e3,
-                    lateness_max_us: window_late.max() as f64 / 1e3,
-                    compute_p99_us: window_compute.value_at_quantile(0.99) as f64 / 1e3,
-                    overruns: report.overruns,
-                    missed: report.missed,
-                };
-                window_late.reset();
-                window_compute.reset();
-                window_ticks = 0;
-                window_start = wake.woke;
-            }
-            snap.t = t;
-            snap.tick = report.ticks;
-            snap.inputs = inputs;
-            snap.out = out;
-            snap.gains = *self.controller.gains();
-            snap.mode = *self.controller.mode();
-            snap.arm = arm;
-            snap.vehicle = vehicle;
-            snap.wheel_speed = wheel_speed;
-            if !publisher.publish(&snap) {
-                self.metrics
-                    .snapshots_skipped
-                    .fetch_add(1, Ordering::Relaxed);
-            }
+/// What `read_inputs` found besides the controller's inputs.
+struct Read {
+    arm: LinkHealth,
+    vehicle: LinkHealth,
+    /// The reset this tick answers.
+    reset: Option<ResetReply>,
+}
 
-            let done = Instant::now();
-            let compute_ns = (done - wake.woke).as_nanos() as u64;
-            self.metrics.compute.record_ns(compute_ns);
-            report.compute_ns.saturating_record(compute_ns.max(1));
-            window_compute.saturating_record(compute_ns.max(1));
-            if done > wake.next {
-                report.overruns += 1;
-                self.metrics.overruns.fetch_add(1, Ordering::Relaxed);
+impl Ticker {
+    fn new(lp: ControlLoop) -> Self {
+        let publisher = Publisher::new(lp.snapshot.clone());
+        let timing = TimingStats::new(lp.metrics.clone());
+        let snap = **lp.snapshot.load();
+        Self {
+            lp,
+            publisher,
+            timing,
+            inputs: snap.inputs,
+            prev_state: snap.out.state,
+            snap,
+            pending_reset: None,
+            last_wake: None,
+            prev_arm_up: false,
+            prev_vehicle_up: false,
+            wheel_speed: None,
+        }
+    }
+
+    fn stopping(&self) -> bool {
+        self.lp.flags.stop.load(Ordering::Relaxed) || crate::safety::halted()
+    }
+
+    /// One tick at `wake`; false when the process is halting (nothing written).
+    fn tick(&mut self, wake: &Wake) -> bool {
+        if self.lp.flags.restart_report.swap(false, Ordering::Relaxed) {
+            self.timing.restart_report();
+        }
+        self.timing.begin(wake);
+        let dt = self.dt(wake.woke);
+        self.drain_commands();
+        let mut read = self.read_inputs();
+        let out = self.lp.controller.step(&self.inputs, dt);
+        if crate::safety::halted() {
+            // The panic hook has zeroed the links; nothing may overwrite that.
+            return false;
+        }
+        self.write_outputs(&out);
+        if let (Some(tx), Some(answer)) = (read.reset.take(), out.reset) {
+            let _ = tx.send(answer);
+        }
+        let t = wake
+            .woke
+            .saturating_duration_since(self.lp.epoch)
+            .as_secs_f64();
+        self.emit_events(t, &out, &read);
+        self.publish(t, wake.woke, out, &read);
+        true
+    }
+
+    /// The measured tick interval, capped at `max_dt_s` (the period at first).
+    fn dt(&mut self, woke: Instant) -> f64 {
+        let period = 1.0 / self.lp.params.rate_hz;
+        let dt = self
+            .last_wake
+            .map_or(period, |l| woke.saturating_duration_since(l).as_secs_f64());
+        self.last_wake = Some(woke);
+        dt.min(self.lp.params.max_dt_s)
+    }
+
+    /// Apply gain and mode changes; take at most one reset per tick, so its
+    /// answer is this tick's (commands behind it wait for the next tick).
+    fn drain_commands(&mut self) {
+        while self.pending_reset.is_none() {
+            match self.lp.commands.try_recv() {
+                Ok(Command::Reset(tx)) => self.pending_reset = Some(tx),
+                Ok(Command::SetGains(g, tx)) => {
+                    let _ = tx.send(self.lp.controller.set_gains(g));
+                }
+                Ok(Command::SetMode(m, tx)) => {
+                    self.lp.controller.set_mode(m);
+                    let _ = tx.send(());
+                }
+                Err(_) => break,
             }
         }
-        // Leaving, for whatever reason: the safe answer is zero, said a few times.
-        for _ in 0..3 {
-            self.vehicle.send(VehicleCommand::ZERO, true);
-            self.arm.send_pwm([0.0; 3], false);
-            std::thread::sleep(Duration::from_millis(2));
+    }
+
+    /// The e-stop flag, the pending reset, the newest samples and link health.
+    fn read_inputs(&mut self) -> Read {
+        let inputs = &mut self.inputs;
+        inputs.estop = self.lp.flags.estop.swap(false, Ordering::AcqRel);
+        // A reset meeting an e-stop in the same tick waits for the next one,
+        // so it is judged against the latched stop, never before it.
+        let reset = if inputs.estop {
+            None
+        } else {
+            self.pending_reset.take()
+        };
+        inputs.reset = reset.is_some();
+        if let Some(a) = self.lp.arm.latest() {
+            inputs.q = a.q;
+            inputs.qd = a.qd;
+            inputs.grip = a.grip;
         }
-        report
+        let arm = self.lp.arm.health();
+        inputs.arm_link_up = arm.up;
+        if let Some(c) = self.lp.vehicle.latest() {
+            inputs.acc = c.acc;
+            inputs.gyro = c.gyro;
+            inputs.ranges = c.ranges;
+            self.wheel_speed = c.wheel_speed;
+        }
+        let vehicle = self.lp.vehicle.health();
+        inputs.vehicle_link_up = vehicle.up;
+        Read {
+            arm,
+            vehicle,
+            reset,
+        }
+    }
+
+    /// The car's command (flagged as an e-stop while latched) and the motor
+    /// duties (disabled while stopped or faulted).
+    fn write_outputs(&mut self, out: &Outputs) {
+        let stopped = out.state == State::EStopped;
+        let motors = !matches!(out.state, State::EStopped | State::Fault);
+        self.lp.vehicle.send(out.command, stopped);
+        self.lp.arm.send_pwm(out.pwm, motors);
+    }
+
+    /// One event per change of state or link, never one per tick.
+    fn emit_events(&mut self, t: f64, out: &Outputs, read: &Read) {
+        if out.state != self.prev_state {
+            self.prev_state = out.state;
+            self.event(LoopEvent::State {
+                t,
+                state: out.state,
+                reason: out.reason,
+            });
+        }
+        if read.arm.up != self.prev_arm_up {
+            self.prev_arm_up = read.arm.up;
+            self.event(LoopEvent::Link {
+                t,
+                link: Link::Arm,
+                up: read.arm.up,
+            });
+        }
+        if read.vehicle.up != self.prev_vehicle_up {
+            self.prev_vehicle_up = read.vehicle.up;
+            self.event(LoopEvent::Link {
+                t,
+                link: Link::Vehicle,
+                up: read.vehicle.up,
+            });
+        }
     }
 
     fn event(&self, e: LoopEvent) {
-        match self.events.try_send(e) {
+        match self.lp.events.try_send(e) {
             Ok(()) | Err(TrySendError::Disconnected(_)) => {}
             // Nobody is draining events fast enough: telemetry still shows the state.
             Err(TrySendError::Full(_)) => {}
         }
+    }
+
+    /// The snapshot of this tick, into a buffer no reader holds.
+    fn publish(&mut self, t: f64, woke: Instant, out: Outputs, read: &Read) {
+        if let Some(stats) = self.timing.window(woke) {
+            self.snap.stats = stats;
+        }
+        let snap = &mut self.snap;
+        snap.t = t;
+        snap.tick = self.timing.ticks();
+        // The one-tick requests are spent: the snapshot shows what is held.
+        snap.inputs = Inputs {
+            reset: false,
+            estop: false,
+            ..self.inputs
+        };
+        snap.out = out;
+        snap.gains = *self.lp.controller.gains();
+        snap.mode = *self.lp.controller.mode();
+        snap.arm = read.arm;
+        snap.vehicle = read.vehicle;
+        snap.wheel_speed = self.wheel_speed;
+        if !self.publisher.publish(snap) {
+            self.lp
+                .metrics
+                .snapshots_skipped
+                .fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Leaving, for whatever reason: the safe answer is zero, said a few times.
+    fn shut_down(mut self) -> LoopReport {
+        for _ in 0..3 {
+            self.lp.vehicle.send(VehicleCommand::ZERO, true);
+            self.lp.arm.send_pwm([0.0; 3], false);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        self.timing.into_report()
     }
 }
 
@@ -617,23 +810,38 @@ pub fn estopped(out: &Outputs) -> bool {
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
+    use std::sync::Mutex;
+    use std::sync::mpsc::sync_channel;
+
     use super::*;
+    use crate::devices::{ArmSample, CarSample};
+
+    const MS: Duration = Duration::from_millis(1);
 
     #[test]
-    fn pacer_skips_missed_deadlines_instead_of_bursting() {
-        let period = Duration::from_millis(1);
-        let mut p = Pacer::new(period, Duration::from_micros(100));
-        let first = p.wait();
-        // A 5.5 ms stall: five deadlines pass.
-        std::thread::sleep(Duration::from_micros(5_500));
-        let after = p.wait();
-        assert!(after.missed >= 4, "missed {}", after.missed);
-        // The next deadline is in the future, on the original grid.
-        assert!(after.next > Instant::now() - Duration::from_micros(50));
-        let steps = (after.next - first.deadline).as_nanos() % period.as_nanos();
-        assert_eq!(steps, 0);
-        let next = p.wait();
-        assert_eq!(next.deadline, after.next);
+    fn wake_on_time_is_not_late_and_the_next_deadline_is_one_period_on() {
+        let t0 = Instant::now();
+        let w = Wake::settle(t0, t0, MS);
+        assert_eq!((w.late, w.missed, w.next), (Duration::ZERO, 0, t0 + MS));
+        // Late by less than a period: nothing skipped.
+        let w = Wake::settle(t0, t0 + MS * 3 / 4, MS);
+        assert_eq!((w.late, w.missed, w.next), (MS * 3 / 4, 0, t0 + MS));
+    }
+
+    #[test]
+    fn wake_after_a_stall_skips_missed_deadlines_instead_of_bursting() {
+        let t0 = Instant::now();
+        // A 5.5 ms stall: five deadlines passed while the thread slept.
+        let woke = t0 + Duration::from_micros(5_500);
+        let w = Wake::settle(t0, woke, MS);
+        assert_eq!(w.missed, 5);
+        assert_eq!(w.late, Duration::from_micros(5_500));
+        // The next deadline is the first one still ahead, on the original grid.
+        assert_eq!(w.next, t0 + 6 * MS);
+        assert!(w.next > woke && w.next - woke <= MS);
+        // A clock that reads earlier than the deadline is not "late".
+        let w = Wake::settle(t0 + MS, t0, MS);
+        assert_eq!((w.late, w.missed, w.next), (Duration::ZERO, 0, t0 + 2 * MS));
     }
 
     #[test]
@@ -659,5 +867,285 @@ mod tests {
         snap.tick = 99;
         assert!(p.publish(&snap));
         assert_eq!(shared.load().tick, 99);
+    }
+
+    /// What the fake links were last told.
+    #[derive(Debug, Default)]
+    struct Wire {
+        car: Option<(VehicleCommand, bool)>,
+        motors: Option<([f64; 3], bool)>,
+    }
+
+    /// An arm at home, gripped, link up; records what it is sent.
+    struct FakeArm(Arc<Mutex<Wire>>);
+
+    impl ArmLink for FakeArm {
+        fn latest(&mut self) -> Option<ArmSample> {
+            Some(ArmSample {
+                q: control_core::Config::default().q_home,
+                qd: [0.0; 3],
+                grip: Some(false),
+            })
+        }
+        fn health(&mut self) -> LinkHealth {
+            LinkHealth {
+                up: true,
+                age_s: 0.0,
+                ..LinkHealth::default()
+            }
+        }
+        fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
+            self.0.lock().unwrap().motors = Some((pwm, enable));
+        }
+    }
+
+    /// A car at rest with nothing near, link up unless told otherwise.
+    struct FakeCar(Arc<Mutex<Wire>>, Arc<AtomicBool>);
+
+    impl VehicleLink for FakeCar {
+        fn latest(&mut self) -> Option<CarSample> {
+            Some(CarSample::default())
+        }
+        fn health(&mut self) -> LinkHealth {
+            LinkHealth {
+                up: self.1.load(Ordering::Relaxed),
+                age_s: 0.0,
+                ..LinkHealth::default()
+            }
+        }
+        fn send(&mut self, cmd: VehicleCommand, estop: bool) {
+            self.0.lock().unwrap().car = Some((cmd, estop));
+        }
+    }
+
+    /// A loop on fake links, ticked by hand at 1 kHz of virtual time.
+    struct Rig {
+        ticker: Ticker,
+        commands: SyncSender<Command>,
+        events: Receiver<LoopEvent>,
+        flags: Arc<LoopFlags>,
+        wire: Arc<Mutex<Wire>>,
+        car_up: Arc<AtomicBool>,
+        now: Instant,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            let controller = Controller::new(control_core::Config::default());
+            let snapshot = Arc::new(ArcSwap::from_pointee(Snapshot::initial(&controller)));
+            let (commands, rx) = sync_channel(COMMAND_QUEUE);
+            let (ev_tx, events) = sync_channel(EVENT_QUEUE);
+            let flags = Arc::new(LoopFlags::default());
+            let wire = Arc::new(Mutex::new(Wire::default()));
+            let car_up = Arc::new(AtomicBool::new(true));
+            let now = Instant::now();
+            let lp = ControlLoop {
+                controller,
+                arm: Box::new(FakeArm(wire.clone())),
+                vehicle: Box::new(FakeCar(wire.clone(), car_up.clone())),
+                params: LoopParams {
+                    rate_hz: 1000.0,
+                    spin: Duration::ZERO,
+                    realtime: false,
+                    priority: 0,
+                    max_dt_s: 0.01,
+                    cpu: None,
+                },
+                flags: flags.clone(),
+                metrics: Arc::new(Metrics::default()),
+                snapshot,
+                commands: rx,
+                events: ev_tx,
+                epoch: now,
+            };
+            Self {
+                ticker: Ticker::new(lp),
+                commands,
+                events,
+                flags,
+                wire,
+                car_up,
+                now,
+            }
+        }
+
+        /// One tick one period after the last; what it published.
+        fn tick(&mut self) -> Snapshot {
+            self.now += MS;
+            let wake = Wake::settle(self.now, self.now, MS);
+            assert!(self.ticker.tick(&wake));
+            **self.ticker.lp.snapshot.load()
+        }
+
+        fn reset(&self) -> oneshot::Receiver<Result<(), ResetRefusal>> {
+            let (tx, rx) = oneshot::channel();
+            self.commands.try_send(Command::Reset(tx)).unwrap();
+            rx
+        }
+
+        fn estop(&self) {
+            self.flags.estop.store(true, Ordering::Release);
+        }
+    }
+
+    #[test]
+    fn one_reset_per_tick_and_commands_behind_it_wait() {
+        let mut rig = Rig::new();
+        rig.estop();
+        assert_eq!(rig.tick().out.state, State::EStopped);
+        let mut first = rig.reset();
+        let mut second = rig.reset();
+        let (mode_tx, mut mode_rx) = oneshot::channel();
+        let feedback_off = Mode {
+            feedback: control_core::Feedback {
+                obstacle: false,
+                ..Mode::default().feedback
+            },
+            ..Mode::default()
+        };
+        rig.commands
+            .try_send(Command::SetMode(feedback_off, mode_tx))
+            .unwrap();
+
+        let snap = rig.tick();
+        assert_eq!(first.try_recv().unwrap(), Ok(()));
+        assert_eq!(
+            (snap.out.state, snap.out.reason),
+            (State::Disarmed, Reason::ResetAccepted)
+        );
+        assert!(
+            second.try_recv().is_err(),
+            "a second reset in the same tick"
+        );
+        assert!(
+            mode_rx.try_recv().is_err(),
+            "a command behind the second reset"
+        );
+        assert!(snap.mode.feedback.obstacle);
+
+        // The second reset gets the next tick: nothing latched, a harmless yes.
+        rig.tick();
+        assert_eq!(second.try_recv().unwrap(), Ok(()));
+        assert!(mode_rx.try_recv().is_err());
+        let snap = rig.tick();
+        assert!(mode_rx.try_recv().is_ok());
+        assert!(!snap.mode.feedback.obstacle);
+    }
+
+    #[test]
+    fn a_reset_meeting_an_estop_waits_a_tick_and_meets_the_latched_stop() {
+        let mut rig = Rig::new();
+        rig.tick();
+        let mut reply = rig.reset();
+        rig.estop();
+        let snap = rig.tick();
+        assert_eq!(snap.out.state, State::EStopped);
+        assert!(reply.try_recv().is_err(), "judged in the e-stop's own tick");
+        assert!(
+            !snap.inputs.reset && !snap.inputs.estop,
+            "one-tick requests are spent"
+        );
+        // The car was told to stop and the motors are off while latched.
+        {
+            let wire = rig.wire.lock().unwrap();
+            assert_eq!(wire.car, Some((snap.out.command, true)));
+            assert_eq!(wire.motors.map(|m| m.1), Some(false));
+        }
+        // Next tick: judged against the latched stop, with the links up and
+        // the handle home, so accepted (in the same tick it would have been
+        // refused as EStopRequested).
+        let snap = rig.tick();
+        assert_eq!(reply.try_recv().unwrap(), Ok(()));
+        assert_eq!(snap.out.state, State::Disarmed);
+        assert_eq!(rig.wire.lock().unwrap().car.map(|c| c.1), Some(false));
+    }
+
+    #[test]
+    fn a_refused_reset_is_answered_in_its_own_tick_with_the_reason() {
+        let mut rig = Rig::new();
+        rig.estop();
+        rig.tick();
+        rig.car_up.store(false, Ordering::Relaxed);
+        let mut reply = rig.reset();
+        let snap = rig.tick();
+        assert_eq!(
+            reply.try_recv().unwrap(),
+            Err(ResetRefusal::VehicleLinkDown)
+        );
+        assert_eq!(snap.out.state, State::EStopped);
+    }
+
+    #[test]
+    fn events_fire_once_per_change_never_per_tick() {
+        let mut rig = Rig::new();
+        for _ in 0..5 {
+            rig.tick();
+        }
+        let first: Vec<LoopEvent> = rig.events.try_iter().collect();
+        let links: Vec<_> = first
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::Link { link, up, .. } => Some((*link, *up)),
+                LoopEvent::State { .. } => None,
+            })
+            .collect();
+        assert_eq!(links, [(Link::Arm, true), (Link::Vehicle, true)]);
+        rig.estop();
+        for _ in 0..5 {
+            rig.tick();
+        }
+        let states: Vec<_> = rig
+            .events
+            .try_iter()
+            .filter_map(|e| match e {
+                LoopEvent::State { state, t, .. } => Some((state, t)),
+                LoopEvent::Link { .. } => None,
+            })
+            .collect();
+        assert_eq!(states.len(), 1, "{states:?}");
+        assert_eq!(states[0].0, State::EStopped);
+        // Loop time of the tick that latched: the sixth, 6 ms after the epoch.
+        assert!((states[0].1 - 0.006).abs() < 1e-9, "{states:?}");
+    }
+
+    #[test]
+    fn timing_is_recorded_once_and_read_three_ways() {
+        let metrics = Arc::new(Metrics::default());
+        let mut timing = TimingStats::new(metrics.clone());
+        let t0 = Instant::now();
+        // 1001 ticks over one second of virtual time, one 2.5 ms late (two
+        // deadlines skipped) and one whose work ran past the next deadline.
+        let mut deadline = t0;
+        let mut stats = None;
+        for i in 0..=1000u32 {
+            let late = if i == 500 {
+                Duration::from_micros(2_500)
+            } else {
+                Duration::ZERO
+            };
+            let wake = Wake::settle(deadline, deadline + late, MS);
+            timing.begin(&wake);
+            let work = if i == 700 {
+                MS * 2
+            } else {
+                Duration::from_micros(10)
+            };
+            timing.end(&wake, wake.woke + work);
+            if let Some(s) = timing.window(wake.woke) {
+                stats = Some(s);
+            }
+            deadline = if i == 500 { wake.next } else { deadline + MS };
+        }
+        let stats = stats.unwrap();
+        assert_eq!((stats.missed, stats.overruns), (2, 1));
+        assert!((stats.lateness_max_us - 2_500.0).abs() < 5.0, "{stats:?}");
+        assert!(stats.hz > 900.0 && stats.hz < 1100.0, "{stats:?}");
+        assert_eq!(metrics.ticks.load(Ordering::Relaxed), 1001);
+        assert_eq!(metrics.missed.load(Ordering::Relaxed), 2);
+        assert_eq!(metrics.overruns.load(Ordering::Relaxed), 1);
+        let report = timing.into_report();
+        assert_eq!((report.ticks, report.missed, report.overruns), (1001, 2, 1));
+        assert_eq!(report.lateness_ns.len(), 1001);
+        assert_eq!(report.compute_ns.len(), 1001);
     }
 }
