@@ -9,103 +9,17 @@ use std::time::Instant;
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Request, State};
-use axum::http::request::Parts;
+use axum::extract::{DefaultBodyLimit, FromRequest, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
-use axum::response::{IntoResponse, Response};
+use axum::response::IntoResponse;
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde_json::{Value, json};
 
-use crate::lease::Holder;
-use crate::patch::FieldError;
-use crate::state::{AppState, OpError};
+use crate::auth::{Operator, rest_holder};
+pub use crate::error::{ApiError, BODY_LIMIT};
+use crate::state::AppState;
 use crate::telemetry::frame_value;
-
-/// Largest request body accepted, bytes.
-pub const BODY_LIMIT: usize = 16 * 1024;
-
-/// A refusal, rendered as `{"error": ...}`.
-#[derive(Debug)]
-pub enum ApiError {
-    /// 400: the body is not JSON.
-    BadJson(String),
-    /// 413: the body is over [`BODY_LIMIT`].
-    TooLarge,
-    /// 401: missing or wrong token.
-    Unauthorized,
-    /// 403: refused origin.
-    Forbidden(String),
-    /// 404.
-    NotFound(String),
-    /// 405.
-    MethodNotAllowed,
-    /// 422: per-field reasons.
-    Fields(Vec<FieldError>),
-    /// An operation refused.
-    Op(OpError),
-}
-
-impl From<OpError> for ApiError {
-    fn from(e: OpError) -> Self {
-        match e {
-            OpError::Fields(f) => ApiError::Fields(f),
-            other => ApiError::Op(other),
-        }
-    }
-}
-
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let (status, body) = match self {
-            ApiError::BadJson(why) => (
-                StatusCode::BAD_REQUEST,
-                json!({"error": format!("malformed JSON: {why}")}),
-            ),
-            ApiError::TooLarge => (
-                StatusCode::PAYLOAD_TOO_LARGE,
-                json!({"error": format!("request body over the {BODY_LIMIT}-byte limit")}),
-            ),
-            ApiError::Unauthorized => (
-                StatusCode::UNAUTHORIZED,
-                json!({"error": "missing or wrong operator token: send Authorization: Bearer <token>"}),
-            ),
-            ApiError::Forbidden(why) => (StatusCode::FORBIDDEN, json!({"error": why})),
-            ApiError::NotFound(what) => (StatusCode::NOT_FOUND, json!({"error": what})),
-            ApiError::MethodNotAllowed => (
-                StatusCode::METHOD_NOT_ALLOWED,
-                json!({"error": "method not allowed on this path"}),
-            ),
-            ApiError::Fields(errors) => fields_body(&errors),
-            ApiError::Op(OpError::Fields(errors)) => fields_body(&errors),
-            ApiError::Op(OpError::Lease(busy)) => (
-                StatusCode::CONFLICT,
-                json!({"error": busy.to_string(), "lease": {"holder": busy.holder, "expires_in_s": busy.expires_in_s}}),
-            ),
-            ApiError::Op(OpError::Refused(why)) => (
-                StatusCode::CONFLICT,
-                json!({"error": format!("reset refused: {why}"), "reason": why}),
-            ),
-            ApiError::Op(OpError::Unavailable(why)) => {
-                (StatusCode::SERVICE_UNAVAILABLE, json!({"error": why}))
-            }
-            ApiError::Op(OpError::NotHere(why)) => (StatusCode::NOT_FOUND, json!({"error": why})),
-        };
-        (status, Json(body)).into_response()
-    }
-}
-
-fn fields_body(errors: &[FieldError]) -> (StatusCode, Value) {
-    let first = errors.first();
-    (
-        StatusCode::UNPROCESSABLE_ENTITY,
-        json!({
-            "error": errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; "),
-            "field": first.map(|e| e.field.as_str()),
-            "errors": errors,
-        }),
-    )
-}
 
 /// A JSON body, with axum's rejections mapped to our codes (400, 413).
 pub struct JsonBody(pub Value);
@@ -130,57 +44,6 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
             .map(JsonBody)
             .map_err(|e| ApiError::BadJson(e.to_string()))
     }
-}
-
-/// Whether `headers` carry the operator token (always true without one).
-pub fn token_ok(state: &AppState, headers: &HeaderMap) -> bool {
-    let Some(token) = &state.token else {
-        return true;
-    };
-    headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .is_some_and(|given| constant_time_eq(given.trim().as_bytes(), token.as_bytes()))
-}
-
-/// Compare without leaking where the first difference is.
-pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
-    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-/// An authorised REST operator (token checked), named by `X-Operator`.
-pub struct Operator(pub Holder);
-
-impl FromRequestParts<AppState> for Operator {
-    type Rejection = ApiError;
-
-    async fn from_request_parts(
-        parts: &mut Parts,
-        state: &AppState,
-    ) -> Result<Self, Self::Rejection> {
-        if !token_ok(state, &parts.headers) {
-            state
-                .metrics
-                .http_client_errors
-                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            return Err(ApiError::Unauthorized);
-        }
-        Ok(Operator(rest_holder(&parts.headers)))
-    }
-}
-
-fn rest_holder(headers: &HeaderMap) -> Holder {
-    let name = headers
-        .get("x-operator")
-        .and_then(|v| v.to_str().ok())
-        .map(|s| s.trim())
-        .filter(|s| !s.is_empty() && s.len() <= 64)
-        .unwrap_or("rest");
-    Holder::Rest(name.to_string())
 }
 
 /// The whole HTTP surface.

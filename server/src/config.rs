@@ -8,10 +8,10 @@ use std::net::SocketAddr;
 use std::path::Path;
 
 use control_core::params::{ArmGeometry, MAX_SENSORS};
-use control_core::{Gains, Mode};
+use control_core::{GainError, Gains, Mode};
 use serde::Deserialize;
 
-use crate::patch::{self, FieldError};
+use crate::patch;
 
 /// The whole file.
 #[derive(Clone, Debug, Default, Deserialize)]
@@ -457,7 +457,7 @@ impl Config {
     }
 }
 
-fn field_error(section: &str, errors: &[FieldError]) -> ConfigError {
+fn field_error(section: &str, errors: &[GainError]) -> ConfigError {
     match errors.first() {
         Some(e) => bad(&format!("{section}.{}", e.field), e.reason.clone()),
         None => bad(section, "invalid"),

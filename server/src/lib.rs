@@ -6,16 +6,20 @@
 //! - [`devices`]: what the loop needs from a link; [`hardware`] and [`simrig`] provide them.
 //! - [`control`]: the loop thread, its pacing, snapshots and self-measurement.
 //! - [`state`]: what the handlers share, and the operations (e-stop, reset, gains, mode).
-//! - [`api`], [`ws`], [`web`]: the HTTP surface; [`telemetry`]: the frames and events.
+//! - [`api`], [`ws`], [`web`]: the HTTP surface; [`error`]: its refusals, one
+//!   mapping for REST and WebSocket; [`auth`]: token and origin checks;
+//!   [`telemetry`]: the frames and events.
 //! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
 //! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
 //! - [`gateway`]: start and stop it all.
 
 pub mod api;
+pub mod auth;
 pub mod cli;
 pub mod config;
 pub mod control;
 pub mod devices;
+pub mod error;
 pub mod gateway;
 pub mod hardware;
 pub mod lease;

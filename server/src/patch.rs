@@ -1,41 +1,27 @@
 //! Partial updates of gains and mode: merge a JSON object into the current
 //! value, then validate the whole. Every error names its field; on any error
-//! nothing is returned, so nothing changes.
+//! nothing is returned, so nothing changes. Errors are
+//! `control_core::GainError`, the type `Gains::validate` reports with, for
+//! mode fields too, so every 422 has one shape.
 
 use control_core::params::MAX_SENSORS;
-use control_core::{Drive, Feedback, Gains, GripMode, Mapping, Mode};
-use serde::Serialize;
+use control_core::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
 use serde_json::{Map, Value};
 
-/// One refused field.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct FieldError {
-    /// The field as in the API (`kp`, `accel[1]`, `feedback.obstacle`).
-    pub field: String,
-    /// Why, naming the allowed values.
-    pub reason: String,
-}
-
-impl std::fmt::Display for FieldError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.field, self.reason)
-    }
-}
-
-fn err(field: impl Into<String>, reason: impl Into<String>) -> FieldError {
-    FieldError {
+fn err(field: impl Into<String>, reason: impl Into<String>) -> GainError {
+    GainError {
         field: field.into(),
         reason: reason.into(),
     }
 }
 
-fn object<'a>(patch: &'a Value, what: &str) -> Result<&'a Map<String, Value>, Vec<FieldError>> {
+fn object<'a>(patch: &'a Value, what: &str) -> Result<&'a Map<String, Value>, Vec<GainError>> {
     patch
         .as_object()
         .ok_or_else(|| vec![err("", format!("expected a JSON object of {what}"))])
 }
 
-fn number(field: &str, v: &Value) -> Result<f64, FieldError> {
+fn number(field: &str, v: &Value) -> Result<f64, GainError> {
     match v.as_f64() {
         Some(x) if x.is_finite() => Ok(x),
         Some(x) => Err(err(field, format!("must be a finite number, got {x}"))),
@@ -43,7 +29,7 @@ fn number(field: &str, v: &Value) -> Result<f64, FieldError> {
     }
 }
 
-fn numbers<const N: usize>(field: &str, v: &Value, out: &mut [f64; N]) -> Result<(), FieldError> {
+fn numbers<const N: usize>(field: &str, v: &Value, out: &mut [f64; N]) -> Result<(), GainError> {
     let items = v
         .as_array()
         .filter(|a| a.len() == N)
@@ -56,7 +42,7 @@ fn numbers<const N: usize>(field: &str, v: &Value, out: &mut [f64; N]) -> Result
 
 /// The gains with `patch` merged in and validated; `n_sensors` sensors take
 /// thresholds (one number sets them all).
-pub fn gains(current: &Gains, n_sensors: usize, patch: &Value) -> Result<Gains, Vec<FieldError>> {
+pub fn gains(current: &Gains, n_sensors: usize, patch: &Value) -> Result<Gains, Vec<GainError>> {
     let map = object(patch, "gains")?;
     let mut g = *current;
     let mut errors = Vec::new();
@@ -77,7 +63,7 @@ pub fn gains(current: &Gains, n_sensors: usize, patch: &Value) -> Result<Gains, 
     if errors.is_empty()
         && let Err(invalid) = g.validate()
     {
-        errors.extend(invalid.into_iter().map(|e| err(e.field, e.reason)));
+        errors.extend(invalid);
     }
     if errors.is_empty() {
         Ok(g)
@@ -103,7 +89,7 @@ fn scalar_slot<'a>(g: &'a mut Gains, key: &str) -> Option<&'a mut f64> {
     })
 }
 
-fn thresholds(v: &Value, n_sensors: usize, out: &mut [f64; MAX_SENSORS]) -> Result<(), FieldError> {
+fn thresholds(v: &Value, n_sensors: usize, out: &mut [f64; MAX_SENSORS]) -> Result<(), GainError> {
     const F: &str = "obstacle_threshold_m";
     if let Some(items) = v.as_array() {
         let max = n_sensors.max(1);
@@ -125,7 +111,7 @@ fn thresholds(v: &Value, n_sensors: usize, out: &mut [f64; MAX_SENSORS]) -> Resu
 }
 
 /// The mode with `patch` merged in (`feedback` merges key by key).
-pub fn mode(current: &Mode, patch: &Value) -> Result<Mode, Vec<FieldError>> {
+pub fn mode(current: &Mode, patch: &Value) -> Result<Mode, Vec<GainError>> {
     let map = object(patch, "mode fields")?;
     let mut m = *current;
     let mut errors = Vec::new();
@@ -153,12 +139,12 @@ fn choice<T: serde::de::DeserializeOwned>(
     field: &str,
     v: &Value,
     allowed: &str,
-) -> Result<T, FieldError> {
+) -> Result<T, GainError> {
     serde_json::from_value(v.clone())
         .map_err(|_| err(field, format!("must be one of {allowed}, got {v}")))
 }
 
-fn feedback(fb: &mut Feedback, v: &Value) -> Result<(), FieldError> {
+fn feedback(fb: &mut Feedback, v: &Value) -> Result<(), GainError> {
     let map = v
         .as_object()
         .ok_or_else(|| err("feedback", "must be an object of booleans"))?;

@@ -8,16 +8,17 @@ use std::time::{Duration, Instant};
 
 use arc_swap::ArcSwap;
 use axum::extract::ws::Utf8Bytes;
-use control_core::{Gains, Mode, ResetRefusal};
+use control_core::{Gains, Mode};
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, oneshot};
 
 use crate::config::SensorConfig;
 use crate::control::{Command, LoopFlags, Snapshot};
 use crate::devices::Stopper;
-use crate::lease::{Busy, Change, Holder, Lease};
+pub use crate::error::OpError;
+use crate::lease::{Change, Holder, Lease};
 use crate::metrics::Metrics;
-use crate::patch::{self, FieldError};
+use crate::patch;
 
 /// A frame for every WebSocket client, serialised once.
 #[derive(Clone, Debug)]
@@ -146,21 +147,6 @@ pub struct Shared {
     pub rates: Mutex<Rates>,
     hand_watch: Mutex<HandWatch>,
     next_client: AtomicU64,
-}
-
-/// Why an operation was refused.
-#[derive(Debug)]
-pub enum OpError {
-    /// Someone else holds the lease.
-    Lease(Busy),
-    /// A field is bad; nothing changed.
-    Fields(Vec<FieldError>),
-    /// The supervisor refused the reset.
-    Refused(ResetRefusal),
-    /// The loop did not answer (busy queue or stopped).
-    Unavailable(&'static str),
-    /// Not offered in this run mode.
-    NotHere(&'static str),
 }
 
 /// The gateway's shared state, as handed to axum.
@@ -318,17 +304,7 @@ impl Shared {
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
         let (tx, rx) = oneshot::channel();
         self.send(Command::SetGains(gains, tx))?;
-        Self::answer(rx).await?.map_err(|errors| {
-            OpError::Fields(
-                errors
-                    .into_iter()
-                    .map(|e| FieldError {
-                        field: e.field,
-                        reason: e.reason,
-                    })
-                    .collect(),
-            )
-        })?;
+        Self::answer(rx).await?.map_err(OpError::Fields)?;
         settings.gains = gains;
         drop(settings);
         let _ = self.acquire(who);
@@ -377,7 +353,7 @@ impl Shared {
             .iter()
             .all(|v| v.is_finite() && v.abs() <= 1.5)
         {
-            return Err(OpError::Fields(vec![FieldError {
+            return Err(OpError::Fields(vec![control_core::GainError {
                 field: "target".into(),
                 reason: "must be three finite joint offsets within ±1.5 rad".into(),
             }]));

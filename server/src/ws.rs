@@ -11,16 +11,17 @@ use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::http::{HeaderMap, header};
+use axum::http::HeaderMap;
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
 
-use crate::api::{ApiError, constant_time_eq};
+use crate::auth::{origin_allowed, token_matches};
+use crate::error::{ApiError, OpError};
 use crate::lease::Holder;
-use crate::state::{AppState, HandTarget, OpError, Outgoing};
+use crate::state::{AppState, HandTarget, Outgoing};
 
 /// Largest message accepted from a client, bytes.
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
@@ -31,28 +32,6 @@ pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
 #[derive(Deserialize)]
 pub struct WsQuery {
     token: Option<String>,
-}
-
-fn origin_allowed(state: &AppState, headers: &HeaderMap) -> Result<(), String> {
-    let Some(origin) = headers.get(header::ORIGIN) else {
-        // Not a browser: nothing to forge.
-        return Ok(());
-    };
-    let origin = origin
-        .to_str()
-        .map_err(|_| "unreadable Origin header".to_string())?;
-    let host = headers
-        .get(header::HOST)
-        .and_then(|h| h.to_str().ok())
-        .unwrap_or("");
-    let own = [format!("http://{host}"), format!("https://{host}")];
-    if own.iter().any(|o| o == origin) || state.allowed_origins.iter().any(|o| o == origin) {
-        Ok(())
-    } else {
-        Err(format!(
-            "origin {origin} may not open /ws (allowed: this gateway's own origin and server.allowed_origins)"
-        ))
-    }
 }
 
 /// The upgrade: Origin checked, optional `?token=`.
@@ -67,7 +46,7 @@ pub async fn upgrade(
     }
     let authed = match (&state.token, &q.token) {
         (None, _) => true,
-        (Some(t), Some(given)) if constant_time_eq(t.as_bytes(), given.as_bytes()) => true,
+        (Some(_), Some(given)) if token_matches(&state, given) => true,
         (Some(_), Some(_)) => return ApiError::Unauthorized.into_response(),
         (Some(_), None) => false,
     };
@@ -100,24 +79,14 @@ fn text(v: Value) -> Message {
     Message::Text(Utf8Bytes::from(v.to_string()))
 }
 
-fn op_error(of: &str, e: OpError) -> Value {
-    match e {
-        OpError::Fields(errors) => json!({
-            "type": "error", "of": of,
-            "error": errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; "),
-            "field": errors.first().map(|e| e.field.clone()),
-            "errors": errors,
-        }),
-        OpError::Lease(busy) => {
-            json!({"type": "error", "of": of, "error": busy.to_string(), "lease": {"holder": busy.holder}})
-        }
-        OpError::Refused(why) => {
-            json!({"type": "error", "of": of, "error": format!("reset refused: {why}"), "reason": why})
-        }
-        OpError::Unavailable(why) | OpError::NotHere(why) => {
-            json!({"type": "error", "of": of, "error": why})
-        }
+/// A refused operation as `{"type":"error","of":...}`: the REST body, tagged.
+fn op_error(of: &str, e: &OpError) -> Value {
+    let (_, mut body) = crate::error::op_error(e);
+    if let Some(obj) = body.as_object_mut() {
+        obj.insert("type".into(), json!("error"));
+        obj.insert("of".into(), json!(of));
     }
+    body
 }
 
 struct Session {
@@ -141,12 +110,12 @@ impl Session {
             }
         };
         if let ClientMsg::Auth { token } = &msg {
-            return match &self.state.token {
-                Some(t) if !constant_time_eq(t.as_bytes(), token.as_bytes()) => (
+            return match token_matches(&self.state, token) {
+                false => (
                     Some(json!({"type": "error", "of": "auth", "error": "wrong operator token"})),
                     true,
                 ),
-                _ => {
+                true => {
                     self.authed = true;
                     (Some(json!({"type": "ack", "of": "auth"})), false)
                 }
@@ -215,7 +184,7 @@ impl Session {
                 return (None, false);
             }
         };
-        (Some(reply.unwrap_or_else(|e| op_error(of, e))), false)
+        (Some(reply.unwrap_or_else(|e| op_error(of, &e))), false)
     }
 }
 
