@@ -212,13 +212,8 @@ async fn sim_panic(
 async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     let snap = s.snapshot.load_full();
     let figures = crate::metrics::LinkFigures {
-        arm_up: snap.arm.up,
-        arm_frames: snap.arm.frames,
-        arm_errors: snap.arm.errors,
-        vehicle_up: snap.vehicle.up,
-        vehicle_frames: snap.vehicle.frames,
-        vehicle_errors: snap.vehicle.errors,
-        vehicle_dropped: snap.vehicle.dropped,
+        arm: snap.arm,
+        vehicle: snap.vehicle,
         estop: crate::control::estopped(&snap.out),
         state: snap.out.state as u8,
     };

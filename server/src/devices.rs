@@ -55,10 +55,10 @@ pub struct LinkHealth {
     pub frames: u64,
     /// Valid frames per second lately.
     pub frames_per_s: f64,
-    /// Frames refused so far (CRC or framing errors, truncated packets).
-    pub errors: u64,
-    /// Outgoing frames lost or not sent so far.
-    pub dropped: u64,
+    /// Received frames dropped so far, per reason (their sum is the dashboard's figure).
+    pub rx_dropped: crate::metrics::RxDropped,
+    /// Outgoing frames the driver failed to send so far.
+    pub send_errors: u64,
     /// Time since the last valid frame, s (`f64::INFINITY` before the first).
     pub age_s: f64,
 }

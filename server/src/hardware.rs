@@ -14,14 +14,25 @@ use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
 use crate::config::Config;
 use crate::devices::{ArmLink, ArmSample, CarSample, Devices, LinkHealth, Stopper, VehicleLink};
+use crate::metrics::{DropReason, RxDropped};
 
 fn health(h: &drivers::LinkHealth) -> LinkHealth {
+    let mut rx_dropped = RxDropped::default();
+    for (reason, n) in [
+        (DropReason::Crc, h.crc_errors),
+        (DropReason::Framing, h.framing_errors),
+        (DropReason::Malformed, h.malformed),
+        (DropReason::Foreign, h.foreign),
+        (DropReason::Stale, h.stale),
+    ] {
+        rx_dropped.set(reason, n);
+    }
     LinkHealth {
         up: h.up,
         frames: h.frames,
         frames_per_s: h.frames_per_s,
-        errors: h.dropped(),
-        dropped: h.send_errors,
+        rx_dropped,
+        send_errors: h.send_errors,
         age_s: h.last_frame_age.map_or(f64::INFINITY, |a| a.as_secs_f64()),
     }
 }

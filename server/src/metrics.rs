@@ -4,10 +4,74 @@
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
+use crate::devices::LinkHealth;
+
 /// Bucket upper bounds of the loop histograms, s.
 pub const BUCKETS_S: [f64; 13] = [
     5e-6, 10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3,
 ];
+
+/// Declares [`DropReason`]: adding a reason is one line here (plus the line
+/// in the driver adapter that fills it in).
+macro_rules! drop_reasons {
+    ($($(#[doc = $doc:literal])* $variant:ident = $name:literal,)*) => {
+        /// Why a received frame or datagram was dropped: the `reason` label of
+        /// `teleop_link_rx_dropped_total`.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub enum DropReason {
+            $($(#[doc = $doc])* $variant,)*
+        }
+
+        impl DropReason {
+            /// Every reason, in label order.
+            pub const ALL: &'static [DropReason] = &[$(DropReason::$variant,)*];
+
+            /// Its label value.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(DropReason::$variant => $name,)*
+                }
+            }
+        }
+    };
+}
+
+drop_reasons! {
+    /// Bad CRC.
+    Crc = "crc",
+    /// Bad framing, truncated, or too long.
+    Framing = "framing",
+    /// Unknown type, wrong length or an out-of-range value.
+    Malformed = "malformed",
+    /// Wrong magic or version, or an unexpected sender.
+    Foreign = "foreign",
+    /// Duplicated or reordered (sequence number not newer).
+    Stale = "stale",
+}
+
+/// How many [`DropReason`]s there are.
+pub const DROP_REASONS: usize = DropReason::ALL.len();
+
+/// Received frames dropped so far, per [`DropReason`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RxDropped([u64; DROP_REASONS]);
+
+impl RxDropped {
+    /// Set the count for `reason`.
+    pub fn set(&mut self, reason: DropReason, n: u64) {
+        self.0[reason as usize] = n;
+    }
+
+    /// The count for `reason`.
+    pub fn get(&self, reason: DropReason) -> u64 {
+        self.0[reason as usize]
+    }
+
+    /// All reasons together.
+    pub fn total(&self) -> u64 {
+        self.0.iter().sum()
+    }
+}
 
 /// A Prometheus histogram over [`BUCKETS_S`], lock-free.
 #[derive(Debug, Default)]
@@ -77,20 +141,10 @@ pub struct Metrics {
 /// Link and state figures read from the newest snapshot for `/metrics`.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LinkFigures {
-    /// Arm link up.
-    pub arm_up: bool,
-    /// Valid arm frames.
-    pub arm_frames: u64,
-    /// Refused arm frames (CRC, framing).
-    pub arm_errors: u64,
-    /// Vehicle link up.
-    pub vehicle_up: bool,
-    /// Valid vehicle frames.
-    pub vehicle_frames: u64,
-    /// Refused vehicle packets.
-    pub vehicle_errors: u64,
-    /// Vehicle commands lost.
-    pub vehicle_dropped: u64,
+    /// The arm link.
+    pub arm: LinkHealth,
+    /// The vehicle link.
+    pub vehicle: LinkHealth,
     /// E-stop latched.
     pub estop: bool,
     /// Supervisor state as a number (`Disarmed` 0 … `Fault` 4).
@@ -158,48 +212,7 @@ impl Metrics {
             "WebSocket clients connected.",
             self.ws_clients.load(Relaxed) as f64,
         );
-        let link_counters = [
-            (
-                "teleop_arm_frames_total",
-                "Valid frames from the arm.",
-                links.arm_frames,
-            ),
-            (
-                "teleop_arm_crc_errors_total",
-                "Arm frames refused (CRC or framing).",
-                links.arm_errors,
-            ),
-            (
-                "teleop_vehicle_frames_total",
-                "Valid telemetry packets from the car.",
-                links.vehicle_frames,
-            ),
-            (
-                "teleop_vehicle_errors_total",
-                "Car packets refused (truncated, bad CRC).",
-                links.vehicle_errors,
-            ),
-            (
-                "teleop_vehicle_dropped_total",
-                "Commands to the car that were lost or not sent.",
-                links.vehicle_dropped,
-            ),
-        ];
-        for (name, help, v) in link_counters {
-            counter(&mut out, name, help, v);
-        }
-        let _ = writeln!(out, "# HELP teleop_link_up Whether each link is up.");
-        let _ = writeln!(out, "# TYPE teleop_link_up gauge");
-        let _ = writeln!(
-            out,
-            "teleop_link_up{{link=\"arm\"}} {}",
-            u8::from(links.arm_up)
-        );
-        let _ = writeln!(
-            out,
-            "teleop_link_up{{link=\"vehicle\"}} {}",
-            u8::from(links.vehicle_up)
-        );
+        links.render(&mut out);
         gauge(
             &mut out,
             "teleop_estop",
@@ -213,6 +226,58 @@ impl Metrics {
             f64::from(links.state),
         );
         out
+    }
+}
+
+impl LinkFigures {
+    fn links(&self) -> [(&'static str, &LinkHealth); 2] {
+        [("arm", &self.arm), ("vehicle", &self.vehicle)]
+    }
+
+    fn render(&self, out: &mut String) {
+        let links = self.links();
+        for (name, help, link) in [
+            (
+                "teleop_arm_frames_total",
+                "Valid frames from the arm.",
+                "arm",
+            ),
+            (
+                "teleop_vehicle_frames_total",
+                "Valid telemetry packets from the car.",
+                "vehicle",
+            ),
+        ] {
+            let frames = links.iter().find(|l| l.0 == link).map_or(0, |l| l.1.frames);
+            counter(out, name, help, frames);
+        }
+        let name = "teleop_link_rx_dropped_total";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Frames or datagrams received and dropped, by link and reason."
+        );
+        let _ = writeln!(out, "# TYPE {name} counter");
+        for (link, h) in links {
+            for &reason in DropReason::ALL {
+                let n = h.rx_dropped.get(reason);
+                let reason = reason.name();
+                let _ = writeln!(out, "{name}{{link=\"{link}\",reason=\"{reason}\"}} {n}");
+            }
+        }
+        let name = "teleop_link_send_errors_total";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Frames or datagrams the driver failed to send, by link."
+        );
+        let _ = writeln!(out, "# TYPE {name} counter");
+        for (link, h) in links {
+            let _ = writeln!(out, "{name}{{link=\"{link}\"}} {}", h.send_errors);
+        }
+        let _ = writeln!(out, "# HELP teleop_link_up Whether each link is up.");
+        let _ = writeln!(out, "# TYPE teleop_link_up gauge");
+        for (link, h) in links {
+            let _ = writeln!(out, "teleop_link_up{{link=\"{link}\"}} {}", u8::from(h.up));
+        }
     }
 }
 
@@ -231,6 +296,35 @@ fn gauge(out: &mut String, name: &str, help: &str, v: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_link_and_reason_has_its_own_series() {
+        let mut figures = LinkFigures::default();
+        figures.arm.rx_dropped.set(DropReason::Crc, 7);
+        figures.arm.rx_dropped.set(DropReason::Stale, 2);
+        figures.vehicle.rx_dropped.set(DropReason::Foreign, 3);
+        figures.vehicle.send_errors = 5;
+        figures.vehicle.up = true;
+        assert_eq!(figures.arm.rx_dropped.total(), 9);
+        let out = Metrics::default().render(&figures);
+        for line in [
+            "teleop_link_rx_dropped_total{link=\"arm\",reason=\"crc\"} 7",
+            "teleop_link_rx_dropped_total{link=\"arm\",reason=\"stale\"} 2",
+            "teleop_link_rx_dropped_total{link=\"arm\",reason=\"framing\"} 0",
+            "teleop_link_rx_dropped_total{link=\"vehicle\",reason=\"foreign\"} 3",
+            "teleop_link_send_errors_total{link=\"vehicle\"} 5",
+            "teleop_link_send_errors_total{link=\"arm\"} 0",
+            "teleop_link_up{link=\"vehicle\"} 1",
+        ] {
+            assert!(out.lines().any(|l| l == line), "no {line:?} in\n{out}");
+        }
+        // One HELP and TYPE per family, not per series.
+        assert_eq!(
+            out.matches("# TYPE teleop_link_rx_dropped_total").count(),
+            1
+        );
+        assert!(!out.contains("crc_errors"), "{out}");
+    }
 
     #[test]
     fn histogram_is_cumulative_and_counts_everything() {

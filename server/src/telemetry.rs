@@ -39,25 +39,32 @@ struct SensorView {
 }
 
 #[derive(Serialize)]
-struct ArmLinkView {
+struct LinkView {
     up: bool,
     frames_per_s: f64,
-    crc_errors: u64,
+    /// Received frames dropped for any reason (per reason in `/metrics`).
+    rx_dropped: u64,
+    /// Frames the driver failed to send.
+    send_errors: u64,
     age_ms: Option<f64>,
 }
 
-#[derive(Serialize)]
-struct VehicleLinkView {
-    up: bool,
-    frames_per_s: f64,
-    dropped: u64,
-    age_ms: Option<f64>,
+impl LinkView {
+    fn new(h: &crate::devices::LinkHealth, frames_per_s: f64) -> Self {
+        Self {
+            up: h.up,
+            frames_per_s,
+            rx_dropped: h.rx_dropped.total(),
+            send_errors: h.send_errors,
+            age_ms: finite_or_none(h.age_s * 1e3),
+        }
+    }
 }
 
 #[derive(Serialize)]
 struct Links {
-    arm: ArmLinkView,
-    vehicle: VehicleLinkView,
+    arm: LinkView,
+    vehicle: LinkView,
 }
 
 #[derive(Serialize)]
@@ -193,18 +200,8 @@ impl Frame {
             reason: out.reason.to_string(),
             mode: snap.mode,
             links: Links {
-                arm: ArmLinkView {
-                    up: snap.arm.up,
-                    frames_per_s: rates.arm,
-                    crc_errors: snap.arm.errors,
-                    age_ms: finite_or_none(snap.arm.age_s * 1e3),
-                },
-                vehicle: VehicleLinkView {
-                    up: snap.vehicle.up,
-                    frames_per_s: rates.vehicle,
-                    dropped: snap.vehicle.errors + snap.vehicle.dropped,
-                    age_ms: finite_or_none(snap.vehicle.age_s * 1e3),
-                },
+                arm: LinkView::new(&snap.arm, rates.arm),
+                vehicle: LinkView::new(&snap.vehicle, rates.vehicle),
             },
             r#loop: LoopView {
                 hz: snap.stats.hz,

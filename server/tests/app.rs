@@ -285,7 +285,8 @@ async fn health_state_metrics_and_unknown_routes() {
         "teleop_loop_compute_seconds_count",
         "teleop_loop_overruns_total",
         "teleop_loop_missed_ticks_total",
-        "teleop_arm_crc_errors_total",
+        "teleop_link_rx_dropped_total{link=\"arm\",reason=\"crc\"} 0",
+        "teleop_link_send_errors_total{link=\"vehicle\"}",
         "teleop_ws_clients",
         "teleop_link_up{link=\"vehicle\"} 0",
     ] {

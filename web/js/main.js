@@ -242,6 +242,13 @@ function readouts(el, rows) {
   rows.forEach(([, value], i) => { el.children[i].lastChild.textContent = value; });
 }
 
+// Received frames dropped (bad CRC, framing, foreign, stale, ...) and failed
+// sends are different faults: show each under its own name.
+function linkDetail(link) {
+  const send = link.send_errors ? ` · ${link.send_errors} send err` : '';
+  return `${fmt(link.frames_per_s, 0)}/s · ${link.rx_dropped ?? 0} dropped${send}`;
+}
+
 function setChip(id, cls, value, sub) {
   $(`chip-${id}`).className = `chip ${cls}`;
   $(`st-${id}`).textContent = value;
@@ -267,9 +274,9 @@ function renderStatus() {
   const links = f.links || {};
   const arm = links.arm || {}, veh = links.vehicle || {};
   setChip('arm', arm.up ? 'ok' : 'bad', arm.up ? 'up' : 'DOWN',
-    `${fmt(arm.frames_per_s, 0)}/s · ${arm.crc_errors ?? 0} crc`);
+    linkDetail(arm));
   setChip('vehicle', veh.up ? 'ok' : 'bad', veh.up ? 'up' : 'DOWN',
-    `${fmt(veh.frames_per_s, 0)}/s · ${veh.dropped ?? 0} lost`);
+    linkDetail(veh));
   const lp = f.loop || {};
   const late = lp.lateness_p99_us;
   setChip('loop', late > 2000 ? 'warn' : 'ok', `${fmt(lp.hz, 0)} Hz`,
