@@ -28,15 +28,19 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let bytes = Bytes::from_request(req, state)
-            .await
-            .map_err(|e: BytesRejection| {
-                if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                    ApiError::TooLarge
-                } else {
-                    ApiError::BadJson(e.body_text())
-                }
-            })?;
+        // A client that declares a small body and then trickles it is cut
+        // off, so it cannot hold a connection (and a task) for ever.
+        let read = tokio::time::timeout(crate::http::BODY_TIMEOUT, Bytes::from_request(req, state));
+        let bytes =
+            read.await
+                .map_err(|_| ApiError::BodyTimeout)?
+                .map_err(|e: BytesRejection| {
+                    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                        ApiError::TooLarge
+                    } else {
+                        ApiError::BadJson(e.body_text())
+                    }
+                })?;
         if bytes.len() > BODY_LIMIT {
             return Err(ApiError::TooLarge);
         }
@@ -68,6 +72,10 @@ pub fn app(state: AppState) -> Router {
         .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed });
     api.fallback(crate::web::serve)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            crate::auth::guard,
+        ))
         .with_state(state)
 }
 

@@ -1,10 +1,16 @@
-//! Who may do what: the operator token and the browser `Origin` check.
+//! Who may do what: the operator token, the browser `Origin` check, the
+//! `Host` allow-list, and [`guard`], the gate in front of every route.
 
-use axum::extract::FromRequestParts;
+use std::net::{IpAddr, SocketAddr};
+use std::sync::atomic::Ordering;
+
+use axum::extract::{FromRequestParts, Request, State};
 use axum::http::request::Parts;
-use axum::http::{HeaderMap, header};
+use axum::http::{HeaderMap, Method, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
 
-use crate::error::ApiError;
+use crate::error::{ApiError, BODY_LIMIT};
 use crate::lease::Holder;
 use crate::state::AppState;
 
@@ -90,4 +96,195 @@ pub fn rest_holder(headers: &HeaderMap) -> Holder {
         .filter(|s| !s.is_empty() && s.len() <= 64)
         .unwrap_or("rest");
     Holder::Rest(name.to_string())
+}
+
+/// The `Host` values this gateway answers to: its bound address,
+/// `localhost`/`127.0.0.1`/`[::1]` with its port, and `server.allowed_hosts`.
+/// A browser sends the name it resolved, so a page whose name was rebound to
+/// this address (DNS rebinding) is refused here. When bound to every
+/// interface, any IP literal with the port is answered too: rebinding needs a
+/// name, and the operators' addresses are not known in advance.
+#[derive(Clone, Debug)]
+pub struct HostAllowList {
+    port: u16,
+    names: Vec<String>,
+    any_ip: bool,
+    extra: Vec<(String, Option<u16>)>,
+}
+
+/// `name[:port]` of a `Host` header, the name lower-cased (IPv6 in brackets).
+fn split_host(host: &str) -> Option<(String, Option<u16>)> {
+    let host = host.trim().to_ascii_lowercase();
+    let (name, port) = if host.starts_with('[') {
+        let end = host.find(']')?;
+        let (name, rest) = host.split_at(end + 1);
+        (name.to_string(), rest.strip_prefix(':'))
+    } else {
+        match host.rsplit_once(':') {
+            Some((name, port)) => (name.to_string(), Some(port)),
+            None => (host, None),
+        }
+    };
+    let port = match port {
+        Some(p) => Some(p.parse().ok()?),
+        None => None,
+    };
+    (!name.is_empty()).then_some((name, port))
+}
+
+impl HostAllowList {
+    /// The list for a gateway bound to `bound`, plus `extra` (`name` for any
+    /// port, `name:port` for one).
+    pub fn new(bound: SocketAddr, extra: &[String]) -> Self {
+        let ip = match bound.ip() {
+            IpAddr::V4(v4) => v4.to_string(),
+            IpAddr::V6(v6) => format!("[{v6}]"),
+        };
+        Self {
+            port: bound.port(),
+            names: vec!["localhost".into(), "127.0.0.1".into(), "[::1]".into(), ip],
+            any_ip: bound.ip().is_unspecified(),
+            extra: extra.iter().filter_map(|h| split_host(h)).collect(),
+        }
+    }
+
+    /// Whether a request with this `Host` header is for this gateway.
+    pub fn allows(&self, host: &str) -> bool {
+        let Some((name, port)) = split_host(host) else {
+            return false;
+        };
+        let extra = self
+            .extra
+            .iter()
+            .any(|(n, p)| *n == name && (p.is_none() || *p == port));
+        let ours = port.unwrap_or(80) == self.port
+            && (self.names.contains(&name)
+                || (self.any_ip && name.trim_matches(['[', ']']).parse::<IpAddr>().is_ok()));
+        extra || ours
+    }
+}
+
+/// Whether a request may change something (anything but GET, HEAD, OPTIONS).
+fn changes_state(method: &Method) -> bool {
+    !matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS)
+}
+
+/// Paths the API owns; everything else is the dashboard's static files.
+fn is_api(path: &str) -> bool {
+    path.starts_with("/api/") || path == "/metrics" || path == "/ws"
+}
+
+/// The web-security gate in front of every route, in this order:
+/// 1. `POST /api/estop` passes untouched: anyone may stop, from anywhere,
+///    in any form (the safe direction);
+/// 2. a `Host` not on the [`HostAllowList`] → 421;
+/// 3. a method other than GET/HEAD on a static path → 405;
+/// 4. a body declared over [`BODY_LIMIT`], or of unknown length
+///    (`Transfer-Encoding`), → 413 before a byte of it is read;
+/// 5. a state-changing request from a foreign `Origin` → 403, and one whose
+///    `Content-Type` is not `application/json` → 415 (an HTML form can send
+///    neither a JSON content type nor, cross-origin, an allowed `Origin`).
+pub async fn guard(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    match check(&state, &req) {
+        Ok(()) => next.run(req).await,
+        Err(e) => {
+            state
+                .metrics
+                .http_client_errors
+                .fetch_add(1, Ordering::Relaxed);
+            e.into_response()
+        }
+    }
+}
+
+fn check(state: &AppState, req: &Request) -> Result<(), ApiError> {
+    let (method, path, headers) = (req.method(), req.uri().path(), req.headers());
+    if method == Method::POST && path == "/api/estop" {
+        return Ok(());
+    }
+    if let Some(host) = headers.get(header::HOST) {
+        let host = host.to_str().unwrap_or("");
+        if !state.hosts.allows(host) {
+            return Err(ApiError::WrongHost(format!(
+                "this gateway does not answer to Host {host:?} (allowed: its bound address, localhost, and server.allowed_hosts)"
+            )));
+        }
+    }
+    if !is_api(path) && !matches!(*method, Method::GET | Method::HEAD) {
+        return Err(ApiError::MethodNotAllowed);
+    }
+    if headers.contains_key(header::TRANSFER_ENCODING) {
+        return Err(ApiError::TooLarge);
+    }
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    if declared.is_some_and(|n| n > BODY_LIMIT as u64) {
+        return Err(ApiError::TooLarge);
+    }
+    if changes_state(method) {
+        origin_allowed(state, headers).map_err(ApiError::Forbidden)?;
+        if !is_json(headers) {
+            return Err(ApiError::NotJson);
+        }
+    }
+    Ok(())
+}
+
+/// `Content-Type: application/json`, parameters (`; charset=utf-8`) allowed.
+fn is_json(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn hosts_are_the_bound_address_localhost_and_the_configured_ones() {
+        let list = HostAllowList::new(
+            "127.0.0.1:8080".parse().unwrap(),
+            &["gateway.local".into(), "proxy.example:443".into()],
+        );
+        for ok in [
+            "127.0.0.1:8080",
+            "localhost:8080",
+            "LOCALHOST:8080",
+            "[::1]:8080",
+            "gateway.local",
+            "gateway.local:9000",
+            "proxy.example:443",
+        ] {
+            assert!(list.allows(ok), "{ok}");
+        }
+        for refused in [
+            "evil.example",
+            "evil.example:8080",
+            "localhost:8081",
+            "localhost",
+            "127.0.0.1",
+            "proxy.example:8080",
+            "10.0.0.5:8080",
+            "",
+            "[::1",
+            "localhost:port",
+        ] {
+            assert!(!list.allows(refused), "{refused}");
+        }
+    }
+
+    #[test]
+    fn bound_to_every_interface_any_ip_literal_with_the_port_is_answered() {
+        let list = HostAllowList::new(SocketAddr::from(([0; 4], 8080)), &[]);
+        assert!(list.allows("10.0.0.5:8080"));
+        assert!(list.allows("[fe80::1]:8080"));
+        assert!(!list.allows("10.0.0.5:8081"));
+        assert!(!list.allows("rebound.evil.example:8080"));
+    }
 }

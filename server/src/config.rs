@@ -39,8 +39,11 @@ pub struct ServerConfig {
     pub bind: SocketAddr,
     /// Operator token; empty means none (then only a loopback bind is allowed).
     pub token: String,
-    /// Extra origins allowed to open `/ws` besides the gateway's own.
+    /// Extra origins allowed to command the gateway and open `/ws` besides its own.
     pub allowed_origins: Vec<String>,
+    /// Extra `Host` names the gateway answers to besides its bound address
+    /// and localhost (`name` for any port, `name:port` for one).
+    pub allowed_hosts: Vec<String>,
     /// Telemetry broadcast rate, Hz.
     pub telemetry_hz: f64,
     /// Frames buffered per WebSocket client before it starts losing them.
@@ -55,6 +58,7 @@ impl Default for ServerConfig {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             token: String::new(),
             allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
             telemetry_hz: 50.0,
             ws_buffer_frames: 8,
             lease_timeout_s: 10.0,

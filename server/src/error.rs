@@ -70,6 +70,8 @@ pub enum ApiError {
     BadJson(String),
     /// 413: the body is over [`BODY_LIMIT`].
     TooLarge,
+    /// 408: the body did not arrive in time.
+    BodyTimeout,
     /// 415: a state-changing request whose body is not declared JSON.
     NotJson,
     /// 401: missing or wrong token.
@@ -103,6 +105,10 @@ impl ApiError {
             ApiError::TooLarge => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 json!({"error": format!("request body over the {BODY_LIMIT}-byte limit")}),
+            ),
+            ApiError::BodyTimeout => (
+                StatusCode::REQUEST_TIMEOUT,
+                json!({"error": "the request body did not arrive in time"}),
             ),
             ApiError::NotJson => (
                 StatusCode::UNSUPPORTED_MEDIA_TYPE,

@@ -114,28 +114,23 @@ pub async fn start(
             settings: Settings { gains, mode },
             epoch,
             sim,
+            listen: addr,
         },
         config,
         token,
     ));
     let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
     let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
-    let (shutdown, mut shutdown_rx) = tokio::sync::watch::channel(false);
+    let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
     let app = crate::api::app(shared.clone());
-    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
-        // Small frames, sent now: never wait for Nagle.
-        if let Err(e) = tcp.set_nodelay(true) {
-            tracing::debug!(error = %e, "TCP_NODELAY refused");
-        }
-    });
-    let server = tokio::spawn(async move {
-        let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
-            let _ = shutdown_rx.wait_for(|stop| *stop).await;
-        });
-        if let Err(e) = serve.await {
-            tracing::error!(error = %e, "HTTP server failed");
-        }
-    });
+    let limits = crate::http::Limits::default().fit(crate::http::raise_nofile_limit());
+    let server = tokio::spawn(crate::http::serve(
+        listener,
+        app,
+        limits,
+        shared.metrics.clone(),
+        shutdown_rx,
+    ));
     Ok(Running {
         addr,
         shared,

@@ -56,6 +56,15 @@ pub enum Change {
     Released(String),
 }
 
+/// A lease taken or renewed for one command, and what it was before.
+#[derive(Debug)]
+#[must_use = "a claim is either kept (its change announced) or undone"]
+pub struct Claim {
+    before: Option<(Holder, Instant)>,
+    /// What the claim changed, for the `lease` event once the command is accepted.
+    pub change: Change,
+}
+
 /// The lease and its timeout.
 #[derive(Debug)]
 pub struct Lease {
@@ -108,6 +117,36 @@ impl Lease {
                 *g = Some((who.clone(), now));
                 Ok(Change::Taken(who.to_string()))
             }
+        }
+    }
+
+    /// Take or renew the lease for `who` in one step with the check, before
+    /// the command it covers runs: two operators racing on a free lease
+    /// cannot both pass. Hand the [`Claim`] back to [`Lease::undo`] if the
+    /// command is then refused, so a refused command changes nothing.
+    pub fn claim(&self, who: &Holder, now: Instant) -> Result<Claim, Busy> {
+        let mut g = self.lock();
+        let before = g.clone();
+        let change = match &*g {
+            Some((h, t)) if h != who && now < *t + self.timeout => {
+                return Err(Busy {
+                    holder: h.to_string(),
+                    expires_in_s: (*t + self.timeout - now).as_secs_f64(),
+                });
+            }
+            Some((h, _)) if h == who => Change::None,
+            _ => Change::Taken(who.to_string()),
+        };
+        *g = Some((who.clone(), now));
+        Ok(Claim { before, change })
+    }
+
+    /// Put the lease back as it was before `claim`, unless it has changed
+    /// hands since (released, or expired and taken).
+    pub fn undo(&self, who: &Holder, claim: Claim) {
+        let mut g = self.lock();
+        if g.as_ref().is_some_and(|(h, _)| h == who) {
+            *g = claim.before;
         }
     }
 
@@ -185,5 +224,34 @@ mod tests {
         assert_eq!(lease.release(&a), Change::None);
         assert_eq!(lease.release(&b), Change::Released("rest:script".into()));
         assert!(!lease.view(None, t0 + Duration::from_secs(16)).held);
+    }
+
+    #[test]
+    fn a_claim_excludes_others_until_undone_and_undo_restores_what_was() {
+        let lease = Lease::new(Duration::from_secs(10));
+        let t0 = Instant::now();
+        let a = Holder::Ws(1);
+        let b = Holder::Ws(2);
+        let claim = lease.claim(&a, t0).unwrap();
+        assert_eq!(claim.change, Change::Taken("ws#1".into()));
+        // While a's command runs, b is refused, even on what was a free lease.
+        assert_eq!(lease.claim(&b, t0).unwrap_err().holder, "ws#1");
+        lease.undo(&a, claim);
+        assert!(
+            !lease.view(None, t0).held,
+            "a refused command took the lease"
+        );
+        assert!(lease.claim(&b, t0).is_ok());
+        // A renewal undone keeps the old expiry.
+        let renew = lease.claim(&b, t0 + Duration::from_secs(5)).unwrap();
+        assert_eq!(renew.change, Change::None);
+        lease.undo(&b, renew);
+        assert!((lease.view(None, t0 + Duration::from_secs(5)).expires_in_s - 5.0).abs() < 1e-6);
+        // Undo after the lease changed hands leaves the new holder alone.
+        let late = lease.claim(&b, t0 + Duration::from_secs(6)).unwrap();
+        assert_eq!(lease.release(&b), Change::Released("ws#2".into()));
+        let _taken = lease.claim(&a, t0 + Duration::from_secs(7)).unwrap();
+        lease.undo(&b, late);
+        assert_eq!(lease.holder(t0 + Duration::from_secs(7)), Some(a));
     }
 }

@@ -8,7 +8,8 @@
 //! - [`state`]: what the handlers share, and the operations (e-stop, reset, gains, mode).
 //! - [`api`], [`ws`], [`web`]: the HTTP surface; [`error`]: its refusals, one
 //!   mapping for REST and WebSocket; [`auth`]: token and origin checks;
-//!   [`telemetry`]: the frames and events.
+//!   [`telemetry`]: the frames and events; [`http`]: the accept loop, its
+//!   timeouts and connection cap.
 //! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
 //! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
 //! - [`gateway`]: start and stop it all.
@@ -22,6 +23,7 @@ pub mod devices;
 pub mod error;
 pub mod gateway;
 pub mod hardware;
+pub mod http;
 pub mod lease;
 pub mod metrics;
 pub mod patch;

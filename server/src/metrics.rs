@@ -136,6 +136,8 @@ pub struct Metrics {
     pub telemetry_frames: AtomicU64,
     /// HTTP requests refused with 4xx.
     pub http_client_errors: AtomicU64,
+    /// Connections closed at once because the connection cap was reached.
+    pub http_connections_refused: AtomicU64,
 }
 
 /// Link and state figures read from the newest snapshot for `/metrics`.
@@ -201,6 +203,11 @@ impl Metrics {
                 "teleop_http_client_errors_total",
                 "HTTP requests answered with a 4xx.",
                 &self.http_client_errors,
+            ),
+            (
+                "teleop_http_connections_refused_total",
+                "Connections closed at once because the connection cap was reached.",
+                &self.http_connections_refused,
             ),
         ];
         for (name, help, v) in counters {

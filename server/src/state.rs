@@ -117,8 +117,10 @@ pub struct Shared {
     pub lease: Lease,
     /// Operator token, if any.
     pub token: Option<String>,
-    /// Extra origins allowed on `/ws`.
+    /// Extra origins allowed to command and open `/ws`.
     pub allowed_origins: Vec<String>,
+    /// The `Host` names answered.
+    pub hosts: crate::auth::HostAllowList,
     /// Fan-out to WebSocket clients.
     pub outgoing: broadcast::Sender<Outgoing>,
     /// Frames each WebSocket client may have queued before it loses some.
@@ -170,6 +172,8 @@ pub struct SharedParts {
     pub epoch: Instant,
     /// `--sim` extras.
     pub sim: Option<SimHooks>,
+    /// The address the HTTP server is bound to.
+    pub listen: std::net::SocketAddr,
 }
 
 impl Shared {
@@ -186,6 +190,7 @@ impl Shared {
             lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
             token,
             allowed_origins: config.server.allowed_origins.clone(),
+            hosts: crate::auth::HostAllowList::new(parts.listen, &config.server.allowed_hosts),
             outgoing,
             ws_buffer_frames: config.server.ws_buffer_frames,
             settings: tokio::sync::Mutex::new(parts.settings),
@@ -284,30 +289,55 @@ impl Shared {
         }
     }
 
+    /// Run `op` under the lease of `who`: the lease is checked and taken (or
+    /// renewed) in one step before `op` starts, so of two operators racing
+    /// on a free lease exactly one runs; if `op` is refused the lease is put
+    /// back as it was.
+    async fn leased<T>(
+        &self,
+        who: &Holder,
+        op: impl std::future::Future<Output = Result<T, OpError>>,
+    ) -> Result<T, OpError> {
+        let claim = self
+            .lease
+            .claim(who, Instant::now())
+            .map_err(OpError::Lease)?;
+        match op.await {
+            Ok(v) => {
+                self.lease_event(claim.change);
+                Ok(v)
+            }
+            Err(e) => {
+                self.lease.undo(who, claim);
+                Err(e)
+            }
+        }
+    }
+
     /// Ask the supervisor to release the e-stop.
     pub async fn reset(&self, who: &Holder) -> Result<(), OpError> {
-        self.check_lease(who)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::Reset(tx))?;
-        Self::answer(rx).await?.map_err(OpError::Refused)?;
-        // Accepted: the command is the operator's, and so is the lease (if nobody
-        // took it meanwhile).
-        let _ = self.acquire(who);
-        Ok(())
+        self.leased(who, async {
+            let (tx, rx) = oneshot::channel();
+            self.send(Command::Reset(tx))?;
+            Self::answer(rx).await?.map_err(OpError::Refused)
+        })
+        .await
     }
 
     /// Merge, validate and apply a partial gain update; the whole set after it.
     pub async fn set_gains(&self, who: &Holder, patch: &Value) -> Result<Gains, OpError> {
-        self.check_lease(who)?;
-        let mut settings = self.settings.lock().await;
-        let gains =
-            patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::SetGains(gains, tx))?;
-        Self::answer(rx).await?.map_err(OpError::Fields)?;
-        settings.gains = gains;
-        drop(settings);
-        let _ = self.acquire(who);
+        let gains = self
+            .leased(who, async {
+                let mut settings = self.settings.lock().await;
+                let gains = patch::gains(&settings.gains, self.sensors.len(), patch)
+                    .map_err(OpError::Fields)?;
+                let (tx, rx) = oneshot::channel();
+                self.send(Command::SetGains(gains, tx))?;
+                Self::answer(rx).await?.map_err(OpError::Fields)?;
+                settings.gains = gains;
+                Ok(gains)
+            })
+            .await?;
         let fields: Vec<&String> = patch
             .as_object()
             .map(|m| m.keys().collect())
@@ -322,15 +352,17 @@ impl Shared {
 
     /// Merge and apply a partial mode update; the whole mode after it.
     pub async fn set_mode(&self, who: &Holder, patch: &Value) -> Result<Mode, OpError> {
-        self.check_lease(who)?;
-        let mut settings = self.settings.lock().await;
-        let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::SetMode(mode, tx))?;
-        Self::answer(rx).await?;
-        settings.mode = mode;
-        drop(settings);
-        let _ = self.acquire(who);
+        let mode = self
+            .leased(who, async {
+                let mut settings = self.settings.lock().await;
+                let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
+                let (tx, rx) = oneshot::channel();
+                self.send(Command::SetMode(mode, tx))?;
+                Self::answer(rx).await?;
+                settings.mode = mode;
+                Ok(mode)
+            })
+            .await?;
         self.event(
             "mode",
             &format!("{who} changed the mode"),

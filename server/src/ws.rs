@@ -27,6 +27,25 @@ use crate::state::{AppState, HandTarget, Outgoing};
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
 /// A client whose socket accepts nothing for this long is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+/// WebSocket clients served at once; one more is refused with 503.
+pub const MAX_CLIENTS: u64 = 1024;
+/// How long a closing client's writer gets to flush the last reply and the close frame.
+const CLOSE_GRACE: Duration = Duration::from_millis(200);
+
+/// The close code for a WebSocket read error (RFC 6455 §7.4.1): 1009 for a
+/// message or frame over [`MESSAGE_LIMIT`], 1007 for text that is not
+/// UTF-8, 1002 for any other protocol violation. axum's error is opaque, so
+/// the kind is read from tungstenite's message.
+fn close_code(e: &axum::Error) -> (u16, &'static str) {
+    let why = e.to_string();
+    if why.contains("too long") || why.contains("Space limit") {
+        (1009, "message too big")
+    } else if why.contains("UTF-8") || why.contains("utf-8") {
+        (1007, "invalid UTF-8")
+    } else {
+        (1002, "protocol error")
+    }
+}
 
 /// `?token=` on the upgrade.
 #[derive(Deserialize)]
@@ -43,6 +62,12 @@ pub async fn upgrade(
 ) -> Response {
     if let Err(why) = origin_allowed(&state, &headers) {
         return ApiError::Forbidden(why).into_response();
+    }
+    if state.metrics.ws_clients.load(Ordering::Relaxed) >= MAX_CLIENTS {
+        return ApiError::Op(OpError::Unavailable(
+            "too many WebSocket clients; try again later",
+        ))
+        .into_response();
     }
     let authed = match (&state.token, &q.token) {
         (None, _) => true,
@@ -255,7 +280,21 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
             me: me.clone(),
             authed,
         };
-        while let Some(Ok(msg)) = stream.next().await {
+        while let Some(read) = stream.next().await {
+            let msg = match read {
+                Ok(msg) => msg,
+                Err(e) => {
+                    // Say why before the TCP connection goes, as RFC 6455 asks.
+                    let (code, reason) = close_code(&e);
+                    tracing::debug!(client = id, error = %e, code, "websocket protocol error");
+                    let _ = out_tx.try_send(Message::Close(Some(CloseFrame {
+                        code,
+                        reason: Utf8Bytes::from_static(reason),
+                    })));
+                    tokio::time::sleep(CLOSE_GRACE).await;
+                    break;
+                }
+            };
             let (reply, close) = match msg {
                 Message::Text(t) => session.handle(t.as_str()).await,
                 Message::Binary(_) => (
@@ -277,7 +316,7 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
                     reason: Utf8Bytes::from_static("wrong operator token"),
                 })));
                 // Let the writer flush the reply and the close frame.
-                tokio::time::sleep(Duration::from_millis(200)).await;
+                tokio::time::sleep(CLOSE_GRACE).await;
                 break;
             }
         }

@@ -244,7 +244,8 @@ pub async fn http(
         "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
         body.len()
     );
-    if !body.is_empty() {
+    // The gateway wants every state-changing request declared JSON, bodyless or not.
+    if !body.is_empty() || !matches!(method, "GET" | "HEAD") {
         req.push_str("Content-Type: application/json\r\n");
     }
     for (k, v) in headers {

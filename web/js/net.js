@@ -24,7 +24,11 @@ export async function api(method, path, body, timeoutMs = 4000) {
   const headers = { Accept: 'application/json' };
   const t = token.get();
   if (t) headers.Authorization = `Bearer ${t}`;
-  if (body !== undefined) headers['Content-Type'] = 'application/json';
+  // The gateway refuses a state-changing request that is not declared JSON
+  // (415, so no HTML form can make one), bodyless or not.
+  if (body !== undefined || (method !== 'GET' && method !== 'HEAD')) {
+    headers['Content-Type'] = 'application/json';
+  }
   const ctl = new AbortController();
   const timer = setTimeout(() => ctl.abort(), timeoutMs);
   try {
