@@ -323,9 +323,15 @@ fn tap(car: SocketAddr) -> Result<Arc<Tap>> {
 fn http(addr: SocketAddr, method: &str, path: &str) -> Result<u16> {
     let mut s = TcpStream::connect(addr)?;
     s.set_nodelay(true)?;
+    // The gateway wants every state-changing request declared JSON (415 otherwise).
+    let json = if method == "GET" {
+        ""
+    } else {
+        "Content-Type: application/json\r\n"
+    };
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{json}Content-Length: 0\r\n\r\n"
     )?;
     let mut out = String::new();
     s.read_to_string(&mut out)?;

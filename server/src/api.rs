@@ -3,7 +3,10 @@
 //!
 //! Every refusal is `{"error": ...}` with a 4xx code: malformed JSON 400,
 //! unknown field or bad value 422 (naming the field, nothing changed), body
-//! over 16 KiB 413, missing or wrong token 401, lease held by another 409.
+//! over 16 KiB 413, body too slow 408, missing or wrong token 401, lease held
+//! by another 409; and from [`crate::auth::guard`] in front of every route:
+//! foreign `Host` 421, foreign `Origin` 403, state change not declared JSON
+//! 415, a method other than GET/HEAD on a static path 405.
 
 use std::time::Instant;
 

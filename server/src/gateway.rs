@@ -104,6 +104,7 @@ pub async fn start(
     .spawn()
     .context("starting the control loop thread")?;
 
+    let limits = crate::http::Limits::default().fit(crate::http::raise_nofile_limit());
     let shared = Arc::new(Shared::new(
         SharedParts {
             snapshot,
@@ -115,6 +116,7 @@ pub async fn start(
             epoch,
             sim,
             listen: addr,
+            limits,
         },
         config,
         token,
@@ -123,7 +125,6 @@ pub async fn start(
     let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
     let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
     let app = crate::api::app(shared.clone());
-    let limits = crate::http::Limits::default().fit(crate::http::raise_nofile_limit());
     let server = tokio::spawn(crate::http::serve(
         listener,
         app,

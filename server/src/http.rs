@@ -17,7 +17,8 @@
 //!   cap stays [`FD_HEADROOM`] below the descriptor limit, which
 //!   [`raise_nofile_limit`] lifts to the hard limit at start.
 //! - WebSockets, once upgraded, leave the HTTP cap and count against
-//!   [`crate::ws::MAX_CLIENTS`].
+//!   their own, [`Limits::max_ws_clients`] (503 beyond it); both caps
+//!   share the descriptors left after the headroom.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -33,8 +34,8 @@ use crate::metrics::Metrics;
 
 /// How long a request body may take to arrive.
 pub const BODY_TIMEOUT: Duration = Duration::from_secs(10);
-/// File descriptors kept free for everything that is not an HTTP client
-/// (the drivers, the WebSockets' own sockets are counted separately, logs).
+/// File descriptors kept free for everything that is not a client (the
+/// listener, the drivers' port and socket, the runtime, logs, files).
 pub const FD_HEADROOM: u64 = 256;
 
 /// What the server tolerates from its clients.
@@ -45,6 +46,8 @@ pub struct Limits {
     pub header_timeout: Duration,
     /// HTTP connections served at once.
     pub max_connections: usize,
+    /// Upgraded WebSocket clients served at once.
+    pub max_ws_clients: usize,
 }
 
 impl Default for Limits {
@@ -52,17 +55,23 @@ impl Default for Limits {
         Self {
             header_timeout: Duration::from_secs(10),
             max_connections: 4096,
+            max_ws_clients: 1024,
         }
     }
 }
 
 impl Limits {
-    /// These limits with the connection cap lowered to fit a descriptor
-    /// limit of `nofile`, with [`FD_HEADROOM`] to spare.
+    /// These limits lowered, if need be, so that both caps together fit a
+    /// descriptor limit of `nofile` with [`FD_HEADROOM`] to spare: the
+    /// room left is split 4 : 1 between HTTP connections and WebSockets.
     pub fn fit(mut self, nofile: Option<u64>) -> Self {
         if let Some(n) = nofile {
             let room = usize::try_from(n.saturating_sub(FD_HEADROOM)).unwrap_or(usize::MAX);
-            self.max_connections = self.max_connections.min(room.max(16));
+            if self.max_connections.saturating_add(self.max_ws_clients) > room {
+                let http = room / 5 * 4;
+                self.max_connections = self.max_connections.min(http).max(16);
+                self.max_ws_clients = self.max_ws_clients.min(room - http).max(4);
+            }
         }
         self
     }
@@ -178,4 +187,24 @@ pub async fn serve(
     let _ = slots
         .acquire_many(u32::try_from(limits.max_connections).unwrap_or(u32::MAX))
         .await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn both_caps_fit_the_descriptor_limit_with_headroom() {
+        let d = Limits::default();
+        let big = d.fit(Some(1 << 20));
+        assert_eq!((big.max_connections, big.max_ws_clients), (4096, 1024));
+        assert_eq!(d.fit(None).max_connections, 4096);
+        // A service manager's 1024 that cannot be raised.
+        let small = d.fit(Some(1024));
+        assert_eq!(small.max_connections + small.max_ws_clients, 1024 - 256);
+        assert!(
+            small.max_connections >= 3 * small.max_ws_clients,
+            "{small:?}"
+        );
+    }
 }

@@ -121,6 +121,8 @@ pub struct Shared {
     pub allowed_origins: Vec<String>,
     /// The `Host` names answered.
     pub hosts: crate::auth::HostAllowList,
+    /// WebSocket clients served at once.
+    pub max_ws_clients: u64,
     /// Fan-out to WebSocket clients.
     pub outgoing: broadcast::Sender<Outgoing>,
     /// Frames each WebSocket client may have queued before it loses some.
@@ -174,6 +176,8 @@ pub struct SharedParts {
     pub sim: Option<SimHooks>,
     /// The address the HTTP server is bound to.
     pub listen: std::net::SocketAddr,
+    /// What the HTTP server tolerates (the WebSocket cap among it).
+    pub limits: crate::http::Limits,
 }
 
 impl Shared {
@@ -191,6 +195,7 @@ impl Shared {
             token,
             allowed_origins: config.server.allowed_origins.clone(),
             hosts: crate::auth::HostAllowList::new(parts.listen, &config.server.allowed_hosts),
+            max_ws_clients: parts.limits.max_ws_clients as u64,
             outgoing,
             ws_buffer_frames: config.server.ws_buffer_frames,
             settings: tokio::sync::Mutex::new(parts.settings),

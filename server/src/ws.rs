@@ -27,8 +27,6 @@ use crate::state::{AppState, HandTarget, Outgoing};
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
 /// A client whose socket accepts nothing for this long is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
-/// WebSocket clients served at once; one more is refused with 503.
-pub const MAX_CLIENTS: u64 = 1024;
 /// How long a closing client's writer gets to flush the last reply and the close frame.
 const CLOSE_GRACE: Duration = Duration::from_millis(200);
 
@@ -63,7 +61,8 @@ pub async fn upgrade(
     if let Err(why) = origin_allowed(&state, &headers) {
         return ApiError::Forbidden(why).into_response();
     }
-    if state.metrics.ws_clients.load(Ordering::Relaxed) >= MAX_CLIENTS {
+    // Upgraded sockets have left the HTTP connection cap: they have their own.
+    if state.metrics.ws_clients.load(Ordering::Relaxed) >= state.max_ws_clients {
         return ApiError::Op(OpError::Unavailable(
             "too many WebSocket clients; try again later",
         ))

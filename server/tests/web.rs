@@ -526,6 +526,7 @@ async fn slow_heads_and_idle_keep_alives_are_closed_and_the_cap_holds() {
     let limits = server::http::Limits {
         header_timeout: Duration::from_millis(300),
         max_connections: 4,
+        ..server::http::Limits::default()
     };
     let (addr, metrics, stop) = small_server(limits).await;
     // A kept-alive connection: one answer, then closed once idle.
