@@ -8,16 +8,17 @@ use std::time::{Duration, Instant};
 
 use arc_swap::ArcSwap;
 use axum::extract::ws::Utf8Bytes;
-use control_core::{Gains, Mode, ResetRefusal};
+use control_core::{Gains, Mode};
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, oneshot};
 
 use crate::config::SensorConfig;
 use crate::control::{Command, LoopFlags, Snapshot};
 use crate::devices::Stopper;
-use crate::lease::{Busy, Change, Holder, Lease};
+pub use crate::error::OpError;
+use crate::lease::{Change, Holder, Lease};
 use crate::metrics::Metrics;
-use crate::patch::{self, FieldError};
+use crate::patch;
 
 /// A frame for every WebSocket client, serialised once.
 #[derive(Clone, Debug)]
@@ -116,8 +117,12 @@ pub struct Shared {
     pub lease: Lease,
     /// Operator token, if any.
     pub token: Option<String>,
-    /// Extra origins allowed on `/ws`.
+    /// Extra origins allowed to command and open `/ws`.
     pub allowed_origins: Vec<String>,
+    /// The `Host` names answered.
+    pub hosts: crate::auth::HostAllowList,
+    /// WebSocket clients served at once.
+    pub max_ws_clients: u64,
     /// Fan-out to WebSocket clients.
     pub outgoing: broadcast::Sender<Outgoing>,
     /// Frames each WebSocket client may have queued before it loses some.
@@ -148,21 +153,6 @@ pub struct Shared {
     next_client: AtomicU64,
 }
 
-/// Why an operation was refused.
-#[derive(Debug)]
-pub enum OpError {
-    /// Someone else holds the lease.
-    Lease(Busy),
-    /// A field is bad; nothing changed.
-    Fields(Vec<FieldError>),
-    /// The supervisor refused the reset.
-    Refused(ResetRefusal),
-    /// The loop did not answer (busy queue or stopped).
-    Unavailable(&'static str),
-    /// Not offered in this run mode.
-    NotHere(&'static str),
-}
-
 /// The gateway's shared state, as handed to axum.
 pub type AppState = Arc<Shared>;
 
@@ -184,6 +174,10 @@ pub struct SharedParts {
     pub epoch: Instant,
     /// `--sim` extras.
     pub sim: Option<SimHooks>,
+    /// The address the HTTP server is bound to.
+    pub listen: std::net::SocketAddr,
+    /// What the HTTP server tolerates (the WebSocket cap among it).
+    pub limits: crate::http::Limits,
 }
 
 impl Shared {
@@ -200,6 +194,8 @@ impl Shared {
             lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
             token,
             allowed_origins: config.server.allowed_origins.clone(),
+            hosts: crate::auth::HostAllowList::new(parts.listen, &config.server.allowed_hosts),
+            max_ws_clients: parts.limits.max_ws_clients as u64,
             outgoing,
             ws_buffer_frames: config.server.ws_buffer_frames,
             settings: tokio::sync::Mutex::new(parts.settings),
@@ -298,40 +294,55 @@ impl Shared {
         }
     }
 
+    /// Run `op` under the lease of `who`: the lease is checked and taken (or
+    /// renewed) in one step before `op` starts, so of two operators racing
+    /// on a free lease exactly one runs; if `op` is refused the lease is put
+    /// back as it was.
+    async fn leased<T>(
+        &self,
+        who: &Holder,
+        op: impl std::future::Future<Output = Result<T, OpError>>,
+    ) -> Result<T, OpError> {
+        let claim = self
+            .lease
+            .claim(who, Instant::now())
+            .map_err(OpError::Lease)?;
+        match op.await {
+            Ok(v) => {
+                self.lease_event(claim.change);
+                Ok(v)
+            }
+            Err(e) => {
+                self.lease.undo(who, claim);
+                Err(e)
+            }
+        }
+    }
+
     /// Ask the supervisor to release the e-stop.
     pub async fn reset(&self, who: &Holder) -> Result<(), OpError> {
-        self.check_lease(who)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::Reset(tx))?;
-        Self::answer(rx).await?.map_err(OpError::Refused)?;
-        // Accepted: the command is the operator's, and so is the lease (if nobody
-        // took it meanwhile).
-        let _ = self.acquire(who);
-        Ok(())
+        self.leased(who, async {
+            let (tx, rx) = oneshot::channel();
+            self.send(Command::Reset(tx))?;
+            Self::answer(rx).await?.map_err(OpError::Refused)
+        })
+        .await
     }
 
     /// Merge, validate and apply a partial gain update; the whole set after it.
     pub async fn set_gains(&self, who: &Holder, patch: &Value) -> Result<Gains, OpError> {
-        self.check_lease(who)?;
-        let mut settings = self.settings.lock().await;
-        let gains =
-            patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::SetGains(gains, tx))?;
-        Self::answer(rx).await?.map_err(|errors| {
-            OpError::Fields(
-                errors
-                    .into_iter()
-                    .map(|e| FieldError {
-                        field: e.field,
-                        reason: e.reason,
-                    })
-                    .collect(),
-            )
-        })?;
-        settings.gains = gains;
-        drop(settings);
-        let _ = self.acquire(who);
+        let gains = self
+            .leased(who, async {
+                let mut settings = self.settings.lock().await;
+                let gains = patch::gains(&settings.gains, self.sensors.len(), patch)
+                    .map_err(OpError::Fields)?;
+                let (tx, rx) = oneshot::channel();
+                self.send(Command::SetGains(gains, tx))?;
+                Self::answer(rx).await?.map_err(OpError::Fields)?;
+                settings.gains = gains;
+                Ok(gains)
+            })
+            .await?;
         let fields: Vec<&String> = patch
             .as_object()
             .map(|m| m.keys().collect())
@@ -346,15 +357,17 @@ impl Shared {
 
     /// Merge and apply a partial mode update; the whole mode after it.
     pub async fn set_mode(&self, who: &Holder, patch: &Value) -> Result<Mode, OpError> {
-        self.check_lease(who)?;
-        let mut settings = self.settings.lock().await;
-        let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
-        let (tx, rx) = oneshot::channel();
-        self.send(Command::SetMode(mode, tx))?;
-        Self::answer(rx).await?;
-        settings.mode = mode;
-        drop(settings);
-        let _ = self.acquire(who);
+        let mode = self
+            .leased(who, async {
+                let mut settings = self.settings.lock().await;
+                let mode = patch::mode(&settings.mode, patch).map_err(OpError::Fields)?;
+                let (tx, rx) = oneshot::channel();
+                self.send(Command::SetMode(mode, tx))?;
+                Self::answer(rx).await?;
+                settings.mode = mode;
+                Ok(mode)
+            })
+            .await?;
         self.event(
             "mode",
             &format!("{who} changed the mode"),
@@ -377,7 +390,7 @@ impl Shared {
             .iter()
             .all(|v| v.is_finite() && v.abs() <= 1.5)
         {
-            return Err(OpError::Fields(vec![FieldError {
+            return Err(OpError::Fields(vec![control_core::GainError {
                 field: "target".into(),
                 reason: "must be three finite joint offsets within ±1.5 rad".into(),
             }]));

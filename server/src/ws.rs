@@ -11,48 +11,44 @@ use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::http::{HeaderMap, header};
+use axum::http::HeaderMap;
 use axum::response::{IntoResponse, Response};
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
 
-use crate::api::{ApiError, constant_time_eq};
+use crate::auth::{origin_allowed, token_matches};
+use crate::error::{ApiError, OpError};
 use crate::lease::Holder;
-use crate::state::{AppState, HandTarget, OpError, Outgoing};
+use crate::state::{AppState, HandTarget, Outgoing};
 
 /// Largest message accepted from a client, bytes.
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
 /// A client whose socket accepts nothing for this long is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a closing client's writer gets to flush the last reply and the close frame.
+const CLOSE_GRACE: Duration = Duration::from_millis(200);
+
+/// The close code for a WebSocket read error (RFC 6455 §7.4.1): 1009 for a
+/// message or frame over [`MESSAGE_LIMIT`], 1007 for text that is not
+/// UTF-8, 1002 for any other protocol violation. axum's error is opaque, so
+/// the kind is read from tungstenite's message.
+fn close_code(e: &axum::Error) -> (u16, &'static str) {
+    let why = e.to_string();
+    if why.contains("too long") || why.contains("Space limit") {
+        (1009, "message too big")
+    } else if why.contains("UTF-8") || why.contains("utf-8") {
+        (1007, "invalid UTF-8")
+    } else {
+        (1002, "protocol error")
+    }
+}
 
 /// `?token=` on the upgrade.
 #[derive(Deserialize)]
 pub struct WsQuery {
     token: Option<String>,
-}
-
-fn origin_allowed(state: &AppState, headers: &HeaderMap) -> Result<(), String> {
-    let Some(origin) = headers.get(header::ORIGIN) else {
-        // Not a browser: nothing to forge.
-        return Ok(());
-    };
-    let origin = origin
-        .to_str()
-        .map_err(|_| "unreadable Origin header".to_string())?;
-    let host = headers
-        .get(header::HOST)
-        .and_then(|h| h.to_str().ok())
-        .unwrap_or("");
-    let own = [format!("http://{host}"), format!("https://{host}")];
-    if own.iter().any(|o| o == origin) || state.allowed_origins.iter().any(|o| o == origin) {
-        Ok(())
-    } else {
-        Err(format!(
-            "origin {origin} may not open /ws (allowed: this gateway's own origin and server.allowed_origins)"
-        ))
-    }
 }
 
 /// The upgrade: Origin checked, optional `?token=`.
@@ -65,9 +61,16 @@ pub async fn upgrade(
     if let Err(why) = origin_allowed(&state, &headers) {
         return ApiError::Forbidden(why).into_response();
     }
+    // Upgraded sockets have left the HTTP connection cap: they have their own.
+    if state.metrics.ws_clients.load(Ordering::Relaxed) >= state.max_ws_clients {
+        return ApiError::Op(OpError::Unavailable(
+            "too many WebSocket clients; try again later",
+        ))
+        .into_response();
+    }
     let authed = match (&state.token, &q.token) {
         (None, _) => true,
-        (Some(t), Some(given)) if constant_time_eq(t.as_bytes(), given.as_bytes()) => true,
+        (Some(_), Some(given)) if token_matches(&state, given) => true,
         (Some(_), Some(_)) => return ApiError::Unauthorized.into_response(),
         (Some(_), None) => false,
     };
@@ -100,24 +103,14 @@ fn text(v: Value) -> Message {
     Message::Text(Utf8Bytes::from(v.to_string()))
 }
 
-fn op_error(of: &str, e: OpError) -> Value {
-    match e {
-        OpError::Fields(errors) => json!({
-            "type": "error", "of": of,
-            "error": errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; "),
-            "field": errors.first().map(|e| e.field.clone()),
-            "errors": errors,
-        }),
-        OpError::Lease(busy) => {
-            json!({"type": "error", "of": of, "error": busy.to_string(), "lease": {"holder": busy.holder}})
-        }
-        OpError::Refused(why) => {
-            json!({"type": "error", "of": of, "error": format!("reset refused: {why}"), "reason": why})
-        }
-        OpError::Unavailable(why) | OpError::NotHere(why) => {
-            json!({"type": "error", "of": of, "error": why})
-        }
+/// A refused operation as `{"type":"error","of":...}`: the REST body, tagged.
+fn op_error(of: &str, e: &OpError) -> Value {
+    let (_, mut body) = crate::error::op_error(e);
+    if let Some(obj) = body.as_object_mut() {
+        obj.insert("type".into(), json!("error"));
+        obj.insert("of".into(), json!(of));
     }
+    body
 }
 
 struct Session {
@@ -141,12 +134,12 @@ impl Session {
             }
         };
         if let ClientMsg::Auth { token } = &msg {
-            return match &self.state.token {
-                Some(t) if !constant_time_eq(t.as_bytes(), token.as_bytes()) => (
+            return match token_matches(&self.state, token) {
+                false => (
                     Some(json!({"type": "error", "of": "auth", "error": "wrong operator token"})),
                     true,
                 ),
-                _ => {
+                true => {
                     self.authed = true;
                     (Some(json!({"type": "ack", "of": "auth"})), false)
                 }
@@ -215,7 +208,7 @@ impl Session {
                 return (None, false);
             }
         };
-        (Some(reply.unwrap_or_else(|e| op_error(of, e))), false)
+        (Some(reply.unwrap_or_else(|e| op_error(of, &e))), false)
     }
 }
 
@@ -286,7 +279,21 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
             me: me.clone(),
             authed,
         };
-        while let Some(Ok(msg)) = stream.next().await {
+        while let Some(read) = stream.next().await {
+            let msg = match read {
+                Ok(msg) => msg,
+                Err(e) => {
+                    // Say why before the TCP connection goes, as RFC 6455 asks.
+                    let (code, reason) = close_code(&e);
+                    tracing::debug!(client = id, error = %e, code, "websocket protocol error");
+                    let _ = out_tx.try_send(Message::Close(Some(CloseFrame {
+                        code,
+                        reason: Utf8Bytes::from_static(reason),
+                    })));
+                    tokio::time::sleep(CLOSE_GRACE).await;
+                    break;
+                }
+            };
             let (reply, close) = match msg {
                 Message::Text(t) => session.handle(t.as_str()).await,
                 Message::Binary(_) => (
@@ -308,7 +315,7 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
                     reason: Utf8Bytes::from_static("wrong operator token"),
                 })));
                 // Let the writer flush the reply and the close frame.
-                tokio::time::sleep(Duration::from_millis(200)).await;
+                tokio::time::sleep(CLOSE_GRACE).await;
                 break;
             }
         }
