@@ -2,10 +2,16 @@
 //! 1 kHz (must run ≥ 1000× faster than real time), and one tick.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sim::experiments::LetGo;
 use sim::human::{PaperScript, Script};
 use sim::simulation::{SimConfig, Simulation};
 use std::hint::black_box;
+
+// The experiment lives with the `teleop-sim` binary, not in the library the
+// gateway links; the bench compiles the same file, of which it uses `LetGo`.
+#[allow(dead_code)]
+#[path = "../src/bin/teleop-sim/experiments.rs"]
+mod experiments;
+use experiments::LetGo;
 
 fn letgo(c: &mut Criterion) {
     let mut g = c.benchmark_group("letgo");

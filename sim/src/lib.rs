@@ -8,17 +8,15 @@
 //! - [`car`]: kinematic bicycle, ESC and servo lags, IMU, ultrasonic sensors, failsafe.
 //! - [`human`]: the hand (spring-damper, grip) and its scripts: paper, idle, external.
 //! - [`simulation`]: arm + hand + car + `control_core::Controller` in virtual time.
-//! - [`experiments`]: the let-go experiment of the paper's §III.C and its measurements.
-//! - [`figures`]: the paper's Figs 4–11, the convergence sweep and the summary table.
-//! - [`svg`]: hand-written SVG line plots and heat maps.
+//!
+//! This library is the physics and the protocol emulators only, what the
+//! gateway's `--sim` links. The paper's experiments, figures and SVG plots
+//! live with the `teleop-sim` binary (`src/bin/teleop-sim/`).
 
 pub mod arm;
 pub mod car;
 pub mod emu;
-pub mod experiments;
-pub mod figures;
 pub mod human;
 pub mod plant;
 pub mod scene;
 pub mod simulation;
-pub mod svg;

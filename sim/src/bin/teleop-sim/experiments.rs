@@ -24,9 +24,9 @@
 use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode, State};
 use serde::Serialize;
 
-use crate::human::{PaperScript, Script};
-use crate::scene::Scene;
-use crate::simulation::{Sample, SimConfig, SimError, Simulation};
+use sim::human::{PaperScript, Script};
+use sim::scene::Scene;
+use sim::simulation::{Sample, SimConfig, SimError, Simulation};
 
 /// Speed under which the car counts as stopped, m/s.
 pub const STOP_SPEED: f64 = 0.01;
@@ -336,7 +336,7 @@ pub struct ApproachResult {
 impl ObstacleApproach {
     /// The simulation this experiment runs.
     pub fn config(&self) -> SimConfig {
-        let hand = crate::human::ExternalHand::default();
+        let hand = sim::human::ExternalHand::default();
         // Finite by construction for any finite push; a NaN push is refused
         // by the hand and leaves it at home.
         hand.set([0.0, 0.0, self.signs.speed * self.push_rad], true);
@@ -390,7 +390,8 @@ impl ObstacleApproach {
         Ok(r)
     }
 
-    /// Run it.
+    /// Run it, keeping only the measurements (the figures use [`Self::run_with`]).
+    #[cfg(test)]
     pub fn run(&self) -> Result<ApproachResult, SimError> {
         self.run_with(|_| {})
     }

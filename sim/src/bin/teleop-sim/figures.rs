@@ -30,10 +30,10 @@ use std::path::Path;
 use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode};
 
 use crate::experiments::{ApproachResult, LetGo, LetGoResult, ObstacleApproach};
-use crate::human::{PaperScript, Script};
-use crate::scene::Scene;
-use crate::simulation::{Sample, SimConfig, Simulation};
 use crate::svg::{Figure, HeatMap, Panel, Series};
+use sim::human::{PaperScript, Script};
+use sim::scene::Scene;
+use sim::simulation::{Sample, SimConfig, Simulation};
 
 /// Options of `teleop-sim figures`.
 #[derive(Clone, Copy, Debug)]

@@ -6,14 +6,23 @@
 //! ```
 //!
 //! Usage errors and bad values exit with code 2, other failures with 1.
+//!
+//! # Layout
+//! - `experiments`: the let-go experiment of the paper's §III.C and its measurements.
+//! - `figures`: the paper's Figs 4–11, the convergence sweep and the summary table.
+//! - `svg`: hand-written SVG line plots and heat maps.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use control_core::{Config, Gains, MappingSigns};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use sim::experiments::{LetGo, LetGoResult};
-use sim::figures::{self, FigureOptions};
+mod experiments;
+mod figures;
+mod svg;
+
+use experiments::{LetGo, LetGoResult};
+use figures::FigureOptions;
 use sim::scene::Scene;
 
 /// The paper's experiments on the simulated PHANToM 1.5 and RC car, with
@@ -170,7 +179,7 @@ fn print_table(r: &LetGoResult) {
         r.kd,
         r.accel,
         r.grip_sensor,
-        sim::figures::convention_name(r.signs)
+        figures::convention_name(r.signs)
     );
     println!(
         "released at        {:.3} s at {:.3} m/s, steering {:.3} rad",
