@@ -9,7 +9,7 @@
 //! ```
 //!
 //! Everything runs in this process on the simulator through the real
-//! drivers (`server::simrig`), as `teleop-gateway --sim` does. The gateway's
+//! drivers (`server::devices::sim`), as `teleop-gateway --sim` does. The gateway's
 //! async side runs on its own runtime whose threads are named `gateway-io`,
 //! the WebSocket clients on another (`bench-client`), so the fan-out's CPU is
 //! read per thread from `/proc/self/task`.
@@ -25,6 +25,7 @@ use hdrhistogram::Histogram;
 use server::cli::SimHuman;
 use server::config::Config;
 use server::control::{LoopReport, Pacer};
+use server::devices::sim::SimRig;
 use server::gateway::Running;
 
 struct Args {
@@ -151,7 +152,7 @@ fn config() -> Config {
     let mut config = Config::default();
     config.control.realtime = REALTIME.load(Ordering::Relaxed);
     config.control.cpu = CPU.load(Ordering::Relaxed);
-    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
+    server::devices::sim::align_sensors(&mut config);
     config
 }
 
@@ -159,10 +160,15 @@ fn start(
     rt: &tokio::runtime::Runtime,
     human: SimHuman,
     via: impl FnOnce(SocketAddr) -> Result<SocketAddr>,
-) -> Result<Running> {
+) -> Result<(Running, Arc<SimRig>)> {
     let config = config();
-    let rig = server::simrig::start_via(&config, human, None, via)?;
-    rt.block_on(rig.serve_loopback(config))
+    let (devices, rig) = server::devices::sim::start_via(&config, human, None, via)?;
+    let g = rt.block_on(server::devices::sim::serve_loopback(
+        devices,
+        rig.clone(),
+        config,
+    ))?;
+    Ok((g, rig))
 }
 
 struct LoopRun {
@@ -178,7 +184,7 @@ struct LoopRun {
 }
 
 fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Result<LoopRun> {
-    let g = start(rt, SimHuman::Script, Ok)?;
+    let (g, _rig) = start(rt, SimHuman::Script, Ok)?;
     let addr = g.addr;
     let loop_cpu = usize::try_from(CPU.load(Ordering::Relaxed)).ok();
     let client_rt = tokio::runtime::Builder::new_multi_thread()
@@ -350,7 +356,7 @@ fn wait_until(what: &str, mut cond: impl FnMut() -> bool) -> Result<()> {
 fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u64>, f64)> {
     let tap_cell: Arc<Mutex<Option<Arc<Tap>>>> = Arc::default();
     let cell = tap_cell.clone();
-    let g = start(rt, SimHuman::Idle, move |car| {
+    let (g, rig) = start(rt, SimHuman::Idle, move |car| {
         let t = tap(car)?;
         let front = t.front;
         *cell.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Some(t);
@@ -366,16 +372,10 @@ fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u6
         let s = g.shared.snapshot.load();
         s.arm.up && s.vehicle.up
     })?;
-    let commands = |g: &Running| {
-        g.shared
-            .sim
-            .as_ref()
-            .and_then(|s| (s.car_stats)())
-            .map_or(0, |c| c.commands)
-    };
-    let (c0, t0) = (commands(&g), Instant::now());
+    let commands = || rig.car_stats().map_or(0, |c| c.commands);
+    let (c0, t0) = (commands(), Instant::now());
     std::thread::sleep(Duration::from_secs(1));
-    let rate = (commands(&g) - c0) as f64 / t0.elapsed().as_secs_f64();
+    let rate = (commands() - c0) as f64 / t0.elapsed().as_secs_f64();
     eprintln!("commands reaching the car: {rate:.0} per second (configured 1000)");
     let mut h = histogram();
     for _ in 0..n {

@@ -197,12 +197,15 @@ pub fn app(state: AppState) -> Router {
             get(get_lease).post(take_lease).delete(drop_lease),
         )
         .route("/api/scene", get(scene))
-        .route("/api/sim/vehicle/kill", post(kill_vehicle))
-        .route("/api/sim/panic", post(sim_panic))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
-        .route("/ws", get(crate::ws::upgrade))
-        .method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed });
+        .route("/ws", get(crate::ws::upgrade));
+    // The simulator's test hooks exist only in a build with it.
+    #[cfg(feature = "sim")]
+    let api = api
+        .route("/api/sim/vehicle/kill", post(kill_vehicle))
+        .route("/api/sim/panic", post(sim_panic));
+    let api = api.method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed });
     api.fallback(crate::web::serve)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .with_state(state)
@@ -242,7 +245,7 @@ async fn get_state(State(s): State<AppState>, headers: HeaderMap) -> Json<Value>
         "mode": settings.mode,
         "gains": s.gains_json(&settings.gains),
         "lease": s.lease.view(Some(&who), Instant::now()),
-        "sim_human": s.sim.as_ref().map(|sim| sim.human.as_str()),
+        "sim_human": s.sim.as_ref().map(|sim| sim.human().as_str()),
         "telemetry": frame_value(&s, Some(&who)),
     }))
 }
@@ -310,11 +313,12 @@ async fn drop_lease(State(s): State<AppState>, Operator(who): Operator) -> Json<
 async fn scene(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
     s.sim
         .as_ref()
-        .map(|sim| Json(sim.scene.clone()))
+        .map(|sim| Json(sim.scene().clone()))
         .ok_or_else(|| ApiError::NotFound("no scene: the gateway is not simulated".into()))
 }
 
 /// Test hook (`--sim` only): silence the simulated car's UDP endpoint.
+#[cfg(feature = "sim")]
 async fn kill_vehicle(
     State(s): State<AppState>,
     Operator(_): Operator,
@@ -323,13 +327,14 @@ async fn kill_vehicle(
         .sim
         .as_ref()
         .ok_or_else(|| ApiError::NotFound("only in --sim".into()))?;
-    (sim.kill_vehicle)();
+    sim.kill_vehicle();
     tracing::warn!("simulated car endpoint killed on request");
     Ok(Json(json!({"vehicle_endpoint": "killed"})))
 }
 
 /// Test hook (`--sim` only): a panic on another thread, to show the panic
 /// hook zeroing the car and the arm and ending the process.
+#[cfg(feature = "sim")]
 async fn sim_panic(
     State(s): State<AppState>,
     Operator(_): Operator,

@@ -32,7 +32,8 @@ impl SimHuman {
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
 pub struct Cli {
-    /// Run on the simulated arm and car (through the real drivers, over a pty and loopback UDP).
+    /// Run on the simulated arm and car (through the real drivers, over a pty and loopback UDP);
+    /// needs the `sim` feature (on by default).
     #[arg(long)]
     pub sim: bool,
     /// Who holds the simulated handle.

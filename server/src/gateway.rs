@@ -16,9 +16,9 @@ use crate::config::Config;
 use crate::control::{
     COMMAND_QUEUE, ControlLoop, EVENT_QUEUE, LoopFlags, LoopParams, LoopReport, Snapshot,
 };
-use crate::devices::Devices;
+use crate::devices::{Devices, SimControl};
 use crate::metrics::Metrics;
-use crate::state::{AppState, Settings, Shared, SharedParts, SimHooks};
+use crate::state::{AppState, Settings, Shared, SharedParts};
 
 /// What to start.
 pub struct Options {
@@ -58,7 +58,7 @@ pub fn check_bind(bind: &SocketAddr, token: Option<&str>) -> anyhow::Result<()> 
 pub async fn start(
     opts: Options,
     devices: Devices,
-    sim: Option<SimHooks>,
+    sim: Option<Arc<dyn SimControl>>,
     listener: TcpListener,
 ) -> anyhow::Result<Running> {
     let config = &opts.config;
@@ -150,7 +150,7 @@ pub async fn start(
 /// Let go of the simulated hand when its client falls silent
 /// ([`crate::state::HAND_TIMEOUT`]); checked every 50 ms.
 async fn hand_dead_man(shared: AppState) {
-    if shared.sim.as_ref().is_none_or(|s| s.hand.is_none()) {
+    if shared.sim.as_ref().is_none_or(|s| !s.drives_hand()) {
         return;
     }
     let mut tick = tokio::time::interval(Duration::from_millis(50));

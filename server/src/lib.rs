@@ -3,7 +3,8 @@
 //!
 //! # Layout
 //! - [`cli`], [`config`]: the command line and `gateway.toml`.
-//! - [`devices`]: what the loop needs from a link; [`hardware`] and [`simrig`] provide them.
+//! - [`devices`]: what the loop needs from a link, the real drivers behind it
+//!   ([`devices::hardware`]) and, with the `sim` feature, the simulator (`devices::sim`).
 //! - [`control`]: the loop thread, its pacing, snapshots and self-measurement.
 //! - [`state`]: what the handlers share, and the operations (e-stop, reset, gains, mode).
 //! - [`api`], [`ws`], [`web`]: the HTTP surface; [`telemetry`]: the frames and events.
@@ -17,13 +18,10 @@ pub mod config;
 pub mod control;
 pub mod devices;
 pub mod gateway;
-pub mod hardware;
 pub mod lease;
 pub mod metrics;
 pub mod patch;
-pub mod rig;
 pub mod safety;
-pub mod simrig;
 pub mod state;
 pub mod telemetry;
 pub mod web;

@@ -56,15 +56,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(config.server.bind)
             .await
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
-        let (devices, sim, base_mode) = server::rig::build(&cli, &mut config)?;
+        let rig = server::devices::build(&cli, &mut config)?;
         let running = gateway::start(
             Options {
                 config,
                 token,
-                base_mode,
+                base_mode: rig.base_mode,
             },
-            devices,
-            sim,
+            rig.devices,
+            rig.sim,
             listener,
         )
         .await?;

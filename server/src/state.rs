@@ -14,7 +14,7 @@ use tokio::sync::{broadcast, oneshot};
 
 use crate::config::SensorConfig;
 use crate::control::{Command, LoopFlags, Snapshot};
-use crate::devices::Stopper;
+use crate::devices::{SimControl, Stopper};
 use crate::lease::{Busy, Change, Holder, Lease};
 use crate::metrics::Metrics;
 use crate::patch::{self, FieldError};
@@ -66,22 +66,6 @@ pub enum LetGo {
     Closed,
     /// No target for [`HAND_TIMEOUT`].
     Silent,
-}
-
-/// What only `--sim` offers.
-pub struct SimHooks {
-    /// Who holds the simulated handle (`--sim-human`).
-    pub human: crate::cli::SimHuman,
-    /// The world, as served by `/api/scene`.
-    pub scene: Value,
-    /// Ground truth of the car: pose `[x, y, θ]` and forward speed, m/s.
-    pub truth: Box<dyn Fn() -> ([f64; 3], f64) + Send + Sync>,
-    /// Moves the simulated hand; `None` unless `--sim-human browser`.
-    pub hand: Option<Box<dyn Fn(HandTarget) + Send + Sync>>,
-    /// The simulated car endpoint's counters (`None` once killed).
-    pub car_stats: Box<dyn Fn() -> Option<sim::emu::car::CarStats> + Send + Sync>,
-    /// Kills the simulated car's UDP endpoint (test hook).
-    pub kill_vehicle: Box<dyn Fn() + Send + Sync>,
 }
 
 /// Gains and mode as last accepted by the loop; updates are serialised here.
@@ -138,8 +122,8 @@ pub struct Shared {
     pub geometry: control_core::params::ArmGeometry,
     /// Configured telemetry rate, Hz.
     pub telemetry_hz: f64,
-    /// `--sim` extras.
-    pub sim: Option<SimHooks>,
+    /// The simulated rig (`--sim`).
+    pub sim: Option<Arc<dyn SimControl>>,
     /// Time zero of `t`.
     pub epoch: Instant,
     /// Link rates.
@@ -182,8 +166,8 @@ pub struct SharedParts {
     pub settings: Settings,
     /// Time zero.
     pub epoch: Instant,
-    /// `--sim` extras.
-    pub sim: Option<SimHooks>,
+    /// The simulated rig (`--sim`).
+    pub sim: Option<Arc<dyn SimControl>>,
 }
 
 impl Shared {
@@ -365,10 +349,10 @@ impl Shared {
 
     /// Move the simulated hand (`--sim-human browser` only).
     pub fn hand(&self, who: &Holder, target: HandTarget) -> Result<(), OpError> {
-        let hand = self
+        let sim = self
             .sim
             .as_ref()
-            .and_then(|s| s.hand.as_ref())
+            .filter(|s| s.drives_hand())
             .ok_or(OpError::NotHere(
                 "the simulated hand is only driven in --sim --sim-human browser",
             ))?;
@@ -385,7 +369,7 @@ impl Shared {
         self.acquire(who)?;
         // Under the watch's lock, so the dead-man never interleaves with a target.
         let mut watch = lock(&self.hand_watch);
-        hand(target);
+        sim.set_hand(target);
         *watch = HandWatch {
             sender: Some(who.clone()),
             at: Some(Instant::now()),
@@ -399,7 +383,7 @@ impl Shared {
     /// moved it, or, with `gone = None`, when its last target is older than
     /// [`HAND_TIMEOUT`] at `now`. Whether it let go.
     pub fn hand_dead_man(&self, gone: Option<&Holder>, now: Instant) -> Option<LetGo> {
-        let hand = self.sim.as_ref().and_then(|s| s.hand.as_ref())?;
+        let sim = self.sim.as_ref().filter(|s| s.drives_hand())?;
         let mut watch = lock(&self.hand_watch);
         if !watch.active {
             return None;
@@ -415,7 +399,7 @@ impl Shared {
             }
             None => return None,
         };
-        hand(HandTarget {
+        sim.set_hand(HandTarget {
             target: [0.0; 3],
             grip: false,
         });

@@ -152,7 +152,7 @@ impl Frame {
                 max_range: s.max_range,
             })
             .collect();
-        let truth = shared.sim.as_ref().map(|s| (s.truth)());
+        let truth = shared.sim.as_ref().map(|s| s.truth());
         let out = &snap.out;
         Frame {
             r#type: "telemetry",

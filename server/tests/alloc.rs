@@ -41,10 +41,12 @@ static GLOBAL: Counting = Counting;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_loop_does_not_allocate_per_tick() {
     let mut config = Config::default();
-    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
+    server::devices::sim::align_sensors(&mut config);
     // The scripted hand drives and releases: states change, forces act, events fire.
-    let rig = server::simrig::start(&config, SimHuman::Script, None).unwrap();
-    let g = rig.serve_loopback(config).await.unwrap();
+    let (devices, rig) = server::devices::sim::start(&config, SimHuman::Script, None).unwrap();
+    let g = server::devices::sim::serve_loopback(devices, rig, config)
+        .await
+        .unwrap();
     let shared = g.shared.clone();
     let who = server::lease::Holder::Rest("t".into());
     // A gain change allocates inside control-core (`Gains::validate` formats

@@ -24,7 +24,7 @@ async fn gateway(token: Option<&str>) -> Running {
     config.vehicle.address = nobody.local_addr().unwrap();
     drop(nobody);
     config.vehicle.local = "127.0.0.1:0".parse().unwrap();
-    let devices = server::hardware::devices(&config).unwrap();
+    let devices = server::devices::hardware::devices(&config).unwrap();
     gateway::start(
         Options {
             config,

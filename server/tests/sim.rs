@@ -8,14 +8,18 @@ use std::time::{Duration, Instant};
 use control_core::VehicleCommand;
 use server::cli::SimHuman;
 use server::config::Config;
+use server::devices::sim::SimRig;
 use server::gateway::Running;
 use server::state::{HandTarget, Shared};
 
-async fn sim_gateway() -> Running {
+async fn sim_gateway() -> (Running, Arc<SimRig>) {
     let mut config = Config::default();
-    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
-    let rig = server::simrig::start(&config, SimHuman::Browser, None).unwrap();
-    rig.serve_loopback(config).await.unwrap()
+    server::devices::sim::align_sensors(&mut config);
+    let (devices, rig) = server::devices::sim::start(&config, SimHuman::Browser, None).unwrap();
+    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+        .await
+        .unwrap();
+    (g, rig)
 }
 
 async fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
@@ -27,11 +31,11 @@ async fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
 }
 
 fn speed(s: &Shared) -> f64 {
-    (s.sim.as_ref().unwrap().truth)().1
+    s.sim.as_ref().unwrap().truth().1
 }
 
-fn last_command(s: &Shared) -> Option<VehicleCommand> {
-    (s.sim.as_ref().unwrap().car_stats)()
+fn last_command(rig: &SimRig) -> Option<VehicleCommand> {
+    rig.car_stats()
         .and_then(|st| st.last_command)
         .map(|c| c.effective())
 }
@@ -69,20 +73,16 @@ async fn drive(shared: &Arc<Shared>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estop_reaches_the_car_as_zero_and_it_stops() {
-    let g = sim_gateway().await;
+    let (g, rig) = sim_gateway().await;
     let shared = g.shared.clone();
     drive(&shared).await;
-    assert!(last_command(&shared).unwrap().v > 0.0);
+    assert!(last_command(&rig).unwrap().v > 0.0);
     shared.estop();
     wait_for("zero at the car", || {
-        last_command(&shared) == Some(VehicleCommand::ZERO)
+        last_command(&rig) == Some(VehicleCommand::ZERO)
     })
     .await;
-    let flags = (shared.sim.as_ref().unwrap().car_stats)()
-        .unwrap()
-        .last_command
-        .unwrap()
-        .flags;
+    let flags = rig.car_stats().unwrap().last_command.unwrap().flags;
     assert_ne!(
         flags & drivers::vehicle::CMD_ESTOP,
         0,
@@ -94,14 +94,14 @@ async fn estop_reaches_the_car_as_zero_and_it_stops() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_commands_zero_before_the_loop_ends() {
-    let g = sim_gateway().await;
+    let (g, rig) = sim_gateway().await;
     let shared = g.shared.clone();
     drive(&shared).await;
     let report = g.stop().await.unwrap();
     assert!(report.ticks > 100);
     // The loop is gone; what the car last heard is zero, and it stops.
     wait_for("zero at the car", || {
-        last_command(&shared) == Some(VehicleCommand::ZERO)
+        last_command(&rig) == Some(VehicleCommand::ZERO)
     })
     .await;
     wait_for("the car at rest", || speed(&shared) == 0.0).await;
@@ -114,7 +114,7 @@ async fn shutdown_commands_zero_before_the_loop_ends() {
 async fn the_hand_dead_man_lets_go_once_and_only_for_its_client() {
     use server::lease::Holder;
     use server::state::{HAND_TIMEOUT, LetGo};
-    let g = sim_gateway().await;
+    let (g, _rig) = sim_gateway().await;
     let s = g.shared.clone();
     let (me, other) = (Holder::Ws(1), Holder::Ws(2));
     let grip = |target: [f64; 3], grip: bool| {

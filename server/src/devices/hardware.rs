@@ -97,10 +97,15 @@ pub fn vehicle_config(config: &Config, car: std::net::SocketAddr) -> VehicleLink
     c
 }
 
+/// Start the vehicle link's UDP adapter.
+pub fn connect_vehicle(vehicle: VehicleLinkConfig) -> std::io::Result<Arc<UdpVehicleLink>> {
+    UdpVehicleLink::spawn(vehicle).map(Arc::new)
+}
+
 /// Start both adapters and wrap them for the loop.
 pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Result<Devices> {
     let arm = Arc::new(SerialArmLink::spawn(arm)?);
-    let car = Arc::new(UdpVehicleLink::spawn(vehicle)?);
+    let car = connect_vehicle(vehicle)?;
     let (a, c) = (arm.clone(), car.clone());
     let stopper: Stopper = Arc::new(move || {
         c.send(VehicleCommand::ZERO, true);

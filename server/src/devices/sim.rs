@@ -15,51 +15,107 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context as _;
+use control_core::{Drive, Mode};
+use serde_json::Value;
 use sim::arm::ArmParams;
-use sim::car::{Car, CarParams};
-use sim::emu::car::{CarEndpoint, CarEndpointConfig};
+use sim::car::{Car, CarParams, CarProbe};
+use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
 use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
 use sim::scene::Scene;
 use sim::simulation::HeldArm;
 
+use super::hardware;
+use super::{Devices, SimControl};
 use crate::cli::SimHuman;
 use crate::config::{Config, SensorConfig};
-use crate::devices::Devices;
-use crate::state::{HandTarget, SimHooks};
+use crate::state::HandTarget;
 
-/// The simulated devices, the hooks the API offers in `--sim`.
+/// The simulated arm and car: owns the emulators the drivers talk to, and
+/// answers the API's [`SimControl`]. Dropping it stops them.
 pub struct SimRig {
-    /// Devices for the loop (real drivers on the emulators).
-    pub devices: Devices,
-    /// `/api/scene`, ground truth, the hand, the kill switch.
-    pub hooks: SimHooks,
+    human: SimHuman,
+    scene: Value,
+    probe: CarProbe,
+    /// The hand the API moves (`--sim-human browser`).
+    hand: Option<ExternalHand>,
+    /// `None` once killed through [`SimControl::kill_vehicle`].
+    endpoint: Mutex<Option<CarEndpoint>>,
+    /// Serves the pty the arm driver reads; kept for as long as the rig.
+    _firmware: Firmware,
 }
 
 impl SimRig {
-    /// Serve this rig on a free loopback port with drive `full` and no token,
-    /// as `--sim` does: the in-process gateway of tests and benchmarks.
-    pub async fn serve_loopback(self, config: Config) -> anyhow::Result<crate::gateway::Running> {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        crate::gateway::start(
-            crate::gateway::Options {
-                config,
-                token: None,
-                base_mode: control_core::Mode {
-                    drive: control_core::Drive::Full,
-                    ..control_core::Mode::default()
-                },
-            },
-            self.devices,
-            Some(self.hooks),
-            listener,
-        )
-        .await
+    /// The simulated car endpoint's counters (`None` once killed).
+    pub fn car_stats(&self) -> Option<CarStats> {
+        lock(&self.endpoint).as_ref().map(CarEndpoint::stats)
     }
 }
 
+impl SimControl for SimRig {
+    fn human(&self) -> SimHuman {
+        self.human
+    }
+    fn scene(&self) -> &Value {
+        &self.scene
+    }
+    fn truth(&self) -> ([f64; 3], f64) {
+        let t = self.probe.get();
+        (t.pose, t.v)
+    }
+    fn drives_hand(&self) -> bool {
+        self.hand.is_some()
+    }
+    fn set_hand(&self, t: HandTarget) {
+        if let Some(h) = &self.hand {
+            h.set(t.target, t.grip);
+        }
+    }
+    fn kill_vehicle(&self) {
+        // Taken out first, so the endpoint's thread is joined without the lock held.
+        let taken = lock(&self.endpoint).take();
+        if let Some(e) = taken {
+            e.stop();
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The mode `--sim` starts from: drive `full`, the rest as by default.
+pub fn mode() -> Mode {
+    Mode {
+        drive: Drive::Full,
+        ..Mode::default()
+    }
+}
+
+/// Serve `devices` and `rig` on a free loopback port with drive `full` and
+/// no token, as `--sim` does: the in-process gateway of tests and benchmarks.
+pub async fn serve_loopback(
+    devices: Devices,
+    rig: Arc<SimRig>,
+    config: Config,
+) -> anyhow::Result<crate::gateway::Running> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    crate::gateway::start(
+        crate::gateway::Options {
+            config,
+            token: None,
+            base_mode: mode(),
+        },
+        devices,
+        Some(rig),
+        listener,
+    )
+    .await
+}
+
 /// Make the configured sensors those of the simulated car.
-pub fn align_sensors(config: &mut Config, car: &CarParams) {
+pub fn align_sensors(config: &mut Config) {
+    let car = CarParams::default();
     let threshold = config.vehicle.sensors.first().map_or(0.5, |s| s.threshold);
     config.vehicle.sensors = car
         .sensors
@@ -73,7 +129,11 @@ pub fn align_sensors(config: &mut Config, car: &CarParams) {
 }
 
 /// Start the emulators and connect the drivers to them.
-pub fn start(config: &Config, human: SimHuman, scene: Option<&Path>) -> anyhow::Result<SimRig> {
+pub fn start(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     start_via(config, human, scene, Ok)
 }
 
@@ -84,7 +144,7 @@ pub fn start_via(
     human: SimHuman,
     scene: Option<&Path>,
     via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
-) -> anyhow::Result<SimRig> {
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     let scene = match scene {
         Some(path) => Scene::by_name_or_path(&path.to_string_lossy())
             .map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
@@ -127,45 +187,19 @@ pub fn start_via(
     .context("starting the car endpoint")?;
     let car_addr = via(endpoint.local_addr())?;
 
-    let mut vehicle = crate::hardware::vehicle_config(config, car_addr);
+    let mut vehicle = hardware::vehicle_config(config, car_addr);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
-    let devices = crate::hardware::connect(crate::hardware::arm_config(config, &pty), vehicle)
+    let devices = hardware::connect(hardware::arm_config(config, &pty), vehicle)
         .context("connecting the drivers to the emulators")?;
     tracing::info!(pty = %pty.display(), car = %car_addr, scene = %scene.name, "simulated arm and car started");
 
-    let endpoint = Arc::new(Mutex::new(Some(endpoint)));
-    let kill = endpoint.clone();
-    let stats = endpoint.clone();
-    let firmware = Arc::new(firmware);
-    let hand = matches!(human, SimHuman::Browser).then(|| {
-        let h = external.clone();
-        Box::new(move |t: HandTarget| {
-            h.set(t.target, t.grip);
-        }) as Box<dyn Fn(HandTarget) + Send + Sync>
-    });
-    let hooks = SimHooks {
+    let rig = SimRig {
         human,
         scene: serde_json::to_value(&scene).unwrap_or_default(),
-        truth: Box::new(move || {
-            // The firmware and endpoint live as long as this closure (the gateway).
-            let _alive = (&firmware, &endpoint);
-            let t = probe.get();
-            (t.pose, t.v)
-        }),
-        hand,
-        car_stats: Box::new(move || {
-            let g = stats.lock().unwrap_or_else(|p| p.into_inner());
-            g.as_ref().map(|e| e.stats())
-        }),
-        kill_vehicle: Box::new(move || {
-            let taken = kill
-                .lock()
-                .map(|mut g| g.take())
-                .unwrap_or_else(|p| p.into_inner().take());
-            if let Some(e) = taken {
-                e.stop();
-            }
-        }),
+        probe,
+        hand: matches!(human, SimHuman::Browser).then_some(external),
+        endpoint: Mutex::new(Some(endpoint)),
+        _firmware: firmware,
     };
-    Ok(SimRig { devices, hooks })
+    Ok((devices, Arc::new(rig)))
 }

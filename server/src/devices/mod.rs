@@ -1,0 +1,196 @@
+//! What the control loop needs from the hardware links, whatever drives them,
+//! and which devices this run uses.
+//!
+//! The drivers run their own I/O threads; these handles only read the newest
+//! sample and hand over the next output, so a tick never waits on I/O.
+//!
+//! # Layout
+//! - here: the loop's view of a link ([`ArmLink`], [`VehicleLink`], [`Devices`]),
+//!   the API's view of a simulated rig ([`SimControl`]), and [`build`].
+//! - [`hardware`]: the real drivers behind those traits.
+//! - `sim` (feature `sim`, on by default): the emulators the drivers talk to in `--sim`.
+
+pub mod hardware;
+#[cfg(feature = "sim")]
+pub mod sim;
+
+use std::sync::Arc;
+
+use control_core::params::MAX_SENSORS;
+use control_core::{Mode, VehicleCommand};
+use serde_json::Value;
+
+use crate::cli::{Cli, SimHuman};
+use crate::config::Config;
+use crate::state::HandTarget;
+
+/// The newest reading of the arm.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ArmSample {
+    /// Joint angles, rad.
+    pub q: [f64; 3],
+    /// Joint rates, rad/s.
+    pub qd: [f64; 3],
+    /// Grip: held, released, or `None` when the sensor's signal is lost.
+    pub grip: Option<bool>,
+}
+
+/// The newest telemetry of the car.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CarSample {
+    /// Accelerometer, body frame, specific force, m/s².
+    pub acc: [f64; 3],
+    /// Gyro, rad/s.
+    pub gyro: [f64; 3],
+    /// Ranges, m; the first `n_ranges` are valid.
+    pub ranges: [f64; MAX_SENSORS],
+    /// How many ranges the car sent.
+    pub n_ranges: usize,
+    /// Measured speed, m/s, when the car has an encoder.
+    pub wheel_speed: Option<f64>,
+}
+
+impl Default for CarSample {
+    fn default() -> Self {
+        Self {
+            acc: [0.0, 0.0, control_core::params::G],
+            gyro: [0.0; 3],
+            ranges: [f64::MAX; MAX_SENSORS],
+            n_ranges: 0,
+            wheel_speed: None,
+        }
+    }
+}
+
+/// How a link is doing.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LinkHealth {
+    /// Valid frames arrive in time.
+    pub up: bool,
+    /// Valid frames received so far.
+    pub frames: u64,
+    /// Valid frames per second lately.
+    pub frames_per_s: f64,
+    /// Frames refused so far (CRC or framing errors, truncated packets).
+    pub errors: u64,
+    /// Outgoing frames lost or not sent so far.
+    pub dropped: u64,
+    /// Time since the last valid frame, s (`f64::INFINITY` before the first).
+    pub age_s: f64,
+}
+
+/// The arm link as the loop sees it.
+pub trait ArmLink: Send {
+    /// The newest sample (the same one again if nothing new came).
+    fn latest(&mut self) -> Option<ArmSample>;
+    /// Link health now.
+    fn health(&mut self) -> LinkHealth;
+    /// Hand over motor duties (−1…1) and whether the motors are enabled; never blocks.
+    fn send_pwm(&mut self, pwm: [f64; 3], enable: bool);
+}
+
+/// The vehicle link as the loop sees it.
+pub trait VehicleLink: Send {
+    /// The newest telemetry (the same one again if nothing new came).
+    fn latest(&mut self) -> Option<CarSample>;
+    /// Link health now.
+    fn health(&mut self) -> LinkHealth;
+    /// Hand over the command, flagged as an e-stop when latched; never blocks.
+    fn send(&mut self, cmd: VehicleCommand, estop: bool);
+}
+
+/// Sends the zero command to the car and zero duty to the arm from any thread
+/// (e-stop fast path, panic hook, shutdown). Must not block for long.
+pub type Stopper = Arc<dyn Fn() + Send + Sync>;
+
+/// The links the loop runs on, plus the out-of-band zeroing path.
+pub struct Devices {
+    /// Arm link.
+    pub arm: Box<dyn ArmLink>,
+    /// Vehicle link.
+    pub vehicle: Box<dyn VehicleLink>,
+    /// Zeroes both links from outside the loop.
+    pub stopper: Stopper,
+}
+
+/// What the API offers of a simulated rig (`--sim`): the world, its ground
+/// truth, the simulated hand, and the test hooks. The rig behind it owns its
+/// emulators, so they live exactly as long as the gateway holding it.
+pub trait SimControl: Send + Sync {
+    /// Who holds the simulated handle (`--sim-human`).
+    fn human(&self) -> SimHuman;
+    /// The world, as served by `/api/scene`.
+    fn scene(&self) -> &Value;
+    /// Ground truth of the car: pose `[x, y, θ]` and forward speed, m/s.
+    fn truth(&self) -> ([f64; 3], f64);
+    /// Whether the API drives the simulated hand (`--sim-human browser`).
+    fn drives_hand(&self) -> bool;
+    /// Move the simulated hand; ignored unless [`drives_hand`](Self::drives_hand).
+    fn set_hand(&self, target: HandTarget);
+    /// Silence the simulated car's UDP endpoint for good (test hook).
+    fn kill_vehicle(&self);
+}
+
+/// Devices, the simulated rig in `--sim`, and the mode to start from (before `[mode]`).
+pub struct Rig {
+    /// The links the loop runs on.
+    pub devices: Devices,
+    /// The simulated rig, `None` on hardware.
+    pub sim: Option<Arc<dyn SimControl>>,
+    /// The mode before `[mode]` applies.
+    pub base_mode: Mode,
+}
+
+/// The devices of this run: the real drivers on hardware, or the simulator
+/// behind the same drivers in `--sim`.
+///
+/// In `--sim` the drive starts `full`, so the demo moves as soon as the
+/// handle is held at home; on hardware it starts `disabled`, and an operator
+/// enables it with `PUT /api/mode`. The configured sensors are replaced by
+/// the simulated car's (same order and bearings as the defaults).
+pub fn build(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
+    if cli.sim {
+        return build_sim(cli, config);
+    }
+    Ok(Rig {
+        devices: hardware::devices(config)?,
+        sim: None,
+        base_mode: Mode::default(),
+    })
+}
+
+#[cfg(feature = "sim")]
+fn build_sim(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
+    sim::align_sensors(config);
+    let (devices, rig) = sim::start(config, cli.sim_human, cli.sim_scene.as_deref())?;
+    Ok(Rig {
+        devices,
+        sim: Some(rig),
+        base_mode: sim::mode(),
+    })
+}
+
+#[cfg(not(feature = "sim"))]
+fn build_sim(_: &Cli, _: &mut Config) -> anyhow::Result<Rig> {
+    anyhow::bail!(
+        "--sim: this teleop-gateway was built without the simulator \
+         (cargo feature `sim`, on by default); rebuild without --no-default-features to use it"
+    )
+}
+
+#[cfg(all(test, not(feature = "sim")))]
+mod tests {
+    use clap::Parser as _;
+
+    use super::*;
+
+    #[test]
+    fn sim_without_the_feature_is_a_clear_error() {
+        let cli = Cli::parse_from(["teleop-gateway", "--sim"]);
+        let err = build(&cli, &mut Config::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("built without the simulator"), "{err}");
+    }
+}
