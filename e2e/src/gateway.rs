@@ -1,23 +1,32 @@
 //! Starting the real `teleop-gateway` binary for a test.
 //!
-//! [`Gateway::start`] builds the binary if needed (`cargo build -p server
-//! --bin teleop-gateway`, same cargo and profile as the test), starts it with
-//! `--bind 127.0.0.1:0` plus the given arguments, reads the address it prints
-//! first on stdout, and keeps its log. Dropping it kills the process.
+//! The test hands over the binary cargo built for it
+//! (`env!("CARGO_BIN_EXE_teleop-gateway")`, set for integration tests and
+//! benches of the `server` package): no cargo runs inside a test.
+//! [`Gateway::start`] starts it with `--bind 127.0.0.1:0` plus the given
+//! arguments, reads the address it prints first on stdout, and keeps its
+//! log. Dropping it kills the process.
+//!
+//! Test gateways run with [`Timing::Relaxed`] unless a test is about link
+//! failures ([`Timing::Field`]), and at most [`MAX_GATEWAYS`] run at once in
+//! a test process, so a loaded machine cannot starve a loop into a false
+//! link-down.
 //!
 //! Also here: a minimal HTTP/1.1 client ([`http`]) and WebSocket helpers, so
 //! tests speak to the gateway over real sockets as any client would.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Stdio;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result, bail};
 use futures_util::{SinkExt as _, StreamExt as _};
 use serde_json::Value;
 use tokio::io::{AsyncBufReadExt as _, AsyncReadExt as _, AsyncWriteExt as _};
+use tokio::sync::{Semaphore, SemaphorePermit};
 use tokio_tungstenite::tungstenite::Message;
 
 /// Generous bound against hangs; tests assert behaviour, not timing.
@@ -26,57 +35,89 @@ pub const WAIT: Duration = Duration::from_secs(10);
 /// Lines of the gateway's log kept for a failure message.
 const LOG_LINES: usize = 400;
 
-/// The directory holding the test's own profile's binaries (`target/debug`).
-fn profile_dir() -> Result<PathBuf> {
-    let exe = std::env::current_exe()?;
-    // target/<profile>/deps/<test-binary>
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .context("test binary has no profile directory")?;
-    Ok(dir.to_path_buf())
+/// Gateways (each a 1 kHz loop and two emulators) running at once in one
+/// test process; more wait for a slot. Two fit a 2-core machine.
+pub const MAX_GATEWAYS: usize = 2;
+
+static SLOTS: Semaphore = Semaphore::const_new(MAX_GATEWAYS);
+
+/// How strictly a test gateway keeps time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Timing {
+    /// `control.spin_us = 0` (no busy-wait to share the cores with) and an
+    /// arm link timeout of 250 ms, so a descheduled emulator is not a
+    /// link-down; what the test checks is behaviour, not the deadline.
+    #[default]
+    Relaxed,
+    /// The shipped defaults (or the test's own `--config`): for the tests
+    /// about link failures and their timing.
+    Field,
 }
 
-/// Path of the gateway binary, built once per test process.
-pub fn binary() -> Result<PathBuf> {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BUILT
-        .get_or_init(|| build().map_err(|e| format!("{e:#}")))
-        .clone()
-        .map_err(anyhow::Error::msg)
+/// The configuration [`Timing::Relaxed`] lays under the test's own.
+const RELAXED: &str = "[control]\nspin_us = 0\n[arm]\nlink_timeout_ms = 250\n";
+
+/// How to start a gateway beyond its arguments.
+#[derive(Clone, Debug, Default)]
+pub struct Setup<'a> {
+    /// Relaxed or field timing.
+    pub timing: Timing,
+    /// Extra environment variables.
+    pub env: &'a [(&'a str, &'a str)],
+    /// Listen here instead of `127.0.0.1:0`.
+    pub bind: Option<SocketAddr>,
 }
 
-fn build() -> Result<PathBuf> {
-    let dir = profile_dir()?;
-    let profile = dir
-        .file_name()
-        .and_then(|n| n.to_str())
-        .context("profile directory name")?
-        .to_string();
-    let mut cmd = std::process::Command::new(env!("CARGO"));
-    cmd.args(["build", "-p", "server", "--bin", "teleop-gateway"]);
-    match profile.as_str() {
-        "debug" => {}
-        "release" => {
-            cmd.arg("--release");
+/// A configuration file written for one gateway; removed on drop.
+struct TempConfig(PathBuf);
+
+impl Drop for TempConfig {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Tables merged key by key, `over` winning.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
         }
-        other => {
-            cmd.args(["--profile", other]);
+    }
+}
+
+/// `args` with the relaxed timing merged under the `--config` they name
+/// (or as a new `--config`), and the file written for it.
+fn relaxed_args(args: &[&str]) -> Result<(Vec<String>, TempConfig)> {
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let mut table: toml::Table = RELAXED.parse().context("the relaxed timing")?;
+    let mut out: Vec<String> = Vec::with_capacity(args.len() + 2);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if *a == "--config" {
+            let path = it.next().context("--config without a file")?;
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {path}"))?;
+            merge(
+                &mut table,
+                text.parse().with_context(|| format!("parsing {path}"))?,
+            );
+        } else {
+            out.push((*a).to_string());
         }
     }
-    // The workspace root: tests/ is one below it.
-    cmd.current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
-    let status = cmd
-        .status()
-        .context("running cargo build for the gateway")?;
-    if !status.success() {
-        bail!("cargo build -p server --bin teleop-gateway failed ({status})");
-    }
-    let exe = dir.join("teleop-gateway");
-    if !exe.exists() {
-        bail!("built, but {} is missing", exe.display());
-    }
-    Ok(exe)
+    let path = std::env::temp_dir().join(format!(
+        "e2e-gateway-{}-{}.toml",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::write(&path, toml::to_string(&table)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    out.push("--config".into());
+    out.push(path.to_string_lossy().into_owned());
+    Ok((out, TempConfig(path)))
 }
 
 /// A running gateway process; killed on drop.
@@ -84,20 +125,42 @@ pub struct Gateway {
     child: Option<tokio::process::Child>,
     addr: SocketAddr,
     log: Arc<Mutex<Vec<String>>>,
+    /// Its place among the [`MAX_GATEWAYS`]; given back when it exits.
+    slot: Option<SemaphorePermit<'static>>,
+    _config: Option<TempConfig>,
 }
 
 impl Gateway {
-    /// Start `teleop-gateway --bind 127.0.0.1:0 ARGS...` and wait for its address.
-    pub async fn start(args: &[&str]) -> Result<Self> {
-        Self::start_with_env(args, &[]).await
+    /// Start `exe --bind 127.0.0.1:0 ARGS...` with relaxed timing and wait for its address.
+    pub async fn start(exe: &str, args: &[&str]) -> Result<Self> {
+        Self::start_with(exe, args, &Setup::default()).await
     }
 
-    /// As [`start`](Self::start), with extra environment variables.
-    pub async fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Self> {
-        let exe = tokio::task::spawn_blocking(binary).await??;
-        let mut cmd = tokio::process::Command::new(exe);
-        cmd.args(["--bind", "127.0.0.1:0"])
-            .args(args)
+    /// As [`start`](Self::start), with the field timing (link-failure tests).
+    pub async fn start_field(exe: &str, args: &[&str]) -> Result<Self> {
+        let setup = Setup {
+            timing: Timing::Field,
+            ..Setup::default()
+        };
+        Self::start_with(exe, args, &setup).await
+    }
+
+    /// As [`start`](Self::start), set up as `setup` says.
+    pub async fn start_with(exe: &str, args: &[&str], setup: &Setup<'_>) -> Result<Self> {
+        let slot = SLOTS.acquire().await.context("gateway slots closed")?;
+        let (args, config) = match setup.timing {
+            Timing::Relaxed => {
+                let (a, c) = relaxed_args(args)?;
+                (a, Some(c))
+            }
+            Timing::Field => (args.iter().map(|a| (*a).to_string()).collect(), None),
+        };
+        let bind = setup
+            .bind
+            .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 0)));
+        let mut cmd = tokio::process::Command::new(Path::new(exe));
+        cmd.args(["--bind", &bind.to_string()])
+            .args(&args)
             .env(
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
@@ -107,10 +170,10 @@ impl Gateway {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .kill_on_drop(true);
-        for (k, v) in env {
+        for (k, v) in setup.env {
             cmd.env(k, v);
         }
-        let mut child = cmd.spawn().context("starting teleop-gateway")?;
+        let mut child = cmd.spawn().with_context(|| format!("starting {exe}"))?;
         let log = Arc::new(Mutex::new(Vec::new()));
         let stderr = child.stderr.take().context("no stderr")?;
         let sink = log.clone();
@@ -147,6 +210,8 @@ impl Gateway {
             child: Some(child),
             addr,
             log,
+            slot: Some(slot),
+            _config: config,
         })
     }
 
@@ -174,17 +239,21 @@ impl Gateway {
                 libc::kill(pid as libc::pid_t, libc::SIGTERM);
             }
         }
-        Ok(tokio::time::timeout(WAIT, child.wait())
+        let status = tokio::time::timeout(WAIT, child.wait())
             .await
-            .context("the gateway did not exit after SIGTERM")??)
+            .context("the gateway did not exit after SIGTERM")??;
+        self.slot = None;
+        Ok(status)
     }
 
     /// Wait for it to exit by itself; its exit status.
     pub async fn wait(&mut self) -> Result<std::process::ExitStatus> {
         let mut child = self.child.take().context("already stopped")?;
-        Ok(tokio::time::timeout(WAIT, child.wait())
+        let status = tokio::time::timeout(WAIT, child.wait())
             .await
-            .context("the gateway did not exit")??)
+            .context("the gateway did not exit")??;
+        self.slot = None;
+        Ok(status)
     }
 
     /// Kill it at once.
@@ -192,6 +261,7 @@ impl Gateway {
         if let Some(mut child) = self.child.take() {
             child.kill().await?;
         }
+        self.slot = None;
         Ok(())
     }
 

@@ -3,8 +3,8 @@
 //! the DOM size at the start and the end (fixed-size buffers: they must not
 //! grow), and the cost of one redraw (charts, map, handle).
 //!
-//!     cargo bench -p e2e --bench dashboard_soak            # 60 s
-//!     TELEOP_SOAK_S=600 cargo bench -p e2e --bench dashboard_soak
+//!     cargo bench -p server --bench dashboard_soak            # 60 s
+//!     TELEOP_SOAK_S=600 cargo bench -p server --bench dashboard_soak
 //!
 //! Without Chromium it says so and exits.
 
@@ -14,6 +14,9 @@ use anyhow::{Context, Result};
 use e2e::cdp::{Browser, Page};
 use e2e::gateway::{Gateway, WAIT};
 use serde_json::{Value, json};
+
+/// The binary cargo built for this bench.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 
 #[derive(Debug)]
 struct Sample {
@@ -68,7 +71,7 @@ async fn sample(page: &Page, start: Instant) -> Result<Sample> {
 }
 
 async fn run(exe: &std::path::Path, secs: u64) -> Result<()> {
-    let gw = Gateway::start(&["--sim", "--sim-human", "script"]).await?;
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "script"]).await?;
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
     page.set_viewport(1400, 1000, 1.0).await?;

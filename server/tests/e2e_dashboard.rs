@@ -20,8 +20,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use e2e::cdp::{Browser, Key, Page};
-use e2e::gateway::{Gateway, WAIT};
+use e2e::gateway::{Gateway, Setup, WAIT};
 use serde_json::Value;
+
+/// The binary cargo built for these tests.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 
 /// Poll `check` on `GET path` until it holds.
 async fn wait_api(
@@ -80,47 +83,38 @@ async fn key(page: &Page, kind: &str, key: &str, code: &str, key_code: u32) -> R
     .map(drop)
 }
 
-/// Hold W (forward) until the obstacle banner shows; its text.
-///
-/// If the supervisor leaves `Driving` on the way (a link hiccup on a loaded
-/// machine drops it to `Fault`, after which it re-arms only from home), let
-/// the handle come home and push again, as an operator would.
+/// Hold W (forward) until the obstacle banner shows; its text. The
+/// supervisor must stay `Driving` all the way (the test gateways' relaxed
+/// timing leaves no room for a link hiccup on a loaded machine).
 async fn drive_until_obstacle(page: &Page) -> Result<Value> {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
     let mut saw_speed = false;
+    page.wait_for(&format!("{} === 'Driving'", text_of("st-state")), WAIT)
+        .await
+        .context("gripping at home did not arm")?;
+    key(page, "keyDown", "w", "KeyW", 87).await?;
     loop {
-        page.wait_for(&format!("{} === 'Driving'", text_of("st-state")), WAIT)
-            .await
-            .context("gripping at home did not arm")?;
-        key(page, "keyDown", "w", "KeyW", 87).await?;
-        loop {
-            let v = page
-                .eval(&format!(
-                    "[{}, {}, parseFloat({})]",
-                    visible("banner-obstacle"),
-                    text_of("st-state"),
-                    text_of("ro-v")
-                ))
-                .await?;
-            saw_speed |= v[2].as_f64().is_some_and(|v| v > 0.05);
-            if v[0] == true {
-                assert!(saw_speed, "holding W never commanded a forward speed");
-                return page.eval(&text_of("banner-obstacle")).await;
-            }
-            if tokio::time::Instant::now() > deadline {
-                bail!("no obstacle warning while driving forward; last {v}");
-            }
-            if v[1] != "Driving" {
-                let why = page.eval(&text_of("st-reason")).await?;
-                println!(
-                    "left Driving on the way ({}: {why}); homing and pushing again",
-                    v[1]
-                );
-                key(page, "keyUp", "w", "KeyW", 87).await?;
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
+        let v = page
+            .eval(&format!(
+                "[{}, {}, parseFloat({})]",
+                visible("banner-obstacle"),
+                text_of("st-state"),
+                text_of("ro-v")
+            ))
+            .await?;
+        saw_speed |= v[2].as_f64().is_some_and(|v| v > 0.05);
+        if v[0] == true {
+            assert!(saw_speed, "holding W never commanded a forward speed");
+            return page.eval(&text_of("banner-obstacle")).await;
         }
+        if tokio::time::Instant::now() > deadline {
+            bail!("no obstacle warning while driving forward; last {v}");
+        }
+        if v[1] != "Driving" {
+            let why = page.eval(&text_of("st-reason")).await?;
+            bail!("left Driving on the way to the obstacle ({}: {why})", v[1]);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -181,30 +175,16 @@ const MAPPING_CHECKS: &str = r#"(async () => {
   return fails;
 })()"#;
 
-/// Start the gateway on a given address (the helper always picks a free
-/// port); killed on drop.
-async fn start_on(addr: std::net::SocketAddr) -> Result<tokio::process::Child> {
-    use tokio::io::AsyncBufReadExt;
-    let exe = tokio::task::spawn_blocking(e2e::gateway::binary).await??;
-    let mut child = tokio::process::Command::new(exe)
-        .args(["--sim", "--bind", &addr.to_string()])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .kill_on_drop(true)
-        .spawn()?;
-    let stdout = child.stdout.take().context("no stdout")?;
-    let mut lines = tokio::io::BufReader::new(stdout).lines();
-    let line = tokio::time::timeout(WAIT, lines.next_line())
-        .await
-        .context("the restarted gateway printed nothing")??
-        .context("the restarted gateway exited")?;
-    anyhow::ensure!(
-        line == format!("listening on http://{addr}"),
-        "unexpected first line: {line}"
-    );
-    // Keep reading so the gateway never blocks on a full pipe.
-    tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
-    Ok(child)
+/// Start the gateway on a given address (relaxed timing, as every test
+/// gateway here); killed on drop.
+async fn start_on(addr: std::net::SocketAddr) -> Result<Gateway> {
+    let setup = Setup {
+        bind: Some(addr),
+        ..Setup::default()
+    };
+    let gw = Gateway::start_with(GATEWAY, &["--sim"], &setup).await?;
+    anyhow::ensure!(gw.addr() == addr, "listening on {} instead", gw.addr());
+    Ok(gw)
 }
 
 /// One browser and one gateway at a time: two 1 kHz gateways and two
@@ -245,7 +225,7 @@ async fn dashboard_with_operator_token() {
 /// changes go through; the token survives a reload of the tab.
 async fn run_with_token(exe: &std::path::Path) -> Result<()> {
     const TOKEN: &str = "s3cret-t0ken";
-    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--token", TOKEN]).await?;
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle", "--token", TOKEN]).await?;
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
     page.navigate(&format!("http://{}/", gw.addr())).await?;
@@ -268,6 +248,15 @@ async fn run_with_token(exe: &std::path::Path) -> Result<()> {
     );
     assert_eq!(gw.get("/api/gains").await?["v_max"], before);
 
+    // Entering the token restarts the page's socket, which authenticates
+    // first thing when it opens. Count the openings, so the change below is
+    // made on the new socket and not on the closing old one.
+    page.eval(
+        "(() => { window.__wsOpened = 0; const W = window.WebSocket; \
+         window.WebSocket = class extends W { constructor(...a) { super(...a); \
+         this.addEventListener('open', () => { window.__wsOpened += 1; }); } }; return true; })()",
+    )
+    .await?;
     page.eval("document.getElementById('token').focus(); true")
         .await?;
     page.insert_text(TOKEN).await?;
@@ -277,20 +266,17 @@ async fn run_with_token(exe: &std::path::Path) -> Result<()> {
         WAIT,
     )
     .await?;
-    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
-        .await?;
-    // The socket reconnects with the token; retry until the new one is in.
-    let deadline = tokio::time::Instant::now() + WAIT;
-    loop {
-        type_gain(&page, "v_max", "1.5").await?;
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        if gw.get("/api/gains").await?["v_max"] == 1.5 {
-            break;
-        }
-        if tokio::time::Instant::now() > deadline {
-            bail!("v_max never accepted with the token");
-        }
-    }
+    page.wait_for(
+        &format!("window.__wsOpened >= 1 && {} === 'live'", text_of("st-ws")),
+        WAIT,
+    )
+    .await
+    .context("the page's socket did not reopen with the token")?;
+    type_gain(&page, "v_max", "1.5").await?;
+    wait_api(&gw, "/api/gains", "v_max 1.5 with the token", |g| {
+        g["v_max"] == 1.5
+    })
+    .await?;
 
     page.navigate(&format!("http://{}/", gw.addr())).await?;
     let kept = page.eval("document.getElementById('token').value").await?;
@@ -336,7 +322,11 @@ async fn forward_under_the_other_signs(exe: &std::path::Path, default: &Value) -
         format!("[arm]\nsteer_sign = {steer}\nspeed_sign = {speed}\n"),
     )?;
     let config_arg = config.to_string_lossy().into_owned();
-    let gw = Gateway::start(&["--sim", "--sim-scene", "obstacle", "--config", &config_arg]).await?;
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-scene", "obstacle", "--config", &config_arg],
+    )
+    .await?;
     let signs = gw.get("/api/state").await?["telemetry"]["home"]["signs"].clone();
     assert_eq!(
         signs,
@@ -380,7 +370,7 @@ async fn forward_under_the_other_signs(exe: &std::path::Path, default: &Value) -
 
 /// The main walk through the page; the gateway's default mapping signs.
 async fn run(exe: &std::path::Path) -> Result<Value> {
-    let mut gw = Gateway::start(&["--sim", "--sim-scene", "obstacle"]).await?;
+    let mut gw = Gateway::start(GATEWAY, &["--sim", "--sim-scene", "obstacle"]).await?;
     let addr = gw.addr();
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
@@ -559,26 +549,33 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     .await?;
 
     // The motors are off while stopped: the simulated hand, still gripping
-    // with its target back at zero, brings the handle home; then reset.
-    let deadline = tokio::time::Instant::now() + WAIT;
-    loop {
-        page.click("#reset").await?;
-        let msg = page.wait_for(&text_of("reset-msg"), WAIT).await?;
-        let msg = page
-            .wait_for(
-                &format!("{0} !== 'resetting…' && {0}", text_of("reset-msg")),
-                WAIT,
-            )
-            .await
-            .unwrap_or(msg);
-        if msg.as_str().is_some_and(|m| m.contains("accepted")) {
-            break;
-        }
-        if tokio::time::Instant::now() > deadline {
-            bail!("reset never accepted; last message {msg}");
-        }
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    // with its target back at zero, brings the handle home and it settles
+    // there; then one reset is accepted.
+    wait_api(&gw, "/api/state", "the handle home and at rest", |s| {
+        let f = &s["telemetry"];
+        f["home"]["at_home"] == true
+            && f["qd"].as_array().is_some_and(|qd| {
+                qd.iter()
+                    .all(|w| w.as_f64().is_some_and(|w| w.abs() < 0.05))
+            })
+    })
+    .await?;
+    page.eval("document.getElementById('reset-msg').textContent = ''")
+        .await?;
+    page.click("#reset").await?;
+    let msg = page
+        .wait_for(
+            &format!(
+                "{0} !== '' && {0} !== 'resetting…' && {0}",
+                text_of("reset-msg")
+            ),
+            WAIT,
+        )
+        .await?;
+    anyhow::ensure!(
+        msg.as_str().is_some_and(|m| m.contains("accepted")),
+        "reset at home not accepted: {msg}"
+    );
     wait_api(&gw, "/api/state", "estop: false", |s| s["estop"] == false).await?;
     page.wait_for(&format!("!{}", visible("banner-estop")), WAIT)
         .await?;
@@ -608,29 +605,16 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     assert_eq!(status, 200, "kill the simulated car: {v}");
     page.wait_for(&format!("{} === 'DOWN'", text_of("st-vehicle")), WAIT)
         .await?;
-    // On a loaded machine the arm link can blip too, and the supervisor then
-    // names it first (a correct refusal); ask again until the vehicle is named.
-    let mut refusal = Value::Null;
-    for attempt in 0..5 {
-        page.eval("document.getElementById('reset-msg').textContent = ''")
-            .await?;
-        page.click("#reset").await?;
-        refusal = page
-            .wait_for(
-                &format!("{0}.includes('refused') && {0}", text_of("reset-msg")),
-                WAIT,
-            )
-            .await?;
-        println!("reset refusal shown (attempt {attempt}): {refusal}");
-        if refusal.as_str().is_some_and(|r| r.contains("vehicle")) {
-            break;
-        }
-        assert!(
-            refusal.as_str().is_some_and(|r| r.contains("arm link")),
-            "a refusal names the link that is down: {refusal}"
-        );
-        tokio::time::sleep(Duration::from_millis(300)).await;
-    }
+    page.eval("document.getElementById('reset-msg').textContent = ''")
+        .await?;
+    page.click("#reset").await?;
+    let refusal = page
+        .wait_for(
+            &format!("{0}.includes('refused') && {0}", text_of("reset-msg")),
+            WAIT,
+        )
+        .await?;
+    println!("reset refusal shown: {refusal}");
     assert!(
         refusal.as_str().is_some_and(|r| r.contains("vehicle")),
         "the refusal should name the vehicle link: {refusal}"

@@ -3,7 +3,9 @@
 //! real HTTP and WebSocket connections.
 //!
 //! Tests assert behaviour; the only timing figures are loose counts and
-//! generous bounds against hangs.
+//! generous bounds against hangs. The gateways run with relaxed timing
+//! ([`e2e::gateway::Timing`]) except in the link-failure test, and no test
+//! asks twice for what it asserts.
 #![allow(clippy::unwrap_used)]
 
 use std::io::Write as _;
@@ -12,6 +14,9 @@ use std::time::{Duration, Instant};
 
 use e2e::gateway::{Gateway, WAIT, Ws};
 use serde_json::{Value, json};
+
+/// The binary cargo built for these tests.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 
 fn num(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
@@ -33,6 +38,15 @@ async fn forward(ws: &mut Ws, amount: f64) -> [f64; 3] {
     [0.0, 0.0, sign * amount]
 }
 
+/// The handle inside the home dead band and at rest (every joint slower
+/// than 0.05 rad/s).
+fn settled_home(f: &Value) -> bool {
+    f["home"]["at_home"] == true
+        && f["qd"]
+            .as_array()
+            .is_some_and(|qd| qd.iter().all(|w| num(w).abs() < 0.05))
+}
+
 /// Grip at home so the supervisor arms, wait for `Driving`, then hold the
 /// handle `amount` rad forward.
 async fn arm_and_push(ws: &mut Ws, amount: f64) {
@@ -46,7 +60,7 @@ async fn arm_and_push(ws: &mut Ws, amount: f64) {
 
 #[tokio::test]
 async fn health_shows_both_links_up_and_telemetry_flows_at_its_rate() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "idle"])
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle"])
         .await
         .unwrap();
     // Links come up once the drivers have said hello to the emulators.
@@ -98,7 +112,7 @@ async fn health_shows_both_links_up_and_telemetry_flows_at_its_rate() {
 
 #[tokio::test]
 async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "browser"])
         .await
         .unwrap();
     let mut ws = gw.ws("").await.unwrap();
@@ -138,25 +152,12 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     ws.until("handle off home", |f| f["home"]["at_home"] == false)
         .await
         .unwrap();
-    // (On a loaded machine a link may blip for a tick; that refusal is not the
-    // one under test, so ask again.)
-    let mut refused = Value::Null;
-    for _ in 0..5 {
-        ws.send(&json!({"type": "reset"})).await.unwrap();
-        refused = ws.reply("reset").await.unwrap();
-        assert_eq!(
-            refused["type"], "error",
-            "a reset off home was accepted: {refused}"
-        );
-        if refused["error"]
-            .as_str()
-            .unwrap_or("")
-            .contains("away from home")
-        {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let refused = ws.reply("reset").await.unwrap();
+    assert_eq!(
+        refused["type"], "error",
+        "a reset off home was accepted: {refused}"
+    );
     assert!(
         refused["error"]
             .as_str()
@@ -172,21 +173,15 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
     assert_eq!(status, 409, "{body}");
     assert_eq!(gw.get("/api/state").await.unwrap()["estop"], true);
 
-    // Home again: the reset is accepted and the car stays at zero until re-armed.
+    // Home again, and settled there (a handle still swinging through the dead
+    // band could be outside it at the tick the reset is checked): the reset
+    // is accepted and the car stays at zero until re-armed.
     hand(&mut ws, [0.0, 0.0, 0.0], true).await;
-    ws.until("handle home", |f| f["home"]["at_home"] == true)
+    ws.until("handle home and at rest", settled_home)
         .await
         .unwrap();
-    let mut ok = Value::Null;
-    for _ in 0..5 {
-        ws.send(&json!({"type": "reset"})).await.unwrap();
-        ok = ws.reply("reset").await.unwrap();
-        if ok["type"] == "ack" {
-            break;
-        }
-        // A link blip or the handle settling into the dead band: try again.
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+    ws.send(&json!({"type": "reset"})).await.unwrap();
+    let ok = ws.reply("reset").await.unwrap();
     assert_eq!(ok["type"], "ack", "{ok}");
     let after = ws.until("released", |f| f["estop"] == false).await.unwrap();
     assert!(f64::abs(num(&after["v"])) < 1e-9, "{after}");
@@ -198,7 +193,7 @@ async fn estop_stops_the_car_and_reset_waits_for_the_handle_at_home() {
 /// home, the supervisor goes `Homing`, the command is zero and the car stops.
 #[tokio::test]
 async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "browser"])
         .await
         .unwrap();
     let state = gw.get("/api/state").await.unwrap();
@@ -217,9 +212,7 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
     let seen = || let_gos.lock().unwrap().len();
     // "dropped": the TCP connection ends without a close frame (a crashed
     // browser); the gateway sees the socket close all the same.
-    let mut rounds = vec!["closed", "dropped", "silent"];
-    let mut retries = 0;
-    while let Some(&how) = rounds.first() {
+    for how in ["closed", "dropped", "silent"] {
         let before = seen();
         let mut ws = gw.ws("").await.unwrap();
         arm_and_push(&mut ws, 0.25).await;
@@ -229,20 +222,12 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
             .unwrap();
         assert!(num(&moving["v"]) > 0.0, "{moving}");
         assert_eq!(moving["grip"], true);
-        if seen() > before {
-            // The gateway heard nothing for 0.5 s while this test streamed:
-            // a stall on a loaded machine. That let-go is not the one under test.
-            retries += 1;
-            assert!(
-                retries <= 3,
-                "let go early three times: {:?}",
-                let_gos.lock().unwrap()
-            );
-            println!("{how}: the hand was let go before the test let go (a stall); again");
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            continue;
-        }
-        rounds.remove(0);
+        assert_eq!(
+            seen(),
+            before,
+            "{how}: the hand was let go while the test still streamed: {:?}",
+            let_gos.lock().unwrap()
+        );
 
         // Another client watches what follows.
         let mut watch = gw.ws("").await.unwrap();
@@ -307,7 +292,7 @@ async fn the_simulated_hand_lets_go_when_its_client_closes_or_falls_silent() {
 
 #[tokio::test]
 async fn bad_gains_are_refused_by_field_and_change_nothing() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "idle"])
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle"])
         .await
         .unwrap();
     let before = gw.get("/api/gains").await.unwrap();
@@ -386,9 +371,12 @@ async fn bad_gains_are_refused_by_field_and_change_nothing() {
 
 #[tokio::test]
 async fn auth_rules_with_a_token() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--token", "hunter2"])
-        .await
-        .unwrap();
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-human", "idle", "--token", "hunter2"],
+    )
+    .await
+    .unwrap();
     let bearer = [("Authorization", "Bearer hunter2")];
     let wrong = [("Authorization", "Bearer hunter3")];
     let body = Some(r#"{"kp": 20}"#);
@@ -508,10 +496,7 @@ async fn auth_rules_with_a_token() {
 
 #[tokio::test]
 async fn a_non_loopback_bind_without_a_token_refuses_to_start() {
-    let exe = tokio::task::spawn_blocking(e2e::gateway::binary)
-        .await
-        .unwrap()
-        .unwrap();
+    let exe = GATEWAY;
     let out = tokio::process::Command::new(exe)
         .args(["--sim", "--bind", "0.0.0.0:0"])
         .env_remove("TELEOP_TOKEN")
@@ -557,13 +542,16 @@ async fn a_client_that_never_reads_does_not_stop_the_others() {
         "[server]\ntelemetry_hz = 250.0\nws_buffer_frames = 4\n",
     )
     .unwrap();
-    let gw = Gateway::start(&[
-        "--sim",
-        "--sim-human",
-        "idle",
-        "--config",
-        cfg.to_str().unwrap(),
-    ])
+    let gw = Gateway::start(
+        GATEWAY,
+        &[
+            "--sim",
+            "--sim-human",
+            "idle",
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+    )
     .await
     .unwrap();
     let silent: Vec<_> = (0..3).map(|_| silent_client(gw.addr())).collect();
@@ -610,7 +598,8 @@ async fn a_client_that_never_reads_does_not_stop_the_others() {
 
 #[tokio::test]
 async fn killing_the_car_endpoint_faults_and_commands_zero() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "browser"])
+    // A link-failure test: the shipped timing, not the relaxed one.
+    let gw = Gateway::start_field(GATEWAY, &["--sim", "--sim-human", "browser"])
         .await
         .unwrap();
     let mut ws = gw.ws("").await.unwrap();
@@ -663,7 +652,7 @@ async fn killing_the_car_endpoint_faults_and_commands_zero() {
 
 #[tokio::test]
 async fn sigterm_ends_the_process_cleanly() {
-    let mut gw = Gateway::start(&["--sim", "--sim-human", "script"])
+    let mut gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "script"])
         .await
         .unwrap();
     gw.get("/api/health").await.unwrap();
@@ -673,7 +662,7 @@ async fn sigterm_ends_the_process_cleanly() {
 
 #[tokio::test]
 async fn a_panic_elsewhere_zeroes_the_outputs_and_ends_the_process() {
-    let mut gw = Gateway::start(&["--sim", "--sim-human", "script"])
+    let mut gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "script"])
         .await
         .unwrap();
     let (status, v) = gw
@@ -690,18 +679,18 @@ async fn a_panic_elsewhere_zeroes_the_outputs_and_ends_the_process() {
 
 #[tokio::test]
 async fn sim_scene_picks_the_world_and_a_bad_one_refuses_to_start() {
-    let gw = Gateway::start(&["--sim", "--sim-human", "idle", "--sim-scene", "obstacle"])
-        .await
-        .unwrap();
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-human", "idle", "--sim-scene", "obstacle"],
+    )
+    .await
+    .unwrap();
     let scene = gw.get("/api/scene").await.unwrap();
     assert_eq!(scene["name"], "obstacle", "{scene}");
     let state = gw.get("/api/state").await.unwrap();
     assert_eq!(state["sim_human"], "idle", "{state}");
     drop(gw);
-    let exe = tokio::task::spawn_blocking(e2e::gateway::binary)
-        .await
-        .unwrap()
-        .unwrap();
+    let exe = GATEWAY;
     let out = tokio::process::Command::new(exe)
         .args([
             "--sim",
