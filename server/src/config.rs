@@ -70,7 +70,8 @@ pub struct ControlConfig {
     pub rate_hz: f64,
     /// How long before each deadline the loop stops sleeping and spins, µs.
     pub spin_us: u64,
-    /// Ask for `SCHED_FIFO` (needs CAP_SYS_NICE; falls back with a warning).
+    /// Ask for `SCHED_FIFO` (on by default; needs CAP_SYS_NICE or root, and
+    /// falls back to normal scheduling with a one-line warning when refused).
     pub realtime: bool,
     /// `SCHED_FIFO` priority, 1–99.
     pub realtime_priority: i32,
@@ -85,7 +86,7 @@ impl Default for ControlConfig {
         Self {
             rate_hz: 1000.0,
             spin_us: 100,
-            realtime: false,
+            realtime: true,
             realtime_priority: 50,
             max_dt_s: 0.02,
             cpu: -1,
@@ -250,6 +251,89 @@ pub enum ConfigError {
     },
 }
 
+/// Largest configuration or scene file read, bytes (a `gateway.toml` is a
+/// few KiB): `--config /dev/zero` must not read forever.
+pub const MAX_FILE_BYTES: u64 = 1 << 20;
+
+/// Read a regular file of at most `max` bytes whole. Devices, FIFOs and
+/// directories are refused before they are opened (reading `/dev/zero` or
+/// `/dev/urandom` never ends), and a bigger file is refused, not truncated.
+pub fn read_small_file(path: &Path, max: u64) -> std::io::Result<String> {
+    use std::io::{Error, ErrorKind, Read as _};
+    let not_regular = || {
+        Error::new(
+            ErrorKind::InvalidInput,
+            "not a regular file (devices, FIFOs and directories are refused)",
+        )
+    };
+    let too_big = || Error::new(ErrorKind::InvalidInput, format!("larger than {max} bytes"));
+    // stat first: opening a FIFO would block until someone writes to it.
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(not_regular());
+    }
+    if meta.len() > max {
+        return Err(too_big());
+    }
+    let file = std::fs::File::open(path)?;
+    // The path may have been swapped between the stat and the open.
+    if !file.metadata()?.is_file() {
+        return Err(not_regular());
+    }
+    let mut text = String::new();
+    file.take(max + 1).read_to_string(&mut text)?;
+    if text.len() as u64 > max {
+        return Err(too_big());
+    }
+    Ok(text)
+}
+
+#[cfg(target_os = "linux")]
+fn check_cpu(cpu: usize) -> Result<(), ConfigError> {
+    let allowed = allowed_cpus().map_err(|e| {
+        bad(
+            "control.cpu",
+            format!("cannot read this process's CPUs to check it: {e}"),
+        )
+    })?;
+    if allowed.contains(&cpu) {
+        return Ok(());
+    }
+    let list: Vec<String> = allowed.iter().map(usize::to_string).collect();
+    Err(bad(
+        "control.cpu",
+        format!(
+            "CPU {cpu} does not exist or this process may not run on it (allowed: {}); \
+             use one of those, or -1 for no pinning",
+            list.join(", ")
+        ),
+    ))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn check_cpu(_cpu: usize) -> Result<(), ConfigError> {
+    Err(bad(
+        "control.cpu",
+        "pinning is only supported on Linux; use -1",
+    ))
+}
+
+/// The CPUs this process may run on (its affinity mask), in order.
+#[cfg(target_os = "linux")]
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; sched_getaffinity
+    // fills it for this process, CPU_ISSET only reads it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok((0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect())
+    }
+}
+
 fn bad(key: &str, reason: impl Into<String>) -> ConfigError {
     ConfigError::Value {
         key: key.to_string(),
@@ -267,7 +351,7 @@ fn check_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
 impl Config {
     /// Read, parse and check a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = read_small_file(path, MAX_FILE_BYTES).map_err(|source| ConfigError::Read {
             path: path.display().to_string(),
             source,
         })?;
@@ -288,6 +372,15 @@ impl Config {
         })?;
         config.validate()?;
         Ok(config)
+    }
+
+    /// Check what depends on this machine, not only on the file: the loop's
+    /// CPU (`control.cpu`) must be one this process may run on.
+    pub fn check_host(&self) -> Result<(), ConfigError> {
+        let Ok(cpu) = usize::try_from(self.control.cpu) else {
+            return Ok(());
+        };
+        check_cpu(cpu)
     }
 
     /// Check every value, naming the first bad key.
@@ -381,6 +474,13 @@ impl Config {
         check_range("vehicle.heartbeat_rate_hz", v.heartbeat_rate_hz, 0.1, 100.0)?;
         for (i, x) in v.accel_at_rest.iter().enumerate() {
             check_range(&format!("vehicle.accel_at_rest[{i}]"), *x, -50.0, 50.0)?;
+        }
+        if v.sensors.is_empty() {
+            return Err(bad(
+                "vehicle.sensors",
+                "at least one range sensor is needed: without one the obstacle force and warning \
+                 would silently never act",
+            ));
         }
         if v.sensors.len() > MAX_SENSORS {
             return Err(bad(
@@ -496,6 +596,49 @@ fn toml_to_json(table: &toml::Table) -> serde_json::Value {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn no_range_sensor_is_refused_naming_the_key() {
+        let e = Config::parse("[vehicle]\nsensors = []\n").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::Value { key, .. } if key == "vehicle.sensors"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn only_small_regular_files_are_read() {
+        let err = |p: &str, max| read_small_file(Path::new(p), max).unwrap_err().to_string();
+        assert!(err("/dev/zero", MAX_FILE_BYTES).contains("not a regular file"));
+        assert!(err("/", MAX_FILE_BYTES).contains("not a regular file"));
+        let path = std::env::temp_dir().join(format!("config-cap-{}.toml", std::process::id()));
+        std::fs::write(&path, "0123456789").unwrap();
+        assert_eq!(read_small_file(&path, 10).unwrap(), "0123456789");
+        assert!(
+            read_small_file(&path, 9)
+                .unwrap_err()
+                .to_string()
+                .contains("larger than 9 bytes")
+        );
+        let _ = std::fs::remove_file(path);
+    }
+
+    #[test]
+    fn the_loop_cpu_must_be_one_this_process_runs_on() {
+        let mut c = Config::default();
+        assert!(c.check_host().is_ok(), "-1: no pinning");
+        let allowed = allowed_cpus().unwrap();
+        c.control.cpu = i32::try_from(allowed[0]).unwrap();
+        assert!(c.check_host().is_ok());
+        let missing = (0..1024).find(|n| !allowed.contains(n)).unwrap();
+        c.control.cpu = i32::try_from(missing).unwrap();
+        assert!(
+            c.check_host()
+                .unwrap_err()
+                .to_string()
+                .contains("control.cpu")
+        );
+    }
 
     #[test]
     fn empty_file_gives_the_documented_defaults() {

@@ -36,6 +36,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(bind) = cli.bind {
         config.server.bind = bind;
     }
+    config.check_host()?;
     let token = cli
         .token
         .clone()

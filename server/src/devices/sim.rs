@@ -128,6 +128,29 @@ pub fn align_sensors(config: &mut Config) {
         .collect();
 }
 
+/// `indoor` or `obstacle`, else a scene file (`.json` as JSON, anything else
+/// as TOML), read as the configuration is: a regular file of at most
+/// [`MAX_FILE_BYTES`](crate::config::MAX_FILE_BYTES), so `/dev/urandom` is
+/// refused instead of read forever.
+pub fn load_scene(name: &Path) -> Result<Scene, String> {
+    match name.to_str() {
+        Some("indoor") => return Ok(Scene::indoor()),
+        Some("obstacle") => return Ok(Scene::obstacle()),
+        _ => {}
+    }
+    let text = crate::config::read_small_file(name, crate::config::MAX_FILE_BYTES)
+        .map_err(|e| format!("cannot read scene {}: {e}", name.display()))?;
+    let json = name
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let parsed = if json {
+        Scene::from_json(&text)
+    } else {
+        Scene::from_toml(&text)
+    };
+    parsed.map_err(|e| format!("{}: {e}", name.display()))
+}
+
 /// Start the emulators and connect the drivers to them.
 pub fn start(
     config: &Config,
@@ -146,8 +169,7 @@ pub fn start_via(
     via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
 ) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     let scene = match scene {
-        Some(path) => Scene::by_name_or_path(&path.to_string_lossy())
-            .map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
+        Some(path) => load_scene(path).map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
         None => Scene::indoor(),
     };
     let mut car = Car::new(CarParams::default(), scene.clone(), 1);
