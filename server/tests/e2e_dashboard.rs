@@ -46,6 +46,13 @@ async fn wait_api(
     }
 }
 
+/// The last `n` lines of the gateway's log, for a failure message.
+fn log_tail(gw: &Gateway, n: usize) -> String {
+    let log = gw.log();
+    let lines: Vec<&str> = log.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
 /// Text of the element with this id.
 fn text_of(id: &str) -> String {
     format!("(document.getElementById('{id}')?.textContent ?? '')")
@@ -352,7 +359,9 @@ async fn forward_under_the_other_signs(exe: &std::path::Path, default: &Value) -
     .await
     .context("the handle view does not name the speed axis by its sign")?;
     page.click("#grip").await?;
-    let warning = drive_until_obstacle(&page).await?;
+    let warning = drive_until_obstacle(&page)
+        .await
+        .with_context(|| format!("the gateway's log ends:\n{}", log_tail(&gw, 40)))?;
     println!("signs {signs}: obstacle banner: {warning}");
     assert!(
         warning.as_str().is_some_and(|w| w.contains("front")),
@@ -469,7 +478,9 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     page.eval("document.getElementById('chart-window').value = '10'; true")
         .await?;
     page.click("#grip").await?;
-    let warning = drive_until_obstacle(&page).await?;
+    let warning = drive_until_obstacle(&page)
+        .await
+        .with_context(|| format!("the gateway's log ends:\n{}", log_tail(&gw, 40)))?;
     println!("obstacle banner: {warning}");
     assert!(
         warning
