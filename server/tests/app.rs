@@ -26,7 +26,7 @@ async fn gateway(token: Option<&str>) -> Running {
     config.vehicle.local = "127.0.0.1:0".parse().unwrap();
     // Nobody answers anyway; the key does not matter here.
     config.vehicle.insecure = true;
-    let devices = server::hardware::devices(&config).unwrap();
+    let devices = server::devices::hardware::devices(&config).unwrap();
     gateway::start(
         Options {
             config,

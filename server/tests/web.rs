@@ -37,7 +37,7 @@ async fn gateway() -> Running {
     config.vehicle.local = "127.0.0.1:0".parse().unwrap();
     // Nobody answers anyway; the key does not matter here.
     config.vehicle.insecure = true;
-    let devices = server::hardware::devices(&config).unwrap();
+    let devices = server::devices::hardware::devices(&config).unwrap();
     gateway::start(
         Options {
             config,
@@ -449,9 +449,12 @@ async fn with_1500_slow_connections_open_a_fresh_estop_is_answered() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_forged_reset_cannot_release_a_latched_estop_that_a_real_one_can() {
     let mut config = Config::default();
-    server::simrig::align_sensors(&mut config, &sim::car::CarParams::default());
-    let rig = server::simrig::start(&config, server::cli::SimHuman::Idle, None).unwrap();
-    let g = rig.serve_loopback(config).await.unwrap();
+    server::devices::sim::align_sensors(&mut config);
+    let (devices, rig) =
+        server::devices::sim::start(&config, server::cli::SimHuman::Idle, None).unwrap();
+    let g = server::devices::sim::serve_loopback(devices, rig, config)
+        .await
+        .unwrap();
     let addr = g.addr;
     let deadline = std::time::Instant::now() + WAIT;
     while !(g.shared.snapshot.load().arm.up && g.shared.snapshot.load().vehicle.up) {

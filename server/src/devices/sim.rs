@@ -1,0 +1,232 @@
+//! `--sim`: the simulated arm and car, reached through the real drivers.
+//!
+//! ```text
+//!  sim::HeldArm (arm + hand) ◄── sim::emu::Firmware ══ pty ══ drivers ArmLink ──┐
+//!                                                                               ├─ control loop
+//!  sim::Car (+ scene)        ◄── sim::emu::CarEndpoint ◄─ UDP 127.0.0.1 ─► drivers VehicleLink ─┘
+//! ```
+//!
+//! The gateway opens the pty's slave path and the endpoint's UDP port
+//! exactly as it would open a Teensy and a car, so `--sim` exercises the same
+//! protocol code as the hardware.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context as _;
+use control_core::{Drive, Mode};
+use drivers::vehicle::auth::Key;
+use serde_json::Value;
+use sim::arm::ArmParams;
+use sim::car::{Car, CarParams, CarProbe};
+use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
+use sim::emu::firmware::{Firmware, FirmwareConfig};
+use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
+use sim::scene::Scene;
+use sim::simulation::HeldArm;
+
+use super::hardware;
+use super::{Devices, SimControl};
+use crate::cli::SimHuman;
+use crate::config::{Config, SensorConfig};
+use crate::state::HandTarget;
+
+/// The simulated arm and car: owns the emulators the drivers talk to, and
+/// answers the API's [`SimControl`]. Dropping it stops them.
+pub struct SimRig {
+    human: SimHuman,
+    scene: Value,
+    probe: CarProbe,
+    /// The hand the API moves (`--sim-human browser`).
+    hand: Option<ExternalHand>,
+    /// `None` once killed through [`SimControl::kill_vehicle`].
+    endpoint: Mutex<Option<CarEndpoint>>,
+    /// Serves the pty the arm driver reads; kept for as long as the rig.
+    _firmware: Firmware,
+}
+
+impl SimRig {
+    /// The simulated car endpoint's counters (`None` once killed).
+    pub fn car_stats(&self) -> Option<CarStats> {
+        lock(&self.endpoint).as_ref().map(CarEndpoint::stats)
+    }
+}
+
+impl SimControl for SimRig {
+    fn human(&self) -> SimHuman {
+        self.human
+    }
+    fn scene(&self) -> &Value {
+        &self.scene
+    }
+    fn truth(&self) -> ([f64; 3], f64) {
+        let t = self.probe.get();
+        (t.pose, t.v)
+    }
+    fn drives_hand(&self) -> bool {
+        self.hand.is_some()
+    }
+    fn set_hand(&self, t: HandTarget) {
+        if let Some(h) = &self.hand {
+            h.set(t.target, t.grip);
+        }
+    }
+    fn kill_vehicle(&self) {
+        // Taken out first, so the endpoint's thread is joined without the lock held.
+        let taken = lock(&self.endpoint).take();
+        if let Some(e) = taken {
+            e.stop();
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The mode `--sim` starts from: drive `full`, the rest as by default.
+pub fn mode() -> Mode {
+    Mode {
+        drive: Drive::Full,
+        ..Mode::default()
+    }
+}
+
+/// Serve `devices` and `rig` on a free loopback port with drive `full` and
+/// no token, as `--sim` does: the in-process gateway of tests and benchmarks.
+pub async fn serve_loopback(
+    devices: Devices,
+    rig: Arc<SimRig>,
+    config: Config,
+) -> anyhow::Result<crate::gateway::Running> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    crate::gateway::start(
+        crate::gateway::Options {
+            config,
+            token: None,
+            base_mode: mode(),
+        },
+        devices,
+        Some(rig),
+        listener,
+    )
+    .await
+}
+
+/// Make the configured sensors those of the simulated car.
+pub fn align_sensors(config: &mut Config) {
+    let car = CarParams::default();
+    let threshold = config.vehicle.sensors.first().map_or(0.5, |s| s.threshold);
+    config.vehicle.sensors = car
+        .sensors
+        .iter()
+        .map(|u| SensorConfig {
+            bearing: u.bearing,
+            threshold,
+            max_range: u.max_range,
+        })
+        .collect();
+}
+
+/// `indoor` or `obstacle`, else a scene file (`.json` as JSON, anything else
+/// as TOML), read as the configuration is: a regular file of at most
+/// [`MAX_FILE_BYTES`](crate::config::MAX_FILE_BYTES), so `/dev/urandom` is
+/// refused instead of read forever.
+pub fn load_scene(name: &Path) -> Result<Scene, String> {
+    match name.to_str() {
+        Some("indoor") => return Ok(Scene::indoor()),
+        Some("obstacle") => return Ok(Scene::obstacle()),
+        _ => {}
+    }
+    let text = crate::config::read_small_file(name, crate::config::MAX_FILE_BYTES)
+        .map_err(|e| format!("cannot read scene {}: {e}", name.display()))?;
+    let json = name
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    let parsed = if json {
+        Scene::from_json(&text)
+    } else {
+        Scene::from_toml(&text)
+    };
+    parsed.map_err(|e| format!("{}: {e}", name.display()))
+}
+
+/// Start the emulators and connect the drivers to them.
+pub fn start(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    start_via(config, human, scene, Ok)
+}
+
+/// As [`start`], with the drivers sent to `via(car endpoint address)` instead
+/// (benchmarks put a UDP tap there to timestamp what leaves the gateway).
+pub fn start_via(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    let scene = match scene {
+        Some(path) => load_scene(path).map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
+        None => Scene::indoor(),
+    };
+    let mut car = Car::new(CarParams::default(), scene.clone(), 1);
+    let probe = car.probe();
+    let external = ExternalHand::default();
+    let script = match human {
+        // The paper's drive-then-release cycle, looping, by a human who
+        // watches the car and drives it back toward its start, so the demo
+        // keeps moving without ending against a wall.
+        SimHuman::Script => {
+            Script::Demo(Demo::watching_with_signs(probe.clone(), config.arm.signs()))
+        }
+        SimHuman::Idle => Script::Idle,
+        SimHuman::Browser => Script::External(external.clone()),
+    };
+    let arm = HeldArm::new(
+        ArmParams::default(),
+        Human {
+            params: HandParams::default(),
+            script,
+            q_home: config.arm.q_home,
+        },
+    );
+    let firmware = Firmware::spawn(arm, FirmwareConfig::default())
+        .context("starting the arm firmware emulator")?;
+    let pty = firmware
+        .path()
+        .context("the firmware emulator has no pty")?;
+
+    // A fresh key every run, shared by the simulated car and the gateway only.
+    let (_, key) = Key::generate().context("no randomness for the vehicle key")?;
+    let endpoint = CarEndpoint::spawn(
+        car,
+        CarEndpointConfig {
+            bind: SocketAddr::from(([127, 0, 0, 1], 0)),
+            key: key.clone(),
+            link_id: config.vehicle.link_id,
+            ..CarEndpointConfig::default()
+        },
+    )
+    .context("starting the car endpoint")?;
+    let car_addr = via(endpoint.local_addr())?;
+
+    let mut vehicle = hardware::vehicle_config(config, car_addr, key);
+    vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
+    let devices = hardware::connect(hardware::arm_config(config, &pty), vehicle)
+        .context("connecting the drivers to the emulators")?;
+    tracing::info!(pty = %pty.display(), car = %car_addr, scene = %scene.name, "simulated arm and car started");
+
+    let rig = SimRig {
+        human,
+        scene: serde_json::to_value(&scene).unwrap_or_default(),
+        probe,
+        hand: matches!(human, SimHuman::Browser).then_some(external),
+        endpoint: Mutex::new(Some(endpoint)),
+        _firmware: firmware,
+    };
+    Ok((devices, Arc::new(rig)))
+}
