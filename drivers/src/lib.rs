@@ -10,7 +10,8 @@
 //! - [`crc`]: CRC-16/XMODEM and CRC-32.
 //! - [`cobs`]: COBS byte stuffing (the arm's framing).
 //! - [`health`]: link health tracking, sequence-number filter.
-//! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::link`]: serial adapter).
+//! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::session`]: the
+//!   gateway's sans-IO session; [`arm::link`]: its serial adapter).
 //! - [`roboclaw`]: Basicmicro packet serial codec and a blocking client.
 //! - [`vehicle`]: the UDP protocol to the car ([`vehicle::link`]: gateway-side adapter).
 //! - [`serial`]: listing serial ports.

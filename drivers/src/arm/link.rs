@@ -1,23 +1,30 @@
-//! The arm's serial adapter: an I/O thread that owns the port, and a non-blocking handle.
+//! The arm's serial adapter: threads that own the port and feed an [`ArmSession`], and a non-blocking handle.
 //!
 //! ```text
-//!  control loop (1 kHz)             ArmLink I/O threads                 Teensy
-//!  ───────────────────              ──────────────────────              ──────
-//!  latest() ──► Mutex<latest> ◄──── reader: read ─► Decoder ─► joints ◄── Sample
-//!  send()   ──► Slot<command> ────► writer: seq++ ─► encode ─► write ──► Command
-//!  health() ──► HealthTracker                 Hello every 100 ms while down
-//!                                   port gone? close, retry open every 200 ms
+//!  control loop (1 kHz)         ArmLink threads (this file)                       Teensy
+//!  ───────────────────          ─────────────────────────────                     ──────
+//!  latest() ─┐                  reader: read (5 ms timeout) ─► handle_bytes ◄───── Sample
+//!  health() ─┼─► Mutex<ArmSession>                                                HelloAck
+//!  firmware()┘        ▲         writer: wait for send() or poll_timeout,
+//!  send() ──► Slot ───┴──────────────── set_command ─► poll_transmit ─► write ───► Command
+//!                                                                                  Hello
+//!                               port gone? port_closed, retry open every 200 ms
 //! ```
 //!
-//! No handle method waits on I/O: they copy values out of a mutex that the
-//! I/O threads hold only while they copy values in. A command is written once;
-//! the link never repeats a stale command, so a stalled control loop lets the
-//! firmware's 50 ms watchdog zero the motors. Dropping the handle sends one
-//! disabling command before closing the port.
+//! All protocol logic (handshake, Hello retries, sequence filter, joint
+//! decoding, the write-once command, last words) is in [`super::session`]; this
+//! file only moves bytes and reads the clock. The writer is a thread of its own
+//! so that a command goes out as soon as [`ArmLink::send`] queues it rather
+//! than after the reader's next read returns.
+//!
+//! No handle method waits on I/O: they copy values out of the session mutex,
+//! which the threads hold only while the session handles one read or produces
+//! one frame (microseconds). Dropping the handle runs the session's `close`:
+//! one disabling command, and the port stays open until the firmware echoes it
+//! or [`LAST_WORDS_TIMEOUT`] passes.
 
-use super::joints::{JointConfig, JointDecoder, JointState};
-use super::{Command, Decoder, Hello, HelloAck, Message, PROTOCOL_VERSION, Sample, encode};
-use crate::health::{HealthTracker, LinkHealth, Received, SeqFilter, SeqVerdict};
+use super::session::{ArmSession, ArmSessionConfig, LAST_WORDS_TIMEOUT};
+use crate::health::{LinkHealth, Received};
 use crate::slot::{Slot, lock};
 use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{self, Read, Write};
@@ -26,6 +33,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
+
+use super::HelloAck;
+use super::joints::JointConfig;
+pub use super::session::ArmReading;
 
 /// How to reach the arm controller.
 #[derive(Clone, Debug, PartialEq)]
@@ -61,13 +72,14 @@ impl ArmLinkConfig {
     }
 }
 
-/// The newest sample, raw and decoded.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ArmReading {
-    /// The frame as the firmware sent it.
-    pub sample: Sample,
-    /// Joint angles, rates and grip decoded from it (and its predecessors).
-    pub joints: JointState,
+impl ArmLinkConfig {
+    fn session(&self) -> ArmSessionConfig {
+        ArmSessionConfig {
+            silence_timeout: self.silence_timeout,
+            hello_interval: self.hello_interval,
+            joints: self.joints,
+        }
+    }
 }
 
 /// What the user wants the motors to do.
@@ -77,16 +89,8 @@ struct Wanted {
     enable: bool,
 }
 
-struct State {
-    tracker: HealthTracker,
-    latest: Option<(ArmReading, Instant)>,
-    firmware: Option<HelloAck>,
-    /// Set when the HelloAck of the current session matched our version.
-    session_ok: bool,
-}
-
 struct Shared {
-    state: Mutex<State>,
+    session: Mutex<ArmSession>,
     outbox: Slot<Wanted>,
     stop: AtomicBool,
 }
@@ -101,12 +105,7 @@ impl ArmLink {
     /// Start the I/O thread; it opens the port (and keeps reopening it) by itself.
     pub fn spawn(config: ArmLinkConfig) -> io::Result<Self> {
         let shared = Arc::new(Shared {
-            state: Mutex::new(State {
-                tracker: HealthTracker::new(config.silence_timeout),
-                latest: None,
-                firmware: None,
-                session_ok: false,
-            }),
+            session: Mutex::new(ArmSession::new(config.session())),
             outbox: Slot::new(),
             stop: AtomicBool::new(false),
         });
@@ -122,12 +121,7 @@ impl ArmLink {
 
     /// The newest sample and how old it is (`None` before the first).
     pub fn latest(&self) -> Option<Received<ArmReading>> {
-        let st = lock(&self.shared.state);
-        st.latest.map(|(value, at)| Received {
-            value,
-            at,
-            age: at.elapsed(),
-        })
+        lock(&self.shared.session).latest(Instant::now())
     }
 
     /// Queue duties (−1…1, clamped; NaN → 0) for the next write; a newer call replaces an unsent one.
@@ -137,12 +131,12 @@ impl ArmLink {
 
     /// Health snapshot.
     pub fn health(&self) -> LinkHealth {
-        lock(&self.shared.state).tracker.snapshot(Instant::now())
+        lock(&self.shared.session).health(Instant::now())
     }
 
     /// What the firmware said in its last HelloAck.
     pub fn firmware(&self) -> Option<HelloAck> {
-        lock(&self.shared.state).firmware
+        lock(&self.shared.session).firmware()
     }
 }
 
@@ -179,11 +173,8 @@ fn io_main(cfg: &ArmLinkConfig, sh: &Arc<Shared>) {
             Ok(port) => {
                 tracing::info!(path = %cfg.path.display(), "arm port open");
                 logged_missing = false;
-                session(cfg, sh, port);
-                let mut st = lock(&sh.state);
-                st.session_ok = false;
-                st.tracker.set_connected(false);
-                drop(st);
+                serve(sh, port);
+                lock(&sh.session).port_closed();
                 tracing::warn!(path = %cfg.path.display(), "arm port closed");
                 // A device that opens and fails at once must not make this a busy loop.
                 sleep_unless_stopped(sh, cfg.reconnect_interval.min(Duration::from_millis(50)));
@@ -197,10 +188,12 @@ fn io_main(cfg: &ArmLinkConfig, sh: &Arc<Shared>) {
             }
         }
     }
+    // Stopped with no port open: nothing to say.
+    lock(&sh.session).close(Instant::now());
 }
 
-/// One open port: reader here, writer on its own thread, until either fails or stop.
-fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
+/// One open port: reader here, writer on its own thread, until either fails or the writer has said its last words.
+fn serve(sh: &Arc<Shared>, mut port: TTYPort) {
     // Bytes queued before we opened are stale; so is any command from the last session.
     let _ = port.clear(ClearBuffer::Input);
     sh.outbox.clear();
@@ -212,12 +205,13 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
         }
     };
     let _ = wport.set_timeout(Duration::from_millis(20));
+    lock(&sh.session).port_opened(Instant::now());
     let dead = Arc::new(AtomicBool::new(false));
     let writer = {
-        let (sh, dead, hello_every) = (Arc::clone(sh), Arc::clone(&dead), cfg.hello_interval);
+        let (sh, dead) = (Arc::clone(sh), Arc::clone(&dead));
         thread::Builder::new()
             .name("arm-link-tx".into())
-            .spawn(move || writer_main(&mut wport, &sh, &dead, hello_every))
+            .spawn(move || writer_main(&mut wport, &sh, &dead))
     };
     let writer = match writer {
         Ok(w) => w,
@@ -226,15 +220,9 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
             return;
         }
     };
-
-    let mut decoder = Decoder::new();
-    let mut joints = JointDecoder::new(cfg.joints);
-    let mut seq = SeqFilter::default();
-    let mut seen = decoder.stats();
     let mut buf = [0u8; 1024];
-    let mut frames: Vec<Message> = Vec::with_capacity(64);
-    // On stop the writer sends its last command and then sets `dead`; reading
-    // goes on until then so that command's echo can be seen.
+    // On stop the writer sends the last words and sets `dead` once they are
+    // echoed (or timed out); reading goes on until then so the echo can be seen.
     while !dead.load(Ordering::SeqCst) {
         let n = match port.read(&mut buf) {
             Ok(0) => break, // EOF: the device went away
@@ -252,141 +240,64 @@ fn session(cfg: &ArmLinkConfig, sh: &Arc<Shared>, mut port: TTYPort) {
                 break;
             }
         };
-        let now = Instant::now();
-        frames.clear();
-        decoder.decode(&buf[..n], |m| frames.push(m));
-        let mut st = lock(&sh.state);
-        let stats = decoder.stats();
-        let c = st.tracker.counters_mut();
-        c.crc_errors += stats.crc_errors - seen.crc_errors;
-        c.framing_errors += stats.framing_errors - seen.framing_errors;
-        c.malformed += stats.malformed - seen.malformed;
-        seen = stats;
-        for m in frames.drain(..) {
-            match m {
-                Message::HelloAck(ack) => {
-                    st.firmware = Some(ack);
-                    let ok = ack.version == PROTOCOL_VERSION;
-                    st.tracker.counters_mut().version_mismatch = !ok;
-                    st.session_ok = ok;
-                    st.tracker.set_connected(ok);
-                    seq.reset();
-                    joints.reset();
-                }
-                Message::Sample(s) if st.session_ok => match seq.check_bits(u32::from(s.seq), 16) {
-                    SeqVerdict::Accept { lost } => {
-                        st.tracker.counters_mut().lost += u64::from(lost);
-                        let j = joints.update(&s);
-                        st.latest = Some((
-                            ArmReading {
-                                sample: s,
-                                joints: j,
-                            },
-                            now,
-                        ));
-                        st.tracker.on_frame(now);
-                    }
-                    SeqVerdict::Stale => st.tracker.counters_mut().stale += 1,
-                },
-                // Samples before the handshake, or frames meant for the firmware.
-                _ => st.tracker.counters_mut().foreign += 1,
-            }
-        }
+        lock(&sh.session).handle_bytes(Instant::now(), &buf[..n]);
     }
     dead.store(true, Ordering::SeqCst);
     sh.outbox.wake();
     let _ = writer.join();
 }
 
-fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool, hello_every: Duration) {
-    let mut seq: u16 = 0;
-    let mut next_hello = Instant::now();
+/// Longest the writer sleeps without a reason, so it notices `dead` and `stop`.
+const IDLE_WAIT: Duration = Duration::from_millis(20);
+
+fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
     let mut out = Vec::with_capacity(64);
     loop {
         let stopping = sh.stop.load(Ordering::SeqCst);
-        if !stopping && dead.load(Ordering::SeqCst) {
+        if dead.load(Ordering::SeqCst) {
             return;
         }
-        let now = Instant::now();
-        let (up, session_ok) = {
-            let st = lock(&sh.state);
-            (st.tracker.is_up(now), st.session_ok)
-        };
-        out.clear();
         if stopping {
-            if session_ok {
-                // Last words: motors off now, rather than after the watchdog. Keep
-                // the port open until the firmware echoes it (or 50 ms), because
-                // closing a port can discard what is still in flight.
-                seq = seq.wrapping_add(1);
-                encode(
-                    &Message::Command(Command::from_duty(seq, [0.0; 3], false)),
-                    &mut out,
-                );
-                let _ = port.write_all(&out);
-                let _ = port.flush();
-                let end = Instant::now() + Duration::from_millis(50);
-                while Instant::now() < end && !dead.load(Ordering::SeqCst) {
-                    let echoed = lock(&sh.state)
-                        .latest
-                        .is_some_and(|(r, _)| r.sample.cmd_seq == seq);
-                    if echoed {
-                        break;
-                    }
-                    thread::sleep(Duration::from_millis(1));
+            lock(&sh.session).close(Instant::now());
+        }
+        // Write everything the session has for now, one frame at a time.
+        while lock(&sh.session).poll_transmit(Instant::now(), &mut out) {
+            let ok = write(port, &out);
+            lock(&sh.session).on_write(ok.is_ok());
+            if let Err(e) = ok {
+                tracing::debug!(error = %e, "arm port write failed");
+                // A full buffer times out and costs one frame; anything else means the port is gone.
+                if e.kind() != io::ErrorKind::TimedOut {
+                    dead.store(true, Ordering::SeqCst);
+                    return;
                 }
             }
-            dead.store(true, Ordering::SeqCst);
-            return;
         }
-        if !up && now >= next_hello {
-            encode(
-                &Message::Hello(Hello {
-                    version: PROTOCOL_VERSION,
-                }),
-                &mut out,
-            );
-            next_hello = now + hello_every;
-        }
-        if !out.is_empty() && !write(port, sh, &out) {
-            dead.store(true, Ordering::SeqCst);
-            return;
-        }
-        let wait = if up {
-            Duration::from_millis(20)
-        } else {
-            next_hello.saturating_duration_since(now)
+        let (wake, done) = {
+            let mut s = lock(&sh.session);
+            (s.poll_timeout(), s.close_status(Instant::now()).is_done())
         };
-        let Some(w) = sh.outbox.take_timeout(wait.max(Duration::from_millis(1))) else {
+        if stopping {
+            // Closing a port can discard what is still in flight: push the last words out.
+            let _ = port.flush();
+            if done {
+                dead.store(true, Ordering::SeqCst);
+                return;
+            }
+            // Waiting for the echo, which the reader sees.
+            thread::sleep(Duration::from_millis(1).min(LAST_WORDS_TIMEOUT));
             continue;
-        };
-        if !lock(&sh.state).session_ok {
-            continue; // no session yet: a command would be ignored (and is stale by the time there is one)
         }
-        seq = seq.wrapping_add(1);
-        out.clear();
-        encode(
-            &Message::Command(Command::from_duty(seq, w.duty, w.enable)),
-            &mut out,
-        );
-        if !write(port, sh, &out) {
-            dead.store(true, Ordering::SeqCst);
-            return;
+        let wait = wake.map_or(IDLE_WAIT, |t| {
+            t.saturating_duration_since(Instant::now())
+                .clamp(Duration::from_micros(100), IDLE_WAIT)
+        });
+        if let Some(w) = sh.outbox.take_timeout(wait) {
+            lock(&sh.session).set_command(Instant::now(), w.duty, w.enable);
         }
     }
 }
 
-/// Write one frame; false when the port is gone.
-fn write(port: &mut TTYPort, sh: &Shared, frame: &[u8]) -> bool {
-    match port.write_all(frame) {
-        Ok(()) => {
-            lock(&sh.state).tracker.counters_mut().sent += 1;
-            true
-        }
-        Err(e) => {
-            lock(&sh.state).tracker.counters_mut().send_errors += 1;
-            // A full buffer times out and costs one frame; anything else means the port is gone.
-            e.kind() == io::ErrorKind::TimedOut
-        }
-    }
+fn write(port: &mut TTYPort, frame: &[u8]) -> io::Result<()> {
+    port.write_all(frame)
 }

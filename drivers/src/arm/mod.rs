@@ -23,6 +23,7 @@
 
 pub mod joints;
 pub mod link;
+pub mod session;
 
 use crate::cobs;
 use crate::crc::crc16_xmodem;

@@ -1,0 +1,585 @@
+//! The gateway's side of the arm protocol as a sans-IO state machine: bytes in, frames out, time as an argument.
+//!
+//! ```text
+//!            port_opened(now)                 HelloAck, our version
+//!  Closed ──────────────────► Greeting ─────────────────────────────► Up
+//!    ▲                       Hello every          │   ▲                │ Sample: seq filter (16 bit),
+//!    │ port_closed()         hello_interval       │   │ HelloAck       │ gaps → lost, old → stale,
+//!    └────────────────────── (any state) ◄────────┘   └────────────────┤ joints decoded → latest
+//!                                        other version: stay Greeting  │ set_command → one Command
+//!                                                                      │ no Sample for silence_timeout:
+//!                                                                      ▼ down, Hello again
+//!  close(now): one disabling Command; done when a Sample echoes its seq, or after LAST_WORDS_TIMEOUT
+//!
+//!  handle_bytes(now, &[u8])    ◄── what the port read
+//!  poll_transmit(now, &mut buf) ──► one frame to write (Hello, last words, or the pending command)
+//!  poll_timeout()              ──► when to call poll_transmit again without new input
+//! ```
+//!
+//! Nothing here reads a clock or touches a port; [`super::link`] is the
+//! serial adapter, and the tests drive it against the emulated firmware in
+//! virtual time. A command is written at most once: a newer
+//! [`ArmSession::set_command`] replaces an unsent one, and nothing is ever
+//! repeated, so a stalled control loop lets the firmware's watchdog zero the
+//! motors.
+
+use super::joints::{JointConfig, JointDecoder, JointState};
+use super::{Command, Decoder, DecoderStats, Hello, HelloAck, Message, PROTOCOL_VERSION, Sample};
+use crate::health::{HealthTracker, LinkHealth, Received, SeqFilter, SeqVerdict};
+use std::time::{Duration, Instant};
+
+/// How long [`ArmSession::close`] waits for the firmware to echo the disabling command.
+pub const LAST_WORDS_TIMEOUT: Duration = Duration::from_millis(50);
+
+/// The session's timing and decoding parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmSessionConfig {
+    /// No valid sample for this long: link down (and Hello again).
+    pub silence_timeout: Duration,
+    /// Wait between Hello frames while the link is down.
+    pub hello_interval: Duration,
+    /// Counts → joint angles, grip thresholds.
+    pub joints: JointConfig,
+}
+
+impl Default for ArmSessionConfig {
+    /// 50 ms silence timeout, Hello every 100 ms, the default joints.
+    fn default() -> Self {
+        Self {
+            silence_timeout: Duration::from_millis(50),
+            hello_interval: Duration::from_millis(100),
+            joints: JointConfig::default(),
+        }
+    }
+}
+
+/// The newest sample, raw and decoded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmReading {
+    /// The frame as the firmware sent it.
+    pub sample: Sample,
+    /// Joint angles, rates and grip decoded from it (and its predecessors).
+    pub joints: JointState,
+}
+
+/// Where [`ArmSession::close`] has got to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CloseStatus {
+    /// `close` has not been called.
+    Open,
+    /// The disabling command is queued or written, its echo not yet seen.
+    Pending,
+    /// The firmware echoed the disabling command: the motors are off.
+    Echoed,
+    /// No echo within [`LAST_WORDS_TIMEOUT`] (the firmware's watchdog will zero the motors).
+    TimedOut,
+    /// There was no session to close (no port, or no handshake): nothing was sent.
+    NothingToSay,
+}
+
+impl CloseStatus {
+    /// Whether the adapter may close the port now.
+    pub fn is_done(self) -> bool {
+        matches!(self, Self::Echoed | Self::TimedOut | Self::NothingToSay)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Wanted {
+    duty: [f64; 3],
+    enable: bool,
+    at: Instant,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Closing {
+    Open,
+    /// Last words queued at `since` (`seq` None) or written (`seq` Some), until `deadline`.
+    Pending {
+        seq: Option<u16>,
+        since: Instant,
+        deadline: Instant,
+    },
+    Done(CloseStatus),
+}
+
+/// The gateway's arm session: handshake, sequence filter, joint decoding, Hello retries, commands, last words.
+#[derive(Clone, Debug)]
+pub struct ArmSession {
+    config: ArmSessionConfig,
+    decoder: Decoder,
+    seen: DecoderStats,
+    joints: JointDecoder,
+    rx_seq: SeqFilter,
+    tracker: HealthTracker,
+    latest: Option<(ArmReading, Instant)>,
+    firmware: Option<HelloAck>,
+    /// A port is open.
+    open: bool,
+    /// The HelloAck of the current session matched our version.
+    session_ok: bool,
+    tx_seq: u16,
+    next_hello: Option<Instant>,
+    pending: Option<Wanted>,
+    closing: Closing,
+}
+
+impl ArmSession {
+    /// A session with no port open.
+    pub fn new(config: ArmSessionConfig) -> Self {
+        Self {
+            config,
+            decoder: Decoder::new(),
+            seen: DecoderStats::default(),
+            joints: JointDecoder::new(config.joints),
+            rx_seq: SeqFilter::default(),
+            tracker: HealthTracker::new(config.silence_timeout),
+            latest: None,
+            firmware: None,
+            open: false,
+            session_ok: false,
+            tx_seq: 0,
+            next_hello: None,
+            pending: None,
+            closing: Closing::Open,
+        }
+    }
+
+    /// A port opened at `now`: say Hello at once; any command queued before is stale.
+    pub fn port_opened(&mut self, now: Instant) {
+        self.open = true;
+        self.session_ok = false;
+        self.tracker.set_connected(false);
+        self.decoder.reset();
+        self.pending = None;
+        self.next_hello = Some(now);
+    }
+
+    /// The port closed (or failed): down until the next `port_opened` and handshake.
+    pub fn port_closed(&mut self) {
+        self.open = false;
+        self.session_ok = false;
+        self.tracker.set_connected(false);
+        self.pending = None;
+        self.next_hello = None;
+        if let Closing::Pending { .. } = self.closing {
+            // The port went away mid-goodbye: the watchdog has the last word.
+            self.closing = Closing::Done(CloseStatus::TimedOut);
+        }
+    }
+
+    /// Feed bytes read from the port at `now` (any chunking; partial frames are kept).
+    pub fn handle_bytes(&mut self, now: Instant, bytes: &[u8]) {
+        for &b in bytes {
+            if let Some(Ok(m)) = self.decoder.push(b) {
+                self.handle_message(now, m);
+            }
+        }
+        let stats = self.decoder.stats();
+        let c = self.tracker.counters_mut();
+        c.crc_errors += stats.crc_errors - self.seen.crc_errors;
+        c.framing_errors += stats.framing_errors - self.seen.framing_errors;
+        c.malformed += stats.malformed - self.seen.malformed;
+        self.seen = stats;
+    }
+
+    fn handle_message(&mut self, now: Instant, m: Message) {
+        match m {
+            Message::HelloAck(ack) if self.open => {
+                self.firmware = Some(ack);
+                let ok = ack.version == PROTOCOL_VERSION;
+                self.tracker.counters_mut().version_mismatch = !ok;
+                self.session_ok = ok;
+                self.tracker.set_connected(ok);
+                self.rx_seq.reset();
+                self.joints.reset();
+            }
+            Message::Sample(s) if self.session_ok => {
+                match self.rx_seq.check_bits(u32::from(s.seq), 16) {
+                    SeqVerdict::Accept { lost } => {
+                        self.tracker.counters_mut().lost += u64::from(lost);
+                        let joints = self.joints.update(&s);
+                        self.latest = Some((ArmReading { sample: s, joints }, now));
+                        self.tracker.on_frame(now);
+                        if let Closing::Pending { seq: Some(q), .. } = self.closing
+                            && s.cmd_seq == q
+                        {
+                            self.closing = Closing::Done(CloseStatus::Echoed);
+                        }
+                    }
+                    SeqVerdict::Stale => self.tracker.counters_mut().stale += 1,
+                }
+            }
+            // Samples before the handshake, or frames meant for the firmware.
+            _ => self.tracker.counters_mut().foreign += 1,
+        }
+    }
+
+    /// Queue duties (−1…1, clamped; NaN → 0) for the next transmit; replaces an unsent one.
+    pub fn set_command(&mut self, now: Instant, duty: [f64; 3], enable: bool) {
+        if self.closing == Closing::Open {
+            self.pending = Some(Wanted {
+                duty,
+                enable,
+                at: now,
+            });
+        }
+    }
+
+    /// Put the next frame to write into `buf` (cleared first); false when there is none now.
+    ///
+    /// Call until it returns false, then report each write with [`Self::on_write`].
+    pub fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> bool {
+        buf.clear();
+        if !self.open {
+            return false;
+        }
+        match self.closing {
+            Closing::Open => {}
+            Closing::Pending {
+                seq: None,
+                since,
+                deadline,
+            } => {
+                // Last words: motors off now, rather than after the watchdog.
+                let seq = self.next_seq();
+                super::encode(
+                    &Message::Command(Command::from_duty(seq, [0.0; 3], false)),
+                    buf,
+                );
+                self.closing = Closing::Pending {
+                    seq: Some(seq),
+                    since,
+                    deadline,
+                };
+                return true;
+            }
+            Closing::Pending { .. } | Closing::Done(_) => return false,
+        }
+        if !self.is_up(now) && self.next_hello.is_some_and(|t| now >= t) {
+            self.next_hello = Some(now + self.config.hello_interval);
+            super::encode(
+                &Message::Hello(Hello {
+                    version: PROTOCOL_VERSION,
+                }),
+                buf,
+            );
+            return true;
+        }
+        let Some(w) = self.pending.take() else {
+            return false;
+        };
+        if !self.session_ok {
+            // No session yet: a command would be ignored, and is stale by the time there is one.
+            return false;
+        }
+        let seq = self.next_seq();
+        super::encode(
+            &Message::Command(Command::from_duty(seq, w.duty, w.enable)),
+            buf,
+        );
+        true
+    }
+
+    fn next_seq(&mut self) -> u16 {
+        self.tx_seq = self.tx_seq.wrapping_add(1);
+        self.tx_seq
+    }
+
+    /// The adapter wrote (`ok`) or failed to write the frame `poll_transmit` gave it.
+    pub fn on_write(&mut self, ok: bool) {
+        let c = self.tracker.counters_mut();
+        if ok {
+            c.sent += 1;
+        } else {
+            c.send_errors += 1;
+        }
+    }
+
+    /// When `poll_transmit` or `close_status` next has something new without new input; `None`: wait for input.
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        if !self.open {
+            return None;
+        }
+        match self.closing {
+            Closing::Pending {
+                seq: None, since, ..
+            } => return Some(since),
+            Closing::Pending { deadline, .. } => return Some(deadline),
+            Closing::Done(_) => return None,
+            Closing::Open => {}
+        }
+        if let Some(w) = self.pending
+            && self.session_ok
+        {
+            return Some(w.at);
+        }
+        // The next Hello is due when it is scheduled and the link is (or will be) down.
+        let hello = self.next_hello?;
+        match self.up_until() {
+            Some(t) => Some(hello.max(t + Duration::from_nanos(1))),
+            None => Some(hello),
+        }
+    }
+
+    fn up_until(&self) -> Option<Instant> {
+        if !self.session_ok {
+            return None;
+        }
+        self.latest.map(|(_, t)| t + self.config.silence_timeout)
+    }
+
+    fn is_up(&self, now: Instant) -> bool {
+        self.tracker.is_up(now)
+    }
+
+    /// Start closing at `now`: queue the disabling last-words command (if there is a session to tell).
+    pub fn close(&mut self, now: Instant) {
+        if self.closing != Closing::Open {
+            return;
+        }
+        self.pending = None;
+        self.closing = if self.open && self.session_ok {
+            Closing::Pending {
+                seq: None,
+                since: now,
+                deadline: now + LAST_WORDS_TIMEOUT,
+            }
+        } else {
+            Closing::Done(CloseStatus::NothingToSay)
+        };
+    }
+
+    /// Where closing has got to at `now`.
+    pub fn close_status(&mut self, now: Instant) -> CloseStatus {
+        match self.closing {
+            Closing::Open => CloseStatus::Open,
+            Closing::Pending { deadline, .. } if now >= deadline => {
+                self.closing = Closing::Done(CloseStatus::TimedOut);
+                CloseStatus::TimedOut
+            }
+            Closing::Pending { .. } => CloseStatus::Pending,
+            Closing::Done(s) => s,
+        }
+    }
+
+    /// The newest accepted sample and its age at `now` (`None` before the first).
+    pub fn latest(&self, now: Instant) -> Option<Received<ArmReading>> {
+        self.latest.map(|(value, at)| Received {
+            value,
+            at,
+            age: now.saturating_duration_since(at),
+        })
+    }
+
+    /// Health snapshot at `now`.
+    pub fn health(&mut self, now: Instant) -> LinkHealth {
+        self.tracker.snapshot(now)
+    }
+
+    /// What the firmware said in its last HelloAck.
+    pub fn firmware(&self) -> Option<HelloAck> {
+        self.firmware
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::arm::{STATUS_ENABLED, encode};
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn frames(buf: &[u8]) -> Vec<Message> {
+        let mut d = Decoder::new();
+        let mut v = Vec::new();
+        d.decode(buf, |m| v.push(m));
+        v
+    }
+
+    fn transmit(s: &mut ArmSession, now: Instant) -> Vec<Message> {
+        let mut all = Vec::new();
+        let mut buf = Vec::new();
+        while s.poll_transmit(now, &mut buf) {
+            s.on_write(true);
+            all.extend(frames(&buf));
+        }
+        all
+    }
+
+    fn wire(m: Message) -> Vec<u8> {
+        let mut v = Vec::new();
+        encode(&m, &mut v);
+        v
+    }
+
+    fn ack(version: u8) -> Vec<u8> {
+        wire(Message::HelloAck(HelloAck {
+            version,
+            firmware: 1,
+            rate_hz: 1000,
+            watchdog_ms: 50,
+        }))
+    }
+
+    fn sample(seq: u16, cmd_seq: u16) -> Vec<u8> {
+        wire(Message::Sample(Sample {
+            seq,
+            time_us: u32::from(seq) * 1000,
+            counts: [0; 3],
+            grip: 800,
+            status: STATUS_ENABLED,
+            cmd_seq,
+        }))
+    }
+
+    fn up(t0: Instant) -> ArmSession {
+        let mut s = ArmSession::new(ArmSessionConfig::default());
+        s.port_opened(t0);
+        assert_eq!(transmit(&mut s, t0).len(), 1);
+        s.handle_bytes(t0, &ack(PROTOCOL_VERSION));
+        s.handle_bytes(t0, &sample(1, 0));
+        assert!(s.health(t0).up);
+        s
+    }
+
+    #[test]
+    fn hello_at_open_then_every_interval_while_down() {
+        let t0 = Instant::now();
+        let mut s = ArmSession::new(ArmSessionConfig::default());
+        assert_eq!(s.poll_timeout(), None, "no port, nothing to do");
+        s.port_opened(t0);
+        assert_eq!(s.poll_timeout(), Some(t0));
+        assert_eq!(
+            transmit(&mut s, t0),
+            [Message::Hello(Hello {
+                version: PROTOCOL_VERSION
+            })]
+        );
+        assert!(transmit(&mut s, t0 + 99 * MS).is_empty());
+        assert_eq!(s.poll_timeout(), Some(t0 + 100 * MS));
+        assert_eq!(transmit(&mut s, t0 + 100 * MS).len(), 1);
+        assert_eq!(s.health(t0).sent, 2);
+    }
+
+    #[test]
+    fn a_command_is_sent_once_and_only_in_a_session() {
+        let t0 = Instant::now();
+        let mut s = ArmSession::new(ArmSessionConfig::default());
+        s.port_opened(t0);
+        transmit(&mut s, t0);
+        s.set_command(t0, [1.0; 3], true);
+        assert!(transmit(&mut s, t0).is_empty(), "no session: dropped");
+        let mut s = up(t0);
+        s.set_command(t0, [0.5, 0.0, 0.0], true);
+        s.set_command(t0, [0.25, 0.0, 0.0], true); // replaces the unsent one
+        assert_eq!(s.poll_timeout(), Some(t0));
+        let sent = transmit(&mut s, t0);
+        let [Message::Command(c)] = sent[..] else {
+            panic!("{sent:?}")
+        };
+        assert_eq!(c.seq, 1);
+        assert!((c.duty_f64()[0] - 0.25).abs() < 1e-4 && c.enabled());
+        assert!(transmit(&mut s, t0 + MS).is_empty(), "never repeated");
+    }
+
+    #[test]
+    fn silence_means_down_and_hello_again() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        assert!(
+            transmit(&mut s, t0 + 50 * MS).is_empty(),
+            "still up at 50 ms"
+        );
+        let wake = s.poll_timeout().unwrap();
+        assert!(wake > t0 + 50 * MS && wake <= t0 + 100 * MS, "{wake:?}");
+        assert_eq!(transmit(&mut s, t0 + 100 * MS).len(), 1, "Hello");
+        assert!(!s.health(t0 + 100 * MS).up);
+    }
+
+    #[test]
+    fn version_mismatch_keeps_down_and_samples_are_foreign() {
+        let t0 = Instant::now();
+        let mut s = ArmSession::new(ArmSessionConfig::default());
+        s.port_opened(t0);
+        transmit(&mut s, t0);
+        s.handle_bytes(t0, &ack(PROTOCOL_VERSION + 1));
+        s.handle_bytes(t0, &sample(1, 0));
+        let h = s.health(t0);
+        assert!(h.version_mismatch && !h.up && !h.connected && h.foreign == 1);
+        assert!(s.latest(t0).is_none());
+        assert_eq!(s.firmware().unwrap().version, PROTOCOL_VERSION + 1);
+    }
+
+    #[test]
+    fn seq_filter_counts_gaps_and_stale() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        s.handle_bytes(t0, &sample(4, 0)); // 2 and 3 lost
+        s.handle_bytes(t0, &sample(3, 0)); // reordered
+        // 5 truncated (a delimiter in the middle, as from a line glitch): costs only itself.
+        s.handle_bytes(t0, &[&sample(5, 0)[..3], &[0], &sample(6, 0)[..]].concat());
+        let h = s.health(t0);
+        assert_eq!((h.frames, h.lost, h.stale), (3, 3, 1), "{h:?}");
+        assert_eq!(h.framing_errors + h.crc_errors + h.malformed, 1, "{h:?}");
+        assert_eq!(s.latest(t0 + MS).unwrap().value.sample.seq, 6);
+        assert_eq!(s.latest(t0 + MS).unwrap().age, MS);
+    }
+
+    #[test]
+    fn close_sends_last_words_and_waits_for_the_echo_or_times_out() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        s.set_command(t0, [1.0; 3], true);
+        s.close(t0);
+        assert_eq!(s.close_status(t0), CloseStatus::Pending);
+        assert!(s.poll_timeout().unwrap() <= t0);
+        let sent = transmit(&mut s, t0);
+        let [Message::Command(c)] = sent[..] else {
+            panic!("{sent:?}")
+        };
+        assert!(
+            !c.enabled() && c.duty == [0; 3],
+            "the queued command is dropped"
+        );
+        s.set_command(t0, [1.0; 3], true);
+        assert!(transmit(&mut s, t0).is_empty(), "nothing after last words");
+        assert_eq!(s.poll_timeout(), Some(t0 + LAST_WORDS_TIMEOUT));
+        s.handle_bytes(t0 + MS, &sample(2, c.seq.wrapping_sub(1)));
+        assert_eq!(s.close_status(t0 + MS), CloseStatus::Pending);
+        s.handle_bytes(t0 + MS, &sample(3, c.seq));
+        assert_eq!(s.close_status(t0 + MS), CloseStatus::Echoed);
+
+        let mut s = up(t0);
+        s.close(t0);
+        transmit(&mut s, t0);
+        assert_eq!(s.close_status(t0 + 49 * MS), CloseStatus::Pending);
+        assert_eq!(s.close_status(t0 + 50 * MS), CloseStatus::TimedOut);
+
+        let mut s = ArmSession::new(ArmSessionConfig::default());
+        s.close(t0);
+        assert_eq!(s.close_status(t0), CloseStatus::NothingToSay);
+    }
+
+    #[test]
+    fn reopening_drops_the_queued_command_and_greets_again() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        s.set_command(t0, [1.0; 3], true);
+        s.port_closed();
+        assert!(!s.health(t0).connected);
+        s.port_opened(t0 + MS);
+        assert_eq!(
+            transmit(&mut s, t0 + MS),
+            [Message::Hello(Hello {
+                version: PROTOCOL_VERSION
+            })]
+        );
+        s.handle_bytes(t0 + MS, &ack(PROTOCOL_VERSION));
+        assert!(
+            transmit(&mut s, t0 + MS).is_empty(),
+            "the old command is stale"
+        );
+    }
+}
