@@ -57,6 +57,44 @@ pub fn encode(data: &[u8], out: &mut Vec<u8>) {
     out.push(0);
 }
 
+/// Write the COBS encoding of `data` and its `0x00` delimiter into `out`; returns the length.
+///
+/// The allocation-free form of [`encode`], for firmware-style code with a
+/// fixed buffer; an `out` shorter than [`max_encoded_len`] may not fit.
+pub fn encode_to_slice(data: &[u8], out: &mut [u8]) -> Result<usize, CobsError> {
+    let mut code_at = 0;
+    let mut n = 1;
+    let mut code: u8 = 1;
+    let put = |out: &mut [u8], i: usize, b: u8| -> Result<(), CobsError> {
+        *out.get_mut(i).ok_or(CobsError::Overflow)? = b;
+        Ok(())
+    };
+    put(out, 0, 0)?;
+    for &b in data {
+        if b == 0 {
+            put(out, code_at, code)?;
+            code_at = n;
+            put(out, n, 0)?;
+            n += 1;
+            code = 1;
+        } else {
+            put(out, n, b)?;
+            n += 1;
+            code += 1;
+            if code == 0xFF {
+                put(out, code_at, code)?;
+                code_at = n;
+                put(out, n, 0)?;
+                n += 1;
+                code = 1;
+            }
+        }
+    }
+    put(out, code_at, code)?;
+    put(out, n, 0)?;
+    Ok(n + 1)
+}
+
 /// Decode one encoded frame (without its delimiter) into `out`; returns the decoded length.
 pub fn decode(src: &[u8], out: &mut [u8]) -> Result<usize, CobsError> {
     let mut i = 0;
@@ -96,6 +134,13 @@ mod tests {
         assert_eq!(enc.last(), Some(&0));
         assert!(!enc[..enc.len() - 1].contains(&0));
         assert!(enc.len() <= max_encoded_len(data.len()));
+        let mut fixed = vec![0xEE; max_encoded_len(data.len())];
+        let m = encode_to_slice(data, &mut fixed).unwrap();
+        assert_eq!(fixed[..m], enc[..], "the slice encoder agrees");
+        assert_eq!(
+            encode_to_slice(data, &mut fixed[..m - 1]),
+            Err(CobsError::Overflow)
+        );
         let mut out = vec![0; data.len() + 1];
         let n = decode(&enc[..enc.len() - 1], &mut out).unwrap();
         out.truncate(n);

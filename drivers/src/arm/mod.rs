@@ -177,6 +177,16 @@ pub fn encode(msg: &Message, out: &mut Vec<u8>) {
     cobs::encode(&raw[..n], out);
 }
 
+/// Write the wire encoding of `msg` (COBS, delimiter included) into a fixed buffer; returns the length.
+///
+/// The allocation-free form of [`encode`], for the firmware side.
+pub fn encode_to_slice(msg: &Message, out: &mut [u8; MAX_WIRE_FRAME]) -> usize {
+    let mut raw = [0u8; MAX_FRAME];
+    let n = raw_frame(msg, &mut raw);
+    // MAX_WIRE_FRAME is the encoded size of MAX_FRAME bytes: every frame fits.
+    cobs::encode_to_slice(&raw[..n], out).unwrap_or(0)
+}
+
 /// The decoded (pre-COBS) bytes of `msg`, CRC included; returns the length.
 ///
 /// [`encode`] is this followed by [`cobs::encode`]; it is public so a test or

@@ -4,7 +4,8 @@
 //! `drivers` from the device's side over a real pseudo-terminal or UDP
 //! socket, and drives a plant from [`crate::plant`].
 //!
-//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog).
+//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog); its rules
+//!   are the sans-IO [`firmware::session`], the pty thread only its adapter.
 //! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
 
