@@ -9,6 +9,7 @@ use crate::gains::{Drive, GainError, Gains, Mode};
 use crate::kinematics;
 use crate::mapping::{self, MappingSigns, VehicleCommand};
 use crate::params::{ArmGeometry, G, MAX_SENSORS, Phantom15, RangeSensor};
+use crate::plausibility::ArmLimits;
 use crate::supervisor::{Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor};
 
 /// Fixed configuration of a controller (not live-tunable).
@@ -33,6 +34,8 @@ pub struct Config {
     pub accel_at_rest: [f64; 3],
     /// Dead-reckoning tuning.
     pub estimator: EstimatorParams,
+    /// Joint ranges and speed an arm reading must stay within (else `Fault`).
+    pub arm_limits: ArmLimits,
 }
 
 impl Default for Config {
@@ -53,6 +56,7 @@ impl Default for Config {
             force_limit: 8.5,
             accel_at_rest: [0.0, 0.0, G],
             estimator: EstimatorParams::default(),
+            arm_limits: ArmLimits::default(),
         }
     }
 }
@@ -232,6 +236,10 @@ impl Controller {
         let qd = Vector3::from(inputs.qd);
         let q_home = Vector3::from(cfg.q_home);
         let q_ok = inputs.q.iter().all(|v| v.is_finite());
+        // A stale reading is the link's fault, reported as such; a NaN is named first.
+        let arm_implausible = (inputs.arm_link_up && non_finite.is_none())
+            .then(|| cfg.arm_limits.check(&inputs.q, &inputs.qd))
+            .flatten();
         let at_home =
             q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
 
@@ -241,6 +249,7 @@ impl Controller {
             arm_link_up: inputs.arm_link_up,
             vehicle_link_up: inputs.vehicle_link_up,
             non_finite,
+            arm_implausible,
             drive: self.mode.drive,
             grip_mode: self.mode.grip,
             grip: inputs.grip,

@@ -11,6 +11,7 @@
 //! - [`forces`]: feed-forward, acceleration, obstacle and home terms, clamp, PWM (spec §4).
 //! - [`estimator`]: dead-reckoning from the IMU with bounded drift (spec §1).
 //! - [`gains`]: live gains with safe ranges, and the mode switches.
+//! - [`plausibility`]: joint ranges and speeds an arm reading must stay within.
 //! - [`supervisor`]: the safety state machine.
 //! - [`controller`]: one tick of all of the above.
 
@@ -21,6 +22,7 @@ pub mod gains;
 pub mod kinematics;
 pub mod mapping;
 pub mod params;
+pub mod plausibility;
 pub mod supervisor;
 
 pub use controller::{Config, Controller, Inputs, ObstacleWarning, Outputs};

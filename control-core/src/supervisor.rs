@@ -10,8 +10,8 @@
 //! | `Fault` | zero | zero |
 //!
 //! Priorities, highest first: an e-stop request latches `EStopped`; while
-//! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input
-//! or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
+//! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input,
+//! an implausible arm reading or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
 //! (grip off, or its signal lost) is `Homing` if it was driving, else
 //! `Disarmed`. `Driving` is entered only with the handle inside the home dead
 //! band, like an RC transmitter refusing to arm off-centre, and is kept while
@@ -20,6 +20,7 @@
 use serde::Serialize;
 
 use crate::gains::{Drive, GripMode};
+use crate::plausibility::Implausible;
 
 /// Supervisor state.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -33,7 +34,7 @@ pub enum State {
     Homing,
     /// Emergency stop, latched until an accepted reset.
     EStopped,
-    /// A link is down or an input is not finite.
+    /// A link is down, an input is not finite, or the arm's reading is implausible.
     Fault,
 }
 
@@ -96,6 +97,13 @@ pub enum Reason {
         /// Which one.
         input: Input,
     },
+    /// The arm reported a joint angle or speed the arm cannot have.
+    ArmImplausible {
+        /// Which joint (0…2).
+        joint: u8,
+        /// Which check it failed.
+        check: Implausible,
+    },
     /// The e-stop was reset.
     ResetAccepted,
 }
@@ -113,6 +121,9 @@ impl std::fmt::Display for Reason {
             Reason::ArmLinkDown => write!(f, "arm link down"),
             Reason::VehicleLinkDown => write!(f, "vehicle link down"),
             Reason::NonFinite { input } => write!(f, "non-finite input: {input}"),
+            Reason::ArmImplausible { joint, check } => {
+                write!(f, "implausible arm reading: joint {joint} {check}")
+            }
             Reason::ResetAccepted => write!(f, "e-stop reset"),
         }
     }
@@ -133,6 +144,13 @@ pub enum ResetRefusal {
         /// Which one.
         input: Input,
     },
+    /// The arm's reading is implausible.
+    ArmImplausible {
+        /// Which joint (0…2).
+        joint: u8,
+        /// Which check it failed.
+        check: Implausible,
+    },
     /// An e-stop was requested in the same tick.
     EStopRequested,
 }
@@ -147,6 +165,9 @@ impl std::fmt::Display for ResetRefusal {
             ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
             ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
             ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+            ResetRefusal::ArmImplausible { joint, check } => {
+                write!(f, "the arm's reading is implausible: joint {joint} {check}")
+            }
             ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
         }
     }
@@ -165,6 +186,8 @@ pub struct Observation {
     pub vehicle_link_up: bool,
     /// The first non-finite input, if any.
     pub non_finite: Option<Input>,
+    /// The first arm joint whose reading is implausible, and why.
+    pub arm_implausible: Option<(u8, Implausible)>,
     /// The drive mode.
     pub drive: Drive,
     /// The grip mode.
@@ -217,6 +240,8 @@ impl Supervisor {
             Some(ResetRefusal::EStopRequested)
         } else if let Some(input) = o.non_finite {
             Some(ResetRefusal::NonFinite { input })
+        } else if let Some((joint, check)) = o.arm_implausible {
+            Some(ResetRefusal::ArmImplausible { joint, check })
         } else if !o.arm_link_up {
             Some(ResetRefusal::ArmLinkDown)
         } else if !o.vehicle_link_up {
@@ -271,6 +296,9 @@ impl Supervisor {
         }
         if let Some(input) = o.non_finite {
             return (State::Fault, Reason::NonFinite { input });
+        }
+        if let Some((joint, check)) = o.arm_implausible {
+            return (State::Fault, Reason::ArmImplausible { joint, check });
         }
         if !o.arm_link_up {
             return (State::Fault, Reason::ArmLinkDown);

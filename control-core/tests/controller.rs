@@ -279,6 +279,78 @@ fn every_non_finite_input_faults_names_it_and_commands_zero() {
 }
 
 #[test]
+fn an_implausible_arm_reading_faults_names_the_joint_and_commands_zero() {
+    use control_core::plausibility::{ArmLimits, Implausible};
+    // counts[2] = 2^31 − 1 through the default drive: θ3 ≈ 294 125 rad, finite.
+    let wild = f64::from(i32::MAX) * std::f64::consts::TAU / (4096.0 * 11.2);
+    assert!((wild - 294_125.0).abs() < 1.0, "{wild}");
+    type Tamper = fn(&mut Inputs, f64);
+    let cases: [(Tamper, u8, Implausible); 3] = [
+        (|i, w| i.q[2] = w, 2, Implausible::OutOfRange),
+        (|i, _| i.q[0] = -2.0, 0, Implausible::OutOfRange),
+        (|i, _| i.qd[1] = 80.0, 1, Implausible::TooFast),
+    ];
+    for (tamper, joint, check) in cases {
+        let mut c = armed();
+        let driving = run(&mut c, &pushed(0.4), 500);
+        assert!(driving.command.v > 0.0 && driving.pwm.iter().any(|d| d.abs() > 0.0));
+        let mut inputs = pushed(0.4);
+        tamper(&mut inputs, wild);
+        let out = run(&mut c, &inputs, 500);
+        assert_eq!(out.state, State::Fault, "{check:?}");
+        assert_eq!(out.reason, Reason::ArmImplausible { joint, check });
+        assert_all_zero(&out, "implausible arm");
+        // A reset cannot clear it either.
+        let out = c.step(
+            &Inputs {
+                estop: true,
+                ..inputs
+            },
+            DT,
+        );
+        assert_eq!(out.state, State::EStopped);
+        let out = c.step(
+            &Inputs {
+                reset: true,
+                ..inputs
+            },
+            DT,
+        );
+        assert_eq!(
+            out.reset,
+            Some(Err(ResetRefusal::ArmImplausible { joint, check }))
+        );
+    }
+    // Like any fault it clears with the reading, and driving resumes only through home.
+    let mut c = armed();
+    let mut inputs = pushed(0.4);
+    inputs.q[2] = wild;
+    run(&mut c, &inputs, 10);
+    let out = run(&mut c, &pushed(0.4), 10);
+    assert_eq!(out.state, State::Disarmed);
+    assert_eq!(out.command, VehicleCommand::ZERO);
+    assert_eq!(run(&mut c, &Inputs::default(), 1).state, State::Driving);
+    // The limits are the controller's configuration.
+    let cfg = Config {
+        arm_limits: ArmLimits {
+            joint_limits_rad: [[-0.1, 0.1]; 3],
+            ..ArmLimits::default()
+        },
+        ..Config::default()
+    };
+    let mut c = Controller::new(cfg);
+    c.set_mode(driving_mode());
+    let out = c.step(&pushed(0.4), DT);
+    assert_eq!(
+        out.reason,
+        Reason::ArmImplausible {
+            joint: 2,
+            check: Implausible::OutOfRange
+        }
+    );
+}
+
+#[test]
 fn ranges_beyond_the_configured_sensors_are_ignored() {
     let mut c = armed();
     let mut inputs = Inputs::default();

@@ -1,6 +1,7 @@
 //! Every supervisor transition, table-driven, refusals and NaN included.
 
 use control_core::gains::{Drive, GripMode};
+use control_core::plausibility::Implausible;
 use control_core::supervisor::{
     Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor,
 };
@@ -13,6 +14,7 @@ fn ok() -> Observation {
         arm_link_up: true,
         vehicle_link_up: true,
         non_finite: None,
+        arm_implausible: None,
         drive: Drive::Full,
         grip_mode: GripMode::Sensor,
         grip: Some(true),
@@ -300,6 +302,44 @@ fn table() -> Vec<Row> {
             Reason::EStop,
         ));
     }
+    for from in [Disarmed, Driving, Homing, Fault] {
+        rows.push(row(
+            "implausible arm reading → fault",
+            from,
+            Observation {
+                arm_implausible: Some((1, Implausible::TooFast)),
+                ..ok()
+            },
+            Fault,
+            Reason::ArmImplausible {
+                joint: 1,
+                check: Implausible::TooFast,
+            },
+        ));
+    }
+    rows.push(row(
+        "a NaN is named before an implausible reading",
+        Driving,
+        Observation {
+            non_finite: nan,
+            arm_implausible: Some((1, Implausible::TooFast)),
+            ..ok()
+        },
+        Fault,
+        Reason::NonFinite {
+            input: Input::Gyro(2),
+        },
+    ));
+    rows.push(row(
+        "an implausible reading does not release a latched e-stop",
+        EStopped,
+        Observation {
+            arm_implausible: Some((0, Implausible::OutOfRange)),
+            ..ok()
+        },
+        EStopped,
+        Reason::EStop,
+    ));
     let refusals = [
         (
             "reset refused off home",
@@ -330,6 +370,17 @@ fn table() -> Vec<Row> {
             },
             ResetRefusal::NonFinite {
                 input: Input::Gyro(2),
+            },
+        ),
+        (
+            "reset refused on an implausible arm reading",
+            Observation {
+                arm_implausible: Some((2, Implausible::OutOfRange)),
+                ..ok()
+            },
+            ResetRefusal::ArmImplausible {
+                joint: 2,
+                check: Implausible::OutOfRange,
             },
         ),
         (

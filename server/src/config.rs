@@ -125,9 +125,21 @@ pub struct ArmConfig {
     pub steer_sign: f64,
     /// Sign of the speed mapping, +1 or −1.
     pub speed_sign: f64,
+    /// `[min, max]` of each joint angle, rad; a reading outside is a `Fault`.
+    pub joint_limits_rad: [[f64; 2]; 3],
+    /// Fastest plausible joint speed, rad/s; a faster reported rate is a `Fault`.
+    pub max_joint_speed_rad_s: f64,
 }
 
 impl ArmConfig {
+    /// The plausibility limits these keys describe.
+    pub fn limits(&self) -> control_core::plausibility::ArmLimits {
+        control_core::plausibility::ArmLimits {
+            joint_limits_rad: self.joint_limits_rad,
+            max_joint_speed: self.max_joint_speed_rad_s,
+        }
+    }
+
     /// The mapping signs these keys describe.
     pub fn signs(&self) -> control_core::MappingSigns {
         control_core::MappingSigns {
@@ -142,6 +154,7 @@ impl Default for ArmConfig {
         let g = ArmGeometry::default();
         let c = control_core::Config::default();
         let p = control_core::params::Phantom15::cavusoglu();
+        let limits = control_core::plausibility::ArmLimits::default();
         Self {
             port: "/dev/ttyACM0".into(),
             baud: 115_200,
@@ -157,6 +170,8 @@ impl Default for ArmConfig {
             grip_released_below: 400,
             steer_sign: c.signs.steer,
             speed_sign: c.signs.speed,
+            joint_limits_rad: limits.joint_limits_rad,
+            max_joint_speed_rad_s: limits.max_joint_speed,
         }
     }
 }
@@ -367,6 +382,27 @@ impl Config {
                 ));
             }
         }
+        for (i, [lo, hi]) in a.joint_limits_rad.iter().enumerate() {
+            let key = format!("arm.joint_limits_rad[{i}]");
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(bad(
+                    &key,
+                    format!("must be [min, max] with min < max, got [{lo}, {hi}]"),
+                ));
+            }
+            if !(*lo..=*hi).contains(&a.q_home[i]) {
+                return Err(bad(
+                    &format!("arm.q_home[{i}]"),
+                    format!("must lie inside {key} = [{lo}, {hi}], got {}", a.q_home[i]),
+                ));
+            }
+        }
+        check_range(
+            "arm.max_joint_speed_rad_s",
+            a.max_joint_speed_rad_s,
+            0.1,
+            1000.0,
+        )?;
         if a.grip_held_above > 1023 || a.grip_released_below >= a.grip_held_above {
             return Err(bad(
                 "arm.grip_released_below",
@@ -425,6 +461,7 @@ impl Config {
             q_home: self.arm.q_home,
             signs: self.arm.signs(),
             force_limit: self.arm.force_limit,
+            arm_limits: self.arm.limits(),
             accel_at_rest: self.vehicle.accel_at_rest,
             n_sensors: self.vehicle.sensors.len(),
             ..control_core::Config::default()
@@ -504,6 +541,21 @@ mod tests {
         assert_eq!(c.server.telemetry_hz, 50.0);
         assert_eq!(c.vehicle.sensors.len(), 4);
         assert_eq!(c.initial_gains().unwrap(), Gains::default());
+        assert_eq!(
+            c.core_config().arm_limits,
+            control_core::plausibility::ArmLimits::default()
+        );
+    }
+
+    #[test]
+    fn arm_limits_come_through() {
+        let c = Config::parse(
+            "[arm]\njoint_limits_rad = [[-1.0, 1.0], [-0.5, 0.5], [-0.25, 2.0]]\nmax_joint_speed_rad_s = 20.0\n",
+        )
+        .unwrap();
+        let l = c.core_config().arm_limits;
+        assert_eq!(l.joint_limits_rad[2], [-0.25, 2.0]);
+        assert_eq!(l.max_joint_speed, 20.0);
     }
 
     #[test]
@@ -528,6 +580,18 @@ mod tests {
             ("[mode]\ndrive = \"fast\"\n", "mode.drive"),
             ("[arm]\nsteer_sign = 0.5\n", "arm.steer_sign"),
             ("[arm]\nspeed_sign = 0\n", "arm.speed_sign"),
+            (
+                "[arm]\njoint_limits_rad = [[1.0, -1.0], [-1.0, 1.0], [-1.0, 1.0]]\n",
+                "arm.joint_limits_rad[0]",
+            ),
+            (
+                "[arm]\njoint_limits_rad = [[-1.0, 1.0], [0.5, 1.0], [-1.0, 1.0]]\n",
+                "arm.q_home[1]",
+            ),
+            (
+                "[arm]\nmax_joint_speed_rad_s = 0.0\n",
+                "arm.max_joint_speed_rad_s",
+            ),
             (
                 "[[vehicle.sensors]]\nbearing = 0.0\nthreshold = 9.0\n",
                 "vehicle.sensors[0].threshold",

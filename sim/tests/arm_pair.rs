@@ -243,3 +243,92 @@ fn sequence_gaps_are_counted_as_lost() {
     assert_eq!(h.dropped(), 0, "a gap is not a damaged frame");
     assert!(h.up);
 }
+
+/// The gateway's tick, as `server::control` runs it: the arm session's newest
+/// reading into the control law, its duties back to the session (enabled
+/// unless stopped or faulted). The vehicle side is healthy and idle.
+fn control_tick(
+    p: &mut Pair<SpinArm>,
+    ctl: &mut control_core::Controller,
+) -> control_core::Outputs {
+    use control_core::{Inputs, State};
+    let now = p.now();
+    let mut inputs = Inputs {
+        arm_link_up: p.gw.health(now).up,
+        ..Inputs::default()
+    };
+    if let Some(r) = p.gw.latest(now) {
+        inputs.q = r.value.joints.q;
+        inputs.qd = r.value.joints.qd;
+        inputs.grip = r.value.joints.grip;
+    }
+    let out = ctl.step(&inputs, 0.001);
+    let motors = !matches!(out.state, State::EStopped | State::Fault);
+    p.gw.set_command(now, out.pwm, motors);
+    p.advance(MS);
+    out
+}
+
+#[test]
+fn an_overflowed_encoder_count_faults_and_zeroes_car_and_motors() {
+    use control_core::plausibility::Implausible;
+    use control_core::{Config, Controller, Drive, Mode, Reason, State, VehicleCommand};
+    let mut p = up();
+    let cfg = Config::default();
+    let mut ctl = Controller::new(cfg);
+    ctl.set_mode(Mode {
+        drive: Drive::Full,
+        ..Mode::default()
+    });
+    // A hand holds the handle at home, then pushes the throttle joint 0.4 rad over 400 ms.
+    let counts_per_rad = 4096.0 * 11.2 / std::f64::consts::TAU;
+    p.fw.plant_mut().counts_override = Some([0; 3]);
+    assert_eq!(control_tick(&mut p, &mut ctl).state, State::Driving);
+    let mut out = control_tick(&mut p, &mut ctl);
+    for k in 1..=400 {
+        let q3 = cfg.signs.speed * 0.4 * f64::from(k) / 400.0;
+        p.fw.plant_mut().counts_override = Some([0, 0, (q3 * counts_per_rad).round() as i32]);
+        out = control_tick(&mut p, &mut ctl);
+    }
+    for _ in 0..300 {
+        out = control_tick(&mut p, &mut ctl);
+    }
+    assert_eq!(out.state, State::Driving, "{:?}", out.reason);
+    assert!(out.command.v > 0.5, "{:?}", out.command);
+    assert!(out.pwm.iter().any(|d| d.abs() > 0.01), "{:?}", out.pwm);
+    assert!(p.fw.stats().enabled);
+
+    // A sample with a valid CRC and counts[2] = 2^31 − 1: θ3 ≈ 294 125 rad.
+    p.fw.plant_mut().counts_override = Some([0, 0, i32::MAX]);
+    let mut faulted = None;
+    for _ in 0..500 {
+        out = control_tick(&mut p, &mut ctl);
+        faulted = faulted.or((out.state == State::Fault).then_some(out));
+    }
+    let r = p.gw.latest(p.now()).unwrap().value;
+    assert_eq!(
+        r.sample.counts[2],
+        i32::MAX,
+        "the sample was accepted as valid"
+    );
+    assert!((r.joints.q[2] - 294_125.0).abs() < 1.0, "{:?}", r.joints.q);
+    let first = faulted.expect("a fault");
+    for o in [first, out] {
+        assert_eq!(o.state, State::Fault);
+        assert_eq!(
+            o.reason,
+            Reason::ArmImplausible {
+                joint: 2,
+                check: Implausible::OutOfRange
+            }
+        );
+        assert_eq!(o.command, VehicleCommand::ZERO);
+        assert_eq!(o.pwm, [0.0; 3]);
+    }
+    // What reached the motors: zero duties, drivers disabled.
+    let s = p.fw.stats();
+    assert!(!s.enabled && !s.watchdog_active, "{s:?}");
+    assert_eq!(s.duty, [0.0; 3]);
+    let last = *p.commands_sent().last().unwrap();
+    assert!(!last.enabled() && last.duty == [0; 3], "{last:?}");
+}
