@@ -21,9 +21,11 @@
 //! which the threads hold only while the session handles one read or produces
 //! one frame (microseconds). Dropping the handle runs the session's `close`:
 //! one disabling command, and the port stays open until the firmware echoes it
-//! or [`LAST_WORDS_TIMEOUT`] passes.
+//! or [`LAST_WORDS_TIMEOUT`](super::session::LAST_WORDS_TIMEOUT) (50 ms) passes.
 
-use super::session::{ArmSession, ArmSessionConfig, LAST_WORDS_TIMEOUT};
+use super::HelloAck;
+use super::joints::JointConfig;
+use super::session::{ArmSession, ArmSessionConfig};
 use crate::health::{LinkHealth, Received};
 use crate::slot::{Slot, lock};
 use serialport::{ClearBuffer, SerialPort, TTYPort};
@@ -34,8 +36,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use super::HelloAck;
-use super::joints::JointConfig;
 pub use super::session::ArmReading;
 
 /// How to reach the arm controller.
@@ -262,7 +262,7 @@ fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
         }
         // Write everything the session has for now, one frame at a time.
         while lock(&sh.session).poll_transmit(Instant::now(), &mut out) {
-            let ok = write(port, &out);
+            let ok = port.write_all(&out);
             lock(&sh.session).on_write(ok.is_ok());
             if let Err(e) = ok {
                 tracing::debug!(error = %e, "arm port write failed");
@@ -285,7 +285,7 @@ fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
                 return;
             }
             // Waiting for the echo, which the reader sees.
-            thread::sleep(Duration::from_millis(1).min(LAST_WORDS_TIMEOUT));
+            thread::sleep(Duration::from_millis(1));
             continue;
         }
         let wait = wake.map_or(IDLE_WAIT, |t| {
@@ -296,8 +296,4 @@ fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
             lock(&sh.session).set_command(Instant::now(), w.duty, w.enable);
         }
     }
-}
-
-fn write(port: &mut TTYPort, frame: &[u8]) -> io::Result<()> {
-    port.write_all(frame)
 }
