@@ -10,8 +10,8 @@
 //! | `Fault` | zero | zero |
 //!
 //! Priorities, highest first: an e-stop request latches `EStopped`; while
-//! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input
-//! or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
+//! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input,
+//! an implausible arm reading or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
 //! (grip off, or its signal lost) is `Homing` if it was driving, else
 //! `Disarmed`. `Driving` is entered only with the handle inside the home dead
 //! band, like an RC transmitter refusing to arm off-centre, and is kept while
@@ -20,6 +20,7 @@
 use serde::Serialize;
 
 use crate::gains::{Drive, GripMode};
+use crate::plausibility::Implausible;
 
 /// Supervisor state.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -33,7 +34,7 @@ pub enum State {
     Homing,
     /// Emergency stop, latched until an accepted reset.
     EStopped,
-    /// A link is down or an input is not finite.
+    /// A link is down, an input is not finite, or the arm's reading is implausible.
     Fault,
 }
 
@@ -96,6 +97,13 @@ pub enum Reason {
         /// Which one.
         input: Input,
     },
+    /// The arm reported a joint angle or speed the arm cannot have.
+    ArmImplausible {
+        /// Which joint (0…2).
+        joint: u8,
+        /// Which check it failed.
+        check: Implausible,
+    },
     /// The car stopped reporting a configured range sensor (never read as "clear road").
     SensorMissing {
         /// The first sensor missing, by index in the configuration.
@@ -118,6 +126,9 @@ impl std::fmt::Display for Reason {
             Reason::ArmLinkDown => write!(f, "arm link down"),
             Reason::VehicleLinkDown => write!(f, "vehicle link down"),
             Reason::NonFinite { input } => write!(f, "non-finite input: {input}"),
+            Reason::ArmImplausible { joint, check } => {
+                write!(f, "implausible arm reading: joint {joint} {check}")
+            }
             Reason::SensorMissing { sensor } => {
                 write!(f, "range sensor {sensor} not reported by the car")
             }
@@ -141,6 +152,13 @@ pub enum ResetRefusal {
         /// Which one.
         input: Input,
     },
+    /// The arm's reading is implausible.
+    ArmImplausible {
+        /// Which joint (0…2).
+        joint: u8,
+        /// Which check it failed.
+        check: Implausible,
+    },
     /// A configured range sensor is not reported.
     SensorMissing {
         /// The first one missing.
@@ -160,6 +178,9 @@ impl std::fmt::Display for ResetRefusal {
             ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
             ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
             ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+            ResetRefusal::ArmImplausible { joint, check } => {
+                write!(f, "the arm's reading is implausible: joint {joint} {check}")
+            }
             ResetRefusal::SensorMissing { sensor } => {
                 write!(f, "range sensor {sensor} is not reported by the car")
             }
@@ -181,6 +202,8 @@ pub struct Observation {
     pub vehicle_link_up: bool,
     /// The first non-finite input, if any.
     pub non_finite: Option<Input>,
+    /// The first arm joint whose reading is implausible, and why.
+    pub arm_implausible: Option<(u8, Implausible)>,
     /// The first configured range sensor the car did not report, if any.
     pub sensor_missing: Option<usize>,
     /// The drive mode.
@@ -235,6 +258,8 @@ impl Supervisor {
             Some(ResetRefusal::EStopRequested)
         } else if let Some(input) = o.non_finite {
             Some(ResetRefusal::NonFinite { input })
+        } else if let Some((joint, check)) = o.arm_implausible {
+            Some(ResetRefusal::ArmImplausible { joint, check })
         } else if let Some(sensor) = o.sensor_missing {
             Some(ResetRefusal::SensorMissing { sensor })
         } else if !o.arm_link_up {
@@ -291,6 +316,9 @@ impl Supervisor {
         }
         if let Some(input) = o.non_finite {
             return (State::Fault, Reason::NonFinite { input });
+        }
+        if let Some((joint, check)) = o.arm_implausible {
+            return (State::Fault, Reason::ArmImplausible { joint, check });
         }
         if let Some(sensor) = o.sensor_missing {
             return (State::Fault, Reason::SensorMissing { sensor });
