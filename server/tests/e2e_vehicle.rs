@@ -1,0 +1,432 @@
+//! End-to-end, the vehicle link: the real `teleop-gateway` on hardware
+//! settings (a key file, `[vehicle] address`), its arm the firmware emulator
+//! on a pty, and its car played by this test with the car's own session
+//! (`drivers::vehicle::car::CarSession`) on a real UDP socket, so the test
+//! can freeze telemetry, restart the car, record and replay its traffic,
+//! and attack it, the way the faults and attacks were found.
+#![allow(clippy::unwrap_used)]
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use drivers::vehicle::auth::Key;
+use drivers::vehicle::car::{CarLinkStats, CarSession, CarSessionConfig};
+use drivers::vehicle::session::{GatewaySession, SessionConfig};
+use drivers::vehicle::{Body, CMD_ESTOP, CarCommand, Header, Packet, Telemetry, encode};
+use e2e::gateway::{Gateway, WAIT};
+use serde_json::Value;
+use sim::emu::firmware::{Firmware, FirmwareConfig};
+
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+
+/// What the test's car shares with its thread.
+#[derive(Default)]
+struct CarState {
+    session: Option<CarSession>,
+    /// Commands it applied, in order.
+    applied: Vec<CarCommand>,
+    /// Every datagram it sent (for replays).
+    sent: Vec<Vec<u8>>,
+    /// Every datagram it received from the gateway (for replays).
+    received: Vec<Vec<u8>>,
+}
+
+/// A car on loopback running the car side of the protocol.
+struct TestCar {
+    addr: SocketAddr,
+    sock: UdpSocket,
+    state: Arc<Mutex<CarState>>,
+    telemetry: Arc<AtomicBool>,
+    online: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+fn car_session(key: &Key, seed: u8) -> CarSession {
+    CarSession::new(
+        CarSessionConfig::default(),
+        key.clone(),
+        [seed; 32],
+        Instant::now(),
+    )
+}
+
+impl TestCar {
+    fn start(key: &Key) -> Self {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.set_nonblocking(true).unwrap();
+        let addr = sock.local_addr().unwrap();
+        let state = Arc::new(Mutex::new(CarState {
+            session: Some(car_session(key, 1)),
+            ..CarState::default()
+        }));
+        let telemetry = Arc::new(AtomicBool::new(true));
+        let online = Arc::new(AtomicBool::new(true));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (sock, state, telemetry, online, stop) = (
+                sock.try_clone().unwrap(),
+                state.clone(),
+                telemetry.clone(),
+                online.clone(),
+                stop.clone(),
+            );
+            std::thread::spawn(move || {
+                let mut rx = [0u8; 2048];
+                let mut tx = Vec::new();
+                let mut next_telemetry = Instant::now();
+                // Four sensors (the default configuration), nothing in range.
+                let t = Telemetry {
+                    acc: [0.0, 0.0, 9.81],
+                    count: 4,
+                    ..Telemetry::default()
+                };
+                while !stop.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(1));
+                    if !online.load(Ordering::SeqCst) {
+                        continue;
+                    }
+                    let now = Instant::now();
+                    let mut st = state.lock().unwrap();
+                    let st = &mut *st;
+                    let Some(s) = st.session.as_mut() else {
+                        continue;
+                    };
+                    while let Ok((n, from)) = sock.recv_from(&mut rx) {
+                        st.received.push(rx[..n].to_vec());
+                        if let Some(c) = s.handle_datagram(now, from, &rx[..n]) {
+                            st.applied.push(c);
+                        }
+                    }
+                    if telemetry.load(Ordering::SeqCst) && now >= next_telemetry {
+                        next_telemetry = now + Duration::from_millis(10);
+                        if let Some(to) = s.send_telemetry(now, &t, &mut tx) {
+                            let _ = sock.send_to(&tx, to);
+                            st.sent.push(tx.clone());
+                        }
+                    }
+                    while let Some(to) = s.poll_transmit(now, &mut tx) {
+                        let _ = sock.send_to(&tx, to);
+                        st.sent.push(tx.clone());
+                    }
+                }
+            })
+        };
+        Self {
+            addr,
+            sock,
+            state,
+            telemetry,
+            online,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn stats(&self) -> CarLinkStats {
+        self.state
+            .lock()
+            .unwrap()
+            .session
+            .as_ref()
+            .map(CarSession::stats)
+            .unwrap_or_default()
+    }
+
+    fn applied(&self) -> Vec<CarCommand> {
+        self.state.lock().unwrap().applied.clone()
+    }
+
+    /// The car reboots: a new session, with new nonces; nothing of the old one kept.
+    fn restart(&self, key: &Key, seed: u8) {
+        self.state.lock().unwrap().session = Some(car_session(key, seed));
+    }
+}
+
+impl Drop for TestCar {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Everything one test needs: key, arm emulator, car, gateway.
+struct Bench {
+    key: Key,
+    car: TestCar,
+    gw: Gateway,
+    _firmware: Firmware,
+    dir: std::path::PathBuf,
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+async fn bench(name: &str, extra: &str) -> Bench {
+    let dir = std::env::temp_dir().join(format!("e2e-vehicle-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_file = dir.join("vehicle.key");
+    Key::write_new(&key_file).unwrap();
+    let key = Key::load(&key_file).unwrap();
+    let defaults = server::config::Config::default();
+    let arm = sim::simulation::HeldArm::new(
+        sim::arm::ArmParams::default(),
+        sim::human::Human {
+            params: sim::human::HandParams::default(),
+            script: sim::human::Script::Idle,
+            q_home: defaults.arm.q_home,
+        },
+    );
+    let firmware = Firmware::spawn(arm, FirmwareConfig::default()).unwrap();
+    let pty = firmware.path().unwrap();
+    let car = TestCar::start(&key);
+    let config = dir.join("gateway.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[arm]\nport = {:?}\n[vehicle]\naddress = \"{}\"\nlocal = \"127.0.0.1:0\"\nkey_file = {:?}\n{extra}\n\
+             [mode]\ndrive = \"full\"\ngrip = \"always_held\"\n",
+            pty.display().to_string(),
+            car.addr,
+            key_file.display().to_string(),
+        ),
+    )
+    .unwrap();
+    let gw = Gateway::start(GATEWAY, &["--config", &config.to_string_lossy()])
+        .await
+        .unwrap();
+    let b = Bench {
+        key,
+        car,
+        gw,
+        _firmware: firmware,
+        dir,
+    };
+    wait_state(&b, "Driving").await;
+    b
+}
+
+async fn state(b: &Bench) -> Value {
+    b.gw.get("/api/state").await.unwrap()
+}
+
+async fn wait_state(b: &Bench, want: &str) -> Value {
+    let end = Instant::now() + WAIT;
+    loop {
+        let s = state(b).await;
+        if s["state"] == want {
+            return s;
+        }
+        assert!(Instant::now() < end, "never {want}: {s}\n{}", b.gw.log());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn dropped(b: &Bench, reason: &str) -> f64 {
+    let (_, text) = b.gw.request("GET", "/metrics", &[], None).await.unwrap();
+    let name = format!("teleop_link_rx_dropped_total{{link=\"vehicle\",reason=\"{reason}\"}} ");
+    text.as_str()
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix(&name))
+        .and_then(|v| v.parse().ok())
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_car_with_frozen_telemetry_but_live_heartbeats_faults() {
+    let b = bench("frozen", "").await;
+    let hb_before = b.car.stats().heartbeats;
+    b.car.telemetry.store(false, Ordering::SeqCst);
+    let s = wait_state(&b, "Fault").await;
+    assert_eq!(s["reason"], "vehicle link down", "{s}");
+    // Heartbeats kept flowing both ways all along.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(b.car.stats().heartbeats > hb_before, "{:?}", b.car.stats());
+    let t = b.gw.get("/api/health").await.unwrap();
+    assert_eq!(t["vehicle_link"], "down", "{t}");
+    // And what the car is told is zero.
+    let last = *b.car.applied().last().unwrap();
+    assert_eq!(last.effective(), control_core::VehicleCommand::ZERO);
+    // Telemetry back: the link comes up again by itself.
+    b.car.telemetry.store(true, Ordering::SeqCst);
+    let end = Instant::now() + WAIT;
+    while b.gw.get("/api/health").await.unwrap()["vehicle_link"] != "up" {
+        assert!(Instant::now() < end, "the link never came back");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_attacker_cannot_drive_the_car_while_the_estop_is_latched() {
+    let b = bench("attack", "").await;
+    let (status, _) = b.gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(status, 200);
+    wait_state(&b, "EStopped").await;
+    let from_gateway = b.car.state.lock().unwrap().received.clone();
+    let applied_before = b.car.applied().len();
+    let before = b.car.stats();
+
+    // Another process on the same host: the documented protocol, its own
+    // session, another key; raw commands in a session of its own making;
+    // and the gateway's own datagrams replayed.
+    let attacker = UdpSocket::bind("127.0.0.1:0").unwrap();
+    attacker.set_nonblocking(true).unwrap();
+    let wrong = Key::from_bytes(&[0x13; 32]);
+    let mut evil = GatewaySession::new(
+        SessionConfig::default(),
+        wrong.clone(),
+        b.car.addr,
+        [9; 32],
+        Instant::now(),
+    );
+    let go = control_core::VehicleCommand { v: 2.0, steer: 0.3 };
+    let mut buf = Vec::new();
+    let mut rx = [0u8; 256];
+    let end = Instant::now() + Duration::from_millis(500);
+    let mut seq = 0u32;
+    let mut replay = from_gateway.iter().cycle();
+    while Instant::now() < end {
+        let now = Instant::now();
+        evil.set_command(now, go, false);
+        while let Ok((n, from)) = attacker.recv_from(&mut rx) {
+            evil.handle_datagram(now, from, &rx[..n]);
+        }
+        while let Some(to) = evil.poll_transmit(now, &mut buf) {
+            attacker.send_to(&buf, to).unwrap();
+        }
+        seq += 1;
+        let p = Packet {
+            header: Header {
+                link_id: 0,
+                session: 0xBAD,
+                seq,
+                time_us: u64::from(seq) * 1000,
+            },
+            body: Body::Command(CarCommand {
+                speed: 2.0,
+                steer: 0.3,
+                flags: 0,
+            }),
+        };
+        encode(&p, &wrong, &mut buf);
+        attacker.send_to(&buf, b.car.addr).unwrap();
+        if let Some(d) = replay.next() {
+            attacker.send_to(d, b.car.addr).unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    let applied = b.car.applied();
+    assert!(
+        applied.len() > applied_before,
+        "the gateway kept commanding"
+    );
+    assert!(
+        applied[applied_before..].iter().all(
+            |c| c.flags & CMD_ESTOP != 0 && c.effective() == control_core::VehicleCommand::ZERO
+        ),
+        "the car obeyed someone else"
+    );
+    let after = b.car.stats();
+    assert!(after.forged > before.forged, "{after:?}");
+    assert!(
+        after.unauthenticated > before.unauthenticated + 100,
+        "{after:?}"
+    );
+    assert!(after.stale > before.stale + 100, "{after:?}");
+    assert_eq!(after.sessions, 1, "no one else opened a session");
+    assert_eq!(state(&b).await["state"], "EStopped", "still latched");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forged_and_replayed_telemetry_is_counted_and_never_keeps_the_link_up() {
+    let b = bench("replay", "").await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let first_session = b.car.state.lock().unwrap().sent.clone();
+    // The car restarts: the gateway re-handshakes and drives on.
+    b.car.restart(&b.key, 2);
+    let end = Instant::now() + WAIT;
+    while b.car.stats().sessions < 1 || state(&b).await["state"] != "Driving" {
+        assert!(Instant::now() < end, "{}", b.gw.log());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let second_session = {
+        let st = b.car.state.lock().unwrap();
+        st.sent[first_session.len()..].to_vec()
+    };
+    // Then the car goes silent, and from its very address someone alternates
+    // the two recorded sessions and sends telemetry under a made-up key.
+    b.car.online.store(false, Ordering::SeqCst);
+    let forged = {
+        let mut out = Vec::new();
+        let p = Packet {
+            header: Header {
+                link_id: 0,
+                session: 0xF00D,
+                seq: 1,
+                time_us: 1,
+            },
+            body: Body::Telemetry(Telemetry {
+                count: 4,
+                ranges: [0.05; 8],
+                ..Telemetry::default()
+            }),
+        };
+        encode(&p, &Key::from_bytes(&[0x66; 32]), &mut out);
+        out
+    };
+    let gw_udp = {
+        // The gateway answers the car's address: its own port is where replies go.
+        let st = b.car.state.lock().unwrap();
+        st.session.as_ref().and_then(CarSession::gateway).unwrap()
+    };
+    let end = Instant::now() + Duration::from_millis(800);
+    let (mut i, mut j) = (0, 0);
+    while Instant::now() < end {
+        if i < first_session.len() {
+            b.car.sock.send_to(&first_session[i], gw_udp).unwrap();
+            i += 1;
+        }
+        if j < second_session.len() {
+            b.car.sock.send_to(&second_session[j], gw_udp).unwrap();
+            j += 1;
+        }
+        b.car.sock.send_to(&forged, gw_udp).unwrap();
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    let s = wait_state(&b, "Fault").await;
+    assert_eq!(s["reason"], "vehicle link down", "{s}");
+    assert!(dropped(&b, "replayed").await > 10.0);
+    assert!(dropped(&b, "stale").await > 10.0);
+    assert!(dropped(&b, "unauthenticated").await > 100.0);
+    // No false obstacle (the forged 5 cm) ever reached the operator.
+    assert!(s["telemetry"]["obstacle_warning"].is_null(), "{s}");
+    let t = b.gw.get("/api/health").await.unwrap();
+    assert_eq!(t["vehicle_link"], "down", "{t}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_sends_three_estops_at_100_hz() {
+    let mut b = bench("sigterm", "command_rate_hz = 100.0").await;
+    let n = b.car.applied().len();
+    assert!(n > 0);
+    let status = b.gw.terminate().await.unwrap();
+    assert!(status.success(), "{status:?}");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let applied = b.car.applied();
+    let estops = applied[n..]
+        .iter()
+        .filter(|c| c.flags & CMD_ESTOP != 0)
+        .count();
+    assert!(estops >= 3, "the last words: {:?}", &applied[n..]);
+    assert!(applied.last().unwrap().flags & CMD_ESTOP != 0);
+}
