@@ -12,7 +12,7 @@
 //! All protocol rules live in the session; this file only moves bytes and
 //! reads the clock. The handle's calls and the thread share one mutex, each
 //! holding it for one session call (a datagram's tag check, about a
-//! microsecond). [`VehicleLink::shutdown`] (and dropping the handle) sends
+//! microsecond); no system call is made while it is held. [`VehicleLink::shutdown`] (and dropping the handle) sends
 //! the session's last words, three e-stops 2 ms apart, before the socket closes.
 
 use super::auth::Key;
@@ -181,7 +181,9 @@ impl Drop for VehicleLink {
 
 fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
     let mut rx = [0u8; 2048];
-    let mut tx = Vec::with_capacity(MAX_PACKET);
+    // Datagrams polled under the lock and sent after it, so the handle's
+    // callers never wait on a system call (reused: no allocation per round).
+    let mut out: Vec<(SocketAddr, Vec<u8>)> = Vec::new();
     let mut next_warning = Instant::now();
     loop {
         let now = Instant::now();
@@ -191,33 +193,45 @@ fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
             );
             next_warning = now + INSECURE_WARNING_EVERY;
         }
-        let stopping = sh.stop.load(Ordering::SeqCst);
-        let wake = {
+        loop {
+            match sock.recv_from(&mut rx) {
+                Ok((n, from)) => lock(&sh.session).handle_datagram(now, from, &rx[..n]),
+                // e.g. ICMP port unreachable reported on the socket: the car is not there.
+                Err(e) if e.kind() != io::ErrorKind::WouldBlock => {
+                    tracing::debug!(error = %e, "vehicle recv");
+                    break;
+                }
+                Err(_) => break,
+            }
+        }
+        let (closed, wake, polled) = {
             let mut s = lock(&sh.session);
-            if stopping {
+            if sh.stop.load(Ordering::SeqCst) {
                 s.close(now);
             }
+            let mut polled = 0;
             loop {
-                match sock.recv_from(&mut rx) {
-                    Ok((n, from)) => s.handle_datagram(now, from, &rx[..n]),
-                    // e.g. ICMP port unreachable reported on the socket: the car is not there.
-                    Err(e) if e.kind() != io::ErrorKind::WouldBlock => {
-                        tracing::debug!(error = %e, "vehicle recv");
-                        break;
-                    }
-                    Err(_) => break,
+                if out.len() == polled {
+                    out.push((s.peer(), Vec::with_capacity(MAX_PACKET)));
                 }
+                let Some(to) = s.poll_transmit(now, &mut out[polled].1) else {
+                    break;
+                };
+                out[polled].0 = to;
+                polled += 1;
             }
-            while let Some(to) = s.poll_transmit(now, &mut tx) {
-                if sock.send_to(&tx, to).is_err() {
-                    s.counters_mut().send_errors += 1;
-                }
-            }
-            if s.is_closed() {
-                break;
-            }
-            s.poll_timeout(now)
+            (s.is_closed(), s.poll_timeout(now), polled)
         };
+        let failed = out[..polled]
+            .iter()
+            .filter(|(to, d)| sock.send_to(d, to).is_err())
+            .count();
+        if failed > 0 {
+            lock(&sh.session).counters_mut().send_errors += failed as u64;
+        }
+        if closed {
+            break;
+        }
         // Sleep to the next send, at most 1 ms so telemetry is read within a
         // millisecond whatever the command rate.
         let wait = wake
