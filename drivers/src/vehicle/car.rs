@@ -16,9 +16,9 @@
 //! no failsafe here: when commands stop, its own brakes in after its timeout.
 
 use super::auth::{Key, NONCE_LEN, SessionKeys};
-use super::session::Refusal;
-use super::{Body, CarCommand, Header, Heartbeat, Packet, Telemetry, encode, parse};
-use crate::health::{SeqFilter, SeqVerdict};
+use super::session::{Echo, Refusal, next_on_grid};
+use super::{Body, CarCommand, Header, Packet, Telemetry, encode, parse};
+use crate::health::{LinkHealth, SeqFilter, SeqVerdict};
 use core::net::SocketAddr;
 use rand_chacha::ChaCha20Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
@@ -118,9 +118,11 @@ pub struct CarSession {
     old_sessions: [u32; OLD_SESSIONS],
     welcome_due: Option<(SocketAddr, usize)>,
     handshake_seq: u32,
-    echo: Option<(u32, u64, Instant)>,
+    echo: Option<Echo>,
     next_hb: Instant,
     stats: CarLinkStats,
+    /// Refusals by reason (the same counters as the gateway's).
+    drops: LinkHealth,
     last_command: Option<CarCommand>,
 }
 
@@ -144,13 +146,25 @@ impl CarSession {
             echo: None,
             next_hb: now,
             stats: CarLinkStats::default(),
+            drops: LinkHealth::default(),
             last_command: None,
         }
     }
 
     /// Counters now.
     pub fn stats(&self) -> CarLinkStats {
-        self.stats
+        let d = &self.drops;
+        CarLinkStats {
+            foreign: d.foreign,
+            framing_errors: d.framing_errors,
+            malformed: d.malformed,
+            forged: d.forged,
+            replayed: d.replayed,
+            unauthenticated: d.unauthenticated,
+            stale: d.stale,
+            implausible: d.implausible,
+            ..self.stats
+        }
     }
 
     /// The last command accepted.
@@ -177,17 +191,7 @@ impl CarSession {
         match self.accept(now, from, data) {
             Ok(cmd) => cmd,
             Err(reason) => {
-                let s = &mut self.stats;
-                match reason {
-                    Refusal::Foreign => s.foreign += 1,
-                    Refusal::Framing => s.framing_errors += 1,
-                    Refusal::Malformed => s.malformed += 1,
-                    Refusal::Forged => s.forged += 1,
-                    Refusal::Replayed => s.replayed += 1,
-                    Refusal::Unauthenticated => s.unauthenticated += 1,
-                    Refusal::Stale => s.stale += 1,
-                    Refusal::Implausible => s.implausible += 1,
-                }
+                reason.count(&mut self.drops);
                 None
             }
         }
@@ -294,7 +298,11 @@ impl CarSession {
             }
             Body::Heartbeat(_) => {
                 self.stats.heartbeats += 1;
-                self.echo = Some((frame.header.seq, frame.header.time_us, now));
+                self.echo = Some(Echo {
+                    seq: frame.header.seq,
+                    time_us: frame.header.time_us,
+                    at: now,
+                });
                 Ok(None)
             }
             _ => Ok(None),
@@ -355,23 +363,8 @@ impl CarSession {
             return Some(to);
         }
         if self.current.is_some() && now >= self.next_hb {
-            let next = self.next_hb + self.heartbeat_period;
-            self.next_hb = if next <= now {
-                now + self.heartbeat_period
-            } else {
-                next
-            };
-            let hb = match self.echo {
-                Some((seq, time_us, at)) => Heartbeat {
-                    echo_seq: seq,
-                    echo_time_us: time_us,
-                    hold_us: now
-                        .saturating_duration_since(at)
-                        .as_micros()
-                        .min(u128::from(u32::MAX)) as u32,
-                },
-                None => Heartbeat::default(),
-            };
+            self.next_hb = next_on_grid(self.next_hb, self.heartbeat_period, now);
+            let hb = Echo::heartbeat(self.echo, now);
             return self.send_in_session(now, Body::Heartbeat(hb), buf);
         }
         None

@@ -86,12 +86,29 @@ struct Established {
     alive_at: Instant,
 }
 
-/// A peer heartbeat waiting to be echoed.
+/// A peer heartbeat waiting to be echoed (both ends).
 #[derive(Clone, Copy, Debug)]
-struct Echo {
-    seq: u32,
-    time_us: u64,
-    at: Instant,
+pub(crate) struct Echo {
+    pub(crate) seq: u32,
+    pub(crate) time_us: u64,
+    pub(crate) at: Instant,
+}
+
+impl Echo {
+    /// The heartbeat to send at `now`: the echo of `last` with how long it was held here.
+    pub(crate) fn heartbeat(last: Option<Echo>, now: Instant) -> Heartbeat {
+        match last {
+            Some(e) => Heartbeat {
+                echo_seq: e.seq,
+                echo_time_us: e.time_us,
+                hold_us: now
+                    .saturating_duration_since(e.at)
+                    .as_micros()
+                    .min(u128::from(u32::MAX)) as u32,
+            },
+            None => Heartbeat::default(),
+        }
+    }
 }
 
 /// The gateway's side of the link; see the module doc.
@@ -252,17 +269,7 @@ impl GatewaySession {
     /// Take in one datagram from `from` that arrived at `now`.
     pub fn handle_datagram(&mut self, now: Instant, from: SocketAddr, data: &[u8]) {
         if let Err(reason) = self.accept(now, from, data) {
-            let c = self.tracker.counters_mut();
-            match reason {
-                Refusal::Foreign => c.foreign += 1,
-                Refusal::Framing => c.framing_errors += 1,
-                Refusal::Malformed => c.malformed += 1,
-                Refusal::Forged => c.forged += 1,
-                Refusal::Replayed => c.replayed += 1,
-                Refusal::Unauthenticated => c.unauthenticated += 1,
-                Refusal::Stale => c.stale += 1,
-                Refusal::Implausible => c.implausible += 1,
-            }
+            reason.count(self.tracker.counters_mut());
         }
     }
 
@@ -379,17 +386,7 @@ impl GatewaySession {
             }
             if now >= self.next_hb {
                 self.next_hb = next_on_grid(self.next_hb, self.heartbeat_period, now);
-                let hb = match self.echo {
-                    Some(e) => Heartbeat {
-                        echo_seq: e.seq,
-                        echo_time_us: e.time_us,
-                        hold_us: now
-                            .saturating_duration_since(e.at)
-                            .as_micros()
-                            .min(u128::from(u32::MAX)) as u32,
-                    },
-                    None => Heartbeat::default(),
-                };
+                let hb = Echo::heartbeat(self.echo, now);
                 return self.send_in_session(now, Body::Heartbeat(hb), buf);
             }
         }
@@ -484,7 +481,7 @@ impl GatewaySession {
 }
 
 /// The next deadline on a fixed grid after `now`; deadlines missed in a stall are skipped, not burst.
-fn next_on_grid(prev: Instant, period: Duration, now: Instant) -> Instant {
+pub(crate) fn next_on_grid(prev: Instant, period: Duration, now: Instant) -> Instant {
     let next = prev + period;
     if next <= now { now + period } else { next }
 }
@@ -500,6 +497,22 @@ pub(crate) enum Refusal {
     Unauthenticated,
     Stale,
     Implausible,
+}
+
+impl Refusal {
+    /// Add one to the counter of this reason.
+    pub(crate) fn count(self, c: &mut LinkHealth) {
+        *match self {
+            Self::Foreign => &mut c.foreign,
+            Self::Framing => &mut c.framing_errors,
+            Self::Malformed => &mut c.malformed,
+            Self::Forged => &mut c.forged,
+            Self::Replayed => &mut c.replayed,
+            Self::Unauthenticated => &mut c.unauthenticated,
+            Self::Stale => &mut c.stale,
+            Self::Implausible => &mut c.implausible,
+        } += 1;
+    }
 }
 
 impl From<PacketError> for Refusal {
