@@ -17,7 +17,7 @@
 
 use super::auth::{Key, NONCE_LEN, SessionKeys};
 use super::session::{Echo, Refusal, next_on_grid};
-use super::{Body, CarCommand, Header, Packet, Telemetry, encode, parse};
+use super::{Body, CarCommand, Telemetry, parse, seal};
 use crate::health::{LinkHealth, SeqFilter, SeqVerdict};
 use core::net::SocketAddr;
 use rand_chacha::ChaCha20Rng;
@@ -327,17 +327,13 @@ impl CarSession {
     ) -> Option<SocketAddr> {
         let time_us = self.time_us(now);
         let cur = self.current.as_mut()?;
-        cur.seq_out = cur.seq_out.wrapping_add(1);
-        let p = Packet {
-            header: Header {
-                link_id: self.cfg.link_id,
-                session: cur.keys.id,
-                seq: cur.seq_out,
-                time_us,
-            },
+        seal(
+            (self.cfg.link_id, cur.keys.id, time_us),
+            &mut cur.seq_out,
             body,
-        };
-        encode(&p, &cur.keys.c2g, buf);
+            &cur.keys.c2g,
+            buf,
+        );
         Some(cur.gateway)
     }
 
@@ -346,20 +342,16 @@ impl CarSession {
         if let Some((to, i)) = self.welcome_due.take()
             && let Some(p) = &self.pending[i]
         {
-            self.handshake_seq = self.handshake_seq.wrapping_add(1);
-            let packet = Packet {
-                header: Header {
-                    link_id: self.cfg.link_id,
-                    session: 0,
-                    seq: self.handshake_seq,
-                    time_us: self.time_us(now),
-                },
-                body: Body::Welcome {
+            seal(
+                (self.cfg.link_id, 0, self.time_us(now)),
+                &mut self.handshake_seq,
+                Body::Welcome {
                     nonce_g: p.nonce_g,
                     nonce_c: p.nonce_c,
                 },
-            };
-            encode(&packet, &self.key, buf);
+                &self.key,
+                buf,
+            );
             return Some(to);
         }
         if self.current.is_some() && now >= self.next_hb {

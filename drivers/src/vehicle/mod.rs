@@ -316,6 +316,28 @@ pub fn encode(p: &Packet, key: &Key, out: &mut Vec<u8>) {
     out.extend_from_slice(&tag);
 }
 
+/// Encode `body` as the next datagram of `session` (0: the handshake), bumping `seq`.
+pub(crate) fn seal(
+    header: (u8, u32, u64),
+    seq: &mut u32,
+    body: Body,
+    key: &Key,
+    out: &mut Vec<u8>,
+) {
+    let (link_id, session, time_us) = header;
+    *seq = seq.wrapping_add(1);
+    let p = Packet {
+        header: Header {
+            link_id,
+            session,
+            seq: *seq,
+            time_us,
+        },
+        body,
+    };
+    encode(&p, key, out);
+}
+
 /// Check a datagram's framing (magic, version, length for its type); the tag is not checked yet.
 pub fn parse(d: &[u8]) -> Result<Frame<'_>, PacketError> {
     if d.len() < 4 {

@@ -19,8 +19,8 @@
 
 use super::auth::{Key, NONCE_LEN, SessionKeys};
 use super::{
-    Body, CMD_ESTOP, CarCommand, Header, Heartbeat, MAX_SPEED, MAX_STEER, Packet, PacketError,
-    Telemetry, encode, parse,
+    Body, CMD_ESTOP, CarCommand, Heartbeat, MAX_SPEED, MAX_STEER, PacketError, Telemetry, parse,
+    seal,
 };
 use crate::health::{HealthTracker, LinkHealth, SeqFilter, SeqVerdict};
 use control_core::VehicleCommand;
@@ -403,17 +403,13 @@ impl GatewaySession {
             };
             if now >= self.next_hello {
                 self.next_hello = now + self.cfg.hello_interval;
-                self.handshake_seq = self.handshake_seq.wrapping_add(1);
-                let p = Packet {
-                    header: Header {
-                        link_id: self.cfg.link_id,
-                        session: 0,
-                        seq: self.handshake_seq,
-                        time_us: self.time_us(now),
-                    },
-                    body: Body::Hello { nonce_g: nonce },
-                };
-                encode(&p, &self.key, buf);
+                seal(
+                    (self.cfg.link_id, 0, self.time_us(now)),
+                    &mut self.handshake_seq,
+                    Body::Hello { nonce_g: nonce },
+                    &self.key,
+                    buf,
+                );
                 self.tracker.counters_mut().sent += 1;
                 return Some(self.peer);
             }
@@ -440,17 +436,13 @@ impl GatewaySession {
     ) -> Option<SocketAddr> {
         let time_us = self.time_us(now);
         let s = self.session.as_mut()?;
-        s.seq_out = s.seq_out.wrapping_add(1);
-        let p = Packet {
-            header: Header {
-                link_id: self.cfg.link_id,
-                session: s.keys.id,
-                seq: s.seq_out,
-                time_us,
-            },
+        seal(
+            (self.cfg.link_id, s.keys.id, time_us),
+            &mut s.seq_out,
             body,
-        };
-        encode(&p, &s.keys.g2c, buf);
+            &s.keys.g2c,
+            buf,
+        );
         self.tracker.counters_mut().sent += 1;
         Some(self.peer)
     }
