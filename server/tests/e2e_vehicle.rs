@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -39,6 +39,8 @@ struct TestCar {
     sock: UdpSocket,
     state: Arc<Mutex<CarState>>,
     telemetry: Arc<AtomicBool>,
+    /// How many ranges each telemetry frame carries.
+    ranges: Arc<AtomicUsize>,
     online: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -63,13 +65,15 @@ impl TestCar {
             ..CarState::default()
         }));
         let telemetry = Arc::new(AtomicBool::new(true));
+        let ranges = Arc::new(AtomicUsize::new(4));
         let online = Arc::new(AtomicBool::new(true));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
-            let (sock, state, telemetry, online, stop) = (
+            let (sock, state, telemetry, ranges, online, stop) = (
                 sock.try_clone().unwrap(),
                 state.clone(),
                 telemetry.clone(),
+                ranges.clone(),
                 online.clone(),
                 stop.clone(),
             );
@@ -78,7 +82,7 @@ impl TestCar {
                 let mut tx = Vec::new();
                 let mut next_telemetry = Instant::now();
                 // Four sensors (the default configuration), nothing in range.
-                let t = Telemetry {
+                let mut t = Telemetry {
                     acc: [0.0, 0.0, 9.81],
                     count: 4,
                     ..Telemetry::default()
@@ -102,6 +106,7 @@ impl TestCar {
                     }
                     if telemetry.load(Ordering::SeqCst) && now >= next_telemetry {
                         next_telemetry = now + Duration::from_millis(10);
+                        t.count = ranges.load(Ordering::SeqCst);
                         if let Some(to) = s.send_telemetry(now, &t, &mut tx) {
                             let _ = sock.send_to(&tx, to);
                             st.sent.push(tx.clone());
@@ -119,6 +124,7 @@ impl TestCar {
             sock,
             state,
             telemetry,
+            ranges,
             online,
             stop,
             thread: Some(thread),
@@ -429,4 +435,37 @@ async fn sigterm_sends_three_estops_at_100_hz() {
         .count();
     assert!(estops >= 3, "the last words: {:?}", &applied[n..]);
     assert!(applied.last().unwrap().flags & CMD_ESTOP != 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_car_that_stops_reporting_its_sensors_faults_and_the_round_trip_is_published() {
+    let b = bench("sensors", "").await;
+    // The heartbeat echo gives the network's round trip, not the 10 Hz period.
+    let end = Instant::now() + WAIT;
+    let rtt = loop {
+        let s = state(&b).await;
+        if let Some(r) = s["telemetry"]["links"]["vehicle"]["rtt_ms"].as_f64() {
+            break r;
+        }
+        assert!(Instant::now() < end, "no rtt_ms: {s}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert!(rtt.is_finite() && rtt >= 0.0, "{rtt}");
+    let (_, metrics) = b.gw.request("GET", "/metrics", &[], None).await.unwrap();
+    assert!(
+        metrics
+            .as_str()
+            .unwrap()
+            .contains("teleop_link_rtt_seconds{link=\"vehicle\"}"),
+        "{metrics}"
+    );
+    // A frame with no ranges while four sensors are configured: a named
+    // Fault, never a clear road.
+    b.car.ranges.store(0, Ordering::SeqCst);
+    let s = wait_state(&b, "Fault").await;
+    assert_eq!(s["reason"], "range sensor 0 not reported by the car", "{s}");
+    let last = *b.car.applied().last().unwrap();
+    assert_eq!(last.effective(), control_core::VehicleCommand::ZERO);
+    b.car.ranges.store(4, Ordering::SeqCst);
+    wait_state(&b, "Driving").await;
 }
