@@ -492,3 +492,44 @@ fn after_a_stall_missed_periods_are_skipped_not_burst() {
     );
     assert!(p.from_gw.len() == n);
 }
+
+#[test]
+fn an_absurd_heartbeat_echo_from_the_car_is_ignored_not_a_panic() {
+    use drivers::vehicle::{Body, Header, Heartbeat, Packet, encode};
+    let mut p = Pair::default_pair();
+    p.delay = ms(2);
+    p.drive(ms(500), GO);
+    let rtt = p.gw.rtt().unwrap();
+    // Someone holding the key (the car's software, say) derives the session
+    // from the recorded Welcome and echoes times beyond any clock.
+    let (nonce_g, nonce_c) = p
+        .from_car
+        .iter()
+        .find_map(|d| match drivers::vehicle::decode(d, &key()).ok()?.body {
+            Body::Welcome { nonce_g, nonce_c } => Some((nonce_g, nonce_c)),
+            _ => None,
+        })
+        .unwrap();
+    let keys = key().session(0, &nonce_g, &nonce_c);
+    for (seq, echo_time_us) in [(1_000_000, u64::MAX), (1_000_001, 10_000_000_000)] {
+        let mut buf = Vec::new();
+        let hb = Packet {
+            header: Header {
+                link_id: 0,
+                session: keys.id,
+                seq,
+                time_us: 0,
+            },
+            body: Body::Heartbeat(Heartbeat {
+                echo_seq: 1,
+                echo_time_us,
+                hold_us: u32::MAX,
+            }),
+        };
+        encode(&hb, &keys.c2g, &mut buf);
+        p.inject(CAR, GW, buf);
+    }
+    p.run(ms(5));
+    assert_eq!(p.gw.rtt(), Some(rtt), "ignored");
+    assert!(p.up());
+}

@@ -347,8 +347,13 @@ impl GatewaySession {
                     time_us: frame.header.time_us,
                     at: now,
                 });
-                if h.echo_seq != 0 {
-                    let sent = self.epoch + Duration::from_micros(h.echo_time_us);
+                // The echoed time is ours, but it came over the wire: an absurd
+                // one (beyond the clock's range, or in the future) is ignored.
+                let sent = self
+                    .epoch
+                    .checked_add(Duration::from_micros(h.echo_time_us))
+                    .filter(|&t| h.echo_seq != 0 && t <= now);
+                if let Some(sent) = sent {
                     let held = Duration::from_micros(u64::from(h.hold_us));
                     self.rtt = Some(now.saturating_duration_since(sent).saturating_sub(held));
                 }
