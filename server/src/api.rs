@@ -67,6 +67,7 @@ pub fn app(state: AppState) -> Router {
             get(get_lease).post(take_lease).delete(drop_lease),
         )
         .route("/api/scene", get(scene))
+        .route("/api/record", get(get_record).post(post_record))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
         .route("/ws", get(crate::ws::upgrade));
@@ -182,6 +183,49 @@ async fn take_lease(
 async fn drop_lease(State(s): State<AppState>, Operator(who): Operator) -> Json<Value> {
     s.release(&who);
     Json(json!(s.lease.view(Some(&who), Instant::now())))
+}
+
+async fn get_record(State(s): State<AppState>) -> Json<Value> {
+    Json(json!(s.record.view()))
+}
+
+/// Start or stop recording (`{"on": true|false}`); the operator's token, no lease (it drives nothing).
+async fn post_record(
+    State(s): State<AppState>,
+    Operator(who): Operator,
+    JsonBody(body): JsonBody,
+) -> Result<Json<Value>, ApiError> {
+    let field = |reason: &str| {
+        ApiError::Op(crate::error::OpError::Fields(vec![
+            control_core::GainError {
+                field: "on".into(),
+                reason: reason.into(),
+            },
+        ]))
+    };
+    let obj = body
+        .as_object()
+        .ok_or_else(|| field("the body must be {\"on\": true|false}"))?;
+    if let Some(k) = obj.keys().find(|k| *k != "on") {
+        return Err(ApiError::Op(crate::error::OpError::Fields(vec![
+            control_core::GainError {
+                field: k.clone(),
+                reason: "unknown field".into(),
+            },
+        ])));
+    }
+    let on = obj
+        .get("on")
+        .and_then(Value::as_bool)
+        .ok_or_else(|| field("must be true or false"))?;
+    s.record.request(on);
+    tracing::info!(%who, on, "recording requested");
+    // The writer acts within 100 ms; answer with what it did.
+    let until = Instant::now() + std::time::Duration::from_secs(2);
+    while s.record.active() != on && s.record.view().warning.is_none() && Instant::now() < until {
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    Ok(Json(json!(s.record.view())))
 }
 
 async fn scene(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {

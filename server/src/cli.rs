@@ -51,6 +51,9 @@ pub struct Cli {
     /// Operator token; required for a non-loopback bind.
     #[arg(long, env = "TELEOP_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Record every session as MCAP into DIR (overrides record.dir; see docs/recording.md).
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
     /// List the serial ports seen, then exit.
     #[arg(long)]
     pub list_ports: bool,

@@ -9,12 +9,12 @@ use std::path::Path;
 
 use control_core::params::{ArmGeometry, MAX_SENSORS};
 use control_core::{GainError, Gains, Mode};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::patch;
 
 /// The whole file.
-#[derive(Clone, Debug, Default, Deserialize)]
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// HTTP, WebSocket, auth.
@@ -29,10 +29,54 @@ pub struct Config {
     pub gains: toml::Table,
     /// Initial mode (a partial mode object).
     pub mode: toml::Table,
+    /// Session recording (MCAP).
+    pub record: RecordConfig,
+}
+
+/// `[record]`: one MCAP file per session (`docs/recording.md`).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// Directory the files go into; recording is off without one (`--record DIR` sets it).
+    pub dir: Option<std::path::PathBuf>,
+    /// Start a new file past this size, MB.
+    pub rotate_mb: f64,
+    /// Start a new file past this duration, s.
+    pub rotate_s: f64,
+    /// Close the chunk and sync the file this often, s: what a `kill -9` or a power cut can lose.
+    pub flush_s: f64,
+    /// Loop ticks the writer's queue holds before it drops (and counts) them.
+    pub queue: usize,
+    /// zstd worker threads; 0 compresses on the writer thread itself.
+    pub compression_threads: u32,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            dir: None,
+            rotate_mb: 512.0,
+            rotate_s: 3600.0,
+            flush_s: 1.0,
+            queue: 2048,
+            compression_threads: 0,
+        }
+    }
+}
+
+impl Config {
+    /// The whole configuration as TOML, the operator token blanked (for the recording).
+    pub fn to_toml_redacted(&self) -> String {
+        let mut c = self.clone();
+        if !c.server.token.is_empty() {
+            c.server.token = "(redacted)".into();
+        }
+        toml::to_string(&c).unwrap_or_else(|e| format!("# not serialisable: {e}"))
+    }
 }
 
 /// `[server]`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServerConfig {
     /// Listen address.
@@ -67,7 +111,7 @@ impl Default for ServerConfig {
 }
 
 /// `[control]`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
     /// Loop rate, Hz.
@@ -99,7 +143,7 @@ impl Default for ControlConfig {
 }
 
 /// `[arm]`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ArmConfig {
     /// Serial port of the arm's Teensy.
@@ -182,7 +226,7 @@ impl Default for ArmConfig {
 }
 
 /// One range sensor on the car.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SensorConfig {
     /// Direction of the sensor's axis from the car's forward axis, rad, left positive.
@@ -199,7 +243,7 @@ fn default_max_range() -> f64 {
 }
 
 /// `[vehicle]`.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VehicleConfig {
     /// The car's UDP address.
@@ -558,6 +602,16 @@ impl Config {
                 0.01,
                 100.0,
             )?;
+        }
+        let r = &self.record;
+        check_range("record.rotate_mb", r.rotate_mb, 1.0, 1e6)?;
+        check_range("record.rotate_s", r.rotate_s, 10.0, 86_400.0)?;
+        check_range("record.flush_s", r.flush_s, 0.05, 10.0)?;
+        if !(64..=65_536).contains(&r.queue) {
+            return Err(bad("record.queue", "must be within [64, 65536]"));
+        }
+        if r.compression_threads > 16 {
+            return Err(bad("record.compression_threads", "must be within [0, 16]"));
         }
         self.initial_gains()?;
         self.initial_mode(Mode::default())?;

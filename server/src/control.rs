@@ -5,7 +5,8 @@
 //! `drain_commands` (a bounded channel from the API) → `read_inputs` (the
 //! e-stop flag, the newest arm and car samples, link health) →
 //! `controller.step` with the measured `dt` → `write_outputs` (duties and the
-//! car command to the drivers) → `emit_events` → `publish` (a snapshot).
+//! car command to the drivers) → `emit_events` → `record` (a copy of the tick
+//! into the recorder's bounded queue, while recording) → `publish` (a snapshot).
 //! [`TimingStats`] records each timing figure once. Nothing on this path
 //! allocates: the channel is a preallocated ring, snapshots go into
 //! preallocated buffers, histograms are preallocated.
@@ -37,6 +38,7 @@ use tokio::sync::oneshot;
 
 use crate::devices::{ArmLink, LinkHealth, VehicleLink};
 use crate::metrics::Metrics;
+use crate::record::Item;
 
 thread_local! {
     static ON_LOOP_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
@@ -480,6 +482,8 @@ pub struct ControlLoop {
     pub events: SyncSender<LoopEvent>,
     /// Time zero of `t`.
     pub epoch: Instant,
+    /// The recorder's queue, if recording is configured at all.
+    pub record: Option<crate::record::Tap>,
 }
 
 impl ControlLoop {
@@ -526,6 +530,8 @@ struct Ticker {
     prev_arm_up: bool,
     prev_vehicle_up: bool,
     wheel_speed: Option<f64>,
+    /// Loop time of the last tick, s (stamps the gain and mode changes it applies).
+    t_last: f64,
 }
 
 /// What `read_inputs` found besides the controller's inputs.
@@ -553,6 +559,7 @@ impl Ticker {
             prev_arm_up: false,
             prev_vehicle_up: false,
             wheel_speed: None,
+            t_last: 0.0,
         }
     }
 
@@ -582,9 +589,31 @@ impl Ticker {
             .woke
             .saturating_duration_since(self.lp.epoch)
             .as_secs_f64();
+        self.t_last = t;
         self.emit_events(t, &out, &read);
+        if self
+            .lp
+            .record
+            .as_ref()
+            .is_some_and(crate::record::Tap::active)
+        {
+            self.record(Item::Tick(crate::record::Tick {
+                t,
+                inputs: self.inputs,
+                out,
+                wheel_speed: self.wheel_speed,
+                car_frames: read.vehicle.frames,
+            }));
+        }
         self.publish(t, wake.woke, out, &read);
         true
+    }
+
+    /// Hand `item` to the recorder (a `try_send`: never waits, never allocates).
+    fn record(&self, item: Item) {
+        if let Some(tap) = &self.lp.record {
+            tap.push(item);
+        }
     }
 
     /// The measured tick interval, capped at `max_dt_s` (the period at first).
@@ -604,10 +633,15 @@ impl Ticker {
             match self.lp.commands.try_recv() {
                 Ok(Command::Reset(tx)) => self.pending_reset = Some(tx),
                 Ok(Command::SetGains(g, tx)) => {
-                    let _ = tx.send(self.lp.controller.set_gains(g));
+                    let r = self.lp.controller.set_gains(g);
+                    if r.is_ok() {
+                        self.record(Item::Gains(self.t_last, g));
+                    }
+                    let _ = tx.send(r);
                 }
                 Ok(Command::SetMode(m, tx)) => {
                     self.lp.controller.set_mode(m);
+                    self.record(Item::Mode(self.t_last, m));
                     let _ = tx.send(());
                 }
                 Err(_) => break,
@@ -688,6 +722,7 @@ impl Ticker {
     }
 
     fn event(&self, e: LoopEvent) {
+        self.record(Item::Event(e));
         match self.lp.events.try_send(e) {
             Ok(()) | Err(TrySendError::Disconnected(_)) => {}
             // Nobody is draining events fast enough: telemetry still shows the state.
@@ -961,6 +996,7 @@ mod tests {
                 commands: rx,
                 events: ev_tx,
                 epoch: now,
+                record: None,
             };
             Self {
                 ticker: Ticker::new(lp),

@@ -37,6 +37,7 @@ pub struct Running {
     /// Its shared state.
     pub shared: AppState,
     control: Option<JoinHandle<LoopReport>>,
+    recorder: Option<JoinHandle<()>>,
     server: tokio::task::JoinHandle<()>,
     telemetry: tokio::task::JoinHandle<()>,
     dead_man: tokio::task::JoinHandle<()>,
@@ -81,6 +82,15 @@ pub async fn start(
     let (cmd_tx, cmd_rx) = sync_channel(COMMAND_QUEUE);
     let (event_tx, event_rx) = sync_channel(EVENT_QUEUE);
     crate::safety::register_stopper(devices.stopper.clone());
+    let recorder = crate::record::spawn(crate::record::Context {
+        config: config.record.clone(),
+        sensors: config.vehicle.sensors.clone(),
+        config_toml: config.to_toml_redacted(),
+        gains,
+        mode,
+        epoch_unix_ns: crate::record::epoch_unix_ns(epoch),
+    })
+    .context("starting the recorder thread")?;
 
     let control = ControlLoop {
         controller,
@@ -100,6 +110,7 @@ pub async fn start(
         commands: cmd_rx,
         events: event_tx,
         epoch,
+        record: Some(recorder.tap),
     }
     .spawn()
     .context("starting the control loop thread")?;
@@ -117,6 +128,7 @@ pub async fn start(
             sim,
             listen: addr,
             limits,
+            record: recorder.status,
         },
         config,
         token,
@@ -136,6 +148,7 @@ pub async fn start(
         addr,
         shared,
         control: Some(control),
+        recorder: Some(recorder.thread),
         server,
         telemetry,
         dead_man,
@@ -173,6 +186,11 @@ impl Running {
                 .flatten(),
             None => None,
         };
+        // The loop held the recorder's queue: with it gone, the writer
+        // drains what is left and closes the file.
+        if let Some(h) = self.recorder.take() {
+            let _ = tokio::task::spawn_blocking(move || h.join()).await;
+        }
         // Connections that do not close by themselves (open WebSockets) are cut.
         let _ = tokio::time::timeout(Duration::from_secs(2), &mut self.server).await;
         self.server.abort();

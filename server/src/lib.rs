@@ -27,6 +27,7 @@ pub mod http;
 pub mod lease;
 pub mod metrics;
 pub mod patch;
+pub mod record;
 pub mod safety;
 pub mod state;
 pub mod telemetry;

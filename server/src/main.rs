@@ -44,6 +44,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     if let Some(bind) = cli.bind {
         config.server.bind = bind;
     }
+    if let Some(dir) = &cli.record {
+        config.record.dir = Some(dir.clone());
+    }
     config.check_host()?;
     let token = cli
         .token

@@ -133,6 +133,8 @@ pub struct Shared {
     pub epoch: Instant,
     /// Link rates.
     pub rates: Mutex<Rates>,
+    /// The session recorder.
+    pub record: Arc<crate::record::Status>,
     hand_watch: Mutex<HandWatch>,
     next_client: AtomicU64,
 }
@@ -162,6 +164,8 @@ pub struct SharedParts {
     pub listen: std::net::SocketAddr,
     /// What the HTTP server tolerates (the WebSocket cap among it).
     pub limits: crate::http::Limits,
+    /// The session recorder.
+    pub record: Arc<crate::record::Status>,
 }
 
 impl Shared {
@@ -193,6 +197,7 @@ impl Shared {
             sim: parts.sim,
             epoch: parts.epoch,
             rates: Mutex::new(Rates::default()),
+            record: parts.record,
             hand_watch: Mutex::new(HandWatch::default()),
             next_client: AtomicU64::new(1),
         }

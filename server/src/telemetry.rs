@@ -122,6 +122,8 @@ pub struct Frame {
     links: Links,
     r#loop: LoopView,
     lease: LeaseBrief,
+    /// The session recorder (`docs/recording.md`).
+    record: crate::record::StatusView,
 }
 
 fn finite_or_none(v: f64) -> Option<f64> {
@@ -220,6 +222,7 @@ impl Frame {
                 holder: lease.holder.clone(),
                 expires_in_s: lease.expires_in_s,
             },
+            record: shared.record.view(),
         }
     }
 
@@ -296,6 +299,7 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let (mut arm_rate, mut vehicle_rate) = (RateMeter::default(), RateMeter::default());
     let mut seq = 0u64;
+    let mut record_changes = 0u64;
     loop {
         ticker.tick().await;
         if shared.flags.stop.load(Ordering::Relaxed) {
@@ -304,6 +308,14 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
         while let Ok(e) = events.try_recv() {
             if let Some((kind, detail, extra)) = loop_event_json(&e) {
                 shared.event(&kind, &detail, extra);
+            }
+        }
+        let (n, last) = shared.record.last_change();
+        if n != record_changes {
+            record_changes = n;
+            if let Some((warning, detail)) = last {
+                let kind = if warning { "record_warning" } else { "record" };
+                shared.event(kind, &detail, json!({"record": shared.record.view()}));
             }
         }
         let snap = shared.snapshot.load_full();

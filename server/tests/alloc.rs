@@ -1,5 +1,5 @@
 //! The control loop does not allocate per tick: a counting global allocator
-//! watches the loop's thread while it runs on the simulator.
+//! watches the loop's thread while it runs on the simulator, recording.
 #![allow(clippy::unwrap_used)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -42,6 +42,9 @@ static GLOBAL: Counting = Counting;
 async fn the_loop_does_not_allocate_per_tick() {
     let mut config = Config::default();
     server::devices::sim::align_sensors(&mut config);
+    // Recording on: every tick also goes to the recorder's queue.
+    let dir = std::env::temp_dir().join(format!("alloc-rec-{}", std::process::id()));
+    config.record.dir = Some(dir.clone());
     // The scripted hand drives and releases: states change, forces act, events fire.
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Script, None).unwrap();
     let g = server::devices::sim::serve_loopback(devices, rig, config)
@@ -71,7 +74,13 @@ async fn the_loop_does_not_allocate_per_tick() {
     tokio::time::sleep(Duration::from_millis(700)).await;
     let ticks = shared.snapshot.load().tick - ticks_before;
     let allocs = LOOP_ALLOCS.load(Ordering::Relaxed) - before;
+    let record = shared.record.view();
     g.stop().await;
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        record.on && record.messages > ticks,
+        "recording while watched: {record:?}"
+    );
     assert!(ticks > 500, "{ticks} ticks");
     assert_eq!(
         allocs, 0,
