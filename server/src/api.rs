@@ -68,6 +68,7 @@ pub fn app(state: AppState) -> Router {
         )
         .route("/api/scene", get(scene))
         .route("/api/record", get(get_record).post(post_record))
+        .route("/api/whatif", post(post_whatif))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
         .route("/ws", get(crate::ws::upgrade));
@@ -183,6 +184,34 @@ async fn take_lease(
 async fn drop_lease(State(s): State<AppState>, Operator(who): Operator) -> Json<Value> {
     s.release(&who);
     Json(json!(s.lease.view(Some(&who), Instant::now())))
+}
+
+/// Predict candidate gains (`{"gains": {...partial...}}`): the operator's
+/// token (it costs CPU), no lease (it changes nothing).
+async fn post_whatif(
+    State(s): State<AppState>,
+    Operator(_): Operator,
+    JsonBody(body): JsonBody,
+) -> Result<Json<Value>, ApiError> {
+    let field = |name: &str, reason: &str| {
+        ApiError::Op(crate::error::OpError::Fields(vec![
+            control_core::GainError {
+                field: name.into(),
+                reason: reason.into(),
+            },
+        ]))
+    };
+    let obj = body
+        .as_object()
+        .ok_or_else(|| field("gains", "the body must be {\"gains\": {...}}"))?;
+    if let Some(k) = obj.keys().find(|k| *k != "gains") {
+        return Err(field(k, "unknown field"));
+    }
+    let patch = obj
+        .get("gains")
+        .filter(|g| g.is_object())
+        .ok_or_else(|| field("gains", "must be a (partial) gain object"))?;
+    Ok(Json(s.whatif(patch).await?))
 }
 
 async fn get_record(State(s): State<AppState>) -> Json<Value> {

@@ -27,6 +27,8 @@ pub enum OpError {
     Unavailable(&'static str),
     /// Not offered in this run mode.
     NotHere(&'static str),
+    /// Not offered by this build (a feature left out).
+    NotImplemented(&'static str),
 }
 
 /// The status and `{"error": ...}` body of a refused operation: REST sends
@@ -44,6 +46,7 @@ pub fn op_error(e: &OpError) -> (StatusCode, Value) {
         ),
         OpError::Unavailable(why) => (StatusCode::SERVICE_UNAVAILABLE, json!({"error": why})),
         OpError::NotHere(why) => (StatusCode::NOT_FOUND, json!({"error": why})),
+        OpError::NotImplemented(why) => (StatusCode::NOT_IMPLEMENTED, json!({"error": why})),
     }
 }
 

@@ -13,6 +13,8 @@
 //!   timeouts and connection cap.
 //! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
 //! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
+//! - [`record`]: the MCAP session recorder's thread and the loop's tap into it.
+//! - [`whatif`]: predictions of candidate gains on the simulator (`POST /api/whatif`).
 //! - [`gateway`]: start and stop it all.
 
 pub mod api;
@@ -32,4 +34,5 @@ pub mod safety;
 pub mod state;
 pub mod telemetry;
 pub mod web;
+pub mod whatif;
 pub mod ws;

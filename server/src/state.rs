@@ -135,6 +135,8 @@ pub struct Shared {
     pub rates: Mutex<Rates>,
     /// The session recorder.
     pub record: Arc<crate::record::Status>,
+    /// Predictions of candidate gains.
+    pub whatif: crate::whatif::WhatIf,
     hand_watch: Mutex<HandWatch>,
     next_client: AtomicU64,
 }
@@ -198,6 +200,7 @@ impl Shared {
             epoch: parts.epoch,
             rates: Mutex::new(Rates::default()),
             record: parts.record,
+            whatif: crate::whatif::WhatIf::new(config.arm.force_limit),
             hand_watch: Mutex::new(HandWatch::default()),
             next_client: AtomicU64::new(1),
         }
@@ -444,6 +447,49 @@ impl Shared {
             }}),
         );
         Some(why)
+    }
+
+    /// Predict what the gains `patch` (merged over the current ones and
+    /// validated as `PUT /api/gains` does) would do; changes nothing.
+    pub async fn whatif(&self, patch: &Value) -> Result<Value, OpError> {
+        let settings = *self.settings.lock().await;
+        let candidate =
+            patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
+        let snap = self.snapshot.load_full();
+        let pose = self.sim.as_ref().map(|s| s.truth().0);
+        let req = crate::whatif::Request {
+            candidate,
+            current: settings.gains,
+            mode: settings.mode,
+            signs: self.signs,
+            force_limit: self.whatif.force_limit,
+            live: crate::whatif::live(&snap, self.q_home, &self.sensors, pose),
+            history: self.whatif.history(),
+            scene: self.sim.as_ref().map(|s| s.scene().clone()),
+        };
+        drop(snap);
+        let _permit = self
+            .whatif
+            .permit
+            .acquire()
+            .await
+            .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
+        let answer = tokio::task::spawn_blocking(move || crate::whatif::predict(&req))
+            .await
+            .map_err(|_| OpError::Unavailable("the prediction failed"))?;
+        let mut v = answer.map_err(|r| match r {
+            crate::whatif::Refusal::NoSimulator => OpError::NotImplemented(
+                "what-if needs the simulator: this gateway was built without the `sim` feature",
+            ),
+            crate::whatif::Refusal::Sim(why) => OpError::Fields(vec![control_core::GainError {
+                field: "gains".into(),
+                reason: why,
+            }]),
+        })?;
+        if let Some(obj) = v.as_object_mut() {
+            obj.insert("gains".into(), self.gains_json(&candidate));
+        }
+        Ok(v)
     }
 
     /// The gains as the API shows them.

@@ -319,6 +319,7 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
             }
         }
         let snap = shared.snapshot.load_full();
+        shared.whatif.observe(&snap, shared.q_home);
         let now = Instant::now();
         let rates = Rates {
             arm: if snap.arm.frames_per_s > 0.0 {

@@ -8,6 +8,8 @@
 //! - [`car`]: kinematic bicycle, ESC and servo lags, IMU, ultrasonic sensors, failsafe.
 //! - [`human`]: the hand (spring-damper, grip) and its scripts: paper, idle, external.
 //! - [`simulation`]: arm + hand + car + `control_core::Controller` in virtual time.
+//! - [`letgo`]: what a release does, measured; trials that play a hand input and let go
+//!   (the gateway's what-if, `teleop-sim replay`).
 //!
 //! This library is the physics and the protocol emulators only, what the
 //! gateway's `--sim` links. The paper's experiments, figures and SVG plots
@@ -17,6 +19,7 @@ pub mod arm;
 pub mod car;
 pub mod emu;
 pub mod human;
+pub mod letgo;
 pub mod plant;
 pub mod scene;
 pub mod simulation;

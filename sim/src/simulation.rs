@@ -195,6 +195,8 @@ pub enum SimError {
     BadDt(f64),
     /// Each mapping sign must be exactly +1 or −1.
     BadSigns(MappingSigns),
+    /// A trial was given no hand input to play.
+    NoInput,
 }
 
 impl std::fmt::Display for SimError {
@@ -216,6 +218,7 @@ impl std::fmt::Display for SimError {
                 "mapping signs must be +1 or -1, got steer {} and speed {}",
                 s.steer, s.speed
             ),
+            SimError::NoInput => write!(f, "no hand input to play"),
         }
     }
 }

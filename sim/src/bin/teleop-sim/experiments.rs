@@ -2,7 +2,8 @@
 //!
 //! The let-go experiment (§III.C): the hand drives the `paper` script, lets
 //! go at `release_at` while the car is moving and turning, and the run goes
-//! on to `duration`. Measured from the release:
+//! on to `duration`. Measured from the release by `sim::letgo::ReleaseMetrics`
+//! (the physics side, shared with the gateway's what-if):
 //!
 //! - `settle_time_s`: until the car's true speed drops below 0.01 m/s for
 //!   good (it never rises above again before the end);
@@ -21,15 +22,14 @@
 //! let-go runs have no obstacles) and the scene is only the car's room. The
 //! mapping signs default to eq 5 as printed ([`MappingSigns::PAPER`]).
 
-use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode, State};
+use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode};
 use serde::Serialize;
 
 use sim::human::{PaperScript, Script};
 use sim::scene::Scene;
 use sim::simulation::{Sample, SimConfig, SimError, Simulation};
 
-/// Speed under which the car counts as stopped, m/s.
-pub const STOP_SPEED: f64 = 0.01;
+use sim::letgo::ReleaseMetrics;
 
 /// One let-go experiment.
 #[derive(Clone, Debug)]
@@ -171,114 +171,37 @@ impl LetGo {
     /// Run it, handing every sample to `each` (for plots).
     pub fn run_with(&self, mut each: impl FnMut(&Sample)) -> Result<LetGoResult, SimError> {
         let mut sim = Simulation::new(self.config())?;
-        let mut m = Metrics::new(self.release_at);
+        let mut m = ReleaseMetrics::new(self.release_at);
         sim.run(self.duration, |s| {
             m.observe(s);
             each(s);
         });
-        Ok(m.finish(self))
+        let r = m.finish(self.settle_margin);
+        Ok(LetGoResult {
+            kp: self.kp,
+            kd: self.kd,
+            accel: self.accel,
+            grip_sensor: self.grip_sensor,
+            beta: self.beta,
+            signs: self.signs,
+            force_limit_n: self.force_limit,
+            release_at_s: self.release_at,
+            release_speed_mps: r.release_speed_mps,
+            release_steer_rad: r.release_steer_rad,
+            stop_distance_m: r.stop_distance_m,
+            settle_time_s: r.settle_time_s,
+            handle_settle_time_s: r.handle_settle_time_s,
+            converged: r.converged,
+            max_force_n: r.max_force_n,
+            max_speed_after_release_mps: r.max_speed_after_release_mps,
+            duration_s: self.duration,
+            collisions: r.collisions,
+        })
     }
 
     /// Run it.
     pub fn run(&self) -> Result<LetGoResult, SimError> {
         self.run_with(|_| {})
-    }
-}
-
-/// Running measurements of one let-go run.
-#[derive(Clone, Debug)]
-struct Metrics {
-    release_at: f64,
-    released: bool,
-    release_speed: f64,
-    release_steer: f64,
-    odometer_at_release: f64,
-    last_moving: Option<(f64, f64)>,
-    last_off_home: Option<f64>,
-    max_force: f64,
-    max_speed: f64,
-    end: Option<Sample>,
-}
-
-impl Metrics {
-    fn new(release_at: f64) -> Self {
-        Self {
-            release_at,
-            released: false,
-            release_speed: 0.0,
-            release_steer: 0.0,
-            odometer_at_release: 0.0,
-            last_moving: None,
-            last_off_home: None,
-            max_force: 0.0,
-            max_speed: 0.0,
-            end: None,
-        }
-    }
-
-    fn observe(&mut self, s: &Sample) {
-        let t_end = s.t;
-        if !self.released {
-            if s.t + 1e-9 < self.release_at {
-                self.end = Some(*s);
-                return;
-            }
-            self.released = true;
-            self.release_speed = s.car.v;
-            self.release_steer = s.car.steer;
-            self.odometer_at_release = s.car.odometer;
-        }
-        if s.car.v.abs() >= STOP_SPEED {
-            self.last_moving = Some((t_end, s.car.odometer));
-        }
-        if !s.at_home {
-            self.last_off_home = Some(t_end);
-        }
-        let f = s.forces.total;
-        self.max_force = self
-            .max_force
-            .max((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt());
-        self.max_speed = self.max_speed.max(s.car.v.abs());
-        self.end = Some(*s);
-    }
-
-    fn finish(&self, exp: &LetGo) -> LetGoResult {
-        let end = self.end;
-        let t_end = end.map_or(0.0, |s| s.t);
-        let odo_end = end.map_or(0.0, |s| s.car.odometer);
-        let r = self.release_at;
-        let (settle, stop_odo) = match self.last_moving {
-            None => (Some(0.0), self.odometer_at_release),
-            Some((t, odo)) if t_end - t >= exp.settle_margin => (Some(t - r), odo),
-            Some(_) => (None, odo_end),
-        };
-        let handle = match self.last_off_home {
-            None => Some(0.0),
-            Some(t) if t < t_end => Some(t - r),
-            Some(_) => None,
-        };
-        let handle_home = end.is_some_and(|s| s.at_home);
-        let stopped_state = end.is_some_and(|s| s.state != State::Fault);
-        LetGoResult {
-            kp: exp.kp,
-            kd: exp.kd,
-            accel: exp.accel,
-            grip_sensor: exp.grip_sensor,
-            beta: exp.beta,
-            signs: exp.signs,
-            force_limit_n: exp.force_limit,
-            release_at_s: r,
-            release_speed_mps: self.release_speed,
-            release_steer_rad: self.release_steer,
-            stop_distance_m: stop_odo - self.odometer_at_release,
-            settle_time_s: settle.map(|t| t.max(0.0)),
-            handle_settle_time_s: handle.map(|t| t.max(0.0)),
-            converged: settle.is_some() && handle_home && stopped_state && self.released,
-            max_force_n: self.max_force,
-            max_speed_after_release_mps: self.max_speed,
-            duration_s: exp.duration,
-            collisions: end.map_or(0, |s| s.car.collisions),
-        }
     }
 }
 

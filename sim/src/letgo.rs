@@ -1,0 +1,343 @@
+//! Letting go, measured: the physics side of the paper's let-go experiment
+//! (§III.C), and trials that replay a given hand input and then let go.
+//!
+//! [`ReleaseMetrics`] watches a run's samples and measures from the release:
+//!
+//! - `settle_time_s`: until the car's true speed drops below [`STOP_SPEED`]
+//!   for good (it never rises above again before the end);
+//! - `stop_distance_m`: the path length the car drives in that time;
+//! - `converged`: the car has settled at least `settle_margin` seconds before
+//!   the end and the handle is inside the home dead band at the end. When
+//!   not converged, `settle_time_s` is `null` and `stop_distance_m` is the
+//!   distance up to the end (a lower bound);
+//! - `max_force_n`: the largest haptic force `|F|` (eq 17, after the clamp)
+//!   commanded after the release.
+//!
+//! A [`Trial`] is a hand input (offsets from home and grip over time, as a
+//! gateway saw or recorded them) played through the simulator and the
+//! control law with given gains, then a release: what the gateway's what-if
+//! and `teleop-sim replay` run. The `teleop-sim` binary keeps the paper's
+//! experiments and their figures.
+
+use control_core::{Gains, MappingSigns, Mode, State};
+use serde::Serialize;
+
+use crate::human::{ExternalHand, Script};
+use crate::scene::Scene;
+use crate::simulation::{Sample, SimConfig, SimError, Simulation};
+
+/// Speed under which the car counts as stopped, m/s.
+pub const STOP_SPEED: f64 = 0.01;
+
+/// What a run did from its release on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Released {
+    /// Car speed at the release, m/s.
+    pub release_speed_mps: f64,
+    /// Car steering angle at the release, rad.
+    pub release_steer_rad: f64,
+    /// Distance driven from the release until stopped for good, m.
+    pub stop_distance_m: f64,
+    /// Time from the release until stopped for good, s (`None` if never).
+    pub settle_time_s: Option<f64>,
+    /// Time from the release until the handle stays inside the dead band, s.
+    pub handle_settle_time_s: Option<f64>,
+    /// The car stopped and the handle is home.
+    pub converged: bool,
+    /// Largest haptic force after the release, N.
+    pub max_force_n: f64,
+    /// Largest car speed after the release, m/s (reverse included, as magnitude).
+    pub max_speed_after_release_mps: f64,
+    /// Times the car touched a wall (whole run).
+    pub collisions: u64,
+}
+
+/// Running measurements of one run with a release at `release_at`.
+#[derive(Clone, Debug)]
+pub struct ReleaseMetrics {
+    release_at: f64,
+    released: bool,
+    release_speed: f64,
+    release_steer: f64,
+    odometer_at_release: f64,
+    last_moving: Option<(f64, f64)>,
+    last_off_home: Option<f64>,
+    max_force: f64,
+    max_speed: f64,
+    end: Option<Sample>,
+}
+
+impl ReleaseMetrics {
+    /// Nothing observed yet; the release is at `release_at`, s.
+    pub fn new(release_at: f64) -> Self {
+        Self {
+            release_at,
+            released: false,
+            release_speed: 0.0,
+            release_steer: 0.0,
+            odometer_at_release: 0.0,
+            last_moving: None,
+            last_off_home: None,
+            max_force: 0.0,
+            max_speed: 0.0,
+            end: None,
+        }
+    }
+
+    /// One more sample.
+    pub fn observe(&mut self, s: &Sample) {
+        let t_end = s.t;
+        if !self.released {
+            if s.t + 1e-9 < self.release_at {
+                self.end = Some(*s);
+                return;
+            }
+            self.released = true;
+            self.release_speed = s.car.v;
+            self.release_steer = s.car.steer;
+            self.odometer_at_release = s.car.odometer;
+        }
+        if s.car.v.abs() >= STOP_SPEED {
+            self.last_moving = Some((t_end, s.car.odometer));
+        }
+        if !s.at_home {
+            self.last_off_home = Some(t_end);
+        }
+        self.max_force = self.max_force.max(norm(s.forces.total));
+        self.max_speed = self.max_speed.max(s.car.v.abs());
+        self.end = Some(*s);
+    }
+
+    /// The figures, the car counting as settled only `settle_margin` s before the end.
+    pub fn finish(&self, settle_margin: f64) -> Released {
+        let end = self.end;
+        let t_end = end.map_or(0.0, |s| s.t);
+        let odo_end = end.map_or(0.0, |s| s.car.odometer);
+        let r = self.release_at;
+        let (settle, stop_odo) = match self.last_moving {
+            None => (Some(0.0), self.odometer_at_release),
+            Some((t, odo)) if t_end - t >= settle_margin => (Some(t - r), odo),
+            Some(_) => (None, odo_end),
+        };
+        let handle = match self.last_off_home {
+            None => Some(0.0),
+            Some(t) if t < t_end => Some(t - r),
+            Some(_) => None,
+        };
+        let handle_home = end.is_some_and(|s| s.at_home);
+        let stopped_state = end.is_some_and(|s| s.state != State::Fault);
+        Released {
+            release_speed_mps: self.release_speed,
+            release_steer_rad: self.release_steer,
+            stop_distance_m: stop_odo - self.odometer_at_release,
+            settle_time_s: settle.map(|t| t.max(0.0)),
+            handle_settle_time_s: handle.map(|t| t.max(0.0)),
+            converged: settle.is_some() && handle_home && stopped_state && self.released,
+            max_force_n: self.max_force,
+            max_speed_after_release_mps: self.max_speed,
+            collisions: end.map_or(0, |s| s.car.collisions),
+        }
+    }
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// The hand at one instant: joint offsets from home and the grip.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct HandInput {
+    /// Time, s (from the start of the input).
+    pub t: f64,
+    /// Joint offsets from home, rad.
+    pub offset: [f64; 3],
+    /// The hand grips.
+    pub grip: bool,
+}
+
+/// Arming before the input: the hand grips at home this long, s (the supervisor arms there).
+pub const ARM_S: f64 = 0.2;
+/// Then moves to the input's first offset over this long, s.
+pub const APPROACH_S: f64 = 0.3;
+
+/// A hand input played through the simulator with given gains, then a release.
+#[derive(Clone, Debug)]
+pub struct Trial {
+    /// Gains of the controller.
+    pub gains: Gains,
+    /// Mode of the controller (the drive is forced to `full` if disabled).
+    pub mode: Mode,
+    /// Mapping signs.
+    pub signs: MappingSigns,
+    /// Force clamp, N.
+    pub force_limit: f64,
+    /// The world, the car starting at its `start` pose.
+    pub scene: Scene,
+    /// Seed of the car's sensor noise.
+    pub seed: u64,
+    /// The input, by time (at least one sample); held between samples.
+    pub input: Vec<HandInput>,
+    /// How long to run after the input ends and the hand lets go, s.
+    pub after_s: f64,
+    /// The car must have settled this long before the end to count as converged, s.
+    pub settle_margin: f64,
+    /// A range under this counts as "near an obstacle", m.
+    pub near_m: f64,
+}
+
+/// What a [`Trial`] measured.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Outcome {
+    /// From the final release on.
+    #[serde(flatten)]
+    pub released: Released,
+    /// Largest haptic force over the whole input and after it, N.
+    pub peak_force_n: f64,
+    /// Time any range sensor read under `near_m`, s (whole run).
+    pub near_obstacle_s: f64,
+    /// Times the hand let go during the input (grip held → released).
+    pub releases_in_input: u32,
+    /// Simulated seconds.
+    pub simulated_s: f64,
+}
+
+impl Trial {
+    /// The hand's target at input time `t` (sample and hold).
+    fn target_at(&self, i: &mut usize, t: f64) -> HandInput {
+        while *i + 1 < self.input.len() && self.input[*i + 1].t <= t {
+            *i += 1;
+        }
+        self.input[*i]
+    }
+
+    /// Run it: arm at home ([`ARM_S`]), move to the first offset
+    /// ([`APPROACH_S`]), play the input, let go, run `after_s` more.
+    pub fn run(&self) -> Result<Outcome, SimError> {
+        let first = *self.input.first().ok_or(SimError::NoInput)?;
+        let t0 = first.t;
+        let hand = ExternalHand::default();
+        let mut mode = self.mode;
+        if mode.drive == control_core::Drive::Disabled {
+            mode.drive = control_core::Drive::Full;
+        }
+        let mut cfg = SimConfig {
+            seed: self.seed,
+            scene: self.scene.clone(),
+            script: Script::External(hand.clone()),
+            gains: self.gains,
+            mode,
+            signs: self.signs,
+            force_limit: self.force_limit,
+            ..SimConfig::default()
+        };
+        // The live car's sensors were calibrated long ago.
+        cfg.imu_calibration_s = 0.5;
+        let mut sim = Simulation::new(cfg)?;
+        let lead = ARM_S + APPROACH_S;
+        let span = self.input.last().map_or(0.0, |l| l.t) - t0;
+        let release_at = lead + span;
+        let end = release_at + self.after_s;
+        let mut metrics = ReleaseMetrics::new(release_at);
+        let (mut peak, mut near_ticks, mut releases) = (0.0f64, 0u64, 0u32);
+        let mut i = 0;
+        let mut prev_grip = None;
+        let n = (end / sim.dt()).round().max(0.0) as u64;
+        for _ in 0..n {
+            let t = sim.time();
+            let (offset, grip) = if t < ARM_S {
+                ([0.0; 3], true)
+            } else if t < lead {
+                let a = (t - ARM_S) / APPROACH_S;
+                (first.offset.map(|o| o * a), true)
+            } else if t < release_at {
+                let h = self.target_at(&mut i, t - lead + t0);
+                if prev_grip == Some(true) && !h.grip {
+                    releases += 1;
+                }
+                prev_grip = Some(h.grip);
+                (h.offset, h.grip)
+            } else {
+                ([0.0; 3], false)
+            };
+            hand.set(offset, grip);
+            let s = sim.step();
+            metrics.observe(&s);
+            peak = peak.max(norm(s.forces.total));
+            if s.ranges[..s.n_ranges].iter().any(|r| *r < self.near_m) {
+                near_ticks += 1;
+            }
+        }
+        Ok(Outcome {
+            released: metrics.finish(self.settle_margin),
+            peak_force_n: peak,
+            near_obstacle_s: near_ticks as f64 * sim.dt(),
+            releases_in_input: releases,
+            simulated_s: sim.time(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn trial(gains: Gains, push: f64) -> Trial {
+        let signs = control_core::Config::default().signs;
+        Trial {
+            gains,
+            mode: Mode::default(),
+            signs,
+            force_limit: control_core::Config::default().force_limit,
+            scene: Scene::indoor(),
+            seed: 1,
+            input: vec![
+                HandInput {
+                    t: 0.0,
+                    offset: [0.0, 0.0, signs.speed * push],
+                    grip: true,
+                },
+                HandInput {
+                    t: 1.5,
+                    offset: [0.0, 0.0, signs.speed * push],
+                    grip: true,
+                },
+            ],
+            after_s: 8.0,
+            settle_margin: 1.0,
+            near_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn a_held_push_drives_then_the_release_stops_the_car() {
+        let o = trial(Gains::default(), 0.1).run().unwrap();
+        assert!(o.released.release_speed_mps > 0.1, "{o:?}");
+        assert!(o.released.converged, "{o:?}");
+        assert!(o.released.stop_distance_m > 0.0);
+        assert!(o.peak_force_n > 0.0);
+        assert_eq!(o.releases_in_input, 0);
+    }
+
+    #[test]
+    fn the_same_trial_gives_the_same_outcome() {
+        let t = trial(Gains::default(), 0.1);
+        assert_eq!(t.run().unwrap(), t.run().unwrap());
+    }
+
+    #[test]
+    fn a_softer_home_spring_changes_the_prediction() {
+        let stiff = trial(Gains::default(), 0.1).run().unwrap();
+        let soft = trial(
+            Gains {
+                kp: 2.0,
+                kd: 0.0,
+                ..Gains::default()
+            },
+            0.1,
+        )
+        .run()
+        .unwrap();
+        assert_ne!(stiff.released, soft.released);
+    }
+}
