@@ -474,9 +474,9 @@ impl Shared {
             .acquire()
             .await
             .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
-        let answer = tokio::task::spawn_blocking(move || crate::whatif::predict(&req))
+        let answer = crate::whatif::run_in_background(req)
             .await
-            .map_err(|_| OpError::Unavailable("the prediction failed"))?;
+            .ok_or(OpError::Unavailable("the prediction failed"))?;
         let mut v = answer.map_err(|r| match r {
             crate::whatif::Refusal::NoSimulator => OpError::NotImplemented(
                 "what-if needs the simulator: this gateway was built without the `sim` feature",

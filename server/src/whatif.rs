@@ -7,7 +7,8 @@
 //! gains and with the current ones, and lets go: once with the handle held
 //! where it is now ("let go now"), once with the operator's actual input of
 //! the last 10 s, sampled here at the telemetry rate. Nothing live changes.
-//! Predictions run on a blocking thread, one at a time, never on the loop.
+//! Predictions run on a thread of their own at nice 10, one at a time,
+//! never on the loop.
 //!
 //! The world: in `--sim` the scene with the car at its true pose; on
 //! hardware, a wall across each range sensor's axis at the distance it last
@@ -180,6 +181,26 @@ pub enum Refusal {
     NoSimulator,
     /// The simulator refused the set-up (the message says why).
     Sim(String),
+}
+
+/// Run [`predict`] on a thread of its own at a lower priority (nice 10), so
+/// that on a busy machine the scheduler prefers the loop and the drivers;
+/// `None` if the thread could not start or died.
+pub async fn run_in_background(req: Request) -> Option<Result<serde_json::Value, Refusal>> {
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name("whatif".into())
+        .spawn(move || {
+            #[cfg(target_os = "linux")]
+            // SAFETY: setpriority on this thread's own id changes only its niceness.
+            unsafe {
+                let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+                libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+            }
+            let _ = tx.send(predict(&req));
+        })
+        .ok()?;
+    rx.await.ok()
 }
 
 #[cfg(not(feature = "sim"))]

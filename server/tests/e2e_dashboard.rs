@@ -441,6 +441,43 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     )
     .await?;
 
+    // A value being edited shows the prediction, with the current gains',
+    // before it is applied: typed, no Enter, nothing changes.
+    let kd_before = gw.get("/api/gains").await?["kd"].clone();
+    page.eval(
+        "(() => { const n = document.querySelector('[data-field=\"kd\"] input[type=number]'); \
+         n.focus(); n.select(); return true; })()",
+    )
+    .await?;
+    page.insert_text("4.5").await?;
+    let shown = page
+        .wait_for(
+            "(() => { const t = document.querySelector('[data-field=\"kd\"] .whatif').textContent; \
+             return t.includes('let go now') && t.includes('now (') ? t : ''; })()",
+            // Predictions queue behind the one for v_max above, on a loaded machine.
+            WAIT * 3,
+        )
+        .await?;
+    let shown = shown.as_str().unwrap_or_default().to_string();
+    assert!(shown.contains("4.5"), "prediction shown: {shown}");
+    assert_eq!(
+        gw.get("/api/gains").await?["kd"],
+        kd_before,
+        "a prediction changed the gains"
+    );
+    page.press(Key::ENTER).await?;
+    wait_api(&gw, "/api/gains", "kd = 4.5 once applied", |g| {
+        g["kd"] == 4.5
+    })
+    .await?;
+
+    // The recorder's chip: this gateway records nothing.
+    page.wait_for(
+        "document.getElementById('st-rec').textContent === 'off'",
+        WAIT,
+    )
+    .await?;
+
     // A refused value shows the server's reason next to the field; nothing changes.
     let kp_before = gw.get("/api/gains").await?["kp"].clone();
     type_gain(&page, "kp", "9999").await?;

@@ -289,6 +289,17 @@ function renderStatus() {
     : lease.held ? `Held by ${lease.holder || 'another client'}${Number.isFinite(lease.expires_in_s) ? `; times out in ${lease.expires_in_s.toFixed(1)} s without a command` : ''}`
       : 'Nobody holds the operator lease (click to take it; any command takes it too)';
 
+  // recording
+  const rec = f.record || {};
+  const mb = (rec.bytes || 0) / 1e6;
+  const dur = rec.duration_s || 0;
+  setChip('rec', rec.warning ? 'bad' : rec.on ? 'ok' : '', rec.on ? '● on' : 'off',
+    rec.on ? `${fmt(mb, 1)} MB · ${Math.floor(dur / 60)}:${String(Math.floor(dur % 60)).padStart(2, '0')} · ${rec.dropped ?? 0} dropped`
+      : `${rec.dropped ? `${rec.dropped} dropped` : ''}`);
+  $('chip-rec').title = rec.on ? `Recording to ${rec.file}` : 'Not recording (POST /api/record {"on": true}, or --record DIR)';
+  $('record-detail').textContent = rec.warning || '';
+  $('banner-record').hidden = !rec.warning;
+
   // e-stop
   $('banner-estop').hidden = !f.estop;
   $('estop').classList.toggle('latched', !!f.estop);

@@ -1,6 +1,11 @@
 // Tuning: mode switches and every gain as slider + number field. The server
 // is the authority: each change is a PUT, the fields then show what it
 // accepted, and a 422 puts its reason next to the field it names.
+//
+// While a value is being edited, the row shows the gateway's prediction
+// (POST /api/whatif): where the car would stop if the operator let go now,
+// with the candidate and with the current gains. A candidate predicted not
+// to settle is marked, and Enter must be pressed a second time to apply it.
 
 import { api, errorText } from './net.js';
 
@@ -30,6 +35,19 @@ const META = {
 };
 
 const SEND_EVERY_MS = 120; // slider drags are sent at most this often
+const PREDICT_AFTER_MS = 250; // a prediction is asked for once editing pauses this long
+
+function fmtNum(v, digits) {
+  return typeof v === 'number' && Number.isFinite(v) ? v.toFixed(digits) : '—';
+}
+
+/** One prediction in words: "stops in 0.42 m, 1.3 s" or "does not settle". */
+function outcome(p) {
+  if (!p || typeof p !== 'object') return '—';
+  return p.converged
+    ? `stops in ${fmtNum(p.stop_distance_m, 2)} m, ${fmtNum(p.settle_time_s, 1)} s`
+    : `does not settle (${fmtNum(p.stop_distance_m, 2)} m and counting)`;
+}
 
 function escapeHtml(s) {
   return String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
@@ -52,6 +70,8 @@ export class Tuning {
     this.rows = new Map(); // field name ("kp", "accel[1]") → row
     this.modeBusy = 0;
     this.nSensors = null;
+    this.predicting = false; // one prediction in flight at a time
+    this.predictNext = null; // the newest one asked for meanwhile: [row, value]
     modeForm.addEventListener('change', (e) => this.onModeChange(e));
   }
 
@@ -101,7 +121,7 @@ export class Tuning {
     const el = document.createElement('div');
     el.className = 'gain';
     el.dataset.field = name;
-    el.innerHTML = `<label class="name"></label><input type="range"><input type="number" inputmode="decimal"><div class="err" role="alert"></div>`;
+    el.innerHTML = `<label class="name"></label><input type="range"><input type="number" inputmode="decimal"><div class="err" role="alert"></div><div class="whatif" aria-live="polite"></div>`;
     const nameEl = el.querySelector('.name');
     nameEl.innerHTML = `${label} <small></small>`;
     nameEl.querySelector('small').textContent = meta.unit;
@@ -114,10 +134,15 @@ export class Tuning {
     slider.min = meta.min; slider.max = meta.max; slider.step = meta.step;
     slider.setAttribute('aria-label', name);
     number.step = 'any';
-    const row = { el, key, index, slider, number, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0, sentText: '', sentAt: -Infinity };
+    const row = { el, key, index, slider, number, err: el.querySelector('.err'), whatif: el.querySelector('.whatif'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0, sentText: '', sentAt: -Infinity, predictTimer: 0, prediction: null, confirmValue: null };
     slider.addEventListener('input', () => {
       number.value = slider.value;
       this.schedule(row);
+      this.schedulePredict(row, Number(slider.value));
+    });
+    number.addEventListener('input', () => {
+      const text = number.value.trim();
+      if (text !== '' && Number.isFinite(Number(text))) this.schedulePredict(row, Number(text));
     });
     slider.addEventListener('change', () => this.send(row, Number(slider.value)));
     // Enter always sends, even the same value again (say, after entering the
@@ -151,7 +176,61 @@ export class Tuning {
       row.err.textContent = `not a number; the server still has ${this.accepted(row)}`;
       return;
     }
+    // Predicted not to settle: the first Enter only warns, the second applies.
+    const p = row.prediction;
+    if (p && p.value === v && !p.converged && row.confirmValue !== v) {
+      row.confirmValue = v;
+      row.el.classList.add('confirm');
+      row.err.textContent = `predicted not to settle if let go now — press Enter again to apply ${v} anyway`;
+      return;
+    }
+    row.confirmValue = null;
+    row.el.classList.remove('confirm');
     this.send(row, v);
+  }
+
+  /** The partial gain object that sets `row` to `value`. */
+  bodyFor(row, value) {
+    if (row.index === null) return { [row.key]: value };
+    const arr = this.gains[row.key].slice();
+    arr[row.index] = value;
+    return { [row.key]: arr };
+  }
+
+  schedulePredict(row, value) {
+    clearTimeout(row.predictTimer);
+    row.predictTimer = setTimeout(() => this.predict(row, value), PREDICT_AFTER_MS);
+  }
+
+  /** Ask the gateway what `value` would do; show it with the current gains' outcome. */
+  async predict(row, value) {
+    if (!this.gains || !Number.isFinite(value)) return;
+    if (this.predicting) { this.predictNext = [row, value]; return; }
+    this.predicting = true;
+    row.el.classList.add('predicting');
+    try {
+      const res = await api('POST', '/api/whatif', { gains: this.bodyFor(row, value) }, 15000);
+      row.el.classList.remove('predicting');
+      if (!res.ok || !res.body) {
+        row.prediction = null;
+        row.whatif.className = 'whatif';
+        row.whatif.textContent = `no prediction: ${errorText(res)}`;
+        return;
+      }
+      const p = res.body;
+      row.prediction = { value, converged: !!p.converged };
+      if (row.confirmValue !== null && row.confirmValue !== value) row.confirmValue = null;
+      row.whatif.className = `whatif ${p.converged ? 'settles' : 'diverges'}`;
+      row.whatif.textContent = `let go now: ${value} → ${outcome(p)}; now (${this.accepted(row)}) → ${outcome(p.current)}`;
+      row.whatif.title = p.last_10s
+        ? `over the last ${fmtNum(p.last_10s.input_s, 1)} s of input, then let go: ${outcome(p.last_10s.candidate)} (now: ${outcome(p.last_10s.current)})`
+        : '';
+    } finally {
+      this.predicting = false;
+      const next = this.predictNext;
+      this.predictNext = null;
+      if (next) this.predict(next[0], next[1]);
+    }
   }
 
   accepted(row) {
@@ -177,6 +256,9 @@ export class Tuning {
     if (res.ok && res.body) {
       this.clearErrors();
       this.accept(res.body.type === 'ack' ? res.body.gains : res.body);
+      row.prediction = null;
+      row.whatif.className = 'whatif';
+      row.whatif.textContent = '';
       row.el.classList.add('saved');
       setTimeout(() => row.el.classList.remove('saved'), 800);
       return;
@@ -219,7 +301,7 @@ export class Tuning {
 
   clearErrors() {
     for (const r of this.rows.values()) {
-      r.el.classList.remove('invalid');
+      r.el.classList.remove('invalid', 'confirm');
       r.err.textContent = '';
     }
   }
