@@ -533,3 +533,20 @@ fn an_absurd_heartbeat_echo_from_the_car_is_ignored_not_a_panic() {
     assert_eq!(p.gw.rtt(), Some(rtt), "ignored");
     assert!(p.up());
 }
+
+#[test]
+fn a_slow_link_completes_the_handshake_and_comes_up() {
+    // 300 ms each way: a round trip six times the silence timeout.
+    let mut p = Pair::default_pair();
+    p.delay = ms(300);
+    p.drive(ms(3000), GO);
+    assert!(p.up(), "{:?}", p.gw.health(p.now));
+    assert_eq!(
+        p.car.stats().sessions,
+        1,
+        "one handshake, not a churn of them"
+    );
+    let rtt = p.gw.rtt().unwrap();
+    assert!(rtt >= ms(600) && rtt <= ms(600) + 2 * STEP, "{rtt:?}");
+    assert_eq!(p.last_applied().flags, 0);
+}

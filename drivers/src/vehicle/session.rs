@@ -127,6 +127,8 @@ pub struct GatewaySession {
     last_sent: Option<CarCommand>,
     rtt: Option<Duration>,
     seeking: Option<[u8; NONCE_LEN]>,
+    /// When the current seeking period began (its length is at least one round trip).
+    seek_started: Instant,
     next_hello: Instant,
     handshake_seq: u32,
     session: Option<Established>,
@@ -181,6 +183,7 @@ impl GatewaySession {
             last_sent: None,
             rtt: None,
             seeking: None,
+            seek_started: now,
             next_hello: now,
             handshake_seq: 0,
             session: None,
@@ -297,11 +300,15 @@ impl GatewaySession {
                 self.old_sessions.rotate_right(1);
                 self.old_sessions[0] = old.keys.id;
             }
+            // The first telemetry needs one more round trip (our first command
+            // opens the session at the car): a slow link gets that long on top
+            // of the timeout before the session counts as quiet.
+            let round_trip = now.saturating_duration_since(self.seek_started);
             self.session = Some(Established {
                 keys,
                 seq_out: 0,
                 rx: SeqFilter::default(),
-                alive_at: now,
+                alive_at: now + round_trip,
             });
             self.seeking = None;
             self.tracker.set_connected(true);
@@ -402,6 +409,7 @@ impl GatewaySession {
                     let mut n = [0u8; NONCE_LEN];
                     self.rng.fill_bytes(&mut n);
                     self.seeking = Some(n);
+                    self.seek_started = now;
                     self.next_hello = now;
                     n
                 }
