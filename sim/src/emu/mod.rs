@@ -4,8 +4,9 @@
 //! `drivers` from the device's side over a real pseudo-terminal or UDP
 //! socket, and drives a plant from [`crate::plant`].
 //!
-//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog); its rules
-//!   are the sans-IO [`firmware::session`], the pty thread only its adapter.
+//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog): the
+//!   `arm-firmware` crate itself on a simulated arm ([`firmware::session`]), the pty thread only
+//!   its host adapter.
 //! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
 

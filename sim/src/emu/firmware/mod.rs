@@ -1,16 +1,17 @@
-//! The Teensy arm firmware, emulated: serves `drivers::arm` on a pseudo-terminal and drives an [`ArmPlant`].
+//! The Teensy arm firmware in the simulator: the real firmware logic (`arm_firmware`) on a pseudo-terminal, driving an [`ArmPlant`].
 //!
 //! ```text
 //!  gateway ── opens ──► /dev/pts/N (or a symlink to it) ═══ pty ═══ master ◄── this thread:
 //!                                                                    sleep until poll_timeout (next tick)
-//!                                                                    read all waiting ─► handle_bytes
-//!                                                                    handle_timeout (the tick)
-//!                                                                    write what poll_transmit gives
+//!                                                                    Firmware::poll(HostClock, PtyLine):
+//!                                                                      the Teensy's main-loop pass
 //! ```
 //!
 //! The firmware's rules (1 kHz ticks on absolute deadlines with skip-and-flag,
-//! the 50 ms watchdog, Hello at any time) are the sans-IO [`session`]; this
-//! file is its pty adapter: the clock, the port, unplug and replug. After a
+//! the 50 ms watchdog, Hello at any time, never blocking on the line, DTR drop
+//! ends the session) are `arm_firmware`, the crate the Teensy runs; this file
+//! only gives it a host clock ([`Instant`]) and a serial line (the pty
+//! master), and [`session`] gives it the simulated arm as its board. After a
 //! stall the missed ticks are counted and skipped (the plant is stepped
 //! through them in 1 ms sub-steps, at most [`MAX_CATCHUP`], so physics keeps
 //! real time without a burst of frames).
@@ -25,11 +26,13 @@
 
 pub mod session;
 
-pub use session::{FIRMWARE_BUILD, FirmwareSession, FirmwareStats, FirmwareTiming, MAX_CATCHUP};
+pub use session::{
+    FIRMWARE_BUILD, FirmwareSession, FirmwareStats, FirmwareTiming, MAX_CATCHUP, SimBoard,
+};
 
 use super::{Worker, lock};
 use crate::plant::ArmPlant;
-use drivers::arm::MAX_WIRE_FRAME;
+use arm_firmware::{Clock, Serial};
 use drivers::serialport::{SerialPort, TTYPort};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
@@ -196,69 +199,107 @@ fn repoint_symlink(target: &Path, link: &Path) -> io::Result<()> {
 }
 
 fn run(plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared, stop: &AtomicBool) {
-    let boot = Instant::now();
-    let micros = |t: Instant| u64::try_from(t.duration_since(boot).as_micros()).unwrap_or(u64::MAX);
+    let mut clock = HostClock {
+        boot: Instant::now(),
+    };
+    let boot = clock.boot;
     let mut fw = FirmwareSession::new(plant, cfg.timing(), 0);
     let mut generation = sh.generation.load(Ordering::SeqCst);
-    let mut rx = [0u8; 512];
-    let mut tx = [0u8; MAX_WIRE_FRAME];
-    let mut noise = Vec::with_capacity(256);
     while !stop.load(Ordering::SeqCst) {
-        // Absolute deadlines: the session says when the next tick is due.
+        // Absolute deadlines: the firmware says when the next tick is due.
         let deadline = boot + Duration::from_micros(fw.poll_timeout());
         if let Some(d) = deadline.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
-        }
-        let now = micros(Instant::now());
-        let g = sh.generation.load(Ordering::SeqCst);
-        if g != generation {
-            generation = g;
-            fw.disconnected(now);
         }
         let n = sh.corrupt.swap(0, Ordering::SeqCst);
         if n > 0 {
             fw.corrupt_next(n);
         }
-
         let mut port = lock(&sh.port);
-        // Receive everything waiting (zero timeout: never blocks).
-        if let Some(p) = port.as_mut() {
-            loop {
-                match p.read(&mut rx) {
-                    Ok(n) if n > 0 => fw.handle_bytes(now, &rx[..n]),
-                    _ => break,
-                }
-            }
-        }
-        fw.handle_timeout(now);
-        match port.as_mut() {
-            Some(p) => {
-                noise.clear();
-                noise.append(&mut lock(&sh.inject));
-                if !noise.is_empty() {
-                    let _ = write_frame(p, &noise);
-                }
-                while let Some(t) = fw.poll_transmit(now, &mut tx) {
-                    let ok = write_frame(p, &tx[..t.len]);
-                    fw.on_written(t, ok);
-                }
-            }
-            // Unplugged: nothing reaches a line, and nothing is counted as sent.
-            None => while fw.poll_transmit(now, &mut tx).is_some() {},
-        }
+        let mut line = PtyLine {
+            port: &mut port,
+            sh,
+            generation: &mut generation,
+        };
+        // The firmware's own main-loop pass: line state, receive, tick, send.
+        fw.poll(&mut clock, &mut line);
         drop(port);
         *lock(&sh.stats) = fw.stats();
     }
 }
 
-/// Longest a write may wait for room on the line; beyond it the frame is dropped.
-pub const WRITE_TIMEOUT: Duration = Duration::from_millis(2);
+/// The host's monotonic clock as the firmware's µs clock.
+struct HostClock {
+    boot: Instant,
+}
+
+impl Clock for HostClock {
+    fn now_us(&mut self) -> u64 {
+        u64::try_from(self.boot.elapsed().as_micros()).unwrap_or(u64::MAX)
+    }
+}
+
+/// The pty master as the firmware's serial line; a new pty (replug) reads as a DTR drop.
+///
+/// An unplugged pty is a silent line, not yet a dropped one: writes fail
+/// (the samples are dropped and counted), nothing arrives, so the command
+/// watchdog (rule 2) zeroes the motors first, as it does for a cut cable;
+/// the replug, a new line, then ends the session (rule 6).
+struct PtyLine<'a> {
+    port: &'a mut Option<TTYPort>,
+    sh: &'a Shared,
+    generation: &'a mut u64,
+}
+
+impl Serial for PtyLine<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> usize {
+        // Zero timeout: never blocks.
+        match self.port.as_mut().map(|p| p.read(buf)) {
+            Some(Ok(n)) => n,
+            _ => 0,
+        }
+    }
+
+    fn write(&mut self, bytes: &[u8], max_wait_us: u32) -> usize {
+        let Some(p) = self.port.as_mut() else {
+            return 0;
+        };
+        let wait = Duration::from_micros(u64::from(max_wait_us));
+        let noise = std::mem::take(&mut *lock(&self.sh.inject));
+        if !noise.is_empty() {
+            let _ = write_within(p, &noise, wait);
+        }
+        write_within(p, bytes, wait)
+    }
+
+    fn dtr(&mut self) -> bool {
+        let g = self.sh.generation.load(Ordering::SeqCst);
+        if g != *self.generation {
+            // Replugged since the last pass: the old line dropped in between.
+            *self.generation = g;
+            return false;
+        }
+        true
+    }
+}
 
 /// Write with a short timeout (reads stay non-blocking): a congested line
 /// costs a tick or two, a dead one drops the frame, neither stalls the loop.
-fn write_frame(port: &mut TTYPort, frame: &[u8]) -> bool {
-    let _ = port.set_timeout(WRITE_TIMEOUT);
-    let ok = port.write_all(frame).is_ok();
+/// Returns how many bytes went out.
+fn write_within(port: &mut TTYPort, bytes: &[u8], wait: Duration) -> usize {
+    let _ = port.set_timeout(wait);
+    let end = Instant::now() + wait;
+    let mut sent = 0;
+    while sent < bytes.len() {
+        match port.write(&bytes[sent..]) {
+            Ok(n) if n > 0 => sent += n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            _ => break,
+        }
+        if Instant::now() >= end {
+            break;
+        }
+    }
     let _ = port.set_timeout(Duration::ZERO);
-    ok
+    sent
 }
