@@ -277,24 +277,35 @@ pub struct RequestStats {
 /// Device-side streaming decoder of requests (the emulator's half of the protocol).
 ///
 /// Packet serial has no delimiter: a packet is known by its address byte and
-/// its command's length. A bad packet is dropped whole; a partial packet is
-/// dropped by [`RequestDecoder::gap`] when the line goes quiet, as the device
-/// does after its inter-byte timeout.
+/// its command's length. On a shared (multi-drop) line every packet to any
+/// address 0x80…0x87 is framed by its command's length, and only those to
+/// this device's address are acted on: skipping another device's packet a
+/// byte at a time could find this address inside its data and answer a
+/// packet never sent here (`DutyM1` to 0x81 with duty −32752 is
+/// `81 20 80 10 24 E3`, whose `80 10` reads as ReadEncoderM1 to 0x80).
+/// A bad packet is dropped whole; a partial packet is dropped by
+/// [`RequestDecoder::gap`] when the line goes quiet, as the device does
+/// after its inter-byte timeout. A packet with a command this decoder does
+/// not know has no known length: the decoder waits for the gap before it
+/// trusts an address byte again.
 #[derive(Clone, Debug)]
 pub struct RequestDecoder {
     address: u8,
     buf: [u8; 8],
     len: usize,
+    /// Inside a packet of unknown length: ignore bytes until the next gap.
+    lost: bool,
     stats: RequestStats,
 }
 
 impl RequestDecoder {
-    /// A decoder for the device at `address` (requests to other addresses are skipped).
+    /// A decoder for the device at `address` (requests to other addresses are framed and ignored).
     pub fn new(address: u8) -> Self {
         Self {
             address,
             buf: [0; 8],
             len: 0,
+            lost: false,
             stats: RequestStats::default(),
         }
     }
@@ -307,11 +318,16 @@ impl RequestDecoder {
     /// The line was quiet: forget any partial packet.
     pub fn gap(&mut self) {
         self.len = 0;
+        self.lost = false;
     }
 
-    /// Feed one byte; returns a request when it completes a valid one.
+    /// Feed one byte; returns a request when it completes a valid one to this address.
     pub fn push(&mut self, b: u8) -> Option<Request> {
-        if self.len == 0 && b != self.address {
+        if self.lost {
+            self.stats.skipped += 1;
+            return None;
+        }
+        if self.len == 0 && !(ADDR_MIN..=ADDR_MAX).contains(&b) {
             self.stats.skipped += 1;
             return None;
         }
@@ -320,9 +336,29 @@ impl RequestDecoder {
         if self.len < 2 {
             return None;
         }
-        let cmd = self.buf[1];
-        if is_read(cmd) {
+        let (addr, cmd) = (self.buf[0], self.buf[1]);
+        let ours = addr == self.address;
+        let total = if is_read(cmd) {
+            2
+        } else if let Some(n) = write_data_len(cmd) {
+            2 + n + 2
+        } else {
+            // Unknown command: its length is unknown, so nothing after it can be framed.
+            self.stats.skipped += 2;
             self.len = 0;
+            self.lost = true;
+            return None;
+        };
+        if self.len < total {
+            return None;
+        }
+        self.len = 0;
+        if !ours {
+            self.stats.skipped += total as u64;
+            return None;
+        }
+        let p = &self.buf[..total];
+        if total == 2 {
             self.stats.requests += 1;
             return Some(match cmd {
                 16 => Request::ReadEncoderM1,
@@ -331,18 +367,8 @@ impl RequestDecoder {
                 _ => Request::ReadStatus,
             });
         }
-        let Some(n) = write_data_len(cmd) else {
-            self.stats.skipped += 2;
-            self.len = 0;
-            return None;
-        };
-        if self.len < 2 + n + 2 {
-            return None;
-        }
-        self.len = 0;
-        let p = &self.buf[..2 + n + 2];
-        let crc = u16::from_be_bytes([p[2 + n], p[3 + n]]);
-        if crc16_xmodem(&p[..2 + n]) != crc {
+        let crc = u16::from_be_bytes([p[total - 2], p[total - 1]]);
+        if crc16_xmodem(&p[..total - 2]) != crc {
             self.stats.crc_errors += 1;
             return None;
         }
@@ -482,6 +508,41 @@ mod tests {
             .filter_map(|b| d.push(*b))
             .collect();
         assert_eq!(got, [Request::DutyM2(9)]);
+    }
+
+    #[test]
+    fn on_a_shared_line_another_devices_packet_is_never_read_as_ours() {
+        // The defect found against the vendor's library: DutyM1(-32752) to 0x81.
+        let p = wire(0x81, &Request::DutyM1(-32752));
+        assert_eq!(p, [0x81, 0x20, 0x80, 0x10, 0x24, 0xE3]);
+        let mut d80 = RequestDecoder::new(0x80);
+        let mut d81 = RequestDecoder::new(0x81);
+        let mut stream = p.clone();
+        stream.extend(wire(0x80, &Request::ReadStatus));
+        let got80: Vec<_> = stream.iter().filter_map(|b| d80.push(*b)).collect();
+        let got81: Vec<_> = stream.iter().filter_map(|b| d81.push(*b)).collect();
+        assert_eq!(
+            got80,
+            [Request::ReadStatus],
+            "0x80 answers only its own packet"
+        );
+        assert_eq!(got81, [Request::DutyM1(-32752)]);
+        // Every duty value, to either device, next to the other's packets.
+        for v in (i16::MIN..=i16::MAX).step_by(7) {
+            let mut s = wire(0x81, &Request::DutyM1M2(v, v.wrapping_neg()));
+            s.extend(wire(0x81, &Request::DutyM2(v)));
+            s.extend(wire(0x80, &Request::ReadEncoderM2));
+            let got: Vec<_> = s.iter().filter_map(|b| d80.push(*b)).collect();
+            assert_eq!(got, [Request::ReadEncoderM2], "duty {v}");
+        }
+        // An unknown command leaves the line unframeable until the gap.
+        let mut d = RequestDecoder::new(0x80);
+        for b in [0x81, 0x15, 0x80, 0x10] {
+            assert_eq!(d.push(b), None);
+        }
+        d.gap();
+        assert_eq!(d.push(0x80), None);
+        assert_eq!(d.push(0x10), Some(Request::ReadEncoderM1));
     }
 
     #[test]
