@@ -82,6 +82,8 @@ pub struct Inputs {
     pub arm_link_up: bool,
     /// The vehicle link is healthy.
     pub vehicle_link_up: bool,
+    /// A fault of the arm's motor controllers (Roboclaws), if any.
+    pub arm_motor_fault: Option<crate::supervisor::ArmMotorFault>,
     /// Latch the e-stop this tick.
     pub estop: bool,
     /// Request a reset of the e-stop this tick.
@@ -101,6 +103,7 @@ impl Default for Inputs {
             n_ranges: MAX_SENSORS,
             arm_link_up: true,
             vehicle_link_up: true,
+            arm_motor_fault: None,
             estop: false,
             reset: false,
         }
@@ -256,6 +259,7 @@ impl Controller {
             // Missing data on a down link is the link's fault, reported as such.
             sensor_missing: (inputs.vehicle_link_up && inputs.n_ranges < n)
                 .then_some(inputs.n_ranges),
+            arm_motor_fault: inputs.arm_motor_fault,
             drive: self.mode.drive,
             grip_mode: self.mode.grip,
             grip: inputs.grip,

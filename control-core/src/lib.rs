@@ -28,4 +28,4 @@ pub mod supervisor;
 pub use controller::{Config, Controller, Inputs, ObstacleWarning, Outputs};
 pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
 pub use mapping::{MappingSigns, VehicleCommand};
-pub use supervisor::{Input, Reason, ResetRefusal, State};
+pub use supervisor::{ArmMotorFault, Input, MotorFault, Reason, ResetRefusal, State};

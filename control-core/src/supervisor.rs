@@ -11,7 +11,7 @@
 //!
 //! Priorities, highest first: an e-stop request latches `EStopped`; while
 //! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input,
-//! an implausible arm reading or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
+//! an implausible arm reading, a motor controller's fault or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
 //! (grip off, or its signal lost) is `Homing` if it was driving, else
 //! `Disarmed`. `Driving` is entered only with the handle inside the home dead
 //! band, like an RC transmitter refusing to arm off-centre, and is kept while
@@ -69,6 +69,62 @@ impl std::fmt::Display for Input {
     }
 }
 
+/// What a motor controller of the arm reported wrong (Roboclaw status, or its silence).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotorFault {
+    /// Its E-stop input is active (latching: until it is power-cycled).
+    EStop,
+    /// Motor 1 over current.
+    OverCurrentM1,
+    /// Motor 2 over current.
+    OverCurrentM2,
+    /// Over temperature.
+    Temperature,
+    /// Main battery voltage too high.
+    BatteryHigh,
+    /// Main battery voltage too low.
+    BatteryLow,
+    /// It stopped answering on its serial line.
+    NotAnswering,
+    /// The motor controllers' serial port is gone.
+    PortDown,
+}
+
+impl std::fmt::Display for MotorFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MotorFault::EStop => "E-stop input active",
+            MotorFault::OverCurrentM1 => "M1 over current",
+            MotorFault::OverCurrentM2 => "M2 over current",
+            MotorFault::Temperature => "over temperature",
+            MotorFault::BatteryHigh => "main battery too high",
+            MotorFault::BatteryLow => "main battery too low",
+            MotorFault::NotAnswering => "not answering",
+            MotorFault::PortDown => "serial port down",
+        })
+    }
+}
+
+/// A fault of one of the arm's motor controllers (`address` 0 when it is not one device's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct ArmMotorFault {
+    /// Packet-serial address of the controller (0x80…0x87), or 0 for the port.
+    pub address: u8,
+    /// What it is.
+    pub fault: MotorFault,
+}
+
+impl std::fmt::Display for ArmMotorFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.address == 0 {
+            write!(f, "motor controllers: {}", self.fault)
+        } else {
+            write!(f, "motor controller {:#04x}: {}", self.address, self.fault)
+        }
+    }
+}
+
 /// Why the supervisor is in its state.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -109,6 +165,11 @@ pub enum Reason {
         /// The first sensor missing, by index in the configuration.
         sensor: usize,
     },
+    /// A motor controller of the arm reports a fault (`[arm] motors = "roboclaw"`).
+    ArmMotorFault {
+        /// Which controller, and what.
+        fault: ArmMotorFault,
+    },
     /// The e-stop was reset.
     ResetAccepted,
 }
@@ -132,6 +193,7 @@ impl std::fmt::Display for Reason {
             Reason::SensorMissing { sensor } => {
                 write!(f, "range sensor {sensor} not reported by the car")
             }
+            Reason::ArmMotorFault { fault } => write!(f, "arm motor fault: {fault}"),
             Reason::ResetAccepted => write!(f, "e-stop reset"),
         }
     }
@@ -164,6 +226,11 @@ pub enum ResetRefusal {
         /// The first one missing.
         sensor: usize,
     },
+    /// A motor controller of the arm reports a fault.
+    ArmMotorFault {
+        /// Which, and what.
+        fault: ArmMotorFault,
+    },
     /// An e-stop was requested in the same tick.
     EStopRequested,
 }
@@ -184,6 +251,7 @@ impl std::fmt::Display for ResetRefusal {
             ResetRefusal::SensorMissing { sensor } => {
                 write!(f, "range sensor {sensor} is not reported by the car")
             }
+            ResetRefusal::ArmMotorFault { fault } => write!(f, "an arm motor fault: {fault}"),
             ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
         }
     }
@@ -206,6 +274,8 @@ pub struct Observation {
     pub arm_implausible: Option<(u8, Implausible)>,
     /// The first configured range sensor the car did not report, if any.
     pub sensor_missing: Option<usize>,
+    /// A fault of the arm's motor controllers, if any.
+    pub arm_motor_fault: Option<ArmMotorFault>,
     /// The drive mode.
     pub drive: Drive,
     /// The grip mode.
@@ -262,6 +332,8 @@ impl Supervisor {
             Some(ResetRefusal::ArmImplausible { joint, check })
         } else if let Some(sensor) = o.sensor_missing {
             Some(ResetRefusal::SensorMissing { sensor })
+        } else if let Some(fault) = o.arm_motor_fault {
+            Some(ResetRefusal::ArmMotorFault { fault })
         } else if !o.arm_link_up {
             Some(ResetRefusal::ArmLinkDown)
         } else if !o.vehicle_link_up {
@@ -322,6 +394,9 @@ impl Supervisor {
         }
         if let Some(sensor) = o.sensor_missing {
             return (State::Fault, Reason::SensorMissing { sensor });
+        }
+        if let Some(fault) = o.arm_motor_fault {
+            return (State::Fault, Reason::ArmMotorFault { fault });
         }
         if !o.arm_link_up {
             return (State::Fault, Reason::ArmLinkDown);

@@ -16,6 +16,7 @@ fn ok() -> Observation {
         non_finite: None,
         arm_implausible: None,
         sensor_missing: None,
+        arm_motor_fault: None,
         drive: Drive::Full,
         grip_mode: GripMode::Sensor,
         grip: Some(true),
@@ -459,4 +460,45 @@ fn estop_stays_latched_forever_without_reset() {
     for _ in 0..1000 {
         assert_eq!(s.step(&ok()).state, State::EStopped);
     }
+}
+
+#[test]
+fn an_arm_motor_controller_fault_is_a_named_fault_and_refuses_reset() {
+    use control_core::supervisor::{ArmMotorFault, MotorFault};
+    let fault = ArmMotorFault {
+        address: 0x81,
+        fault: MotorFault::OverCurrentM2,
+    };
+    let mut s = supervisor_in(State::Driving);
+    let d = s.step(&Observation {
+        arm_motor_fault: Some(fault),
+        ..ok()
+    });
+    assert_eq!(
+        (d.state, d.reason),
+        (State::Fault, Reason::ArmMotorFault { fault })
+    );
+    assert_eq!(
+        d.reason.to_string(),
+        "arm motor fault: motor controller 0x81: M2 over current"
+    );
+    // Under an e-stop, a reset is refused while the fault lasts, and names it.
+    let mut s = supervisor_in(State::EStopped);
+    let d = s.step(&Observation {
+        reset: true,
+        arm_motor_fault: Some(fault),
+        ..ok()
+    });
+    assert_eq!(d.reset, Some(Err(ResetRefusal::ArmMotorFault { fault })));
+    // Cleared: back through Disarmed, never straight to driving.
+    let mut s = supervisor_in(State::Driving);
+    s.step(&Observation {
+        arm_motor_fault: Some(fault),
+        ..ok()
+    });
+    let d = s.step(&Observation {
+        at_home: false,
+        ..ok()
+    });
+    assert_eq!(d.state, State::Disarmed);
 }

@@ -25,6 +25,7 @@
 //! (serial timeout and the S3 E-stop input).
 
 pub mod client;
+pub mod motors;
 
 use crate::crc::{crc16_xmodem, crc16_xmodem_update};
 use thiserror::Error;
