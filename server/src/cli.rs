@@ -28,6 +28,16 @@ impl SimHuman {
     }
 }
 
+/// What drives the simulated arm's motors (`--sim-arm`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum SimArm {
+    /// The Teensy firmware's own drivers.
+    #[default]
+    Teensy,
+    /// Two emulated Roboclaws multi-dropped on a second pty, the firmware streaming encoders only.
+    Roboclaw,
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
@@ -39,6 +49,10 @@ pub struct Cli {
     /// Who holds the simulated handle.
     #[arg(long, value_enum, default_value_t = SimHuman::Browser)]
     pub sim_human: SimHuman,
+    /// What drives the simulated arm's motors (`roboclaw`: `[arm] motors = "roboclaw"` against
+    /// two emulated Roboclaws).
+    #[arg(long, value_enum, default_value_t = SimArm::Teensy)]
+    pub sim_arm: SimArm,
     /// Scene file (walls and boxes) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,

@@ -134,6 +134,152 @@ pub struct ArmConfig {
     pub joint_limits_rad: [[f64; 2]; 3],
     /// Fastest plausible joint speed, rad/s; a faster reported rate is a `Fault`.
     pub max_joint_speed_rad_s: f64,
+    /// What drives the motors: the Teensy's own H-bridges, or Roboclaws on their own port.
+    pub motors: Motors,
+    /// `[arm.roboclaw]`: the Roboclaws, when `motors = "roboclaw"`.
+    pub roboclaw: RoboclawKeys,
+}
+
+/// `[arm] motors`.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Motors {
+    /// The Teensy applies the duties (PWM and direction pins).
+    #[default]
+    Teensy,
+    /// Roboclaws on their own serial port apply them; the Teensy only streams encoders and grip.
+    Roboclaw,
+}
+
+/// `[arm.roboclaw]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoboclawKeys {
+    /// Serial port of the Roboclaws (one line, multi-drop).
+    pub port: String,
+    /// Baud rate, as set on the Roboclaws (packet serial).
+    pub baud: u32,
+    /// Packet-serial addresses of the Roboclaws on the line.
+    pub addresses: Vec<u8>,
+    /// Address of the Roboclaw driving each joint.
+    pub joint_address: [u8; 3],
+    /// Its motor channel driving each joint, `"m1"` or `"m2"`.
+    pub joint_motor: [String; 3],
+    /// +1, or −1 when the motor turns its joint the other way.
+    pub joint_sign: [i8; 3],
+    /// The Roboclaws' own serial timeout, set at start, ms (100 ms steps).
+    pub serial_timeout_ms: u64,
+    /// How often each Roboclaw's status is read, ms.
+    pub status_period_ms: u64,
+}
+
+impl Default for RoboclawKeys {
+    /// Joints 1 and 2 on 0x80 M1/M2, joint 3 on 0x81 M1, 115200 baud.
+    fn default() -> Self {
+        Self {
+            port: "/dev/ttyUSB0".into(),
+            baud: 115_200,
+            addresses: vec![0x80, 0x81],
+            joint_address: [0x80, 0x80, 0x81],
+            joint_motor: ["m1".into(), "m2".into(), "m1".into()],
+            joint_sign: [1, 1, 1],
+            serial_timeout_ms: 200,
+            status_period_ms: 100,
+        }
+    }
+}
+
+impl RoboclawKeys {
+    /// The driver's settings for the port at `path` (checked by [`Config::validate`]).
+    pub fn motors_config(
+        &self,
+        path: impl Into<std::path::PathBuf>,
+    ) -> drivers::roboclaw::motors::MotorsConfig {
+        use drivers::roboclaw::motors::{Channel, JointMotor, MotorsConfig};
+        let mut c = MotorsConfig::new(path);
+        c.baud = self.baud;
+        for i in 0..3 {
+            c.joints[i] = JointMotor {
+                address: self.joint_address[i],
+                channel: if self.joint_motor[i].eq_ignore_ascii_case("m2") {
+                    Channel::M2
+                } else {
+                    Channel::M1
+                },
+                sign: self.joint_sign[i],
+            };
+        }
+        c.serial_timeout = std::time::Duration::from_millis(self.serial_timeout_ms);
+        c.status_period = std::time::Duration::from_millis(self.status_period_ms);
+        c
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.port.is_empty() {
+            return Err(bad("arm.roboclaw.port", "must not be empty"));
+        }
+        if self.baud == 0 {
+            return Err(bad("arm.roboclaw.baud", "must be positive"));
+        }
+        if self.addresses.is_empty() {
+            return Err(bad(
+                "arm.roboclaw.addresses",
+                "must name at least one Roboclaw",
+            ));
+        }
+        for (i, a) in self.addresses.iter().enumerate() {
+            if !(0x80..=0x87).contains(a) {
+                return Err(bad(
+                    "arm.roboclaw.addresses",
+                    format!("{a:#04x} is outside 0x80..=0x87"),
+                ));
+            }
+            if self.addresses[..i].contains(a) {
+                return Err(bad(
+                    "arm.roboclaw.addresses",
+                    format!("{a:#04x} is listed twice"),
+                ));
+            }
+            if !self.joint_address.contains(a) {
+                return Err(bad(
+                    "arm.roboclaw.addresses",
+                    format!("{a:#04x} drives no joint (joint_address)"),
+                ));
+            }
+        }
+        for (i, a) in self.joint_address.iter().enumerate() {
+            if !self.addresses.contains(a) {
+                return Err(bad(
+                    "arm.roboclaw.joint_address",
+                    format!("joint {i}: {a:#04x} is not in addresses"),
+                ));
+            }
+        }
+        for (i, m) in self.joint_motor.iter().enumerate() {
+            if !m.eq_ignore_ascii_case("m1") && !m.eq_ignore_ascii_case("m2") {
+                return Err(bad(
+                    "arm.roboclaw.joint_motor",
+                    format!("joint {i}: must be \"m1\" or \"m2\", got {m:?}"),
+                ));
+            }
+        }
+        if !(100..=25_500).contains(&self.serial_timeout_ms) {
+            return Err(bad(
+                "arm.roboclaw.serial_timeout_ms",
+                "must be within [100, 25500]",
+            ));
+        }
+        if !(10..=10_000).contains(&self.status_period_ms) {
+            return Err(bad(
+                "arm.roboclaw.status_period_ms",
+                "must be within [10, 10000]",
+            ));
+        }
+        // The mapping as the driver sees it: a motor driving two joints, a zero sign.
+        self.motors_config(&self.port)
+            .validate()
+            .map_err(|e| bad("arm.roboclaw.joint_motor", e))
+    }
 }
 
 impl ArmConfig {
@@ -177,6 +323,8 @@ impl Default for ArmConfig {
             speed_sign: c.signs.speed,
             joint_limits_rad: limits.joint_limits_rad,
             max_joint_speed_rad_s: limits.max_joint_speed,
+            motors: Motors::Teensy,
+            roboclaw: RoboclawKeys::default(),
         }
     }
 }
@@ -445,6 +593,9 @@ impl Config {
         if !(1..=10_000).contains(&a.link_timeout_ms) {
             return Err(bad("arm.link_timeout_ms", "must be within [1, 10000]"));
         }
+        if a.motors == Motors::Roboclaw {
+            a.roboclaw.validate()?;
+        }
         check_range("arm.a", a.a, 0.01, 2.0)?;
         check_range("arm.b", a.b, 0.01, 2.0)?;
         for (i, q) in a.q_home.iter().enumerate() {
@@ -688,6 +839,32 @@ mod tests {
                 .to_string()
                 .contains("control.cpu")
         );
+    }
+
+    #[test]
+    fn roboclaw_keys_are_checked_only_when_roboclaws_drive_the_motors() {
+        let c = Config::parse("[arm]\nmotors = \"roboclaw\"\n").unwrap();
+        assert_eq!(c.arm.motors, Motors::Roboclaw);
+        let m = c.arm.roboclaw.motors_config("/dev/x");
+        assert_eq!(m.joints[1].address, 0x80);
+        assert_eq!(m.joints[1].channel, drivers::roboclaw::motors::Channel::M2);
+        let key = |toml: &str| match Config::parse(toml).unwrap_err() {
+            ConfigError::Value { key, reason } => format!("{key}: {reason}"),
+            e => e.to_string(),
+        };
+        let rc = "[arm]\nmotors = \"roboclaw\"\n[arm.roboclaw]\n";
+        assert!(key(&format!("{rc}addresses = [0x80, 0x88]\n")).contains("0x88 is outside"));
+        assert!(
+            key(&format!("{rc}addresses = [0x80]\n")).contains("joint 2: 0x81 is not in addresses")
+        );
+        assert!(
+            key(&format!("{rc}joint_motor = [\"m1\", \"m1\", \"m1\"]\n")).contains("both on 0x80")
+        );
+        assert!(key(&format!("{rc}joint_motor = [\"m1\", \"m3\", \"m1\"]\n")).contains("joint 1"));
+        assert!(key(&format!("{rc}joint_sign = [1, 0, 1]\n")).contains("sign"));
+        assert!(key(&format!("{rc}serial_timeout_ms = 50\n")).contains("serial_timeout_ms"));
+        // With the Teensy driving, the [arm.roboclaw] keys are not in use and not checked.
+        assert!(Config::parse("[arm.roboclaw]\naddresses = [0x90]\n").is_ok());
     }
 
     #[test]

@@ -634,6 +634,7 @@ impl Ticker {
         }
         let arm = self.lp.arm.health();
         inputs.arm_link_up = arm.up;
+        inputs.arm_motor_fault = self.lp.arm.motor_fault();
         if let Some(c) = self.lp.vehicle.latest() {
             inputs.acc = c.acc;
             inputs.gyro = c.gyro;

@@ -298,6 +298,42 @@ impl LinkFigures {
                 let _ = writeln!(out, "teleop_link_rtt_seconds{{link=\"{link}\"}} {r}");
             }
         }
+        // Only when Roboclaws drive the arm's motors (`[arm] motors = "roboclaw"`).
+        if let Some(m) = self.arm.motors {
+            for (name, help, v) in [
+                (
+                    "teleop_roboclaw_packets_total",
+                    "Exchanges with the arm's Roboclaws completed (request and reply).",
+                    m.packets,
+                ),
+                (
+                    "teleop_roboclaw_timeouts_total",
+                    "Requests to the arm's Roboclaws that got no reply in time.",
+                    m.timeouts,
+                ),
+                (
+                    "teleop_roboclaw_crc_errors_total",
+                    "Replies from the arm's Roboclaws with a bad CRC or length.",
+                    m.crc_errors,
+                ),
+                (
+                    "teleop_roboclaw_reconnects_total",
+                    "Times the Roboclaws' serial port was reopened.",
+                    m.reconnects,
+                ),
+            ] {
+                counter(out, name, help, v);
+            }
+            let name = "teleop_roboclaw_updates_per_second";
+            let _ = writeln!(
+                out,
+                "# HELP {name} Duty updates each joint's motor got per second (the UART's budget shared)."
+            );
+            let _ = writeln!(out, "# TYPE {name} gauge");
+            for (j, r) in m.updates_per_s.iter().enumerate() {
+                let _ = writeln!(out, "{name}{{joint=\"{j}\"}} {r}");
+            }
+        }
         let _ = writeln!(out, "# HELP teleop_link_up Whether each link is up.");
         let _ = writeln!(out, "# TYPE teleop_link_up gauge");
         for (link, h) in links {
@@ -321,6 +357,25 @@ fn gauge(out: &mut String, name: &str, help: &str, v: f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn roboclaw_counters_appear_only_when_roboclaws_drive_the_arm() {
+        let mut figures = LinkFigures::default();
+        let text = Metrics::default().render(&figures);
+        assert!(!text.contains("teleop_roboclaw_"));
+        figures.arm.motors = Some(crate::devices::MotorFigures {
+            packets: 7,
+            timeouts: 2,
+            crc_errors: 1,
+            reconnects: 0,
+            updates_per_s: [700.0, 700.0, 699.0],
+        });
+        let text = Metrics::default().render(&figures);
+        assert!(text.contains("teleop_roboclaw_packets_total 7\n"));
+        assert!(text.contains("teleop_roboclaw_timeouts_total 2\n"));
+        assert!(text.contains("teleop_roboclaw_crc_errors_total 1\n"));
+        assert!(text.contains("teleop_roboclaw_updates_per_second{joint=\"2\"} 699\n"));
+    }
 
     #[test]
     fn every_link_and_reason_has_its_own_series() {

@@ -163,3 +163,54 @@ async fn the_hand_dead_man_lets_go_once_and_only_for_its_client() {
     assert_eq!(whys, ["silent", "closed"]);
     g.stop().await;
 }
+
+/// `[arm] motors = "roboclaw"` on the simulator: two emulated Roboclaws on one
+/// pty drive the arm (the firmware only streams its encoders), the handle
+/// drives the car through them, and a Roboclaw's status error is a named Fault
+/// that zeroes every duty.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn roboclaws_drive_the_arm_and_their_faults_are_named() {
+    use control_core::{ArmMotorFault, MotorFault, Reason, State};
+    let mut config = Config::default();
+    server::devices::sim::align_sensors(&mut config);
+    config.arm.motors = server::config::Motors::Roboclaw;
+    let (devices, rig) = server::devices::sim::start(&config, SimHuman::Browser, None).unwrap();
+    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+        .await
+        .unwrap();
+    let shared = g.shared.clone();
+    drive(&shared).await;
+    let emu = rig.roboclaws().unwrap();
+    for a in [0x80, 0x81] {
+        let st = emu.stats_of(a).unwrap();
+        assert!(st.duty_packets[0] > 0, "{a:#04x}: {st:?}");
+        assert_eq!(st.serial_timeout, Duration::from_millis(200));
+    }
+    // Each joint's measured update rate (over a full second of acks).
+    wait_for("an update rate per joint", || {
+        let m = shared.snapshot.load().arm.motors.unwrap();
+        m.packets > 0 && m.updates_per_s.iter().all(|&r| r > 0.0)
+    })
+    .await;
+
+    emu.set_status(0x81, drivers::roboclaw::STATUS_M1_OVERCURRENT);
+    let fault = ArmMotorFault {
+        address: 0x81,
+        fault: MotorFault::OverCurrentM1,
+    };
+    wait_for("the named fault", || {
+        let out = shared.snapshot.load().out;
+        out.state == State::Fault && out.reason == Reason::ArmMotorFault { fault }
+    })
+    .await;
+    wait_for("every duty zero", || {
+        emu.stats_of(0x80).unwrap().applied == [0, 0]
+            && emu.stats_of(0x81).unwrap().applied == [0, 0]
+    })
+    .await;
+    wait_for("zero at the car", || {
+        last_command(&rig) == Some(VehicleCommand::ZERO)
+    })
+    .await;
+    g.stop().await;
+}

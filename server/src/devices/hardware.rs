@@ -13,9 +13,12 @@ use drivers::arm::link::{ArmLink as SerialArmLink, ArmLinkConfig};
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
-use crate::config::Config;
-use crate::devices::{ArmLink, ArmSample, CarSample, Devices, LinkHealth, Stopper, VehicleLink};
+use crate::config::{Config, Motors};
+use crate::devices::{
+    ArmLink, ArmSample, CarSample, Devices, LinkHealth, MotorFigures, Stopper, VehicleLink,
+};
 use crate::metrics::{DropReason, RxDropped};
+use drivers::roboclaw::motors::{MotorsConfig, RoboclawMotors};
 
 fn health(h: &drivers::LinkHealth) -> LinkHealth {
     let mut rx_dropped = RxDropped::default();
@@ -40,6 +43,7 @@ fn health(h: &drivers::LinkHealth) -> LinkHealth {
         send_errors: h.send_errors,
         age_s: h.last_frame_age.map_or(f64::INFINITY, |a| a.as_secs_f64()),
         rtt_s: None,
+        motors: None,
     }
 }
 
@@ -59,6 +63,42 @@ impl ArmLink for SerialArm {
     }
     fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
         self.0.send(pwm, enable);
+    }
+}
+
+/// The arm with its motors on Roboclaws: the Teensy streams encoders and grip
+/// (its own drivers held off), the Roboclaws get the duties.
+pub struct RoboclawArm {
+    /// The Teensy's serial adapter.
+    pub teensy: Arc<SerialArmLink>,
+    /// The Roboclaws' adapter.
+    pub motors: Arc<RoboclawMotors>,
+}
+
+impl ArmLink for RoboclawArm {
+    fn latest(&mut self) -> Option<ArmSample> {
+        SerialArm(self.teensy.clone()).latest()
+    }
+    fn health(&mut self) -> LinkHealth {
+        let m = self.motors.health();
+        LinkHealth {
+            motors: Some(MotorFigures {
+                packets: m.packets,
+                timeouts: m.timeouts,
+                crc_errors: m.crc_errors,
+                reconnects: m.reconnects,
+                updates_per_s: m.updates_per_s,
+            }),
+            ..health(&self.teensy.health())
+        }
+    }
+    fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
+        // The Teensy still wants a command per tick (its watchdog), with its own drivers off.
+        self.teensy.send([0.0; 3], false);
+        self.motors.send(pwm, enable);
+    }
+    fn motor_fault(&mut self) -> Option<control_core::ArmMotorFault> {
+        self.motors.health().fault
     }
 }
 
@@ -153,15 +193,32 @@ pub fn connect_vehicle(vehicle: VehicleLinkConfig) -> std::io::Result<Arc<UdpVeh
 
 /// Start both adapters and wrap them for the loop.
 pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Result<Devices> {
-    let arm = Arc::new(SerialArmLink::spawn(arm)?);
+    connect_with(arm, None, vehicle)
+}
+
+/// Start the adapters, with the arm's motors on Roboclaws when `motors` is given.
+pub fn connect_with(
+    arm: ArmLinkConfig,
+    motors: Option<MotorsConfig>,
+    vehicle: VehicleLinkConfig,
+) -> std::io::Result<Devices> {
+    let teensy = Arc::new(SerialArmLink::spawn(arm)?);
+    let motors = motors.map(RoboclawMotors::spawn).transpose()?.map(Arc::new);
     let car = connect_vehicle(vehicle)?;
-    let (a, c) = (arm.clone(), car.clone());
+    let (a, m, c) = (teensy.clone(), motors.clone(), car.clone());
     let stopper: Stopper = Arc::new(move || {
         c.send(VehicleCommand::ZERO, true);
         a.send([0.0; 3], false);
+        if let Some(m) = &m {
+            m.send([0.0; 3], false);
+        }
     });
+    let arm: Box<dyn ArmLink> = match motors {
+        Some(motors) => Box::new(RoboclawArm { teensy, motors }),
+        None => Box::new(SerialArm(teensy)),
+    };
     Ok(Devices {
-        arm: Box::new(SerialArm(arm)),
+        arm,
         vehicle: Box::new(UdpCar(car)),
         stopper,
     })
@@ -170,12 +227,16 @@ pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Resul
 /// Real hardware as configured.
 pub fn devices(config: &Config) -> anyhow::Result<Devices> {
     let key = vehicle_key(config)?;
-    let devices = connect(
+    let motors = (config.arm.motors == Motors::Roboclaw)
+        .then(|| config.arm.roboclaw.motors_config(&config.arm.roboclaw.port));
+    let devices = connect_with(
         arm_config(config, &config.arm.port),
+        motors,
         vehicle_config(config, config.vehicle.address, key),
     )?;
     tracing::info!(
         arm = %config.arm.port,
+        motors = ?config.arm.motors,
         vehicle = %config.vehicle.address,
         "drivers started; links come up when the devices answer"
     );

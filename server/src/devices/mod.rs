@@ -80,6 +80,23 @@ pub struct LinkHealth {
     pub age_s: f64,
     /// The network's round trip, s, where the link measures one (`None` before the first).
     pub rtt_s: Option<f64>,
+    /// The arm's motor controllers, when Roboclaws drive its motors.
+    pub motors: Option<MotorFigures>,
+}
+
+/// The Roboclaws' line (`[arm] motors = "roboclaw"`), for `/metrics`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MotorFigures {
+    /// Exchanges completed (request and reply).
+    pub packets: u64,
+    /// Requests that got no reply in time.
+    pub timeouts: u64,
+    /// Replies with a bad CRC (or of the wrong length).
+    pub crc_errors: u64,
+    /// Times their port was reopened.
+    pub reconnects: u64,
+    /// Duty updates each joint got per second, over the last full second.
+    pub updates_per_s: [f64; 3],
 }
 
 /// The arm link as the loop sees it.
@@ -90,6 +107,11 @@ pub trait ArmLink: Send {
     fn health(&mut self) -> LinkHealth;
     /// Hand over motor duties (−1…1) and whether the motors are enabled; never blocks.
     fn send_pwm(&mut self, pwm: [f64; 3], enable: bool);
+    /// A fault the arm's motor controllers report (Roboclaws); `None` when they drive fine or
+    /// the Teensy drives the motors.
+    fn motor_fault(&mut self) -> Option<control_core::ArmMotorFault> {
+        None
+    }
 }
 
 /// The vehicle link as the loop sees it.
@@ -165,6 +187,11 @@ pub fn build(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
 #[cfg(feature = "sim")]
 fn build_sim(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
     sim::align_sensors(config);
+    if cli.sim_arm == crate::cli::SimArm::Roboclaw {
+        config.arm.motors = crate::config::Motors::Roboclaw;
+        // The [arm.roboclaw] keys are in use now: check them as a file that said so would be.
+        config.validate()?;
+    }
     let (devices, rig) = sim::start(config, cli.sim_human, cli.sim_scene.as_deref())?;
     Ok(Rig {
         devices,

@@ -2,6 +2,8 @@
 //!
 //! ```text
 //!  sim::HeldArm (arm + hand) ◄── sim::emu::Firmware ══ pty ══ drivers ArmLink ──┐
+//!     ▲ (--sim-arm roboclaw: duties from)                                       │
+//!     └─ sim::emu::RoboclawEmu ×2 ══ pty (multi-drop) ══ drivers RoboclawMotors ─┤
 //!                                                                               ├─ control loop
 //!  sim::Car (+ scene)        ◄── sim::emu::CarEndpoint ◄─ UDP 127.0.0.1 ─► drivers VehicleLink ─┘
 //! ```
@@ -22,6 +24,7 @@ use sim::arm::ArmParams;
 use sim::car::{Car, CarParams, CarProbe};
 use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
+use sim::emu::roboclaw::{RoboclawBusConfig, RoboclawConfig, RoboclawDriven, RoboclawEmu};
 use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
 use sim::scene::Scene;
 use sim::simulation::HeldArm;
@@ -29,7 +32,7 @@ use sim::simulation::HeldArm;
 use super::hardware;
 use super::{Devices, SimControl};
 use crate::cli::SimHuman;
-use crate::config::{Config, SensorConfig};
+use crate::config::{Config, Motors, SensorConfig};
 use crate::state::HandTarget;
 
 /// The simulated arm and car: owns the emulators the drivers talk to, and
@@ -44,9 +47,16 @@ pub struct SimRig {
     endpoint: Mutex<Option<CarEndpoint>>,
     /// Serves the pty the arm driver reads; kept for as long as the rig.
     _firmware: Firmware,
+    /// The emulated Roboclaws, when they drive the arm (`--sim-arm roboclaw`).
+    roboclaws: Option<RoboclawEmu>,
 }
 
 impl SimRig {
+    /// The emulated Roboclaws, when they drive the arm (`--sim-arm roboclaw`).
+    pub fn roboclaws(&self) -> Option<&RoboclawEmu> {
+        self.roboclaws.as_ref()
+    }
+
     /// The simulated car endpoint's counters (`None` once killed).
     pub fn car_stats(&self) -> Option<CarStats> {
         lock(&self.endpoint).as_ref().map(CarEndpoint::stats)
@@ -194,8 +204,40 @@ pub fn start_via(
             q_home: config.arm.q_home,
         },
     );
-    let firmware = Firmware::spawn(arm, FirmwareConfig::default())
-        .context("starting the arm firmware emulator")?;
+    // `[arm] motors = "roboclaw"` (`--sim-arm roboclaw`): two (or as configured) emulated
+    // Roboclaws on one pty drive the arm; the firmware streams its encoders and grip.
+    let rc = &config.arm.roboclaw;
+    let (firmware, roboclaws) = if config.arm.motors == Motors::Roboclaw {
+        let emu = RoboclawEmu::spawn_bus(RoboclawBusConfig {
+            devices: rc
+                .addresses
+                .iter()
+                .map(|&address| RoboclawConfig {
+                    address,
+                    ..RoboclawConfig::default()
+                })
+                .collect(),
+            baud: rc.baud,
+            link_path: None,
+        })
+        .context("starting the Roboclaw emulators")?;
+        let joints = std::array::from_fn(|i| {
+            let m2 = rc.joint_motor[i].eq_ignore_ascii_case("m2");
+            (
+                rc.joint_address[i],
+                usize::from(m2),
+                f64::from(rc.joint_sign[i]),
+            )
+        });
+        let plant = RoboclawDriven::new(arm, emu.probe(), joints);
+        let fw = Firmware::spawn(plant, FirmwareConfig::default())
+            .context("starting the arm firmware emulator")?;
+        (fw, Some(emu))
+    } else {
+        let fw = Firmware::spawn(arm, FirmwareConfig::default())
+            .context("starting the arm firmware emulator")?;
+        (fw, None)
+    };
     let pty = firmware
         .path()
         .context("the firmware emulator has no pty")?;
@@ -216,9 +258,16 @@ pub fn start_via(
 
     let mut vehicle = hardware::vehicle_config(config, car_addr, key);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
-    let devices = hardware::connect(hardware::arm_config(config, &pty), vehicle)
+    let motors = roboclaws.as_ref().map(|e| rc.motors_config(e.path()));
+    let devices = hardware::connect_with(hardware::arm_config(config, &pty), motors, vehicle)
         .context("connecting the drivers to the emulators")?;
-    tracing::info!(pty = %pty.display(), car = %car_addr, scene = %scene.name, "simulated arm and car started");
+    tracing::info!(
+        pty = %pty.display(),
+        roboclaws = ?roboclaws.as_ref().map(RoboclawEmu::path),
+        car = %car_addr,
+        scene = %scene.name,
+        "simulated arm and car started"
+    );
 
     let rig = SimRig {
         human,
@@ -227,6 +276,7 @@ pub fn start_via(
         hand: matches!(human, SimHuman::Browser).then_some(external),
         endpoint: Mutex::new(Some(endpoint)),
         _firmware: firmware,
+        roboclaws,
     };
     Ok((devices, Arc::new(rig)))
 }

@@ -457,3 +457,41 @@ fn run(baud: u32, sh: &Shared, stop: &AtomicBool) {
         }
     }
 }
+
+/// An arm whose motors the emulated Roboclaws drive, not its firmware (`[arm] motors = "roboclaw"`).
+///
+/// The firmware still steps it and reads its encoders; the duties it is
+/// stepped with are those the Roboclaws apply now, per joint
+/// `(address, channel 0 = M1 | 1 = M2, sign)`.
+pub struct RoboclawDriven<P> {
+    /// The simulated arm.
+    pub plant: P,
+    probe: RoboclawProbe,
+    joints: [(u8, usize, f64); 3],
+}
+
+impl<P> RoboclawDriven<P> {
+    /// `plant` driven through `probe`'s devices, wired as `joints`.
+    pub fn new(plant: P, probe: RoboclawProbe, joints: [(u8, usize, f64); 3]) -> Self {
+        Self {
+            plant,
+            probe,
+            joints,
+        }
+    }
+}
+
+impl<P: crate::plant::ArmPlant> crate::plant::ArmPlant for RoboclawDriven<P> {
+    fn step(&mut self, _firmware_duty: [f64; 3], dt: f64) {
+        let duty = self.joints.map(|(address, channel, sign)| {
+            f64::from(self.probe.applied(address)[channel.min(1)]) / 32767.0 * sign
+        });
+        self.plant.step(duty, dt);
+    }
+    fn encoder_counts(&self) -> [i32; 3] {
+        self.plant.encoder_counts()
+    }
+    fn grip_raw(&self) -> Option<u16> {
+        self.plant.grip_raw()
+    }
+}
