@@ -27,6 +27,7 @@ fn open(emu: &RoboclawEmu) -> RoboclawClient<TTYPort> {
 fn duties_encoders_battery_and_status() {
     let emu = RoboclawEmu::spawn(RoboclawConfig::default()).unwrap();
     let mut rc = open(&emu);
+    assert_eq!(rc.version().unwrap(), sim::emu::roboclaw::VERSION);
     assert!((rc.main_battery().unwrap() - 12.1).abs() < 1e-9);
     assert_eq!(rc.status().unwrap() & STATUS_ESTOP, 0);
     rc.duty_both(0.5, -0.25).unwrap();

@@ -61,6 +61,9 @@ fn the_vendor_library_drives_two_roboclaws_on_one_line_and_none_answers_for_the_
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let version = serde_json::json!([true, format!("{}\n", sim::emu::roboclaw::VERSION)]);
+    assert_eq!(v["version_0x80"], version, "{v}");
+    assert_eq!(v["version_0x81"], version, "{v}");
     // Reads give (success 1, values…); 0x81 reports its own battery: no reply crossed over.
     assert_eq!(v["battery_0x80"], serde_json::json!([1, 121]), "{v}");
     assert_eq!(v["battery_0x81"], serde_json::json!([1, 243]), "{v}");
@@ -83,6 +86,6 @@ fn the_vendor_library_drives_two_roboclaws_on_one_line_and_none_answers_for_the_
     assert_eq!(a.applied, [1000, -1000]);
     // Exactly the requests sent to each: 0x80 did not answer the packet to 0x81
     // whose data holds `80 10` (ReadEncoderM1 to 0x80) — the decoder defect, fixed.
-    assert_eq!((a.requests, b.requests), (5, 6), "{a:?} {b:?}");
+    assert_eq!((a.requests, b.requests), (6, 7), "{a:?} {b:?}");
     assert_eq!((a.crc_errors, b.crc_errors), (0, 0));
 }

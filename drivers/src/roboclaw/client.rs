@@ -90,23 +90,29 @@ impl<P: SerialPort> RoboclawClient<P> {
             .write_all(&self.buf)
             .map_err(|e| RoboclawError::Io(e.kind()))?;
         let want = req.reply_len();
-        let mut reply = [0u8; 8];
+        let mut reply = [0u8; super::VERSION_MAX + 2];
         let mut got = 0;
         let deadline = Instant::now() + self.timeout;
-        while got < want {
+        while !super::reply_complete(req, &reply[..got]) {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Err(RoboclawError::Timeout);
             }
             let _ = self.port.set_timeout(left);
-            match self.port.read(&mut reply[got..want]) {
+            // A version's length is known only at its end: read it a byte at a time.
+            let upto = if *req == Request::ReadVersion {
+                got + 1
+            } else {
+                want
+            };
+            match self.port.read(&mut reply[got..upto]) {
                 Ok(0) => return Err(RoboclawError::Io(ErrorKind::UnexpectedEof)),
                 Ok(n) => got += n,
                 Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::Interrupted) => {}
                 Err(e) => return Err(RoboclawError::Io(e.kind())),
             }
         }
-        parse_reply(self.address, req, &reply[..want])
+        parse_reply(self.address, req, &reply[..got])
     }
 
     fn ack(&mut self, req: Request) -> Result<(), RoboclawError> {
@@ -154,6 +160,16 @@ impl<P: SerialPort> RoboclawClient<P> {
     pub fn main_battery(&mut self) -> Result<f64, RoboclawError> {
         match self.transact(&Request::ReadMainBattery)? {
             Reply::MainBattery(v) => Ok(f64::from(v) / 10.0),
+            _ => Err(RoboclawError::Length),
+        }
+    }
+
+    /// Firmware version text, e.g. `USB Roboclaw 2x7a v4.1.34`.
+    pub fn version(&mut self) -> Result<String, RoboclawError> {
+        match self.transact(&Request::ReadVersion)? {
+            Reply::Version { text, len } => {
+                Ok(String::from_utf8_lossy(&text[..usize::from(len)]).into_owned())
+            }
             _ => Err(RoboclawError::Length),
         }
     }

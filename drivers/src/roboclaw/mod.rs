@@ -14,6 +14,7 @@
 //!  14   set serial timeout       u8 (×100 ms, 0 = off)  ack
 //!  16   read encoder M1          —                      i32 count | u8 status
 //!  17   read encoder M2          —                      i32 count | u8 status
+//!  21   read firmware version    —                      text (≤ 48 B, ends "\n\0")
 //!  24   read main battery        —                      u16 (×0.1 V)
 //!  32   duty M1                  i16 (±32767)           ack
 //!  33   duty M2                  i16                    ack
@@ -78,7 +79,12 @@ pub enum Request {
     DutyM1M2(i16, i16),
     /// 90: status bits.
     ReadStatus,
+    /// 21: firmware version, a text of up to 48 bytes ending `\n\0`.
+    ReadVersion,
 }
+
+/// Longest version text a Roboclaw sends (its `\n\0` included).
+pub const VERSION_MAX: usize = 48;
 
 /// A Roboclaw's answer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -96,6 +102,23 @@ pub enum Reply {
     MainBattery(u16),
     /// `STATUS_*` bits.
     Status(u32),
+    /// Firmware version text (without its `\n\0`), `len` bytes of `text`.
+    Version {
+        /// The bytes, zero-padded.
+        text: [u8; VERSION_MAX],
+        /// How many are the text.
+        len: u8,
+    },
+}
+
+impl Reply {
+    /// A version reply carrying `s` (cut to fit, `\n\0` not included).
+    pub fn version(s: &str) -> Self {
+        let mut text = [0; VERSION_MAX];
+        let n = s.len().min(VERSION_MAX - 2);
+        text[..n].copy_from_slice(&s.as_bytes()[..n]);
+        Reply::Version { text, len: n as u8 }
+    }
 }
 
 /// What went wrong on a Roboclaw exchange.
@@ -134,6 +157,7 @@ impl Request {
             Request::DutyM2(_) => 33,
             Request::DutyM1M2(..) => 34,
             Request::ReadStatus => 90,
+            Request::ReadVersion => 21,
         }
     }
 
@@ -156,9 +180,10 @@ impl Request {
         }
     }
 
-    /// Bytes of the reply on the wire.
+    /// Bytes of the reply on the wire (for [`Request::ReadVersion`], the longest it can be).
     pub const fn reply_len(&self) -> usize {
         match self {
+            Request::ReadVersion => VERSION_MAX + 2,
             Request::ReadEncoderM1 | Request::ReadEncoderM2 => 5 + 2,
             Request::ReadMainBattery => 2 + 2,
             Request::ReadStatus => 4 + 2,
@@ -178,7 +203,21 @@ const fn write_data_len(cmd: u8) -> Option<usize> {
 }
 
 const fn is_read(cmd: u8) -> bool {
-    matches!(cmd, 16 | 17 | 24 | 90)
+    matches!(cmd, 16 | 17 | 21 | 24 | 90)
+}
+
+/// Whether `bytes` hold the whole reply to `req` (a version ends at its `\n\0` and CRC).
+pub fn reply_complete(req: &Request, bytes: &[u8]) -> bool {
+    match req {
+        Request::ReadVersion => {
+            bytes.len() >= VERSION_MAX + 2
+                || bytes
+                    .windows(2)
+                    .position(|w| w == [b'\n', 0])
+                    .is_some_and(|i| bytes.len() >= i + 2 + 2)
+        }
+        _ => bytes.len() >= req.reply_len(),
+    }
 }
 
 fn check_addr(addr: u8) -> Result<(), RoboclawError> {
@@ -211,7 +250,11 @@ pub fn encode_request(addr: u8, req: &Request, out: &mut Vec<u8>) -> Result<(), 
 
 /// Parse the complete reply to `req` sent to `addr`.
 pub fn parse_reply(addr: u8, req: &Request, bytes: &[u8]) -> Result<Reply, RoboclawError> {
-    if bytes.len() != req.reply_len() {
+    let fits = match req {
+        Request::ReadVersion => (4..=req.reply_len()).contains(&bytes.len()),
+        _ => bytes.len() == req.reply_len(),
+    };
+    if !fits {
         return Err(RoboclawError::Length);
     }
     if req.is_write() {
@@ -231,6 +274,17 @@ pub fn parse_reply(addr: u8, req: &Request, bytes: &[u8]) -> Result<Reply, Roboc
             status: data[4],
         },
         Request::ReadMainBattery => Reply::MainBattery(u16::from_be_bytes([data[0], data[1]])),
+        Request::ReadVersion => {
+            let Some(body) = data.strip_suffix(b"\n\0") else {
+                return Err(RoboclawError::Length);
+            };
+            let mut text = [0; VERSION_MAX];
+            text[..body.len()].copy_from_slice(body);
+            Reply::Version {
+                text,
+                len: body.len() as u8,
+            }
+        }
         _ => Reply::Status(u32::from_be_bytes([data[0], data[1], data[2], data[3]])),
     })
 }
@@ -249,6 +303,10 @@ pub fn encode_reply(addr: u8, req: &Request, reply: &Reply, out: &mut Vec<u8>) {
         }
         Reply::MainBattery(v) => out.extend_from_slice(&v.to_be_bytes()),
         Reply::Status(s) => out.extend_from_slice(&s.to_be_bytes()),
+        Reply::Version { text, len } => {
+            out.extend_from_slice(&text[..usize::from(len).min(VERSION_MAX - 2)]);
+            out.extend_from_slice(b"\n\0");
+        }
         Reply::Ack => {}
     }
     let crc = crc16_xmodem_update(crc16_xmodem(&[addr, req.command()]), &out[start..]);
@@ -364,6 +422,7 @@ impl RequestDecoder {
             return Some(match cmd {
                 16 => Request::ReadEncoderM1,
                 17 => Request::ReadEncoderM2,
+                21 => Request::ReadVersion,
                 24 => Request::ReadMainBattery,
                 _ => Request::ReadStatus,
             });
@@ -538,12 +597,36 @@ mod tests {
         }
         // An unknown command leaves the line unframeable until the gap.
         let mut d = RequestDecoder::new(0x80);
-        for b in [0x81, 0x15, 0x80, 0x10] {
+        for b in [0x81, 0x30, 0x80, 0x10] {
             assert_eq!(d.push(b), None);
         }
         d.gap();
         assert_eq!(d.push(0x80), None);
         assert_eq!(d.push(0x10), Some(Request::ReadEncoderM1));
+    }
+
+    #[test]
+    fn version_replies_end_at_their_newline_and_zero() {
+        let req = Request::ReadVersion;
+        assert_eq!(wire(0x80, &req), [0x80, 21]);
+        let mut out = Vec::new();
+        encode_reply(
+            0x80,
+            &req,
+            &Reply::version("USB Roboclaw 2x7a v4.1.34"),
+            &mut out,
+        );
+        assert_eq!(out.len(), 25 + 2 + 2);
+        assert!(!reply_complete(&req, &out[..out.len() - 1]));
+        assert!(reply_complete(&req, &out));
+        assert_eq!(
+            parse_reply(0x80, &req, &out),
+            Ok(Reply::version("USB Roboclaw 2x7a v4.1.34"))
+        );
+        assert_eq!(parse_reply(0x81, &req, &out), Err(RoboclawError::Crc));
+        let mut d = RequestDecoder::new(0x80);
+        assert_eq!(d.push(0x80), None);
+        assert_eq!(d.push(21), Some(Request::ReadVersion));
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! ```text
 //!  loop (1 kHz) ── send(duty, enable) ──► mailbox (newest only; never waits)
 //!                                             │
-//!  I/O thread: open port → per address: ReadStatus, ReadMainBattery, SetSerialTimeout
+//!  I/O thread: open port → per address: ReadVersion, ReadStatus, ReadMainBattery, SetSerialTimeout
 //!              then back to back, one exchange at a time (request, then its reply):
 //!                Scheduler::next → ReadStatus of the next address every status_period,
 //!                                  else the next Roboclaw's duty packet (M1M2 if both motors drive joints)
@@ -499,17 +499,24 @@ fn run(config: &MotorsConfig, sh: &Shared) {
                     bus.opened();
                     for a in bus.addresses.clone() {
                         for req in [
+                            Request::ReadVersion,
                             Request::ReadStatus,
                             Request::ReadMainBattery,
                             Request::SetSerialTimeout(tenths),
                         ] {
                             let r = exchange(&mut c, config, &mut bus, &mut h, a, &req);
-                            if let Ok(Some(Reply::MainBattery(v))) = r {
-                                tracing::info!(
+                            match r {
+                                Ok(Some(Reply::MainBattery(v))) => tracing::info!(
                                     address = format_args!("{a:#04x}"),
                                     battery_v = f64::from(v) / 10.0,
+                                    "roboclaw battery"
+                                ),
+                                Ok(Some(Reply::Version { text, len })) => tracing::info!(
+                                    address = format_args!("{a:#04x}"),
+                                    version = %String::from_utf8_lossy(&text[..usize::from(len)]),
                                     "roboclaw answers"
-                                );
+                                ),
+                                _ => {}
                             }
                         }
                     }

@@ -14,6 +14,7 @@ port, baud = sys.argv[1], int(sys.argv[2])
 out = {}
 with Basicmicro(port, baud, timeout=0.05, retries=3) as rc:
     for a in (0x80, 0x81):
+        out[f"version_{a:#04x}"] = list(rc.ReadVersion(a))
         out[f"battery_{a:#04x}"] = list(rc.ReadMainBatteryVoltage(a))
         out[f"status_{a:#04x}"] = list(rc.ReadError(a))
         out[f"timeout_{a:#04x}"] = rc.SetTimeout(a, 0.5)

@@ -29,6 +29,9 @@ use std::thread;
 use super::{Worker, lock};
 use std::time::{Duration, Instant};
 
+/// The version text the emulated Roboclaws report (command 21).
+pub const VERSION: &str = "USB Roboclaw 2x7a v4.1.34 (emulated)";
+
 /// Quiet time after which a partial packet is discarded.
 pub const INTER_BYTE_GAP: Duration = Duration::from_millis(10);
 
@@ -167,6 +170,7 @@ impl Device {
             Request::ReadStatus => {
                 Reply::Status(self.status | if self.estop { STATUS_ESTOP } else { 0 })
             }
+            Request::ReadVersion => Reply::version(VERSION),
         };
         encode_reply(self.cfg.address, &req, &reply, out);
     }
@@ -434,7 +438,7 @@ fn run(baud: u32, sh: &Shared, stop: &AtomicBool) {
                     d.serve(req, now, &mut out);
                     // The request's bytes, then the reply's, on a line that may still be busy.
                     let begin = line_free.max(now);
-                    line_free = begin + wire_time(req.wire_len() + req.reply_len(), baud);
+                    line_free = begin + wire_time(req.wire_len() + (out.len() - start), baud);
                     replies.push((line_free, start, out.len()));
                 }
             }
