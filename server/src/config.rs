@@ -941,6 +941,9 @@ mod tests {
         let text = include_str!("../../docs/gateway.toml");
         let c = Config::parse(text).unwrap();
         assert_eq!(c.control.rate_hz, 1000.0);
+        // Its [arm.roboclaw] block is valid once in use.
+        let rc = text.replace("motors = \"teensy\"", "motors = \"roboclaw\"");
+        assert_eq!(Config::parse(&rc).unwrap().arm.motors, Motors::Roboclaw);
     }
 
     #[test]

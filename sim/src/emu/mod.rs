@@ -7,7 +7,8 @@
 //! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog): the
 //!   `arm-firmware` crate itself on a simulated arm ([`firmware::session`]), the pty thread only
 //!   its host adapter.
-//! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
+//! - [`roboclaw`]: Roboclaw motor controllers on a pty (packet serial, several multi-dropped on one
+//!   line, replies paced at the line's baud).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
 
 pub mod car;
