@@ -9,6 +9,7 @@ use crate::gains::{Drive, GainError, Gains, Mode};
 use crate::kinematics;
 use crate::mapping::{self, MappingSigns, VehicleCommand};
 use crate::params::{ArmGeometry, G, MAX_SENSORS, Phantom15, RangeSensor};
+use crate::passivity::{PassivityController, PassivityParams, PassivityReport};
 use crate::plausibility::ArmLimits;
 use crate::supervisor::{Decision, Input, Observation, Reason, ResetRefusal, State, Supervisor};
 
@@ -36,6 +37,11 @@ pub struct Config {
     pub estimator: EstimatorParams,
     /// Joint ranges and speed an arm reading must stay within (else `Fault`).
     pub arm_limits: ArmLimits,
+    /// Over this vehicle-link round trip the passivity controller runs even
+    /// with `mode.feedback.passivity` off, s (infinite: only by the flag).
+    pub passivity_rtt_s: f64,
+    /// Tuning of the passivity controller.
+    pub passivity: PassivityParams,
 }
 
 impl Default for Config {
@@ -57,9 +63,16 @@ impl Default for Config {
             accel_at_rest: [0.0, 0.0, G],
             estimator: EstimatorParams::default(),
             arm_limits: ArmLimits::default(),
+            passivity_rtt_s: DEFAULT_PASSIVITY_RTT_S,
+            passivity: PassivityParams::default(),
         }
     }
 }
+
+/// Default round trip over which the passivity controller runs even with
+/// its flag off, s: under the 25 ms each way that already breaks the K_d 0.5
+/// release in the teleop-sim delay sweep (docs/paper-reproduction.md).
+pub const DEFAULT_PASSIVITY_RTT_S: f64 = 0.02;
 
 /// Everything one tick reads.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,6 +95,8 @@ pub struct Inputs {
     pub arm_link_up: bool,
     /// The vehicle link is healthy.
     pub vehicle_link_up: bool,
+    /// The vehicle link's measured round trip, s (`None`: not measured yet).
+    pub vehicle_rtt_s: Option<f64>,
     /// Latch the e-stop this tick.
     pub estop: bool,
     /// Request a reset of the e-stop this tick.
@@ -101,6 +116,7 @@ impl Default for Inputs {
             n_ranges: MAX_SENSORS,
             arm_link_up: true,
             vehicle_link_up: true,
+            vehicle_rtt_s: None,
             estop: false,
             reset: false,
         }
@@ -150,6 +166,8 @@ pub struct Outputs {
     pub obstacle_warning: Option<ObstacleWarning>,
     /// Dead-reckoned car state.
     pub estimate: Estimate,
+    /// What the passivity controller did to `F_a + F_c`.
+    pub passivity: PassivityReport,
 }
 
 /// The control law with its state: supervisor, estimator, rate limiter.
@@ -162,6 +180,7 @@ pub struct Controller {
     estimator: Estimator,
     x_home: Vector3<f64>,
     v_cmd: f64,
+    passivity: PassivityController,
 }
 
 impl Controller {
@@ -176,6 +195,7 @@ impl Controller {
             estimator: Estimator::with_rest(config.estimator, config.accel_at_rest),
             x_home,
             v_cmd: 0.0,
+            passivity: PassivityController::new(config.passivity),
         }
     }
 
@@ -277,6 +297,7 @@ impl Controller {
             at_home,
             obstacle_warning: None,
             estimate: self.estimator.estimate(),
+            passivity: PassivityReport::default(),
         };
 
         if non_finite.is_some() {
@@ -336,7 +357,21 @@ impl Controller {
         } else {
             zero
         };
-        let (f_total, clamped) = forces::clamp_norm(f_home + f_accel + f_obstacle, cfg.force_limit);
+        // The car-derived terms through the passivity controller (a no-op
+        // unless on); reset between drives so no credit carries over.
+        let slow_link = inputs
+            .vehicle_rtt_s
+            .is_some_and(|rtt| rtt > cfg.passivity_rtt_s);
+        let f_car = f_accel + f_obstacle;
+        let f_car = if (fb.passivity || slow_link) && (use_accel || use_obstacle) {
+            let (f, alpha) = self.passivity.step(&f_car, &xd, dt);
+            out.passivity = self.passivity.report(true, alpha, &xd);
+            f
+        } else {
+            self.passivity.reset();
+            f_car
+        };
+        let (f_total, clamped) = forces::clamp_norm(f_home + f_car, cfg.force_limit);
         let tau_ff = if motors_on && fb.gravity {
             forces::feed_forward(&cfg.arm, self.gains.kf, &q, &qd)
         } else {

@@ -52,6 +52,15 @@ pub struct Feedback {
     pub homing: bool,
     /// Gravity and viscous feed-forward `τ_ff` (eq 8).
     pub gravity: bool,
+    /// Time-domain passivity on `F_a + F_c` ([`crate::passivity`]). Off, it
+    /// still runs while the vehicle link's round trip exceeds
+    /// `Config::passivity_rtt_s`. Optional in the API (default on).
+    #[serde(default = "default_true")]
+    pub passivity: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for Feedback {
@@ -61,6 +70,10 @@ impl Default for Feedback {
             obstacle: true,
             homing: true,
             gravity: true,
+            // On always: it costs the healthy link next to nothing and 25 ms
+            // each way already breaks a release without it (the teleop-sim
+            // delay sweep, docs/paper-reproduction.md).
+            passivity: true,
         }
     }
 }
@@ -116,7 +129,11 @@ impl Default for Gains {
         Self {
             kp: 15.0,
             kd: 5.0,
-            accel: [5.0, 5.0, 0.0],
+            // The paper's A 20 read in its IMU's unit, N per g (≈ 19.6 N per
+            // g): the no-grip-sensor release converges under consistent signs
+            // at K_d 0.5 and 5 (A 5 stops after 2.6 m at K_d 5 and does not
+            // converge at K_d 0.5; see docs/paper-reproduction.md).
+            accel: [2.0, 2.0, 0.0],
             obstacle_k: 60.0,
             obstacle_threshold_m: [0.5; MAX_SENSORS],
             alpha: 0.7,

@@ -9,6 +9,7 @@
 //! - [`kinematics`]: `x(q)`, `J(q)`, cylindrical coordinates (spec §2).
 //! - [`mapping`]: handle pose → speed and steering (spec §3).
 //! - [`forces`]: feed-forward, acceleration, obstacle and home terms, clamp, PWM (spec §4).
+//! - [`passivity`]: time-domain passivity for the car-derived terms under link delay.
 //! - [`estimator`]: dead-reckoning from the IMU with bounded drift (spec §1).
 //! - [`gains`]: live gains with safe ranges, and the mode switches.
 //! - [`plausibility`]: joint ranges and speeds an arm reading must stay within.
@@ -22,6 +23,7 @@ pub mod gains;
 pub mod kinematics;
 pub mod mapping;
 pub mod params;
+pub mod passivity;
 pub mod plausibility;
 pub mod supervisor;
 

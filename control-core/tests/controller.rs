@@ -554,6 +554,12 @@ fn mode_changes_never_release_a_latched_estop() {
 #[test]
 fn a_biased_accelerometer_stops_pushing_once_parked() {
     let mut c = armed();
+    // The gain this test was written for (the default was 5 until issue 14).
+    c.set_gains(Gains {
+        accel: [5.0, 5.0, 0.0],
+        ..Gains::default()
+    })
+    .unwrap();
     let biased = Inputs {
         acc: [0.3, 0.2, 9.9],
         ..Inputs::default()

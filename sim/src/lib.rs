@@ -8,6 +8,8 @@
 //! - [`car`]: kinematic bicycle, ESC and servo lags, IMU, ultrasonic sensors, failsafe.
 //! - [`human`]: the hand (spring-damper, grip) and its scripts: paper, idle, external.
 //! - [`simulation`]: arm + hand + car + `control_core::Controller` in virtual time.
+//! - [`delay`]: a link that delivers late (telemetry and commands), with jitter.
+//! - [`rc`]: an RC transmitter's scripted throttle (the paper's §IV run).
 //!
 //! This library is the physics and the protocol emulators only, what the
 //! gateway's `--sim` links. The paper's experiments, figures and SVG plots
@@ -15,8 +17,10 @@
 
 pub mod arm;
 pub mod car;
+pub mod delay;
 pub mod emu;
 pub mod human;
 pub mod plant;
+pub mod rc;
 pub mod scene;
 pub mod simulation;

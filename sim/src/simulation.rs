@@ -9,6 +9,10 @@
 //!    car's IMU sample and ranges are read as the vehicle link delivers them;
 //! 2. `Controller::step` → duties and the vehicle command;
 //! 3. the car receives the command (time-stamped `t`);
+//!
+//! With a [`LinkDelay`] the car's readings reach the controller, and its
+//! commands reach the car, that much later ([`DelayLine`]); with an
+//! [`RcThrottle`] the car's speed comes from the transmitter, not the handle.
 //! 4. the arm, with the hand acting inside its step, and the car advance by `dt`.
 //!
 //! No clocks, threads or I/O: the same configuration and seed give the same
@@ -16,6 +20,7 @@
 
 use control_core::forces::ForceTerms;
 use control_core::params::{MAX_SENSORS, RangeSensor};
+use control_core::passivity::PassivityReport;
 use control_core::{
     Config, Controller, GainError, Gains, Inputs, MappingSigns, Mode, State, VehicleCommand,
 };
@@ -24,8 +29,10 @@ use drivers::arm::{STATUS_ENABLED, STATUS_GRIP_ABSENT};
 
 use crate::arm::{Arm, ArmParams};
 use crate::car::{Car, CarParams, CarTruth};
+use crate::delay::{DelayLine, LinkDelay};
 use crate::human::{HandParams, HandTarget, Human, Script};
 use crate::plant::{ArmPlant, CarPlant};
+use crate::rc::RcThrottle;
 use crate::scene::Scene;
 
 /// Grip-sensor reading while the hand holds the handle (10-bit FSR divider).
@@ -156,6 +163,11 @@ pub struct SimConfig {
     /// is averaged into the controller's `accel_at_rest` (spec §4: "one
     /// measured at rest"), s; 0 keeps the nominal (0, 0, g).
     pub imu_calibration_s: f64,
+    /// Latency of the vehicle link, each way (telemetry and commands).
+    pub link_delay: LinkDelay,
+    /// An RC transmitter drives the car's speed; the handle's speed
+    /// command is then ignored (use with `Drive::SteerOnly`).
+    pub rc_throttle: Option<RcThrottle>,
 }
 
 impl Default for SimConfig {
@@ -180,6 +192,8 @@ impl Default for SimConfig {
             },
             force_limit: Config::default().force_limit,
             imu_calibration_s: 0.5,
+            link_delay: LinkDelay::default(),
+            rc_throttle: None,
         }
     }
 }
@@ -195,6 +209,10 @@ pub enum SimError {
     BadDt(f64),
     /// Each mapping sign must be exactly +1 or −1.
     BadSigns(MappingSigns),
+    /// Link latencies must be finite and non-negative.
+    BadDelay(LinkDelay),
+    /// The RC throttle's script must be finite, its stop after its start.
+    BadThrottle(RcThrottle),
 }
 
 impl std::fmt::Display for SimError {
@@ -216,6 +234,12 @@ impl std::fmt::Display for SimError {
                 "mapping signs must be +1 or -1, got steer {} and speed {}",
                 s.steer, s.speed
             ),
+            SimError::BadDelay(d) => write!(
+                f,
+                "link delay and jitter must be finite and >= 0, got {} s and {} s",
+                d.delay_s, d.jitter_s
+            ),
+            SimError::BadThrottle(r) => write!(f, "bad RC throttle script: {r:?}"),
         }
     }
 }
@@ -241,6 +265,8 @@ pub struct Sample {
     pub command: VehicleCommand,
     /// The haptic force terms, N.
     pub forces: ForceTerms,
+    /// What the passivity controller did to the car-derived terms.
+    pub passivity: PassivityReport,
     /// Motor duties.
     pub pwm: [f64; 3],
     /// The handle is inside the home dead band.
@@ -270,6 +296,34 @@ pub struct Simulation {
     sensing: Sensing,
     decoder: JointDecoder,
     seq: u16,
+    telemetry: DelayLine<Telemetry>,
+    commands: DelayLine<VehicleCommand>,
+    /// The newest car reading the controller has.
+    received: Telemetry,
+    rc_throttle: Option<RcThrottle>,
+}
+
+/// One car reading as the vehicle link carries it.
+#[derive(Clone, Copy, Debug)]
+struct Telemetry {
+    acc: [f64; 3],
+    gyro: [f64; 3],
+    ranges: [f64; MAX_SENSORS],
+    n_ranges: usize,
+}
+
+impl Telemetry {
+    fn read(car: &mut Car) -> Self {
+        let (acc, gyro) = car.imu();
+        let mut ranges = [f64::MAX; MAX_SENSORS];
+        let n_ranges = car.ranges(&mut ranges);
+        Self {
+            acc,
+            gyro,
+            ranges,
+            n_ranges,
+        }
+    }
 }
 
 impl Simulation {
@@ -280,6 +334,12 @@ impl Simulation {
         }
         if !cfg.signs.is_valid() {
             return Err(SimError::BadSigns(cfg.signs));
+        }
+        if !cfg.link_delay.is_valid() {
+            return Err(SimError::BadDelay(cfg.link_delay));
+        }
+        if let Some(rc) = cfg.rc_throttle.filter(|rc| !rc.is_valid()) {
+            return Err(SimError::BadThrottle(rc));
         }
         let n = cfg.car.sensors.len();
         if n > MAX_SENSORS {
@@ -337,10 +397,26 @@ impl Simulation {
             script,
             q_home: config.q_home,
         };
+        // Until the first delayed reading arrives: the car at rest as
+        // calibrated, nothing in range (reading the car here would draw its noise).
+        let received = Telemetry {
+            acc: config.accel_at_rest,
+            gyro: [0.0; 3],
+            ranges: [f64::MAX; MAX_SENSORS],
+            n_ranges: n,
+        };
+        let up = LinkDelay {
+            seed: cfg.seed.wrapping_add(0x5eed),
+            ..cfg.link_delay
+        };
         Ok(Self {
             dt: cfg.dt,
             t: 0.0,
             arm: HeldArm::new(cfg.arm, human),
+            telemetry: DelayLine::new(up),
+            commands: DelayLine::new(cfg.link_delay),
+            received,
+            rc_throttle: cfg.rc_throttle,
             car,
             controller,
             sensing: cfg.sensing,
@@ -409,20 +485,35 @@ impl Simulation {
         let t = self.t;
         let dt = self.dt;
         let (q_sensed, qd_sensed, grip) = self.sense_joints();
-        let (acc, gyro) = self.car.imu();
-        let mut ranges = [f64::MAX; MAX_SENSORS];
-        let n_ranges = self.car.ranges(&mut ranges);
+        let now = Telemetry::read(&mut self.car);
+        let Telemetry {
+            acc,
+            gyro,
+            ranges,
+            n_ranges,
+        } = now;
+        self.telemetry.send(t, now);
+        if let Some((_, seen)) = self.telemetry.latest(t) {
+            self.received = seen;
+        }
         let inputs = Inputs {
             q: q_sensed,
             qd: qd_sensed,
             grip,
-            acc,
-            gyro,
-            ranges,
+            acc: self.received.acc,
+            gyro: self.received.gyro,
+            ranges: self.received.ranges,
             ..Inputs::default()
         };
         let out = self.controller.step(&inputs, dt);
-        self.car.command(out.command, t);
+        let mut command = out.command;
+        if let Some(rc) = &self.rc_throttle {
+            command.v = rc.at(t);
+        }
+        self.commands.send(t, command);
+        for (at, c) in self.commands.receive(t) {
+            self.car.command(c, at);
+        }
         let arm = self.arm.arm();
         let (q, qd) = (arm.q(), arm.qd());
         let target = self.arm.target();
@@ -436,8 +527,9 @@ impl Simulation {
             qd_sensed,
             target,
             state: out.state,
-            command: out.command,
+            command,
             forces: out.forces,
+            passivity: out.passivity,
             pwm: out.pwm,
             at_home: out.at_home,
             car: self.car.truth(),

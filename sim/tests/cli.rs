@@ -177,6 +177,10 @@ fn help_documents_every_flag() {
         "--force-limit",
         "--no-back-emf",
         "--signs",
+        "--accel-unit",
+        "--delay-ms",
+        "--delay-jitter-ms",
+        "--passivity",
     ] {
         assert!(text.contains(flag), "{flag} missing from help:\n{text}");
     }
@@ -189,7 +193,14 @@ fn help_documents_every_flag() {
     let out = sim(&["figures", "--help"]);
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("[default: paper]"), "{text}");
-    for flag in ["--out", "--duration", "--sweep", "--seed", "--signs"] {
+    for flag in [
+        "--out",
+        "--duration",
+        "--sweep",
+        "--seed",
+        "--signs",
+        "--accel-unit",
+    ] {
         assert!(text.contains(flag), "{flag} missing from help:\n{text}");
     }
 }
@@ -216,6 +227,10 @@ fn bad_flags_and_values_exit_2_with_a_clear_error() {
             "possible values",
         ),
         (vec!["fly"], "fly"),
+        (vec!["letgo", "--accel-unit", "furlong"], "possible values"),
+        (vec!["letgo", "--delay-ms", "-5"], "≥ 0"),
+        (vec!["letgo", "--delay-ms", "1e9"], "at most"),
+        (vec!["letgo", "--delay-jitter-ms", "inf"], "not finite"),
     ] {
         let out = sim(&args);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
@@ -329,4 +344,74 @@ fn figures_writes_csv_svg_and_the_summary() {
         assert!(dir.join(f).exists(), "{f}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn accel_unit_g_converts_once_at_the_edge() {
+    let run = |accel: &str, unit: &str| {
+        json(&sim(&[
+            "letgo",
+            "--accel",
+            accel,
+            "--accel-unit",
+            unit,
+            "--signs",
+            "consistent",
+            "--duration",
+            "4",
+            "--json",
+        ]))
+    };
+    let g = run("20", "g");
+    assert_eq!(g["accel_unit"], "g");
+    assert_eq!(g["accel_n_per_g"], 20.0);
+    let si = g["accel"].as_f64().unwrap();
+    assert!((si - 20.0 / 9.80665).abs() < 1e-12, "{si}");
+    // The same run as the SI value given directly.
+    let m = run(&si.to_string(), "mps2");
+    assert_eq!(m["accel_unit"], "mps2");
+    assert_eq!(g["stop_distance_m"], m["stop_distance_m"]);
+}
+
+#[test]
+fn delay_and_passivity_flags_reach_the_run_and_the_json() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "letgo",
+            "--kp",
+            "15",
+            "--kd",
+            "0.5",
+            "--accel",
+            "20",
+            "--accel-unit",
+            "g",
+            "--signs",
+            "consistent",
+            "--duration",
+            "12",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&sim(&args))
+    };
+    let plain = run(&[]);
+    let late = run(&["--delay-ms", "100"]);
+    let damped = run(&["--delay-ms", "100", "--passivity"]);
+    let key = plain
+        .as_object()
+        .unwrap()
+        .keys()
+        .find(|k| k.contains("dissipated"))
+        .cloned()
+        .expect("a dissipated-energy key");
+    assert_eq!(plain[&key], 0.0);
+    assert_eq!(late[&key], 0.0, "passivity off dissipates nothing");
+    assert!(damped[&key].as_f64().unwrap() > 0.0, "{damped}");
+    assert_eq!(late["delay_ms"], 100.0);
+    assert_eq!(damped["passivity"], true);
+    // The delay changes the run; the passivity controller changes it back toward a stop.
+    assert_ne!(plain["stop_distance_m"], late["stop_distance_m"]);
+    assert_eq!(damped["converged"], true, "{damped}");
+    assert_eq!(late["converged"], false, "{late}");
 }

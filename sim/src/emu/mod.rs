@@ -11,6 +11,7 @@
 
 pub mod car;
 pub mod firmware;
+pub mod relay;
 pub mod roboclaw;
 
 use std::io;

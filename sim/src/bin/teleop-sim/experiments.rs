@@ -24,6 +24,7 @@
 use control_core::{Drive, Feedback, Gains, GripMode, Mapping, MappingSigns, Mode, State};
 use serde::Serialize;
 
+use sim::delay::LinkDelay;
 use sim::human::{PaperScript, Script};
 use sim::scene::Scene;
 use sim::simulation::{Sample, SimConfig, SimError, Simulation};
@@ -62,6 +63,10 @@ pub struct LetGo {
     pub back_emf: bool,
     /// The car must have settled this long before the end to count as converged, s.
     pub settle_margin: f64,
+    /// Latency of the vehicle link each way (telemetry and commands).
+    pub link_delay: LinkDelay,
+    /// Time-domain passivity on the car-derived forces (`mode.feedback.passivity`).
+    pub passivity: bool,
 }
 
 impl Default for LetGo {
@@ -83,6 +88,8 @@ impl Default for LetGo {
             force_limit: control_core::Config::default().force_limit,
             back_emf: true,
             settle_margin: 1.0,
+            link_delay: LinkDelay::default(),
+            passivity: false,
         }
     }
 }
@@ -154,6 +161,7 @@ impl LetGo {
                     obstacle: false,
                     homing: true,
                     gravity: true,
+                    passivity: self.passivity,
                 },
                 grip: if self.grip_sensor {
                     GripMode::Sensor
@@ -165,6 +173,7 @@ impl LetGo {
         };
         cfg.arm.back_emf = self.back_emf;
         cfg.force_limit = self.force_limit;
+        cfg.link_delay = self.link_delay;
         cfg
     }
 
@@ -359,6 +368,8 @@ impl ObstacleApproach {
                 drive: Drive::Full,
                 feedback: Feedback {
                     obstacle: self.obstacle,
+                    // As published: the paper has no passivity controller.
+                    passivity: false,
                     ..Feedback::default()
                 },
                 grip: GripMode::Sensor,

@@ -14,6 +14,10 @@
 //! | `sweep_kp_accel_kd*` | §III.C | convergence over K_p × A |
 //! | `sweep_release` | §III.C | convergence over release time × A |
 //! | `sweep_beta_accel` | §III.C | convergence over the speed gain β × A |
+//! | `fig8_letgo_g`, `fig9_paths_g` | Figs 8–9 | A read as N per g, signs consistent with R |
+//! | `fig_steer_only` | §IV | arm steering, RC throttle (`steer_only`), the force felt in turns |
+//! | `sweep_delay_passivity` | – | release over a slow link, delay × passivity on/off |
+//! | `fig7_hold_delay` | Fig 7 | the held throttle toward the wall over a slow link |
 //!
 //! Each comes as `.csv` (sampled at 100 Hz) and `.svg`; `summary.md` holds
 //! the table of every gain set of spec §5 with and without the grip sensor.
@@ -46,6 +50,9 @@ pub struct FigureOptions {
     pub seed: u64,
     /// Mapping signs of the figures and the main tables.
     pub signs: MappingSigns,
+    /// N per m/s² per unit of the paper's A values in the figures and main
+    /// tables: 1 reads them as N per m/s², 1/g as N per g.
+    pub accel_scale: f64,
 }
 
 impl Default for FigureOptions {
@@ -56,8 +63,17 @@ impl Default for FigureOptions {
             sweep: 9,
             seed: 1,
             signs: MappingSigns::PAPER,
+            accel_scale: 1.0,
         }
     }
+}
+
+/// N per m/s² per N per g: the paper's A read as N per g (its Phidgets IMU reports in g).
+pub const PER_G: f64 = 1.0 / 9.80665;
+
+/// The unit the paper's A values are read in, as a suffix for captions.
+fn a_unit(scale: f64) -> &'static str {
+    if scale == 1.0 { "" } else { " N/g" }
 }
 
 /// The short name of a sign convention: `paper`, `consistent` or `custom`.
@@ -241,7 +257,11 @@ fn driving(
         mode: Mode {
             mapping: Mapping::Joint,
             drive: Drive::Full,
-            feedback,
+            // As published: the paper has no passivity controller.
+            feedback: Feedback {
+                passivity: false,
+                ..feedback
+            },
             grip: GripMode::Sensor,
         },
         ..SimConfig::default()
@@ -339,6 +359,7 @@ fn fig7(
     signs: MappingSigns,
     seed: u64,
     threshold: f64,
+    scale: f64,
 ) -> Result<ObstacleResult, String> {
     let straight = PaperScript {
         release_at: 10.0,
@@ -347,7 +368,7 @@ fn fig7(
     };
     let mut gains = Gains {
         obstacle_k: 60.0,
-        ..fig6_gains()
+        ..fig6_gains(scale)
     };
     gains.obstacle_threshold_m[0] = threshold;
     let secs = DRIVE_SECS;
@@ -383,7 +404,8 @@ fn fig7(
         .fold(0.0, |m: f64, f| if f.abs() > m.abs() { f } else { m });
     let fig = Figure {
         caption: format!(
-            "Fig 7: throttle only toward a wall, K_p 15, K_d 5, A 20, D 60, warning at {threshold} m; {}",
+            "Fig 7: throttle only toward a wall, K_p 15, K_d 5, A 20{}, D 60, warning at {threshold} m; {}",
+            a_unit(scale),
             convention_title(signs)
         ),
         panels: vec![
@@ -431,11 +453,11 @@ pub const FIG7_THRESHOLD_M: f64 = 1.0;
 
 const DRIVE_SECS: f64 = 11.0;
 
-fn fig6_gains() -> Gains {
+fn fig6_gains(scale: f64) -> Gains {
     Gains {
         kp: 15.0,
         kd: 5.0,
-        accel: [20.0, 20.0, 0.0],
+        accel: [20.0 * scale, 20.0 * scale, 0.0],
         ..Gains::default()
     }
 }
@@ -546,13 +568,14 @@ fn fig7_hold(dir: &Path, md: &mut String, seed: u64, duration: f64) -> Result<()
 
 /// Figs 8 and 9 (K_p 15, K_d 0.5, A 0 vs 20) for `base`'s signs; writes
 /// `fig8_letgo{suffix}` and `fig9_paths{suffix}`.
-fn fig8_9(dir: &Path, suffix: &str, base: &LetGo) -> Result<(), String> {
+fn fig8_9(dir: &Path, suffix: &str, base: &LetGo, scale: f64) -> Result<(), String> {
     let release = base.release_at;
+    let u = a_unit(scale);
     let run = |accel: f64| {
         letgo_trace(&LetGo {
             kp: 15.0,
             kd: 0.5,
-            accel,
+            accel: accel * scale,
             ..base.clone()
         })
     };
@@ -565,7 +588,7 @@ fn fig8_9(dir: &Path, suffix: &str, base: &LetGo) -> Result<(), String> {
         &format!("Fig 8: let go without grip sensor, K_p 15, K_d 0.5; {title}"),
         release,
         (&s8a, "PD (A 0)"),
-        (&s8b, "PD + acceleration (A 20)"),
+        (&s8b, &format!("PD + acceleration (A 20{u})")),
     )?;
     let path = |s: &[Sample]| {
         let s = after(s, release);
@@ -578,7 +601,7 @@ fn fig8_9(dir: &Path, suffix: &str, base: &LetGo) -> Result<(), String> {
         caption: format!("Fig 9: car path after the release, K_p 15, K_d 0.5; {title}"),
         panels: vec![Panel {
             title: format!(
-                "from release: PD {:.2} m, PD + A 20 {:.2} m{}",
+                "from release: PD {:.2} m, PD + A 20{u} {:.2} m{}",
                 r8a.stop_distance_m,
                 r8b.stop_distance_m,
                 if r8b.converged { "" } else { " (not stopped)" }
@@ -587,7 +610,7 @@ fn fig8_9(dir: &Path, suffix: &str, base: &LetGo) -> Result<(), String> {
             y_label: "y (m)".into(),
             series: vec![
                 Series::new("PD (A 0)", path(&s8a)),
-                Series::new("PD + acceleration (A 20)", path(&s8b)).dashed(),
+                Series::new(format!("PD + acceleration (A 20{u})"), path(&s8b)).dashed(),
             ],
             equal_aspect: false,
         }],
@@ -621,7 +644,8 @@ fn pair(
 }
 
 /// The let-go table of every gain set, with and without the grip sensor.
-fn letgo_table(md: &mut String, base: &LetGo) -> Result<(), String> {
+/// The paper's A values are multiplied by `scale` (1, or [`PER_G`] to read them as N per g).
+fn letgo_table(md: &mut String, base: &LetGo, scale: f64) -> Result<(), String> {
     let _ = writeln!(
         md,
         "| fig | K_p | K_d | A | D | no grip sensor: stop (m) | settle (s) | conv. | max F (N) | grip sensor: stop (m) | settle (s) | conv. | max F (N) |"
@@ -631,7 +655,7 @@ fn letgo_table(md: &mut String, base: &LetGo) -> Result<(), String> {
         let exp = LetGo {
             kp: g.kp,
             kd: g.kd,
-            accel: g.accel,
+            accel: g.accel * scale,
             ..base.clone()
         };
         let without = exp.run().map_err(|e| e.to_string())?;
@@ -664,7 +688,7 @@ fn sweep(
     name: &str,
     caption: String,
     (x_label, x_key, xs): (&str, &str, &[f64]),
-    accels: &[f64],
+    (y_label, accels): (&str, &[f64]),
     exp: impl Fn(f64, f64) -> LetGo,
 ) -> Result<usize, String> {
     let mut cells = Vec::new();
@@ -681,7 +705,7 @@ fn sweep(
     let map = HeatMap {
         caption,
         x_label: x_label.into(),
-        y_label: "A (N per m/s²)".into(),
+        y_label: y_label.into(),
         xs: xs.to_vec(),
         ys: accels.to_vec(),
         cells: cells.clone(),
@@ -701,6 +725,8 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let seed = opts.seed;
     let signs = opts.signs;
+    let scale = opts.accel_scale;
+    let u = a_unit(scale);
     let other = other_convention(signs);
     let other_suffix = format!("_{}", convention_name(other));
     let hold = PaperScript {
@@ -712,7 +738,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     let drive = driving(
         Scene::indoor(),
         hold,
-        fig6_gains(),
+        fig6_gains(scale),
         no_obstacle(),
         signs,
         seed,
@@ -738,7 +764,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     };
     let fig4 = Figure {
         caption: format!(
-            "Fig 4: joint trajectory by the simulated hand (K_p 15, K_d 5, A 20); {}",
+            "Fig 4: joint trajectory by the simulated hand (K_p 15, K_d 5, A 20{u}); {}",
             convention_title(signs)
         ),
         panels: vec![
@@ -776,7 +802,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     };
     let fig6 = Figure {
         caption: format!(
-            "Fig 6: haptic force while driving, K_p 15, K_d 5, A 20; {}",
+            "Fig 6: haptic force while driving, K_p 15, K_d 5, A 20{u}; {}",
             convention_title(signs)
         ),
         panels: vec![
@@ -791,8 +817,11 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     // both conventions.
     let threshold = FIG7_THRESHOLD_M;
     let obstacle_rows = [
-        (signs, fig7(dir, "", signs, seed, threshold)?),
-        (other, fig7(dir, &other_suffix, other, seed, threshold)?),
+        (signs, fig7(dir, "", signs, seed, threshold, scale)?),
+        (
+            other,
+            fig7(dir, &other_suffix, other, seed, threshold, scale)?,
+        ),
     ];
 
     // Figs 8–11: let go.
@@ -807,13 +836,19 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         ..base.clone()
     };
     let release = base.release_at;
-    fig8_9(dir, "", &base)?;
-    fig8_9(dir, &other_suffix, &base_other)?;
+    fig8_9(dir, "", &base, scale)?;
+    fig8_9(dir, &other_suffix, &base_other, scale)?;
+    // The reading that matches the paper (A in N per g, signs consistent with R).
+    let base_g = LetGo {
+        signs: MappingSigns::CONSISTENT_WITH_R,
+        ..base.clone()
+    };
+    fig8_9(dir, "_g", &base_g, PER_G)?;
     let run = |kp: f64, kd: f64, accel: f64| {
         letgo_trace(&LetGo {
             kp,
             kd,
-            accel,
+            accel: accel * scale,
             ..base.clone()
         })
     };
@@ -829,17 +864,17 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         ),
         release,
         (&s10a, "PD (A 0)"),
-        (&s10b, "PD + acceleration (A 20)"),
+        (&s10b, &format!("PD + acceleration (A 20{u})")),
     )?;
     let s11r = after(&s11, release);
     let fig11 = Figure {
         caption: format!(
-            "Fig 11: let go without grip sensor, K_p 100, K_d 5, A 5; {}",
+            "Fig 11: let go without grip sensor, K_p 100, K_d 5, A 5{u}; {}",
             convention_title(signs)
         ),
         panels: vec![
             joints_panel("joints", s11r, release),
-            speed_panel("car speed", &[("A 5", s11r)], release),
+            speed_panel("car speed", &[(&format!("A 5{u}"), s11r)], release),
         ],
         columns: 2,
     };
@@ -853,27 +888,43 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
     let _ = writeln!(md, "# Let-go experiments: every gain set of the paper\n");
     let _ = writeln!(
         md,
-        "Generated by `teleop-sim figures --signs {}` (seed {seed}, {:.0} s runs at 1 kHz, release at {release} s while \
+        "Generated by `teleop-sim figures --signs {}{}` (seed {seed}, {:.0} s runs at 1 kHz, release at {release} s while \
          the car moves and turns; mapping β {} m/s per rad). Stop distance: path length from the release \
          until the car stays below 0.01 m/s; settle: time from the release to then (`never`: still moving \
          at the end, and the stop distance is up to the end); max F: largest haptic force after the release. \
          D only acts near obstacles and the let-go runs have none, so Fig 7's row equals Fig 6's.\n",
         convention_name(signs),
+        if scale == 1.0 { "" } else { " --accel-unit g" },
         opts.duration,
         base.beta
     );
     let _ = writeln!(
         md,
-        "### Default model (back-EMF on, force clamp 8.5 N), {}\n",
-        convention_title(signs)
+        "### The reading that matches the paper: A in N per g, signs consistent with R\n\n\
+         The paper's car carries a Phidgets IMU, which reports acceleration in g: its A 20 is \
+         20 N per g = {:.2} N per m/s² (`teleop-sim letgo --accel 20 --accel-unit g --signs consistent`). \
+         Same model and runs as the tables below; only the unit of A differs \
+         ([fig8_letgo_g.svg](fig8_letgo_g.svg), [fig9_paths_g.svg](fig9_paths_g.svg)).\n",
+        20.0 * PER_G
     );
-    letgo_table(&mut md, &base)?;
+    letgo_table(&mut md, &base_g, PER_G)?;
+    let unit_title = if scale == 1.0 {
+        "A in N per m/s²"
+    } else {
+        "A in N per g"
+    };
     let _ = writeln!(
         md,
-        "### Default model (back-EMF on, force clamp 8.5 N), {}\n",
+        "### Default model (back-EMF on, force clamp 8.5 N), {unit_title}, {}\n",
+        convention_title(signs)
+    );
+    letgo_table(&mut md, &base, scale)?;
+    let _ = writeln!(
+        md,
+        "### Default model (back-EMF on, force clamp 8.5 N), {unit_title}, {}\n",
         convention_title(other)
     );
-    letgo_table(&mut md, &base_other)?;
+    letgo_table(&mut md, &base_other, scale)?;
     let _ = writeln!(
         md,
         "### Without the motors' back-EMF (`--no-back-emf`), {}\n",
@@ -885,6 +936,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
             back_emf: false,
             ..base.clone()
         },
+        scale,
     )?;
     let _ = writeln!(
         md,
@@ -897,6 +949,7 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
             force_limit: 1e6,
             ..base.clone()
         },
+        scale,
     )?;
 
     let _ = writeln!(
@@ -940,6 +993,11 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
         .map(|i| 1.0 + 8.0 * i as f64 / (opts.sweep - 1).max(1) as f64)
         .collect();
     let cells = kps.len() * accels.len();
+    let a_label = if scale == 1.0 {
+        "A (N per m/s²)"
+    } else {
+        "A (N per g)"
+    };
     let _ = writeln!(md, "## Convergence sweeps (no grip sensor)\n");
     for (b, suffix) in [(&base, String::new()), (&base_other, other_suffix.clone())] {
         let conv = convention_name(b.signs);
@@ -958,11 +1016,11 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
                 &name,
                 format!("Stop distance after let-go, K_d {kd}, no grip sensor; {conv} signs"),
                 ("K_p (N/m)", "kp", &kps),
-                &accels,
+                (a_label, &accels),
                 |kp, accel| LetGo {
                     kp,
                     kd,
-                    accel,
+                    accel: accel * scale,
                     ..b.clone()
                 },
             )?;
@@ -983,11 +1041,11 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
                     "release_at",
                     &releases,
                 ),
-                &accels,
+                (a_label, &accels),
                 |t, accel| LetGo {
                     kp: 15.0,
                     kd: 5.0,
-                    accel,
+                    accel: accel * scale,
                     release_at: t,
                     duration: opts.duration.max(t + 5.0),
                     ..b.clone()
@@ -1007,11 +1065,11 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
                 "Stop distance over the speed gain β, K_p 15, K_d 0.5 (Fig 8 gains); {conv} signs"
             ),
             ("β (m/s per rad)", "beta", &betas),
-            &accels,
+            (a_label, &accels),
             |beta, accel| LetGo {
                 kp: 15.0,
                 kd: 0.5,
-                accel,
+                accel: accel * scale,
                 beta,
                 ..b.clone()
             },
@@ -1022,6 +1080,8 @@ pub fn generate(dir: &Path, opts: &FigureOptions) -> Result<String, String> {
             betas.len() * accels.len()
         );
     }
+    crate::steer_only::generate(dir, &mut md, seed)?;
+    crate::delay_sweep::generate(dir, &mut md, seed, opts.duration, opts.sweep)?;
     write(dir, "summary.md", &md)?;
     Ok(md)
 }

@@ -1,8 +1,8 @@
 //! `teleop-sim`: run the paper's experiments in the simulator.
 //!
 //! ```text
-//! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--grip-sensor] [--json] [--signs paper|consistent]
-//! teleop-sim figures --out docs/figures [--signs paper|consistent]
+//! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--accel-unit mps2|g] [--grip-sensor] [--json] [--signs paper|consistent]
+//! teleop-sim figures --out docs/figures [--signs paper|consistent] [--accel-unit mps2|g]
 //! ```
 //!
 //! Usage errors and bad values exit with code 2, other failures with 1.
@@ -11,18 +11,24 @@
 //! - `experiments`: the let-go experiment of the paper's §III.C and its measurements.
 //! - `figures`: the paper's Figs 4–11, the convergence sweep and the summary table.
 //! - `svg`: hand-written SVG line plots and heat maps.
+//! - `steer_only`: the paper's §IV run, arm steering and RC throttle.
+//! - `delay_sweep`: the release and the obstacle push over a slow link, passivity on and off.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use control_core::{Config, Gains, MappingSigns};
+use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod delay_sweep;
 mod experiments;
 mod figures;
+mod steer_only;
 mod svg;
 
 use experiments::{LetGo, LetGoResult};
 use figures::FigureOptions;
+use sim::delay::LinkDelay;
 use sim::scene::Scene;
 
 /// The paper's experiments on the simulated PHANToM 1.5 and RC car, with
@@ -65,6 +71,36 @@ enum Signs {
     Consistent,
 }
 
+/// The unit the acceleration gain A is given in; the model is SI throughout.
+#[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
+enum AccelUnit {
+    /// N per m/s² (SI, the gateway's unit).
+    Mps2,
+    /// N per g, as an IMU that reports in g (the paper's Phidgets) would read
+    /// it: converted once, here, with 1 g = 9.80665 m/s².
+    G,
+}
+
+impl AccelUnit {
+    /// N per m/s² of a gain `a` given in this unit.
+    fn to_si(self, a: f64) -> f64 {
+        match self {
+            AccelUnit::Mps2 => a,
+            AccelUnit::G => a / STANDARD_GRAVITY,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            AccelUnit::Mps2 => "mps2",
+            AccelUnit::G => "g",
+        }
+    }
+}
+
+/// Standard gravity, m/s² per g (what an IMU that reports in g divides by).
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
 impl Signs {
     fn mapping(self) -> MappingSigns {
         match self {
@@ -82,9 +118,13 @@ struct LetGoArgs {
     /// Home damping K_d, N·s/m (eq 13).
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.5, value_parser = non_negative)]
     kd: f64,
-    /// Acceleration feedback gain A, N per m/s², on the car's x and y (eq 9); 0 turns it off.
+    /// Acceleration feedback gain A on the car's x and y (eq 9), in `--accel-unit`; 0 turns it off.
     #[arg(long, allow_negative_numbers = true, default_value_t = 20.0, value_parser = non_negative)]
     accel: f64,
+    /// Unit of `--accel`: `mps2` (N per m/s²) or `g` (N per g, the paper's
+    /// Phidgets IMU reads in g: A 20 N per g is 2.04 N per m/s²).
+    #[arg(long, value_enum, default_value_t = AccelUnit::Mps2)]
+    accel_unit: AccelUnit,
     /// Detect the release with the grip sensor and switch to pure PD homing
     /// (eq 21); without it the handle counts as held and eq 15 goes on.
     #[arg(long)]
@@ -117,6 +157,16 @@ struct LetGoArgs {
     /// published (the scripted hand drives forward and turns the same way under either).
     #[arg(long, value_enum, default_value_t = Signs::Paper)]
     signs: Signs,
+    /// Latency of the vehicle link each way, ms: the car's telemetry and the
+    /// commands both arrive this late.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
+    delay_ms: f64,
+    /// Extra latency each way, uniform in [0, J] per message, ms (never reordered).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
+    delay_jitter_ms: f64,
+    /// Time-domain passivity on the car-derived forces (F_a + F_c).
+    #[arg(long)]
+    passivity: bool,
 }
 
 #[derive(Args, Debug)]
@@ -138,6 +188,11 @@ struct FiguresArgs {
     /// let-go table, Fig 7 and the sweeps under the other convention too.
     #[arg(long, value_enum, default_value_t = Signs::Paper)]
     signs: Signs,
+    /// Unit the paper's A values are read in for the figures and main tables:
+    /// `mps2` (N per m/s²) or `g` (N per g). The summary leads with the
+    /// N-per-g reading under consistent signs either way.
+    #[arg(long, value_enum, default_value_t = AccelUnit::Mps2)]
+    accel_unit: AccelUnit,
 }
 
 fn number(s: &str) -> Result<f64, String> {
@@ -167,17 +222,65 @@ fn positive(s: &str) -> Result<f64, String> {
     }
 }
 
+fn delay_ms(s: &str) -> Result<f64, String> {
+    let v = non_negative(s)?;
+    if v <= 10_000.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be at most 10000 ms, got {v}"))
+    }
+}
+
 fn scene(s: &str) -> Result<Scene, String> {
     Scene::by_name_or_path(s).map_err(|e| e.to_string())
+}
+
+/// What `letgo --json` prints: the measurements and the units they were asked in.
+#[derive(Serialize)]
+struct Report {
+    #[serde(flatten)]
+    result: LetGoResult,
+    /// The unit `--accel` was given in.
+    accel_unit: &'static str,
+    /// A in N per g (`accel` is N per m/s²).
+    accel_n_per_g: f64,
+    /// Latency each way, ms.
+    delay_ms: f64,
+    /// Jitter each way, ms.
+    delay_jitter_ms: f64,
+    /// Passivity controller on.
+    passivity: bool,
+    /// Energy the passivity controller dissipated over the whole run, J.
+    energy_dissipated_j: f64,
+}
+
+/// Total energy dissipated by the passivity controller over a run (its
+/// observer restarts with each drive, so increments are summed).
+#[derive(Default)]
+struct Dissipated {
+    last: f64,
+    total: f64,
+}
+
+impl Dissipated {
+    fn observe(&mut self, s: &sim::simulation::Sample) {
+        let d = s.passivity.dissipated_j;
+        if d < self.last {
+            self.last = 0.0;
+        }
+        self.total += d - self.last;
+        self.last = d;
+    }
 }
 
 fn print_table(r: &LetGoResult) {
     let settle = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.3} s"));
     println!(
-        "K_p {} N/m, K_d {} N·s/m, A {} N/(m/s²), grip sensor {}, {} signs",
+        "K_p {} N/m, K_d {} N·s/m, A {:.4} N/(m/s²) = {:.2} N/g, grip sensor {}, {} signs",
         r.kp,
         r.kd,
         r.accel,
+        r.accel * STANDARD_GRAVITY,
         r.grip_sensor,
         figures::convention_name(r.signs)
     );
@@ -208,7 +311,7 @@ fn letgo(a: LetGoArgs) -> ExitCode {
     let exp = LetGo {
         kp: a.kp,
         kd: a.kd,
-        accel: a.accel,
+        accel: a.accel_unit.to_si(a.accel),
         grip_sensor: a.grip_sensor,
         release_at: a.release_at,
         duration: a.duration,
@@ -218,10 +321,25 @@ fn letgo(a: LetGoArgs) -> ExitCode {
         force_limit: a.force_limit,
         back_emf: !a.no_back_emf,
         signs: a.signs.mapping(),
+        link_delay: LinkDelay {
+            delay_s: a.delay_ms * 1e-3,
+            jitter_s: a.delay_jitter_ms * 1e-3,
+            seed: a.seed,
+        },
+        passivity: a.passivity,
         ..LetGo::default()
     };
-    match exp.run() {
-        Ok(r) if a.json => match serde_json::to_string(&r) {
+    let mut dissipated = Dissipated::default();
+    match exp.run_with(|s| dissipated.observe(s)) {
+        Ok(r) if a.json => match serde_json::to_string(&Report {
+            result: r,
+            accel_unit: a.accel_unit.name(),
+            accel_n_per_g: r.accel * STANDARD_GRAVITY,
+            delay_ms: a.delay_ms,
+            delay_jitter_ms: a.delay_jitter_ms,
+            passivity: a.passivity,
+            energy_dissipated_j: dissipated.total,
+        }) {
             Ok(s) => {
                 println!("{s}");
                 ExitCode::SUCCESS
@@ -233,6 +351,10 @@ fn letgo(a: LetGoArgs) -> ExitCode {
         },
         Ok(r) => {
             print_table(&r);
+            println!(
+                "link delay         {} ms each way (jitter {} ms), passivity {}, dissipated {:.4} J",
+                a.delay_ms, a.delay_jitter_ms, a.passivity, dissipated.total
+            );
             ExitCode::SUCCESS
         }
         // Only gains out of control-core's safe ranges fail here: a bad value.
@@ -253,6 +375,7 @@ fn main() -> ExitCode {
                 sweep: a.sweep as usize,
                 seed: a.seed,
                 signs: a.signs.mapping(),
+                accel_scale: a.accel_unit.to_si(1.0),
             };
             match figures::generate(&a.out, &opts) {
                 Ok(summary) => {
