@@ -28,6 +28,15 @@ impl SimHuman {
     }
 }
 
+fn delay_ms(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if (0.0..=2000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("must be within [0, 2000] ms, got {s}"))
+    }
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
@@ -42,6 +51,10 @@ pub struct Cli {
     /// Scene file (walls and boxes) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,
+    /// Delay every datagram to and from the simulated car this long each
+    /// way, ms (0–2000): a slow wifi link to feel in the dashboard.
+    #[arg(long, value_name = "MS", allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
+    pub sim_delay_ms: f64,
     /// Configuration file (see docs/config.md); defaults apply without one.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,

@@ -643,6 +643,7 @@ impl Ticker {
         }
         let vehicle = self.lp.vehicle.health();
         inputs.vehicle_link_up = vehicle.up;
+        inputs.vehicle_rtt_s = vehicle.rtt_s;
         Read {
             arm,
             vehicle,

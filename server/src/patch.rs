@@ -155,6 +155,7 @@ fn feedback(fb: &mut Feedback, v: &Value) -> Result<(), GainError> {
             "obstacle" => &mut fb.obstacle,
             "homing" => &mut fb.homing,
             "gravity" => &mut fb.gravity,
+            "passivity" => &mut fb.passivity,
             _ => return Err(err(field, "unknown field")),
         };
         *slot = v

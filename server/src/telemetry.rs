@@ -103,6 +103,8 @@ pub struct Frame {
     v: f64,
     steer: f64,
     force: control_core::forces::ForceTerms,
+    /// What time-domain passivity did to F_a + F_c (α, energy, dissipated).
+    passivity: control_core::passivity::PassivityReport,
     pwm: [f64; 3],
     tau: [f64; 3],
     pose: [f64; 3],
@@ -183,6 +185,7 @@ impl Frame {
             v: out.command.v,
             steer: out.command.steer,
             force: out.forces,
+            passivity: out.passivity,
             pwm: out.pwm,
             tau: out.tau,
             pose: out.estimate.pose,

@@ -246,7 +246,9 @@ function readouts(el, rows) {
 // sends are different faults: show each under its own name.
 function linkDetail(link) {
   const send = link.send_errors ? ` · ${link.send_errors} send err` : '';
-  return `${fmt(link.frames_per_s, 0)}/s · ${link.rx_dropped ?? 0} dropped${send}`;
+  const rtt = Number.isFinite(link.rtt_ms) ? ` · rtt ${fmt(link.rtt_ms, 0)} ms` : '';
+  const age = Number.isFinite(link.age_ms) ? ` · age ${fmt(link.age_ms, 0)} ms` : '';
+  return `${fmt(link.frames_per_s, 0)}/s · ${link.rx_dropped ?? 0} dropped${send}${rtt}${age}`;
 }
 
 function setChip(id, cls, value, sub) {
@@ -277,6 +279,13 @@ function renderStatus() {
     linkDetail(arm));
   setChip('vehicle', veh.up ? 'ok' : 'bad', veh.up ? 'up' : 'DOWN',
     linkDetail(veh));
+  // Next to the vehicle link's round trip and age: what passivity does about them.
+  const pc = f.passivity || {};
+  const flag = !!(f.mode && f.mode.feedback && f.mode.feedback.passivity);
+  const damping = pc.active && pc.alpha > 0;
+  setChip('passivity', damping ? 'warn' : pc.active ? 'ok' : '',
+    pc.active ? (damping ? 'damping' : 'watching') : flag ? 'on' : 'off',
+    pc.active ? `α ${fmt(pc.alpha, 1)} N·s/m · ${fmt((pc.dissipated_j ?? NaN) * 1e3, 1)} mJ dissipated` : '');
   const lp = f.loop || {};
   const late = lp.lateness_p99_us;
   setChip('loop', late > 2000 ? 'warn' : 'ok', `${fmt(lp.hz, 0)} Hz`,

@@ -16,7 +16,7 @@ import { api, errorText } from './net.js';
 const META = {
   kp: { label: 'K<sub>p</sub>', unit: 'N/m', min: 0, max: 500, step: 0.5, group: 'home spring (eq 13)' },
   kd: { label: 'K<sub>d</sub>', unit: 'N·s/m', min: 0, max: 50, step: 0.1 },
-  accel: { label: ['A<sub>x</sub>', 'A<sub>y</sub>', 'A<sub>z</sub>'], unit: 'N/(m/s²)', min: 0, max: 50, step: 0.1, group: 'acceleration feedback (eq 9)' },
+  accel: { label: ['A<sub>x</sub>', 'A<sub>y</sub>', 'A<sub>z</sub>'], unit: 'N/(m/s²)', min: 0, max: 50, step: 0.1, group: 'acceleration feedback (eq 9)', perG: true },
   obstacle_k: { label: 'D', unit: 'N/m', min: 0, max: 500, step: 0.5, group: 'obstacle spring (eq 12)' },
   obstacle_threshold_m: { label: 'd<sub>th</sub>', unit: 'm', min: 0.02, max: 5, step: 0.01 },
   alpha: { label: 'α', unit: 'rad/rad', min: 0, max: 5, step: 0.01, group: 'mapping (eqs 5–7)' },
@@ -28,6 +28,10 @@ const META = {
   v_rate: { label: 'v rate', unit: 'm/s²', min: 0.1, max: 50, step: 0.1 },
   kf: { label: 'K<sub>f</sub>', unit: 'N·m·s/rad', min: 0, max: 0.01, step: 0.0001, group: 'feed-forward (eq 8)' },
 };
+
+// Standard gravity: the gateway's A is N per m/s²; an IMU that reads in g
+// (the paper's Phidgets) makes it N per g, shown beside it.
+const G0 = 9.80665;
 
 const SEND_EVERY_MS = 120; // slider drags are sent at most this often
 
@@ -105,6 +109,13 @@ export class Tuning {
     const nameEl = el.querySelector('.name');
     nameEl.innerHTML = `${label} <small></small>`;
     nameEl.querySelector('small').textContent = meta.unit;
+    let alt = null;
+    if (meta.perG) {
+      alt = document.createElement('small');
+      alt.className = 'alt-unit';
+      alt.title = 'the same gain in N per g (× 9.80665)';
+      nameEl.appendChild(alt);
+    }
     nameEl.title = name;
     const slider = el.querySelector('input[type=range]');
     const number = el.querySelector('input[type=number]');
@@ -114,9 +125,10 @@ export class Tuning {
     slider.min = meta.min; slider.max = meta.max; slider.step = meta.step;
     slider.setAttribute('aria-label', name);
     number.step = 'any';
-    const row = { el, key, index, slider, number, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0, sentText: '', sentAt: -Infinity };
+    const row = { el, key, index, slider, number, alt, err: el.querySelector('.err'), digits: Math.max(2, decimals(meta.step)), timer: 0, lastSent: 0, sentText: '', sentAt: -Infinity };
     slider.addEventListener('input', () => {
       number.value = slider.value;
+      this.showAlt(row, Number(slider.value));
       this.schedule(row);
     });
     slider.addEventListener('change', () => this.send(row, Number(slider.value)));
@@ -131,6 +143,11 @@ export class Tuning {
     });
     this.rows.set(name, row);
     this.form.appendChild(el);
+  }
+
+  /** The N-per-g reading beside an acceleration gain. */
+  showAlt(row, v) {
+    if (row.alt) row.alt.textContent = Number.isFinite(v) ? ` = ${(v * G0).toFixed(1)} N/g` : '';
   }
 
   schedule(row) {
@@ -236,6 +253,7 @@ export class Tuning {
       const focused = document.activeElement === row.number;
       if (!row.el.classList.contains('invalid') && !focused) row.number.value = String(+v.toFixed(row.digits + 2));
       if (document.activeElement !== row.slider) row.slider.value = v;
+      this.showAlt(row, v);
     }
   }
 
@@ -255,7 +273,7 @@ export class Tuning {
       }
     }
     const fb = mode.feedback || {};
-    for (const name of ['acceleration', 'obstacle', 'homing', 'gravity']) {
+    for (const name of ['acceleration', 'obstacle', 'homing', 'gravity', 'passivity']) {
       const input = f.querySelector(`input[name=${name}]`);
       if (input) input.checked = !!fb[name];
     }

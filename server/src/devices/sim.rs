@@ -20,8 +20,10 @@ use drivers::vehicle::auth::Key;
 use serde_json::Value;
 use sim::arm::ArmParams;
 use sim::car::{Car, CarParams, CarProbe};
+use sim::delay::LinkDelay;
 use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
+use sim::emu::relay::DelayRelay;
 use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
 use sim::scene::Scene;
 use sim::simulation::HeldArm;
@@ -44,6 +46,8 @@ pub struct SimRig {
     endpoint: Mutex<Option<CarEndpoint>>,
     /// Serves the pty the arm driver reads; kept for as long as the rig.
     _firmware: Firmware,
+    /// The slow network to the car (`--sim-delay-ms`), if any.
+    _relay: Option<DelayRelay>,
 }
 
 impl SimRig {
@@ -169,6 +173,27 @@ pub fn start_via(
     scene: Option<&Path>,
     via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
 ) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    start_inner(config, human, scene, via, 0.0)
+}
+
+/// As [`start`], with every datagram to and from the car held `delay_ms`
+/// each way by a UDP relay (`--sim-delay-ms`: a slow wifi hop to feel).
+pub fn start_delayed(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    delay_ms: f64,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    start_inner(config, human, scene, Ok, delay_ms)
+}
+
+fn start_inner(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+    delay_ms: f64,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     let scene = match scene {
         Some(path) => load_scene(path).map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
         None => Scene::indoor(),
@@ -213,6 +238,16 @@ pub fn start_via(
     )
     .context("starting the car endpoint")?;
     let car_addr = via(endpoint.local_addr())?;
+    let relay = if delay_ms > 0.0 {
+        let delay = LinkDelay {
+            delay_s: delay_ms * 1e-3,
+            ..LinkDelay::default()
+        };
+        Some(DelayRelay::spawn(car_addr, delay).context("starting the --sim-delay-ms relay")?)
+    } else {
+        None
+    };
+    let car_addr = relay.as_ref().map_or(car_addr, DelayRelay::local_addr);
 
     let mut vehicle = hardware::vehicle_config(config, car_addr, key);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
@@ -227,6 +262,7 @@ pub fn start_via(
         hand: matches!(human, SimHuman::Browser).then_some(external),
         endpoint: Mutex::new(Some(endpoint)),
         _firmware: firmware,
+        _relay: relay,
     };
     Ok((devices, Arc::new(rig)))
 }

@@ -1,0 +1,45 @@
+//! End-to-end: `teleop-gateway --sim --sim-delay-ms` puts a slow network
+//! between the gateway and the simulated car; the telemetry shows the round
+//! trip it adds and the passivity controller's report.
+#![allow(clippy::unwrap_used)]
+
+use e2e::gateway::Gateway;
+
+/// The binary cargo built for these tests.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+
+#[tokio::test]
+async fn a_delayed_car_link_shows_its_round_trip_and_the_passivity_report() {
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-human", "idle", "--sim-delay-ms", "80"],
+    )
+    .await
+    .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    // The heartbeat echo crosses the relay both ways: at least 160 ms.
+    let f = ws
+        .until("a measured round trip", |f| {
+            f["links"]["vehicle"]["rtt_ms"].as_f64().is_some()
+        })
+        .await
+        .unwrap();
+    let rtt = f["links"]["vehicle"]["rtt_ms"].as_f64().unwrap();
+    assert!(rtt >= 160.0, "rtt {rtt} ms: {f}\n{}", gw.log());
+    assert_eq!(f["links"]["vehicle"]["up"], true, "{f}");
+    let p = &f["passivity"];
+    for key in ["active", "alpha", "force", "energy_j", "dissipated_j"] {
+        assert!(p.get(key).is_some(), "passivity lacks {key}: {f}");
+    }
+    assert_eq!(f["mode"]["feedback"]["passivity"], true, "on by default");
+}
+
+#[tokio::test]
+async fn a_bad_delay_is_refused_at_start() {
+    let out = std::process::Command::new(GATEWAY)
+        .args(["--sim", "--sim-delay-ms", "-3"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--sim-delay-ms"));
+}
