@@ -90,7 +90,8 @@ pub struct ForceTerms {
     pub obstacle: [f64; 3],
     /// `F_p` (eq 13).
     pub home: [f64; 3],
-    /// What the human feels, `F = F_p + F_a + F_c` after the clamp (eq 17).
+    /// What the human feels, `F = F_p + F_a + F_c` after the clamp (eq 17),
+    /// `F_a + F_c` through the passivity controller when it runs.
     pub total: [f64; 3],
     /// Whether the clamp cut the sum.
     pub clamped: bool,

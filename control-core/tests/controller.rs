@@ -634,3 +634,56 @@ fn a_range_sensor_the_car_stops_reporting_is_a_fault_never_a_clear_road() {
     let out = c.step(&Inputs::default(), DT);
     assert_ne!(out.state, State::Fault);
 }
+
+#[test]
+fn passivity_damps_a_car_force_that_pushes_the_way_the_handle_moves() {
+    // The car braking (body −x) pushes the handle toward +y, and the handle
+    // is moving toward +y (θ3 rising at home): the car term generates energy.
+    let moving = Inputs {
+        qd: [0.0, 0.0, 0.5],
+        acc: [-1.0, 0.0, control_core::params::G],
+        ..Inputs::default()
+    };
+    let slow = Inputs {
+        vehicle_rtt_s: Some(0.5),
+        ..moving
+    };
+    let with_flag = |on: bool| {
+        let mut c = armed();
+        c.set_mode(Mode {
+            feedback: Feedback {
+                passivity: on,
+                ..Feedback::default()
+            },
+            ..driving_mode()
+        });
+        c
+    };
+    // Off, on a fast link: untouched.
+    let out = run(&mut with_flag(false), &moving, 5);
+    assert!(out.forces.accel[1] > 0.5 && out.xd[1] > 0.0, "{out:?}");
+    assert!(!out.passivity.active && out.passivity.alpha == 0.0);
+    let plain = out.forces.total[1];
+    // Off, but the round trip is over Config::passivity_rtt_s: it runs.
+    let out = run(&mut with_flag(false), &slow, 5);
+    assert!(out.passivity.active && out.passivity.alpha > 0.0, "{out:?}");
+    assert!(
+        out.forces.total[1] < plain,
+        "damped: {} vs {plain}",
+        out.forces.total[1]
+    );
+    assert!(out.passivity.dissipated_j > 0.0);
+    // The flag alone runs it too.
+    let mut c = with_flag(true);
+    let out = run(&mut c, &moving, 5);
+    assert!(out.passivity.active && out.passivity.alpha > 0.0, "{out:?}");
+    // Not driving: off, and the observer starts again from zero.
+    let out = c.step(
+        &Inputs {
+            estop: true,
+            ..moving
+        },
+        DT,
+    );
+    assert_eq!(out.passivity, Default::default());
+}
