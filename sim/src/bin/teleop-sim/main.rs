@@ -190,7 +190,8 @@ struct FiguresArgs {
     signs: Signs,
     /// Unit the paper's A values are read in for the figures and main tables:
     /// `mps2` (N per m/s²) or `g` (N per g). The summary leads with the
-    /// N-per-g reading under consistent signs either way.
+    /// N-per-g reading under consistent signs either way; Fig 7's held
+    /// throttle keeps A 20 N per m/s², and the delay sweep is in N per g.
     #[arg(long, value_enum, default_value_t = AccelUnit::Mps2)]
     accel_unit: AccelUnit,
 }
