@@ -83,6 +83,9 @@ pub struct ControlConfig {
     pub max_dt_s: f64,
     /// Pin the loop thread to this CPU (Linux); `-1` leaves it to the scheduler.
     pub cpu: i32,
+    /// Over this vehicle round trip time-domain passivity runs even with
+    /// `mode.feedback.passivity` off, ms.
+    pub passivity_rtt_ms: f64,
 }
 
 impl Default for ControlConfig {
@@ -94,6 +97,7 @@ impl Default for ControlConfig {
             realtime_priority: 50,
             max_dt_s: 0.02,
             cpu: -1,
+            passivity_rtt_ms: control_core::controller::DEFAULT_PASSIVITY_RTT_S * 1e3,
         }
     }
 }
@@ -432,6 +436,12 @@ impl Config {
             return Err(bad("control.realtime_priority", "must be within [1, 99]"));
         }
         check_range("control.max_dt_s", c.max_dt_s, 1.0 / c.rate_hz, 1.0)?;
+        check_range(
+            "control.passivity_rtt_ms",
+            c.passivity_rtt_ms,
+            0.0,
+            10_000.0,
+        )?;
         if !(-1..=1023).contains(&c.cpu) {
             return Err(bad("control.cpu", "must be a CPU number, or -1 for none"));
         }
@@ -577,6 +587,7 @@ impl Config {
             arm_limits: self.arm.limits(),
             accel_at_rest: self.vehicle.accel_at_rest,
             n_sensors: self.vehicle.sensors.len(),
+            passivity_rtt_s: self.control.passivity_rtt_ms * 1e-3,
             ..control_core::Config::default()
         };
         for (slot, sensor) in core.sensors.iter_mut().zip(&self.vehicle.sensors) {
@@ -764,6 +775,18 @@ mod tests {
         let text = include_str!("../../docs/gateway.toml");
         let c = Config::parse(text).unwrap();
         assert_eq!(c.control.rate_hz, 1000.0);
+    }
+
+    #[test]
+    fn the_passivity_round_trip_threshold_comes_through_and_is_checked() {
+        let c = Config::parse("[control]\npassivity_rtt_ms = 150.0\n").unwrap();
+        assert!((c.core_config().passivity_rtt_s - 0.15).abs() < 1e-12);
+        assert_eq!(
+            Config::parse("").unwrap().core_config().passivity_rtt_s,
+            0.02
+        );
+        let e = Config::parse("[control]\npassivity_rtt_ms = -1.0\n").unwrap_err();
+        assert!(e.to_string().contains("control.passivity_rtt_ms"), "{e}");
     }
 
     #[test]
