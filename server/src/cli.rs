@@ -52,7 +52,8 @@ pub struct Cli {
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,
     /// Delay every datagram to and from the simulated car this long each
-    /// way, ms (0–2000): a slow wifi link to feel in the dashboard.
+    /// way, ms (0–2000): a slow wifi link to feel in the dashboard. The
+    /// vehicle protocol's 100 ms timers hold up to about 45 ms.
     #[arg(long, value_name = "MS", allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
     pub sim_delay_ms: f64,
     /// Configuration file (see docs/config.md); defaults apply without one.

@@ -12,12 +12,14 @@ const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 async fn a_delayed_car_link_shows_its_round_trip_and_the_passivity_report() {
     let gw = Gateway::start(
         GATEWAY,
-        &["--sim", "--sim-human", "idle", "--sim-delay-ms", "80"],
+        // Inside what the vehicle protocol's timers tolerate (a round trip
+        // under the 100 ms Hello interval: docs/gateway.md).
+        &["--sim", "--sim-human", "idle", "--sim-delay-ms", "40"],
     )
     .await
     .unwrap();
     let mut ws = gw.ws("").await.unwrap();
-    // The heartbeat echo crosses the relay both ways: at least 160 ms.
+    // The heartbeat echo crosses the relay both ways: at least 80 ms.
     let f = ws
         .until("a measured round trip", |f| {
             f["links"]["vehicle"]["rtt_ms"].as_f64().is_some()
@@ -25,7 +27,7 @@ async fn a_delayed_car_link_shows_its_round_trip_and_the_passivity_report() {
         .await
         .unwrap();
     let rtt = f["links"]["vehicle"]["rtt_ms"].as_f64().unwrap();
-    assert!(rtt >= 160.0, "rtt {rtt} ms: {f}\n{}", gw.log());
+    assert!(rtt >= 80.0, "rtt {rtt} ms: {f}\n{}", gw.log());
     assert_eq!(f["links"]["vehicle"]["up"], true, "{f}");
     let p = &f["passivity"];
     for key in ["active", "alpha", "force", "energy_j", "dissipated_j"] {
