@@ -192,7 +192,12 @@ fn build_sim(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
         // The [arm.roboclaw] keys are in use now: check them as a file that said so would be.
         config.validate()?;
     }
-    let (devices, rig) = sim::start(config, cli.sim_human, cli.sim_scene.as_deref())?;
+    let (devices, rig) = sim::start_delayed(
+        config,
+        cli.sim_human,
+        cli.sim_scene.as_deref(),
+        cli.sim_delay_ms,
+    )?;
     Ok(Rig {
         devices,
         sim: Some(rig),

@@ -13,6 +13,7 @@
 
 pub mod car;
 pub mod firmware;
+pub mod relay;
 pub mod roboclaw;
 
 use std::io;
