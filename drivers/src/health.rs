@@ -41,6 +41,8 @@ pub struct LinkHealth {
     pub unauthenticated: u64,
     /// Authentic datagrams carrying values no real sensor reports.
     pub implausible: u64,
+    /// Messages beyond a topic's rate limit (a flood).
+    pub flooded: u64,
     /// Frames the peer sent that never arrived (gaps in the sequence numbers).
     pub lost: u64,
     /// Time since the last valid frame, `None` before the first.
@@ -67,6 +69,7 @@ impl LinkHealth {
             + self.replayed
             + self.unauthenticated
             + self.implausible
+            + self.flooded
     }
 }
 

@@ -16,6 +16,8 @@
 //! - [`vehicle`]: the authenticated UDP protocol to the car: [`vehicle::auth`] (keys, tags),
 //!   [`vehicle::session`] and [`vehicle::car`] (the two ends, sans-IO), [`vehicle::link`] (the
 //!   gateway's UDP adapter).
+//! - [`ros2`]: the ROS 2 vehicle link: [`ros2::msgs`] (message types), [`ros2::session`]
+//!   (sans-IO rules), `ros2::link` (the DDS adapter, feature `ros2`).
 //! - [`serial`]: listing serial ports.
 //!
 //! Protocol documents: `docs/protocols/{arm,roboclaw,vehicle}.md`.
@@ -25,6 +27,7 @@ pub mod cobs;
 pub mod crc;
 pub mod health;
 pub mod roboclaw;
+pub mod ros2;
 pub mod serial;
 mod slot;
 pub mod vehicle;

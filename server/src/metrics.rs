@@ -55,6 +55,8 @@ drop_reasons! {
     Unauthenticated = "unauthenticated",
     /// Values no real sensor reports (beyond an IMU's full scale).
     Implausible = "implausible",
+    /// Beyond a topic's rate limit: a flood (the ROS 2 link).
+    Flooded = "flooded",
 }
 
 /// How many [`DropReason`]s there are.

@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::devices::{ArmLink, ArmSample, CarSample, Devices, LinkHealth, Stopper, VehicleLink};
 use crate::metrics::{DropReason, RxDropped};
 
-fn health(h: &drivers::LinkHealth) -> LinkHealth {
+pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
     let mut rx_dropped = RxDropped::default();
     for (reason, n) in [
         (DropReason::Crc, h.crc_errors),
@@ -29,6 +29,7 @@ fn health(h: &drivers::LinkHealth) -> LinkHealth {
         (DropReason::Replayed, h.replayed),
         (DropReason::Unauthenticated, h.unauthenticated),
         (DropReason::Implausible, h.implausible),
+        (DropReason::Flooded, h.flooded),
     ] {
         rx_dropped.set(reason, n);
     }

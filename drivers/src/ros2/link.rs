@@ -1,0 +1,525 @@
+//! The gateway's DDS adapter for the ROS 2 vehicle link: a ROS 2 node
+//! (ros2-client over RustDDS) on its own thread driving a [`Ros2Session`],
+//! and a handle whose methods return at once.
+//!
+//! ```text
+//!  control loop              ros2-link thread                                  DDS (RustDDS threads)
+//!  ────────────              ────────────────                                  ─────────────────────
+//!  send(cmd) ──► Mutex<session> ◄── loop: take() every subscription → handle_*  ◄── rt/scan, rt/…imu…
+//!  latest()  ◄──                      poll_transmit(now) → publish ──────────► rt/drive, rt/teleop/estop
+//!  health()  ◄──                      park until poll_timeout (≤ 1 ms)
+//! ```
+//!
+//! All rules live in the session; this file only moves messages and reads
+//! the clock. A restarted car is a new DDS participant: discovery matches it
+//! to the same readers and writers, nothing here restarts. Dropping the
+//! handle (or [`Ros2VehicleLink::shutdown`]) sends the last words first.
+
+use super::msgs::{AckermannDriveStamped, Bool, Imu, LaserScan, Odometry, Range, Time};
+use super::session::{Outgoing, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
+use crate::health::{LinkHealth, Received};
+use crate::slot::lock;
+use control_core::VehicleCommand;
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
+};
+use std::net::IpAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, mpsc};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant, SystemTime};
+use thiserror::Error;
+
+/// How long `shutdown` waits for the last words to leave.
+const SHUTDOWN_WAIT: Duration = Duration::from_millis(200);
+/// Most messages taken from one subscription per pass (a flood cannot starve the others).
+const TAKE_PER_PASS: usize = 64;
+
+/// Delivery of one topic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Delivery {
+    /// Samples may be lost; nothing waits (sensor data, as drivers publish it).
+    BestEffort,
+    /// Lost samples are resent (commands).
+    Reliable,
+}
+
+/// Topic names (ROS names, `/drive`) of the link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Topics {
+    /// `AckermannDriveStamped` out.
+    pub drive: String,
+    /// `std_msgs/Bool` out: true while e-stopped.
+    pub estop: String,
+    /// `sensor_msgs/Imu` in.
+    pub imu: String,
+    /// `sensor_msgs/LaserScan` in, if the car has a lidar.
+    pub scan: Option<String>,
+    /// `nav_msgs/Odometry` in, if used for the wheel speed.
+    pub odom: Option<String>,
+    /// `sensor_msgs/Range` in, one per sensor in sensor order.
+    pub ranges: Vec<String>,
+}
+
+impl Default for Topics {
+    /// F1TENTH's names, with the lidar and no odometry or sonars.
+    fn default() -> Self {
+        Self {
+            drive: "/drive".into(),
+            estop: "/teleop/estop".into(),
+            imu: "/sensors/imu/raw".into(),
+            scan: Some("/scan".into()),
+            odom: None,
+            ranges: Vec::new(),
+        }
+    }
+}
+
+/// Delivery per topic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TopicQos {
+    /// The drive topic.
+    pub drive: Delivery,
+    /// The e-stop topic (always transient local: a late joiner learns the state).
+    pub estop: Delivery,
+    /// The IMU.
+    pub imu: Delivery,
+    /// The lidar.
+    pub scan: Delivery,
+    /// Odometry.
+    pub odom: Delivery,
+    /// The range topics.
+    pub ranges: Delivery,
+}
+
+impl Default for TopicQos {
+    /// As the F1TENTH stack uses them: commands reliable, sensors best effort.
+    fn default() -> Self {
+        Self {
+            drive: Delivery::Reliable,
+            estop: Delivery::Reliable,
+            imu: Delivery::BestEffort,
+            scan: Delivery::BestEffort,
+            odom: Delivery::BestEffort,
+            ranges: Delivery::BestEffort,
+        }
+    }
+}
+
+/// How to reach the car.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ros2LinkConfig {
+    /// DDS domain (ROS_DOMAIN_ID).
+    pub domain_id: u16,
+    /// Local addresses DDS may use for discovery and data (empty: every interface).
+    pub interfaces: Vec<IpAddr>,
+    /// The node's name (`/teleop_gateway`).
+    pub node_name: String,
+    /// Topic names.
+    pub topics: Topics,
+    /// Delivery per topic.
+    pub qos: TopicQos,
+    /// The session's rules.
+    pub session: Ros2SessionConfig,
+}
+
+impl Default for Ros2LinkConfig {
+    /// Domain 0 on every interface, F1TENTH's topics and QoS.
+    fn default() -> Self {
+        Self {
+            domain_id: 0,
+            interfaces: Vec::new(),
+            node_name: "teleop_gateway".into(),
+            topics: Topics::default(),
+            qos: TopicQos::default(),
+            session: Ros2SessionConfig::default(),
+        }
+    }
+}
+
+/// The link could not start.
+#[derive(Debug, Error)]
+pub enum Ros2Error {
+    /// A topic or node name ROS 2 does not accept.
+    #[error("invalid ROS 2 name {name:?}: {reason}")]
+    Name {
+        /// The name.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// DDS refused to create the participant, node, topic, reader or writer.
+    #[error("DDS: {0}")]
+    Dds(String),
+    /// The thread could not start.
+    #[error("starting the ros2-link thread: {0}")]
+    Thread(#[from] std::io::Error),
+}
+
+/// The QoS of a topic with `delivery`: keep-last, volatile (`latched` for
+/// transient local). Writers never wait for a full reliable window.
+pub fn qos(delivery: Delivery, depth: usize, latched: bool) -> QosProfile {
+    let q = QosProfile::subscription_default().history(History::KeepLast { depth });
+    let q = match delivery {
+        Delivery::BestEffort => q.reliability(Reliability::BestEffort),
+        Delivery::Reliable => q.reliability(Reliability::Reliable {
+            when_full: WhenFull::Fail,
+        }),
+    };
+    if latched {
+        q.durability(Durability::TransientLocal)
+    } else {
+        q
+    }
+}
+
+/// A DDS context on `domain_id`, on `interfaces` only when not empty.
+pub fn context(domain_id: u16, interfaces: &[IpAddr]) -> Result<Context, Ros2Error> {
+    let mut b = DomainParticipantBuilder::new(domain_id);
+    if !interfaces.is_empty() {
+        b = b.with_only_networks(interfaces.iter().copied());
+    }
+    let dp = b.build().map_err(|e| Ros2Error::Dds(e.to_string()))?;
+    Context::from_domain_participant(dp).map_err(|e| Ros2Error::Dds(e.to_string()))
+}
+
+/// A node called `name` (no rosout, no parameter services) in `ctx`.
+pub fn node(ctx: &Context, name: &str) -> Result<Node, Ros2Error> {
+    let n = NodeName::new("/", name).map_err(|e| Ros2Error::Name {
+        name: name.into(),
+        reason: format!("{e:?}"),
+    })?;
+    ctx.new_node(
+        n,
+        NodeOptions::new()
+            .enable_rosout(false)
+            .start_parameter_services(false),
+    )
+    .map_err(|e| Ros2Error::Dds(format!("{e:?}")))
+}
+
+fn name(topic: &str) -> Result<Name, Ros2Error> {
+    Name::parse(topic).map_err(|e| Ros2Error::Name {
+        name: topic.into(),
+        reason: format!("{e:?}"),
+    })
+}
+
+fn topic(
+    node: &mut Node,
+    topic: &str,
+    ty: (&str, &str),
+    q: &QosProfile,
+) -> Result<ros2_client::dds::rustdds::Topic, Ros2Error> {
+    node.create_topic(&name(topic)?, MessageTypeName::new(ty.0, ty.1), q)
+        .map_err(|e| Ros2Error::Dds(format!("topic {topic}: {e:?}")))
+}
+
+/// A publisher of `M` (ROS type `ty`) on `topic_name`.
+pub fn publisher<M: serde::Serialize>(
+    node: &mut Node,
+    topic_name: &str,
+    ty: (&str, &str),
+    q: QosProfile,
+) -> Result<Publisher<M>, Ros2Error> {
+    let t = topic(node, topic_name, ty, &q)?;
+    node.create_publisher(&t, Some(q))
+        .map_err(|e| Ros2Error::Dds(format!("publisher {topic_name}: {e:?}")))
+}
+
+/// A subscription to `M` (ROS type `ty`) on `topic_name`.
+pub fn subscription<M: 'static>(
+    node: &mut Node,
+    topic_name: &str,
+    ty: (&str, &str),
+    q: QosProfile,
+) -> Result<Subscription<M>, Ros2Error> {
+    let t = topic(node, topic_name, ty, &q)?;
+    node.create_subscription(&t, Some(q))
+        .map_err(|e| Ros2Error::Dds(format!("subscription {topic_name}: {e:?}")))
+}
+
+/// Now, as a ROS stamp (wall clock).
+pub fn stamp_now() -> Time {
+    let t = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .unwrap_or_default();
+    Time::from_secs_f64(t.as_secs_f64())
+}
+
+struct Endpoints {
+    // The node and context live as long as the thread: dropping them leaves the graph.
+    _node: Node,
+    drive: Publisher<AckermannDriveStamped>,
+    estop: Publisher<Bool>,
+    imu: Subscription<Imu>,
+    scan: Option<Subscription<LaserScan>>,
+    odom: Option<Subscription<Odometry>>,
+    ranges: Vec<Subscription<Range>>,
+}
+
+fn endpoints(cfg: &Ros2LinkConfig) -> Result<Endpoints, Ros2Error> {
+    let ctx = context(cfg.domain_id, &cfg.interfaces)?;
+    let mut node = node(&ctx, &cfg.node_name)?;
+    let t = &cfg.topics;
+    let q = &cfg.qos;
+    let drive = publisher(
+        &mut node,
+        &t.drive,
+        ("ackermann_msgs", "AckermannDriveStamped"),
+        qos(q.drive, 1, false),
+    )?;
+    let estop = publisher(
+        &mut node,
+        &t.estop,
+        ("std_msgs", "Bool"),
+        qos(q.estop, 1, true),
+    )?;
+    let imu = subscription(
+        &mut node,
+        &t.imu,
+        ("sensor_msgs", "Imu"),
+        qos(q.imu, 16, false),
+    )?;
+    let scan = t
+        .scan
+        .as_deref()
+        .map(|s| {
+            subscription(
+                &mut node,
+                s,
+                ("sensor_msgs", "LaserScan"),
+                qos(q.scan, 2, false),
+            )
+        })
+        .transpose()?;
+    let odom = t
+        .odom
+        .as_deref()
+        .map(|s| {
+            subscription(
+                &mut node,
+                s,
+                ("nav_msgs", "Odometry"),
+                qos(q.odom, 8, false),
+            )
+        })
+        .transpose()?;
+    let ranges = t
+        .ranges
+        .iter()
+        .map(|s| {
+            subscription(
+                &mut node,
+                s,
+                ("sensor_msgs", "Range"),
+                qos(q.ranges, 8, false),
+            )
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(Endpoints {
+        _node: node,
+        drive,
+        estop,
+        imu,
+        scan,
+        odom,
+        ranges,
+    })
+}
+
+struct Shared {
+    session: Mutex<Ros2Session>,
+    stop: AtomicBool,
+    closed: Mutex<bool>,
+    closed_cv: Condvar,
+}
+
+/// Handle to the ROS 2 link; every method returns at once, but `shutdown`.
+pub struct Ros2VehicleLink {
+    shared: Arc<Shared>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl Ros2VehicleLink {
+    /// Create the node, its readers and writers, and start the thread.
+    pub fn spawn(config: Ros2LinkConfig) -> Result<Self, Ros2Error> {
+        let mut session_cfg = config.session.clone();
+        session_cfg
+            .range_frame_ids
+            .resize(config.topics.ranges.len(), String::new());
+        session_cfg.lidar = config.topics.scan.is_some();
+        session_cfg.odom = config.topics.odom.is_some();
+        let shared = Arc::new(Shared {
+            session: Mutex::new(Ros2Session::new(session_cfg, Instant::now())),
+            stop: AtomicBool::new(false),
+            closed: Mutex::new(false),
+            closed_cv: Condvar::new(),
+        });
+        let sh = Arc::clone(&shared);
+        let (ready_tx, ready_rx) = mpsc::channel();
+        // DDS entities are made on the thread that uses them; the result comes back here.
+        let thread =
+            thread::Builder::new()
+                .name("ros2-link".into())
+                .spawn(move || match endpoints(&config) {
+                    Ok(e) => {
+                        let _ = ready_tx.send(Ok(()));
+                        run(&e, &sh);
+                    }
+                    Err(err) => {
+                        let _ = ready_tx.send(Err(err));
+                    }
+                })?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Self {
+                shared,
+                thread: Mutex::new(Some(thread)),
+            }),
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                Err(e)
+            }
+            Err(_) => Err(Ros2Error::Dds(
+                "the ros2-link thread died while starting".into(),
+            )),
+        }
+    }
+
+    /// Set the command to send (resent at the command rate until replaced or stale).
+    /// Non-finite values become zero; an e-stop is zero and `true` on the e-stop topic, at once.
+    pub fn send(&self, cmd: VehicleCommand, estop: bool) {
+        lock(&self.shared.session).set_command(Instant::now(), cmd, estop);
+        if estop && let Some(t) = lock(&self.thread).as_ref() {
+            t.thread().unpark();
+        }
+    }
+
+    /// The newest reading and how old its IMU part is (`None` before the first).
+    pub fn latest(&self) -> Option<Received<Ros2Reading>> {
+        let now = Instant::now();
+        lock(&self.shared.session)
+            .latest(now)
+            .map(|(value, at)| Received {
+                value,
+                at,
+                age: now.saturating_duration_since(at),
+            })
+    }
+
+    /// The newest checked scan while fresh.
+    pub fn scan(&self) -> Option<Scan> {
+        lock(&self.shared.session).scan(Instant::now()).cloned()
+    }
+
+    /// Health snapshot.
+    pub fn health(&self) -> LinkHealth {
+        lock(&self.shared.session).health(Instant::now())
+    }
+
+    /// The last drive put on the wire: `(speed, steering_angle)`.
+    pub fn last_sent(&self) -> Option<(f32, f32)> {
+        lock(&self.shared.session)
+            .last_sent()
+            .map(|d| (d.speed, d.steering_angle))
+    }
+
+    /// Send the last words and stop the thread; waits at most 200 ms. Later calls return at once.
+    pub fn shutdown(&self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        let Some(t) = lock(&self.thread).take() else {
+            return;
+        };
+        t.thread().unpark();
+        let closed = lock(&self.shared.closed);
+        let (closed, _) = self
+            .shared
+            .closed_cv
+            .wait_timeout_while(closed, SHUTDOWN_WAIT, |c| !*c)
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if *closed {
+            drop(closed);
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Ros2VehicleLink {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// Take up to [`TAKE_PER_PASS`] messages from `sub`, handing each to `f`;
+/// undecodable ones are counted as malformed.
+fn drain<M: 'static + serde::de::DeserializeOwned>(
+    sub: &Subscription<M>,
+    s: &mut Ros2Session,
+    mut f: impl FnMut(&mut Ros2Session, &M),
+) {
+    for _ in 0..TAKE_PER_PASS {
+        match sub.take() {
+            Ok(Some((m, _info))) => f(s, &m),
+            Ok(None) => break,
+            Err(e) => {
+                tracing::debug!(error = %e, "ros2 take");
+                s.counters_mut().malformed += 1;
+            }
+        }
+    }
+}
+
+fn run(e: &Endpoints, sh: &Shared) {
+    loop {
+        let now = Instant::now();
+        let stopping = sh.stop.load(Ordering::SeqCst);
+        let (out, wake, closed) = {
+            let mut s = lock(&sh.session);
+            if stopping {
+                s.close(now);
+            }
+            drain(&e.imu, &mut s, |s, m| s.handle_imu(now, m));
+            if let Some(sub) = &e.scan {
+                drain(sub, &mut s, |s, m| s.handle_scan(now, m));
+            }
+            if let Some(sub) = &e.odom {
+                drain(sub, &mut s, |s, m| s.handle_odom(now, m));
+            }
+            for (i, sub) in e.ranges.iter().enumerate() {
+                drain(sub, &mut s, |s, m| s.handle_range(now, i, m));
+            }
+            let out: Vec<Outgoing> = std::iter::from_fn(|| s.poll_transmit(now)).collect();
+            (out, s.poll_timeout(now), s.is_closed())
+        };
+        // Published without the session lock: a write may take a few microseconds.
+        let mut failed = 0;
+        for o in out {
+            let ok = match o {
+                Outgoing::Drive(mut d) => {
+                    d.header.stamp = stamp_now();
+                    e.drive.publish(d).is_ok()
+                }
+                Outgoing::Estop(b) => e.estop.publish(b).is_ok(),
+            };
+            failed += u64::from(!ok);
+        }
+        if failed > 0 {
+            lock(&sh.session).counters_mut().send_errors += failed;
+        }
+        if closed {
+            break;
+        }
+        let wait = wake
+            .map_or(Duration::from_millis(1), |w| {
+                w.saturating_duration_since(Instant::now())
+            })
+            .min(Duration::from_millis(1));
+        if !wait.is_zero() {
+            thread::park_timeout(wait);
+        }
+    }
+    *lock(&sh.closed) = true;
+    sh.closed_cv.notify_all();
+}

@@ -1,0 +1,852 @@
+//! The gateway's end of the ROS 2 vehicle link as a sans-IO state machine:
+//! decoded messages and the time in, messages to publish and the next wake-up
+//! out; no DDS, no clock.
+//!
+//! ```text
+//!  Imu ─────► checked (finite, within full scale, frame) ─► acc, gyro; keeps the link up
+//!  Range[i] ► checked ─► range i  ┐  range i = nearest of both, each while fresh;
+//!  LaserScan► checked ─► nearest  ┘  lidar sector i = sensor i's bearing ± half width
+//!  Odometry ► checked ─► wheel speed (twist.linear.x) while fresh
+//!  set_command ─► AckermannDriveStamped every command period (stale → zero);
+//!                 an e-stop: zero at the next poll, and Bool(true) on the e-stop topic
+//! ```
+//!
+//! Each topic is rate-limited (a token bucket at `max_hz`, 100 ms of burst):
+//! a flood beyond it is refused as `flooded`. Every refusal is counted by
+//! reason in [`LinkHealth`] and changes nothing. Up means fresh IMU data, as
+//! telemetry is for the UDP link; a sensor that goes silent is reported
+//! missing (`n_ranges` stops short of it), never as clear.
+
+use super::msgs::{
+    AckermannDrive, AckermannDriveStamped, Bool, Header, Imu, LaserScan, Odometry, Range,
+};
+use crate::health::{HealthTracker, LinkHealth};
+use crate::vehicle::{MAX_ACCEL, MAX_GYRO, MAX_SPEED};
+use control_core::VehicleCommand;
+use control_core::params::MAX_SENSORS;
+use std::time::{Duration, Instant};
+
+/// How many zero drive messages [`Ros2Session::close`] sends.
+pub const LAST_WORDS: u8 = 3;
+/// The gap between them.
+pub const LAST_WORDS_GAP: Duration = Duration::from_millis(2);
+/// Most beams a scan may have (an RPLidar S2 has 3200).
+pub const MAX_BEAMS: usize = 8192;
+/// Largest wheel speed an odometry message may report, m/s.
+const MAX_WHEEL_SPEED: f64 = MAX_SPEED;
+
+/// Where the range sensors point, and the lidar sector around each.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sector {
+    /// Bearing from the car's forward axis, rad, left positive.
+    pub bearing: f64,
+    /// Lidar returns within `bearing ± half_width` count for this sensor, rad
+    /// (0: the lidar does not feed it).
+    pub half_width: f64,
+}
+
+/// Rates, timeouts and the frames the link accepts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ros2SessionConfig {
+    /// Drive messages per second.
+    pub command_rate_hz: f64,
+    /// No valid IMU message for this long: link down.
+    pub silence_timeout: Duration,
+    /// A command not refreshed by `set_command` for this long is replaced by zero.
+    pub command_stale_after: Duration,
+    /// A scan, range or odometry message older than this no longer counts.
+    pub sensor_timeout: Duration,
+    /// `header.frame_id` put on drive messages.
+    pub drive_frame_id: String,
+    /// Accepted `frame_id` of IMU messages (empty: any).
+    pub imu_frame_id: String,
+    /// Accepted `frame_id` of scans (empty: any).
+    pub scan_frame_id: String,
+    /// Accepted `child_frame_id` of odometry (empty: any).
+    pub odom_child_frame_id: String,
+    /// Accepted `frame_id` of each range topic (empty: any); its length is
+    /// how many range topics there are, in sensor order.
+    pub range_frame_ids: Vec<String>,
+    /// One per configured sensor (at most `MAX_SENSORS`).
+    pub sectors: Vec<Sector>,
+    /// Whether a lidar feeds the sectors.
+    pub lidar: bool,
+    /// Whether odometry is subscribed.
+    pub odom: bool,
+    /// Most IMU messages per second accepted.
+    pub imu_max_hz: f64,
+    /// Most scans per second accepted.
+    pub scan_max_hz: f64,
+    /// Most odometry or range messages per second accepted, per topic.
+    pub other_max_hz: f64,
+}
+
+impl Default for Ros2SessionConfig {
+    /// 100 Hz drive, 200 ms timeouts (300 ms for the 10 Hz lidar), F1TENTH's
+    /// frames accepted whatever their name, four sonar bearings fed by the lidar.
+    fn default() -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        Self {
+            command_rate_hz: 100.0,
+            silence_timeout: Duration::from_millis(200),
+            command_stale_after: Duration::from_millis(100),
+            sensor_timeout: Duration::from_millis(300),
+            drive_frame_id: "base_link".into(),
+            imu_frame_id: String::new(),
+            scan_frame_id: String::new(),
+            odom_child_frame_id: String::new(),
+            range_frame_ids: Vec::new(),
+            sectors: [0.0, FRAC_PI_2, -FRAC_PI_2, PI]
+                .into_iter()
+                .map(|bearing| Sector {
+                    bearing,
+                    half_width: 15f64.to_radians(),
+                })
+                .collect(),
+            lidar: true,
+            odom: false,
+            imu_max_hz: 1000.0,
+            scan_max_hz: 50.0,
+            other_max_hz: 200.0,
+        }
+    }
+}
+
+/// What the car reported, as the loop reads it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ros2Reading {
+    /// Accelerometer, body frame, specific force, m/s².
+    pub acc: [f64; 3],
+    /// Gyro, body frame, rad/s.
+    pub gyro: [f64; 3],
+    /// Nearest obstacle per sensor, m; the first `n_ranges` are valid.
+    pub ranges: [f64; MAX_SENSORS],
+    /// How many leading sensors have fresh data.
+    pub n_ranges: usize,
+    /// Forward speed from odometry, m/s, while fresh.
+    pub wheel_speed: Option<f64>,
+}
+
+/// A checked scan: beams as `(bearing, range)` with no return dropped.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Scan {
+    /// Returns, `(bearing rad, range m)`, in beam order.
+    pub points: Vec<(f32, f32)>,
+    /// The scanner's longest range, m.
+    pub range_max: f32,
+}
+
+/// A message for the adapter to publish.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outgoing {
+    /// On the drive topic.
+    Drive(AckermannDriveStamped),
+    /// On the e-stop topic.
+    Estop(Bool),
+}
+
+/// Why a message was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Refusal {
+    /// Sizes or increments that do not add up.
+    Malformed,
+    /// NaN or beyond what a sensor reports.
+    Implausible,
+    /// Another frame than configured.
+    Foreign,
+    /// Beyond the topic's rate.
+    Flooded,
+}
+
+/// A token bucket: `max_hz` sustained, 100 ms worth of burst.
+#[derive(Clone, Copy, Debug)]
+struct RateLimit {
+    max_hz: f64,
+    tokens: f64,
+    at: Option<Instant>,
+}
+
+impl RateLimit {
+    fn new(max_hz: f64) -> Self {
+        let max_hz = max_hz.max(1.0);
+        Self {
+            max_hz,
+            tokens: Self::burst(max_hz),
+            at: None,
+        }
+    }
+    fn burst(max_hz: f64) -> f64 {
+        (max_hz * 0.1).max(2.0)
+    }
+    fn admit(&mut self, now: Instant) -> bool {
+        if let Some(at) = self.at {
+            let dt = now.saturating_duration_since(at).as_secs_f64();
+            self.tokens = (self.tokens + dt * self.max_hz).min(Self::burst(self.max_hz));
+        }
+        self.at = Some(now);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Accelerometer and gyro of one IMU message.
+type ImuValues = ([f64; 3], [f64; 3]);
+
+/// The gateway's side of the ROS 2 link; see the module doc.
+#[derive(Debug)]
+pub struct Ros2Session {
+    cfg: Ros2SessionConfig,
+    command_period: Duration,
+    tracker: HealthTracker,
+    /// `(acc, gyro)` and when they arrived.
+    imu: Option<(ImuValues, Instant)>,
+    ranges: Vec<Option<(f64, Instant)>>,
+    scan: Option<(Scan, Instant)>,
+    odom: Option<(f64, Instant)>,
+    imu_rate: RateLimit,
+    scan_rate: RateLimit,
+    odom_rate: RateLimit,
+    range_rates: Vec<RateLimit>,
+    wanted: Option<(VehicleCommand, bool, Instant)>,
+    next_drive: Instant,
+    estop_due: bool,
+    estop_sent: Option<bool>,
+    last_sent: Option<AckermannDrive>,
+    closing: Option<(u8, Instant)>,
+}
+
+/// The drive for what the loop asks: NaN becomes zero, an e-stop zero, the rest clamped.
+pub fn drive(cmd: VehicleCommand, estop: bool) -> AckermannDrive {
+    if estop || !cmd.v.is_finite() || !cmd.steer.is_finite() {
+        return AckermannDrive::default();
+    }
+    AckermannDrive {
+        speed: cmd.v.clamp(-MAX_SPEED, MAX_SPEED) as f32,
+        steering_angle: cmd
+            .steer
+            .clamp(-crate::vehicle::MAX_STEER, crate::vehicle::MAX_STEER)
+            as f32,
+        ..AckermannDrive::default()
+    }
+}
+
+fn finite3(v: &super::msgs::Vector3) -> Option<[f64; 3]> {
+    let a = [v.x, v.y, v.z];
+    a.iter().all(|x| x.is_finite()).then_some(a)
+}
+
+fn frame_ok(want: &str, got: &str) -> bool {
+    want.is_empty() || want == got
+}
+
+/// Wrap an angle to (−π, π].
+fn wrap(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
+}
+
+impl Ros2Session {
+    /// A session starting at `now`.
+    pub fn new(mut cfg: Ros2SessionConfig, now: Instant) -> Self {
+        cfg.sectors.truncate(MAX_SENSORS);
+        let n_range_topics = cfg.range_frame_ids.len();
+        let mut tracker = HealthTracker::new(cfg.silence_timeout);
+        // DDS has no connection: the link is "connected" once its entities exist.
+        tracker.set_connected(true);
+        Self {
+            command_period: Duration::from_secs_f64(1.0 / cfg.command_rate_hz.clamp(0.1, 10_000.0)),
+            tracker,
+            imu: None,
+            ranges: vec![None; n_range_topics],
+            scan: None,
+            odom: None,
+            imu_rate: RateLimit::new(cfg.imu_max_hz),
+            scan_rate: RateLimit::new(cfg.scan_max_hz),
+            odom_rate: RateLimit::new(cfg.other_max_hz),
+            range_rates: vec![RateLimit::new(cfg.other_max_hz); n_range_topics],
+            cfg,
+            wanted: None,
+            next_drive: now,
+            estop_due: true,
+            estop_sent: None,
+            last_sent: None,
+            closing: None,
+        }
+    }
+
+    /// The configuration it runs with.
+    pub fn config(&self) -> &Ros2SessionConfig {
+        &self.cfg
+    }
+
+    fn count(&mut self, r: Refusal) {
+        let c = self.tracker.counters_mut();
+        match r {
+            Refusal::Malformed => c.malformed += 1,
+            Refusal::Implausible => c.implausible += 1,
+            Refusal::Foreign => c.foreign += 1,
+            Refusal::Flooded => c.flooded += 1,
+        }
+    }
+
+    fn settle(&mut self, r: Result<(), Refusal>) {
+        if let Err(r) = r {
+            self.count(r);
+        }
+    }
+
+    /// Take in an IMU message that arrived at `now`.
+    pub fn handle_imu(&mut self, now: Instant, m: &Imu) {
+        let r = self.accept_imu(now, m);
+        self.settle(r);
+    }
+
+    fn accept_imu(&mut self, now: Instant, m: &Imu) -> Result<(), Refusal> {
+        if !frame_ok(&self.cfg.imu_frame_id, &m.header.frame_id) {
+            return Err(Refusal::Foreign);
+        }
+        let acc = finite3(&m.linear_acceleration).ok_or(Refusal::Implausible)?;
+        let gyro = finite3(&m.angular_velocity).ok_or(Refusal::Implausible)?;
+        if acc.iter().any(|a| a.abs() > MAX_ACCEL) || gyro.iter().any(|g| g.abs() > MAX_GYRO) {
+            return Err(Refusal::Implausible);
+        }
+        if !self.imu_rate.admit(now) {
+            return Err(Refusal::Flooded);
+        }
+        self.imu = Some(((acc, gyro), now));
+        self.tracker.on_frame(now);
+        Ok(())
+    }
+
+    /// Take in a scan that arrived at `now`.
+    pub fn handle_scan(&mut self, now: Instant, m: &LaserScan) {
+        let r = self.accept_scan(now, m);
+        self.settle(r);
+    }
+
+    fn accept_scan(&mut self, now: Instant, m: &LaserScan) -> Result<(), Refusal> {
+        if !frame_ok(&self.cfg.scan_frame_id, &m.header.frame_id) {
+            return Err(Refusal::Foreign);
+        }
+        let n = m.ranges.len();
+        let params = [
+            m.angle_min,
+            m.angle_max,
+            m.angle_increment,
+            m.range_min,
+            m.range_max,
+        ];
+        if n == 0
+            || n > MAX_BEAMS
+            || params.iter().any(|p| !p.is_finite())
+            || m.angle_increment <= 0.0
+            || m.range_min < 0.0
+            || m.range_max <= m.range_min
+            || (!m.intensities.is_empty() && m.intensities.len() != n)
+        {
+            return Err(Refusal::Malformed);
+        }
+        // The beams must span angle_min..angle_max: a count off by more than
+        // one beam means the sizes do not belong together.
+        let expected = f64::from(m.angle_max - m.angle_min) / f64::from(m.angle_increment) + 1.0;
+        if (expected - n as f64).abs() > 1.5 {
+            return Err(Refusal::Malformed);
+        }
+        if !self.scan_rate.admit(now) {
+            return Err(Refusal::Flooded);
+        }
+        // NaN and ±inf are "no return" (REP 117), as is anything out of limits.
+        let points = m
+            .ranges
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.is_finite() && **r >= m.range_min && **r <= m.range_max)
+            .map(|(i, &r)| (m.angle_min + i as f32 * m.angle_increment, r))
+            .collect();
+        self.scan = Some((
+            Scan {
+                points,
+                range_max: m.range_max,
+            },
+            now,
+        ));
+        Ok(())
+    }
+
+    /// Take in an odometry message that arrived at `now`.
+    pub fn handle_odom(&mut self, now: Instant, m: &Odometry) {
+        let r = self.accept_odom(now, m);
+        self.settle(r);
+    }
+
+    fn accept_odom(&mut self, now: Instant, m: &Odometry) -> Result<(), Refusal> {
+        if !frame_ok(&self.cfg.odom_child_frame_id, &m.child_frame_id) {
+            return Err(Refusal::Foreign);
+        }
+        let v = m.twist.twist.linear.x;
+        if !v.is_finite() || v.abs() > MAX_WHEEL_SPEED {
+            return Err(Refusal::Implausible);
+        }
+        if !self.odom_rate.admit(now) {
+            return Err(Refusal::Flooded);
+        }
+        self.odom = Some((v, now));
+        Ok(())
+    }
+
+    /// Take in a message of range topic `i` that arrived at `now`.
+    pub fn handle_range(&mut self, now: Instant, i: usize, m: &Range) {
+        let r = self.accept_range(now, i, m);
+        self.settle(r);
+    }
+
+    fn accept_range(&mut self, now: Instant, i: usize, m: &Range) -> Result<(), Refusal> {
+        let want = self.cfg.range_frame_ids.get(i).ok_or(Refusal::Foreign)?;
+        if !frame_ok(want, &m.header.frame_id) {
+            return Err(Refusal::Foreign);
+        }
+        if !m.min_range.is_finite() || !m.max_range.is_finite() || m.max_range <= m.min_range {
+            return Err(Refusal::Malformed);
+        }
+        // REP 117: +inf nothing within range, −inf closer than min_range.
+        let d = match m.range {
+            r if r.is_nan() => return Err(Refusal::Implausible),
+            r if r == f32::INFINITY => f64::from(m.max_range),
+            r if r == f32::NEG_INFINITY => 0.0,
+            r if r < 0.0 => return Err(Refusal::Implausible),
+            r => f64::from(r.min(m.max_range)),
+        };
+        if !self.range_rates[i].admit(now) {
+            return Err(Refusal::Flooded);
+        }
+        self.ranges[i] = Some((d, now));
+        Ok(())
+    }
+
+    fn fresh<T: Copy>(&self, v: Option<(T, Instant)>, now: Instant) -> Option<T> {
+        v.filter(|(_, at)| now.saturating_duration_since(*at) <= self.cfg.sensor_timeout)
+            .map(|(x, _)| x)
+    }
+
+    /// The nearest lidar return within sector `s` of a fresh scan; the
+    /// scanner's range when the sector is clear; `None` without a fresh scan.
+    fn lidar_nearest(&self, s: &Sector, now: Instant) -> Option<f64> {
+        if !self.cfg.lidar || s.half_width <= 0.0 {
+            return None;
+        }
+        let (scan, at) = self.scan.as_ref()?;
+        if now.saturating_duration_since(*at) > self.cfg.sensor_timeout {
+            return None;
+        }
+        let nearest = scan
+            .points
+            .iter()
+            .filter(|(b, _)| wrap(f64::from(*b) - s.bearing).abs() <= s.half_width)
+            .map(|(_, r)| f64::from(*r))
+            .fold(f64::from(scan.range_max), f64::min);
+        Some(nearest)
+    }
+
+    /// The newest reading at `now` and when its IMU part arrived (`None` before the first IMU message).
+    pub fn latest(&self, now: Instant) -> Option<(Ros2Reading, Instant)> {
+        let ((acc, gyro), at) = self.imu?;
+        let mut ranges = [f64::MAX; MAX_SENSORS];
+        let mut n_ranges = 0;
+        for (i, s) in self.cfg.sectors.iter().enumerate() {
+            let sonar = self.ranges.get(i).and_then(|r| self.fresh(*r, now));
+            let d = match (sonar, self.lidar_nearest(s, now)) {
+                (Some(a), Some(b)) => a.min(b),
+                (Some(a), None) | (None, Some(a)) => a,
+                // Silent: not clear. The loop sees the sensor missing.
+                (None, None) => break,
+            };
+            ranges[i] = d;
+            n_ranges += 1;
+        }
+        Some((
+            Ros2Reading {
+                acc,
+                gyro,
+                ranges,
+                n_ranges,
+                wheel_speed: if self.cfg.odom {
+                    self.fresh(self.odom, now)
+                } else {
+                    None
+                },
+            },
+            at,
+        ))
+    }
+
+    /// The newest checked scan while fresh.
+    pub fn scan(&self, now: Instant) -> Option<&Scan> {
+        self.scan
+            .as_ref()
+            .filter(|(_, at)| now.saturating_duration_since(*at) <= self.cfg.sensor_timeout)
+            .map(|(s, _)| s)
+    }
+
+    /// Health at `now`: up while IMU data is fresh.
+    pub fn health(&mut self, now: Instant) -> LinkHealth {
+        self.tracker.snapshot(now)
+    }
+
+    /// The counters, for the adapter to count failed publishes.
+    pub fn counters_mut(&mut self) -> &mut LinkHealth {
+        self.tracker.counters_mut()
+    }
+
+    /// The last drive handed out by `poll_transmit` (what the car was told).
+    pub fn last_sent(&self) -> Option<AckermannDrive> {
+        self.last_sent
+    }
+
+    /// The command the car should follow from now on (resent until replaced or stale).
+    /// A new e-stop goes out at the next `poll_transmit`, not at the next period.
+    pub fn set_command(&mut self, now: Instant, cmd: VehicleCommand, estop: bool) {
+        let was = self.wanted.is_some_and(|(_, e, _)| e);
+        if estop && !was {
+            self.estop_due = true;
+        }
+        if !estop && was {
+            self.estop_due = true;
+        }
+        self.wanted = Some((cmd, estop, now));
+    }
+
+    /// Send the last words (three zero drives 2 ms apart, and the e-stop) and nothing else from now on.
+    pub fn close(&mut self, now: Instant) {
+        if self.closing.is_none() {
+            self.closing = Some((LAST_WORDS, now));
+            self.estop_due = true;
+        }
+    }
+
+    /// Whether `close` was called and the last words are all out.
+    pub fn is_closed(&self) -> bool {
+        matches!(self.closing, Some((0, _))) && !self.estop_due
+    }
+
+    fn estopped(&self) -> bool {
+        self.closing.is_some() || self.wanted.is_some_and(|(_, e, _)| e)
+    }
+
+    fn drive_msg(&mut self, d: AckermannDrive) -> Outgoing {
+        self.last_sent = Some(d);
+        self.tracker.counters_mut().sent += 1;
+        Outgoing::Drive(AckermannDriveStamped {
+            header: Header {
+                stamp: Default::default(),
+                frame_id: self.cfg.drive_frame_id.clone(),
+            },
+            drive: d,
+        })
+    }
+
+    /// The next message to publish at `now`, if any (call until `None`).
+    /// Drive stamps are left zero for the adapter to set from the wall clock.
+    pub fn poll_transmit(&mut self, now: Instant) -> Option<Outgoing> {
+        if self.estop_due {
+            let e = self.estopped();
+            if self.estop_sent != Some(e) {
+                self.estop_sent = Some(e);
+                // An e-stop drives zero now, not at the next period.
+                if e {
+                    self.next_drive = now;
+                }
+                return Some(Outgoing::Estop(Bool { data: e }));
+            }
+            self.estop_due = false;
+        }
+        if let Some((left, at)) = self.closing {
+            if left == 0 || now < at {
+                return None;
+            }
+            self.closing = Some((left - 1, now + LAST_WORDS_GAP));
+            return Some(self.drive_msg(AckermannDrive::default()));
+        }
+        if now < self.next_drive {
+            return None;
+        }
+        self.next_drive = (self.next_drive + self.command_period).max(now);
+        let d = match self.wanted {
+            Some((cmd, estop, at))
+                if now.saturating_duration_since(at) <= self.cfg.command_stale_after =>
+            {
+                drive(cmd, estop)
+            }
+            // Nothing fresh from the loop: stand still.
+            _ => AckermannDrive::default(),
+        };
+        Some(self.drive_msg(d))
+    }
+
+    /// When `poll_transmit` has something next (`None` once closed).
+    pub fn poll_timeout(&self, now: Instant) -> Option<Instant> {
+        if self.estop_due {
+            return Some(now);
+        }
+        match self.closing {
+            Some((0, _)) => None,
+            Some((_, at)) => Some(at),
+            None => Some(self.next_drive),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::msgs::{Twist, TwistWithCovariance, Vector3};
+    use super::*;
+
+    fn imu(acc: [f64; 3]) -> Imu {
+        Imu {
+            linear_acceleration: Vector3 {
+                x: acc[0],
+                y: acc[1],
+                z: acc[2],
+            },
+            ..Imu::default()
+        }
+    }
+
+    fn scan(n: usize, r: f32) -> LaserScan {
+        let inc = std::f32::consts::TAU / n as f32;
+        LaserScan {
+            angle_min: -std::f32::consts::PI,
+            angle_max: -std::f32::consts::PI + inc * (n - 1) as f32,
+            angle_increment: inc,
+            range_min: 0.15,
+            range_max: 12.0,
+            ranges: vec![r; n],
+            ..LaserScan::default()
+        }
+    }
+
+    fn drives(s: &mut Ros2Session, now: Instant) -> Vec<Outgoing> {
+        std::iter::from_fn(|| s.poll_transmit(now)).collect()
+    }
+
+    #[test]
+    fn imu_keeps_the_link_up_until_it_goes_silent() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        assert!(!s.health(t0).up);
+        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        assert!(s.health(t0).up);
+        let (r, _) = s.latest(t0).expect("reading");
+        assert_eq!(r.acc, [0.0, 0.0, 9.81]);
+        assert!(!s.health(t0 + Duration::from_millis(201)).up);
+    }
+
+    #[test]
+    fn nan_absurd_and_foreign_imu_are_refused_and_counted() {
+        let t0 = Instant::now();
+        let cfg = Ros2SessionConfig {
+            imu_frame_id: "imu".into(),
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        let mut good = imu([0.0, 0.0, 9.81]);
+        good.header.frame_id = "imu".into();
+        let mut nan = good.clone();
+        nan.angular_velocity.z = f64::NAN;
+        let mut absurd = good.clone();
+        absurd.linear_acceleration.x = 1e6;
+        let mut foreign = good.clone();
+        foreign.header.frame_id = "camera".into();
+        for m in [&nan, &absurd, &foreign] {
+            s.handle_imu(t0, m);
+        }
+        let h = s.health(t0);
+        assert_eq!((h.implausible, h.foreign, h.frames), (2, 1, 0));
+        assert!(s.latest(t0).is_none(), "nothing refused is acted on");
+        s.handle_imu(t0, &good);
+        assert_eq!(s.health(t0).frames, 1);
+    }
+
+    #[test]
+    fn a_flood_is_refused_beyond_the_rate() {
+        let t0 = Instant::now();
+        let cfg = Ros2SessionConfig {
+            imu_max_hz: 100.0,
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        // One second at 1 kHz: ten times the limit.
+        for i in 0..1000 {
+            s.handle_imu(t0 + Duration::from_millis(i), &imu([0.0, 0.0, 9.81]));
+        }
+        let h = s.health(t0 + Duration::from_millis(1000));
+        assert!((100..=112).contains(&h.frames), "{h:?}");
+        assert_eq!(h.frames + h.flooded, 1000);
+    }
+
+    #[test]
+    fn bad_scans_are_malformed_and_change_nothing() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        let mut short = scan(360, 2.0);
+        short.ranges.truncate(200);
+        let mut negative = scan(360, 2.0);
+        negative.angle_increment = -negative.angle_increment;
+        let mut intens = scan(360, 2.0);
+        intens.intensities = vec![1.0; 10];
+        let mut nan = scan(360, 2.0);
+        nan.range_max = f32::NAN;
+        for m in [&short, &negative, &intens, &nan] {
+            s.handle_scan(t0, m);
+        }
+        assert_eq!(s.health(t0).malformed, 4);
+        assert!(s.scan(t0).is_none());
+        s.handle_scan(t0, &scan(360, 2.0));
+        assert_eq!(s.scan(t0).map(|s| s.points.len()), Some(360));
+    }
+
+    #[test]
+    fn sectors_take_the_nearest_return_and_a_silent_sensor_is_missing() {
+        let t0 = Instant::now();
+        let cfg = Ros2SessionConfig {
+            range_frame_ids: vec![String::new()],
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        let mut m = scan(360, 5.0);
+        // A wall 0.8 m ahead, seen by the beams around bearing 0 (index 180).
+        for r in &mut m.ranges[175..186] {
+            *r = 0.8;
+        }
+        // Something at 0.3 m at 40° left: outside the front sector (±15°).
+        m.ranges[220] = 0.3;
+        s.handle_scan(t0, &m);
+        s.handle_range(
+            t0,
+            0,
+            &Range {
+                min_range: 0.02,
+                max_range: 4.0,
+                range: 1.5,
+                ..Range::default()
+            },
+        );
+        let (r, _) = s.latest(t0).expect("reading");
+        assert_eq!(r.n_ranges, 4);
+        assert!(
+            (r.ranges[0] - 0.8).abs() < 1e-6,
+            "lidar nearer than the sonar: {r:?}"
+        );
+        assert!((r.ranges[1] - 5.0).abs() < 1e-6);
+        // The lidar goes silent; the sonar alone is still fresh for sensor 0.
+        let later = t0 + Duration::from_millis(301);
+        s.handle_imu(later, &imu([0.0, 0.0, 9.81]));
+        let (r, _) = s.latest(later).expect("reading");
+        assert_eq!(r.n_ranges, 0, "sonar 0 stale too: nothing is clear");
+    }
+
+    #[test]
+    fn odometry_gives_the_wheel_speed_while_fresh() {
+        let t0 = Instant::now();
+        let cfg = Ros2SessionConfig {
+            odom: true,
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        let odom = Odometry {
+            twist: TwistWithCovariance {
+                twist: Twist {
+                    linear: Vector3 {
+                        x: 0.7,
+                        ..Vector3::default()
+                    },
+                    ..Twist::default()
+                },
+                ..TwistWithCovariance::default()
+            },
+            ..Odometry::default()
+        };
+        s.handle_odom(t0, &odom);
+        assert_eq!(s.latest(t0).and_then(|(r, _)| r.wheel_speed), Some(0.7));
+        let later = t0 + Duration::from_millis(301);
+        assert_eq!(s.latest(later).and_then(|(r, _)| r.wheel_speed), None);
+    }
+
+    #[test]
+    fn drive_at_the_rate_zero_when_stale_and_estop_at_once() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        // The e-stop topic starts false.
+        assert_eq!(
+            drives(&mut s, t0).first(),
+            Some(&Outgoing::Estop(Bool { data: false }))
+        );
+        let cmd = VehicleCommand { v: 1.0, steer: 0.2 };
+        let t1 = t0 + Duration::from_millis(10);
+        s.set_command(t1, cmd, false);
+        let out = drives(&mut s, t1);
+        assert_eq!(out.len(), 1);
+        assert!(
+            matches!(&out[0], Outgoing::Drive(d) if d.drive.speed == 1.0 && d.header.frame_id == "base_link")
+        );
+        // Nothing more within the period.
+        assert!(drives(&mut s, t1 + Duration::from_millis(5)).is_empty());
+        // E-stop mid-period: Bool(true) and a zero drive at once.
+        let t2 = t1 + Duration::from_millis(3);
+        s.set_command(t2, cmd, true);
+        let out = drives(&mut s, t2);
+        assert_eq!(out[0], Outgoing::Estop(Bool { data: true }));
+        assert!(matches!(&out[1], Outgoing::Drive(d) if d.drive.speed == 0.0));
+        // A command left unrefreshed goes stale: zero.
+        s.set_command(t2, cmd, false);
+        let t3 = t2 + Duration::from_millis(150);
+        let out = drives(&mut s, t3);
+        assert!(
+            out.iter()
+                .any(|o| matches!(o, Outgoing::Drive(d) if d.drive.speed == 0.0))
+        );
+        // NaN never leaves.
+        s.set_command(
+            t3,
+            VehicleCommand {
+                v: f64::NAN,
+                steer: 0.0,
+            },
+            false,
+        );
+        let out = drives(&mut s, t3 + Duration::from_millis(10));
+        assert!(matches!(out.last(), Some(Outgoing::Drive(d)) if d.drive.speed == 0.0));
+    }
+
+    #[test]
+    fn close_sends_the_last_words() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        s.set_command(t0, VehicleCommand { v: 1.0, steer: 0.0 }, false);
+        let _ = drives(&mut s, t0);
+        s.close(t0);
+        let mut out = Vec::new();
+        let mut t = t0;
+        while !s.is_closed() {
+            out.extend(drives(&mut s, t));
+            t += Duration::from_millis(1);
+            assert!(t < t0 + Duration::from_millis(50), "never closed");
+        }
+        assert_eq!(out[0], Outgoing::Estop(Bool { data: true }));
+        let zeros = out
+            .iter()
+            .filter(|o| matches!(o, Outgoing::Drive(d) if d.drive.speed == 0.0))
+            .count();
+        assert_eq!(zeros, usize::from(LAST_WORDS));
+        assert!(drives(&mut s, t + Duration::from_secs(1)).is_empty());
+    }
+}

@@ -1,0 +1,87 @@
+//! Shared by the ROS 2 tests: where the Cyclone DDS Python peer is, and how
+//! a test re-runs itself inside a private network namespace.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The directory of the Python peer scripts.
+pub fn peer_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/ros2")
+}
+
+/// The interpreter with `cyclonedds`: `$TELEOP_PYTHON`, else the venv `.ci/run`
+/// makes (`target/py-venv`). `None` (the test is skipped) only outside CI:
+/// under `CI=true` a missing peer fails the test.
+pub fn python() -> Option<PathBuf> {
+    let p = std::env::var_os("TELEOP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/py-venv/bin/python")
+        });
+    let ok = Command::new(&p)
+        .args(["-c", "import cyclonedds.idl"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(p);
+    }
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "CI=true but no Python with cyclonedds at {} (set TELEOP_PYTHON, or run .ci/run, which installs it)",
+        p.display()
+    );
+    eprintln!(
+        "skipped: no Python with cyclonedds at {} (run .ci/run or set TELEOP_PYTHON)",
+        p.display()
+    );
+    None
+}
+
+/// The variable that says "already inside the namespace".
+const IN_NETNS: &str = "TELEOP_TEST_IN_NETNS";
+
+/// Whether this process runs inside the private namespace.
+pub fn in_netns() -> bool {
+    std::env::var_os(IN_NETNS).is_some()
+}
+
+/// Run test `name` of this test binary again inside a new network namespace
+/// with only loopback up (multicast on, 224.0.0.0/4 routed to it), so DDS
+/// discovery never leaves the machine. Returns `false` (skipped) where
+/// namespaces cannot be made outside CI; panics if the inner run fails.
+pub fn rerun_in_netns(name: &str) -> bool {
+    let exe = std::env::current_exe().expect("test binary path");
+    let script = "ip link set lo up && ip link set lo multicast on && \
+                  ip route add 224.0.0.0/4 dev lo && exec \"$0\" \"$@\"";
+    let out = Command::new("unshare")
+        .args(["--net", "--", "sh", "-c", script])
+        .arg(&exe)
+        .args([name, "--exact", "--nocapture", "--test-threads=1"])
+        .env(IN_NETNS, "1")
+        .status();
+    match out {
+        Ok(s) if s.success() => true,
+        Ok(s)
+            if s.code() == Some(1)
+                && !is_root()
+                && std::env::var("CI").as_deref() != Ok("true") =>
+        {
+            eprintln!("skipped: unshare --net needs root");
+            false
+        }
+        Ok(s) => panic!("{name} inside the network namespace failed: {s}"),
+        Err(e) => panic!("cannot run unshare: {e}"),
+    }
+}
+
+fn is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .map(|l| l.split_whitespace().nth(1) == Some("0"))
+        })
+        .unwrap_or(false)
+}
