@@ -28,6 +28,17 @@ impl SimHuman {
     }
 }
 
+/// Which link the simulated car speaks (`--sim-vehicle`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum SimVehicle {
+    /// Our authenticated UDP protocol on loopback.
+    #[default]
+    Udp,
+    /// ROS 2 over DDS on loopback only: the simulated car is a ROS 2 node on
+    /// F1TENTH's topics, with a lidar (needs the `ros2` feature, on by default).
+    Ros2,
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
@@ -39,6 +50,9 @@ pub struct Cli {
     /// Who holds the simulated handle.
     #[arg(long, value_enum, default_value_t = SimHuman::Browser)]
     pub sim_human: SimHuman,
+    /// Which link the simulated car speaks.
+    #[arg(long, value_enum, default_value_t = SimVehicle::Udp)]
+    pub sim_vehicle: SimVehicle,
     /// Scene file (walls and boxes) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,

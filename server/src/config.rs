@@ -222,6 +222,149 @@ pub struct VehicleConfig {
     pub insecure: bool,
     /// Link id, the same on the car (MAVLink's link id: tells two links sharing a key apart).
     pub link_id: u8,
+    /// Which link reaches the car: our UDP protocol, or ROS 2 (`[vehicle.ros2]`).
+    pub link: VehicleLinkKind,
+    /// The ROS 2 link (`link = "ros2"`).
+    pub ros2: Ros2Config,
+}
+
+/// `vehicle.link`.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum VehicleLinkKind {
+    /// The authenticated UDP protocol (`docs/protocols/vehicle.md`).
+    #[default]
+    Udp,
+    /// ROS 2 over DDS: a car running ROS 2 (F1TENTH's topics).
+    Ros2,
+}
+
+/// Delivery of one ROS 2 topic (`[vehicle.ros2.qos]`).
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Ros2Delivery {
+    /// Lost samples stay lost; nothing waits (sensor data).
+    BestEffort,
+    /// Lost samples are resent (commands).
+    Reliable,
+}
+
+/// `[vehicle.ros2.qos]`: delivery per topic, as the F1TENTH stack uses them.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Qos {
+    /// The drive topic.
+    pub drive: Ros2Delivery,
+    /// The e-stop topic (always transient local).
+    pub estop: Ros2Delivery,
+    /// The IMU.
+    pub imu: Ros2Delivery,
+    /// The lidar.
+    pub scan: Ros2Delivery,
+    /// Odometry.
+    pub odom: Ros2Delivery,
+    /// The range topics.
+    pub ranges: Ros2Delivery,
+}
+
+impl Default for Ros2Qos {
+    fn default() -> Self {
+        use Ros2Delivery::{BestEffort, Reliable};
+        Self {
+            drive: Reliable,
+            estop: Reliable,
+            imu: BestEffort,
+            scan: BestEffort,
+            odom: BestEffort,
+            ranges: BestEffort,
+        }
+    }
+}
+
+/// `[vehicle.ros2]`: the ROS 2 link's domain, topics, frames and limits.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Config {
+    /// DDS domain (the car's `ROS_DOMAIN_ID`).
+    pub domain_id: u16,
+    /// Local addresses DDS may use for discovery and data (empty: every interface).
+    pub interfaces: Vec<std::net::IpAddr>,
+    /// The gateway's node name.
+    pub node_name: String,
+    /// `ackermann_msgs/msg/AckermannDriveStamped` out.
+    pub drive_topic: String,
+    /// `std_msgs/msg/Bool` out, true while e-stopped.
+    pub estop_topic: String,
+    /// `sensor_msgs/msg/Imu` in; its freshness is the link's.
+    pub imu_topic: String,
+    /// `sensor_msgs/msg/LaserScan` in ("" : no lidar).
+    pub scan_topic: String,
+    /// `nav_msgs/msg/Odometry` in, for the wheel speed ("" : none).
+    pub odom_topic: String,
+    /// `sensor_msgs/msg/Range` in, one per `[[vehicle.sensors]]` entry, in order (may be fewer).
+    pub range_topics: Vec<String>,
+    /// `frame_id` put on drive messages.
+    pub drive_frame_id: String,
+    /// Accepted IMU `frame_id` ("" : any).
+    pub imu_frame_id: String,
+    /// Accepted scan `frame_id` ("" : any).
+    pub scan_frame_id: String,
+    /// Accepted odometry `child_frame_id` ("" : any).
+    pub odom_child_frame_id: String,
+    /// Accepted `frame_id` per range topic (empty list: any).
+    pub range_frame_ids: Vec<String>,
+    /// Lidar returns within each sensor's bearing ± this count as that sensor's, degrees (0: lidar unused).
+    pub lidar_sector_deg: f64,
+    /// A scan, range or odometry message older than this no longer counts, ms.
+    pub sensor_timeout_ms: u64,
+    /// Most IMU messages per second taken; beyond is a flood, refused.
+    pub imu_max_hz: f64,
+    /// Most scans per second taken.
+    pub scan_max_hz: f64,
+    /// Most odometry or range messages per second taken, per topic.
+    pub other_max_hz: f64,
+    /// Delivery per topic.
+    pub qos: Ros2Qos,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        Self {
+            domain_id: 0,
+            interfaces: Vec::new(),
+            node_name: "teleop_gateway".into(),
+            drive_topic: "/drive".into(),
+            estop_topic: "/teleop/estop".into(),
+            imu_topic: "/sensors/imu/raw".into(),
+            scan_topic: "/scan".into(),
+            odom_topic: "/odom".into(),
+            range_topics: Vec::new(),
+            drive_frame_id: "base_link".into(),
+            imu_frame_id: String::new(),
+            scan_frame_id: String::new(),
+            odom_child_frame_id: String::new(),
+            range_frame_ids: Vec::new(),
+            lidar_sector_deg: 15.0,
+            sensor_timeout_ms: 300,
+            imu_max_hz: 1000.0,
+            scan_max_hz: 50.0,
+            other_max_hz: 200.0,
+            qos: Ros2Qos::default(),
+        }
+    }
+}
+
+/// A ROS 2 topic name as this link takes it: absolute, `/`-separated words
+/// of letters, digits and `_`, none starting with a digit.
+fn valid_topic(t: &str) -> bool {
+    t.strip_prefix('/').is_some_and(|rest| {
+        !rest.is_empty()
+            && rest.split('/').all(|w| {
+                !w.is_empty()
+                    && !w.starts_with(|c: char| c.is_ascii_digit())
+                    && w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+            })
+    })
 }
 
 impl Default for VehicleConfig {
@@ -246,6 +389,8 @@ impl Default for VehicleConfig {
             key_file: None,
             insecure: false,
             link_id: 0,
+            link: VehicleLinkKind::Udp,
+            ros2: Ros2Config::default(),
         }
     }
 }
@@ -559,8 +704,90 @@ impl Config {
                 100.0,
             )?;
         }
+        self.validate_ros2()?;
         self.initial_gains()?;
         self.initial_mode(Mode::default())?;
+        Ok(())
+    }
+
+    fn validate_ros2(&self) -> Result<(), ConfigError> {
+        let r = &self.vehicle.ros2;
+        if r.domain_id > 232 {
+            return Err(bad("vehicle.ros2.domain_id", "must be within [0, 232]"));
+        }
+        let required = [
+            ("vehicle.ros2.drive_topic", &r.drive_topic),
+            ("vehicle.ros2.estop_topic", &r.estop_topic),
+            ("vehicle.ros2.imu_topic", &r.imu_topic),
+        ];
+        let optional = [
+            ("vehicle.ros2.scan_topic", &r.scan_topic),
+            ("vehicle.ros2.odom_topic", &r.odom_topic),
+        ];
+        let named = required
+            .into_iter()
+            .chain(optional.into_iter().filter(|(_, t)| !t.is_empty()));
+        for (key, t) in named {
+            if !valid_topic(t) {
+                return Err(bad(
+                    key,
+                    format!("{t:?} is not an absolute ROS 2 topic name (/word/word)"),
+                ));
+            }
+        }
+        for (i, t) in r.range_topics.iter().enumerate() {
+            if !valid_topic(t) {
+                return Err(bad(
+                    &format!("vehicle.ros2.range_topics[{i}]"),
+                    format!("{t:?} is not an absolute ROS 2 topic name"),
+                ));
+            }
+        }
+        if r.range_topics.len() > self.vehicle.sensors.len() {
+            return Err(bad(
+                "vehicle.ros2.range_topics",
+                "one topic per [[vehicle.sensors]] entry at most, in the same order",
+            ));
+        }
+        if !r.range_frame_ids.is_empty() && r.range_frame_ids.len() != r.range_topics.len() {
+            return Err(bad(
+                "vehicle.ros2.range_frame_ids",
+                "empty, or one per range topic",
+            ));
+        }
+        if r.node_name.is_empty()
+            || !r
+                .node_name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_')
+        {
+            return Err(bad("vehicle.ros2.node_name", "letters, digits and _ only"));
+        }
+        check_range(
+            "vehicle.ros2.lidar_sector_deg",
+            r.lidar_sector_deg,
+            0.0,
+            180.0,
+        )?;
+        if !(1..=10_000).contains(&r.sensor_timeout_ms) {
+            return Err(bad(
+                "vehicle.ros2.sensor_timeout_ms",
+                "must be within [1, 10000]",
+            ));
+        }
+        check_range("vehicle.ros2.imu_max_hz", r.imu_max_hz, 1.0, 100_000.0)?;
+        check_range("vehicle.ros2.scan_max_hz", r.scan_max_hz, 1.0, 10_000.0)?;
+        check_range("vehicle.ros2.other_max_hz", r.other_max_hz, 1.0, 100_000.0)?;
+        if self.vehicle.link == VehicleLinkKind::Ros2
+            && r.scan_topic.is_empty()
+            && r.range_topics.len() < self.vehicle.sensors.len()
+        {
+            return Err(bad(
+                "vehicle.ros2.range_topics",
+                "with no scan_topic every [[vehicle.sensors]] entry needs a range topic: \
+                 a sensor with no source would always read as missing",
+            ));
+        }
         Ok(())
     }
 
@@ -646,6 +873,57 @@ fn toml_to_json(table: &toml::Table) -> serde_json::Value {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn a_ros2_car_needs_only_its_link_and_topic_names() {
+        let c = Config::parse(
+            "[vehicle]\nlink = \"ros2\"\n[vehicle.ros2]\ndrive_topic = \"/ackermann_cmd\"\n\
+             imu_topic = \"/imu\"\n[vehicle.ros2.qos]\nimu = \"reliable\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.vehicle.link, VehicleLinkKind::Ros2);
+        assert_eq!(c.vehicle.ros2.drive_topic, "/ackermann_cmd");
+        assert_eq!(c.vehicle.ros2.scan_topic, "/scan");
+        assert_eq!(c.vehicle.ros2.qos.imu, Ros2Delivery::Reliable);
+        assert_eq!(Config::default().vehicle.link, VehicleLinkKind::Udp);
+    }
+
+    #[test]
+    fn bad_ros2_keys_are_refused_naming_the_key() {
+        for (text, key) in [
+            (
+                "[vehicle.ros2]\ndrive_topic = \"drive\"\n",
+                "vehicle.ros2.drive_topic",
+            ),
+            (
+                "[vehicle.ros2]\nimu_topic = \"/a//b\"\n",
+                "vehicle.ros2.imu_topic",
+            ),
+            (
+                "[vehicle.ros2]\ndomain_id = 300\n",
+                "vehicle.ros2.domain_id",
+            ),
+            (
+                "[vehicle.ros2]\nrange_topics = [\"/a\", \"/b\", \"/c\", \"/d\", \"/e\"]\n",
+                "vehicle.ros2.range_topics",
+            ),
+            (
+                "[vehicle]\nlink = \"ros2\"\n[vehicle.ros2]\nscan_topic = \"\"\n",
+                "vehicle.ros2.range_topics",
+            ),
+            (
+                "[vehicle.ros2]\nlidar_sector_deg = -1.0\n",
+                "vehicle.ros2.lidar_sector_deg",
+            ),
+        ] {
+            let e = Config::parse(text).unwrap_err();
+            assert!(
+                matches!(&e, ConfigError::Value { key: k, .. } if k == key),
+                "{text}: {e}"
+            );
+        }
+        assert!(Config::parse("[vehicle]\nlink = \"mavlink\"\n").is_err());
+    }
 
     #[test]
     fn no_range_sensor_is_refused_naming_the_key() {

@@ -131,6 +131,8 @@ pub struct CarParams {
     pub imu: ImuParams,
     /// Range sensors.
     pub sensors: Vec<Ultrasonic>,
+    /// The 2D lidar, if fitted (read only through `CarPlant::scan`).
+    pub lidar: Option<crate::lidar::Lidar>,
 }
 
 impl Default for CarParams {
@@ -161,6 +163,7 @@ impl Default for CarParams {
                 Ultrasonic::hc_sr04(-FRAC_PI_2, [0.25, -0.2]),
                 Ultrasonic::hc_sr04(PI, [-0.12, 0.0]),
             ],
+            lidar: Some(crate::lidar::Lidar::rplidar_a2()),
         }
     }
 }
@@ -261,6 +264,8 @@ pub struct Car {
     ranges: Vec<f64>,
     next_reading: Vec<f64>,
     probe: Option<CarProbe>,
+    /// The lidar's own noise: scanning never shifts the other sensors' draws.
+    lidar_rng: Normal,
 }
 
 impl Car {
@@ -295,6 +300,7 @@ impl Car {
             ranges,
             next_reading,
             probe: None,
+            lidar_rng: Normal::new(seed ^ 0x006c_6964_6172),
             params,
         }
     }
@@ -536,6 +542,16 @@ impl CarPlant for Car {
 
     fn wheel_speed(&self) -> Option<f64> {
         self.params.wheel_encoder.then_some(self.truth.v)
+    }
+
+    fn scan(&mut self, out: &mut Vec<f32>) -> Option<crate::lidar::Lidar> {
+        let Some(lidar) = self.params.lidar else {
+            out.clear();
+            return None;
+        };
+        let rng = &mut self.lidar_rng;
+        lidar.scan(&self.segments, self.truth.pose, || rng.sample(), out);
+        Some(lidar)
     }
 }
 

@@ -17,6 +17,7 @@ pub mod arm;
 pub mod car;
 pub mod emu;
 pub mod human;
+pub mod lidar;
 pub mod plant;
 pub mod scene;
 pub mod simulation;

@@ -28,4 +28,10 @@ pub trait CarPlant: Send {
     fn ranges(&mut self, out: &mut [f64]) -> usize;
     /// Measured wheel speed, m/s, if the car has an encoder.
     fn wheel_speed(&self) -> Option<f64>;
+    /// One lidar revolution into `out` (one range per beam, `+inf` for no
+    /// return) and the scanner's geometry, if the car has a lidar.
+    fn scan(&mut self, out: &mut Vec<f32>) -> Option<crate::lidar::Lidar> {
+        out.clear();
+        None
+    }
 }

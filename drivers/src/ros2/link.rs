@@ -22,9 +22,8 @@ use crate::slot::lock;
 use control_core::VehicleCommand;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
-use ros2_client::{
-    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
-};
+use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions};
+pub use ros2_client::{Node, Publisher, Subscription};
 use std::net::IpAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, mpsc};

@@ -98,6 +98,144 @@ impl VehicleLink for UdpCar {
     }
 }
 
+/// The car over its ROS 2 adapter.
+#[cfg(feature = "ros2")]
+pub struct Ros2Car(pub Arc<drivers::ros2::link::Ros2VehicleLink>);
+
+#[cfg(feature = "ros2")]
+impl Drop for Ros2Car {
+    /// The loop is done with the car: send the last words (zero drives, e-stop) now.
+    fn drop(&mut self) {
+        self.0.shutdown();
+    }
+}
+
+#[cfg(feature = "ros2")]
+impl VehicleLink for Ros2Car {
+    fn latest(&mut self) -> Option<CarSample> {
+        self.0.latest().map(|r| {
+            let v = r.value;
+            CarSample {
+                acc: v.acc,
+                gyro: v.gyro,
+                ranges: v.ranges,
+                n_ranges: v.n_ranges,
+                wheel_speed: v.wheel_speed,
+            }
+        })
+    }
+    fn health(&mut self) -> LinkHealth {
+        health(&self.0.health())
+    }
+    fn send(&mut self, cmd: VehicleCommand, estop: bool) {
+        self.0.send(cmd, estop);
+    }
+}
+
+/// The ROS 2 adapter's settings from `[vehicle]` and `[vehicle.ros2]`.
+#[cfg(feature = "ros2")]
+pub fn ros2_config(config: &Config) -> drivers::ros2::link::Ros2LinkConfig {
+    use drivers::ros2::link::{Delivery, Ros2LinkConfig, TopicQos, Topics};
+    use drivers::ros2::session::{Ros2SessionConfig, Sector};
+    let v = &config.vehicle;
+    let r = &v.ros2;
+    let d = |x: crate::config::Ros2Delivery| match x {
+        crate::config::Ros2Delivery::BestEffort => Delivery::BestEffort,
+        crate::config::Ros2Delivery::Reliable => Delivery::Reliable,
+    };
+    let some = |t: &str| (!t.is_empty()).then(|| t.to_string());
+    Ros2LinkConfig {
+        domain_id: r.domain_id,
+        interfaces: r.interfaces.clone(),
+        node_name: r.node_name.clone(),
+        topics: Topics {
+            drive: r.drive_topic.clone(),
+            estop: r.estop_topic.clone(),
+            imu: r.imu_topic.clone(),
+            scan: some(&r.scan_topic),
+            odom: some(&r.odom_topic),
+            ranges: r.range_topics.clone(),
+        },
+        qos: TopicQos {
+            drive: d(r.qos.drive),
+            estop: d(r.qos.estop),
+            imu: d(r.qos.imu),
+            scan: d(r.qos.scan),
+            odom: d(r.qos.odom),
+            ranges: d(r.qos.ranges),
+        },
+        session: Ros2SessionConfig {
+            command_rate_hz: v.command_rate_hz,
+            silence_timeout: Duration::from_millis(v.link_timeout_ms),
+            command_stale_after: Duration::from_millis(100),
+            sensor_timeout: Duration::from_millis(r.sensor_timeout_ms),
+            drive_frame_id: r.drive_frame_id.clone(),
+            imu_frame_id: r.imu_frame_id.clone(),
+            scan_frame_id: r.scan_frame_id.clone(),
+            odom_child_frame_id: r.odom_child_frame_id.clone(),
+            range_frame_ids: if r.range_frame_ids.is_empty() {
+                vec![String::new(); r.range_topics.len()]
+            } else {
+                r.range_frame_ids.clone()
+            },
+            sectors: v
+                .sensors
+                .iter()
+                .map(|s| Sector {
+                    bearing: s.bearing,
+                    half_width: r.lidar_sector_deg.to_radians(),
+                })
+                .collect(),
+            lidar: !r.scan_topic.is_empty(),
+            odom: !r.odom_topic.is_empty(),
+            imu_max_hz: r.imu_max_hz,
+            scan_max_hz: r.scan_max_hz,
+            other_max_hz: r.other_max_hz,
+        },
+    }
+}
+
+/// A started car link of either kind.
+pub enum CarHandle {
+    /// Our UDP protocol.
+    Udp(Arc<UdpVehicleLink>),
+    /// ROS 2.
+    #[cfg(feature = "ros2")]
+    Ros2(Arc<drivers::ros2::link::Ros2VehicleLink>),
+}
+
+/// Start the arm's adapter and wrap it with the started car link for the loop.
+pub fn connect_with(arm: ArmLinkConfig, car: CarHandle) -> std::io::Result<Devices> {
+    let arm = Arc::new(SerialArmLink::spawn(arm)?);
+    let a = arm.clone();
+    let (vehicle, zero): (Box<dyn VehicleLink>, Box<dyn Fn() + Send + Sync>) = match car {
+        CarHandle::Udp(c) => {
+            let z = c.clone();
+            (
+                Box::new(UdpCar(c)),
+                Box::new(move || z.send(VehicleCommand::ZERO, true)),
+            )
+        }
+        #[cfg(feature = "ros2")]
+        CarHandle::Ros2(c) => {
+            let z = c.clone();
+            (
+                Box::new(Ros2Car(c)),
+                Box::new(move || z.send(VehicleCommand::ZERO, true)),
+            )
+        }
+    };
+    let stopper: Stopper = Arc::new(move || {
+        zero();
+        a.send([0.0; 3], false);
+    });
+    Ok(Devices {
+        arm: Box::new(SerialArm(arm)),
+        vehicle,
+        stopper,
+    })
+}
+
 /// The serial adapter's settings from `[arm]`.
 pub fn arm_config(config: &Config, path: impl Into<std::path::PathBuf>) -> ArmLinkConfig {
     let a = &config.arm;
@@ -154,22 +292,46 @@ pub fn connect_vehicle(vehicle: VehicleLinkConfig) -> std::io::Result<Arc<UdpVeh
 
 /// Start both adapters and wrap them for the loop.
 pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Result<Devices> {
-    let arm = Arc::new(SerialArmLink::spawn(arm)?);
     let car = connect_vehicle(vehicle)?;
-    let (a, c) = (arm.clone(), car.clone());
-    let stopper: Stopper = Arc::new(move || {
-        c.send(VehicleCommand::ZERO, true);
-        a.send([0.0; 3], false);
-    });
-    Ok(Devices {
-        arm: Box::new(SerialArm(arm)),
-        vehicle: Box::new(UdpCar(car)),
-        stopper,
-    })
+    connect_with(arm, CarHandle::Udp(car))
+}
+
+/// Start the ROS 2 link as configured.
+#[cfg(feature = "ros2")]
+pub fn connect_ros2(config: drivers::ros2::link::Ros2LinkConfig) -> anyhow::Result<CarHandle> {
+    let link = drivers::ros2::link::Ros2VehicleLink::spawn(config)
+        .map_err(|e| anyhow::anyhow!("starting the ROS 2 vehicle link: {e}"))?;
+    Ok(CarHandle::Ros2(Arc::new(link)))
+}
+
+#[cfg(feature = "ros2")]
+fn ros2_devices(config: &Config) -> anyhow::Result<Devices> {
+    let r = &config.vehicle.ros2;
+    let car = connect_ros2(ros2_config(config))?;
+    let devices = connect_with(arm_config(config, &config.arm.port), car)?;
+    tracing::info!(
+        arm = %config.arm.port,
+        domain = r.domain_id,
+        drive = %r.drive_topic,
+        imu = %r.imu_topic,
+        "drivers started (ROS 2 vehicle link); links come up when the devices answer"
+    );
+    Ok(devices)
+}
+
+#[cfg(not(feature = "ros2"))]
+fn ros2_devices(_: &Config) -> anyhow::Result<Devices> {
+    anyhow::bail!(
+        "vehicle.link = \"ros2\": this teleop-gateway was built without the ROS 2 link \
+         (cargo feature `ros2`, on by default); rebuild without --no-default-features to use it"
+    )
 }
 
 /// Real hardware as configured.
 pub fn devices(config: &Config) -> anyhow::Result<Devices> {
+    if config.vehicle.link == crate::config::VehicleLinkKind::Ros2 {
+        return ros2_devices(config);
+    }
     let key = vehicle_key(config)?;
     let devices = connect(
         arm_config(config, &config.arm.port),

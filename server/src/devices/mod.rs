@@ -165,7 +165,12 @@ pub fn build(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
 #[cfg(feature = "sim")]
 fn build_sim(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
     sim::align_sensors(config);
-    let (devices, rig) = sim::start(config, cli.sim_human, cli.sim_scene.as_deref())?;
+    let (devices, rig) = sim::start_with(
+        config,
+        cli.sim_human,
+        cli.sim_scene.as_deref(),
+        cli.sim_vehicle,
+    )?;
     Ok(Rig {
         devices,
         sim: Some(rig),

@@ -4,6 +4,8 @@
 //!  sim::HeldArm (arm + hand) ◄── sim::emu::Firmware ══ pty ══ drivers ArmLink ──┐
 //!                                                                               ├─ control loop
 //!  sim::Car (+ scene)        ◄── sim::emu::CarEndpoint ◄─ UDP 127.0.0.1 ─► drivers VehicleLink ─┘
+//!                     or (`--sim-vehicle ros2`):
+//!  sim::Car (+ lidar)        ◄── sim::emu::ros2car::Ros2Car ◄─ DDS, loopback only ─► drivers Ros2VehicleLink
 //! ```
 //!
 //! The gateway opens the pty's slave path and the endpoint's UDP port
@@ -28,7 +30,7 @@ use sim::simulation::HeldArm;
 
 use super::hardware;
 use super::{Devices, SimControl};
-use crate::cli::SimHuman;
+use crate::cli::{SimHuman, SimVehicle};
 use crate::config::{Config, SensorConfig};
 use crate::state::HandTarget;
 
@@ -41,15 +43,46 @@ pub struct SimRig {
     /// The hand the API moves (`--sim-human browser`).
     hand: Option<ExternalHand>,
     /// `None` once killed through [`SimControl::kill_vehicle`].
-    endpoint: Mutex<Option<CarEndpoint>>,
+    endpoint: Mutex<Option<CarEmu>>,
     /// Serves the pty the arm driver reads; kept for as long as the rig.
     _firmware: Firmware,
 }
 
+/// The simulated car's far end of the link.
+enum CarEmu {
+    /// The UDP endpoint.
+    Udp(CarEndpoint),
+    /// The ROS 2 node.
+    #[cfg(feature = "ros2")]
+    Ros2(sim::emu::ros2car::Ros2Car),
+}
+
+impl CarEmu {
+    fn stop(self) {
+        match self {
+            CarEmu::Udp(e) => e.stop(),
+            #[cfg(feature = "ros2")]
+            CarEmu::Ros2(e) => e.stop(),
+        }
+    }
+}
+
 impl SimRig {
-    /// The simulated car endpoint's counters (`None` once killed).
+    /// The simulated UDP car endpoint's counters (`None` once killed, or on the ROS 2 car).
     pub fn car_stats(&self) -> Option<CarStats> {
-        lock(&self.endpoint).as_ref().map(CarEndpoint::stats)
+        match lock(&self.endpoint).as_ref() {
+            Some(CarEmu::Udp(e)) => Some(e.stats()),
+            _ => None,
+        }
+    }
+
+    /// The simulated ROS 2 car's counters (`None` once killed, or on the UDP car).
+    #[cfg(feature = "ros2")]
+    pub fn ros2_car_stats(&self) -> Option<sim::emu::ros2car::Ros2CarStats> {
+        match lock(&self.endpoint).as_ref() {
+            Some(CarEmu::Ros2(e)) => Some(e.stats()),
+            _ => None,
+        }
     }
 }
 
@@ -152,7 +185,7 @@ pub fn load_scene(name: &Path) -> Result<Scene, String> {
     parsed.map_err(|e| format!("{}: {e}", name.display()))
 }
 
-/// Start the emulators and connect the drivers to them.
+/// Start the emulators and connect the drivers to them (the UDP car).
 pub fn start(
     config: &Config,
     human: SimHuman,
@@ -161,20 +194,105 @@ pub fn start(
     start_via(config, human, scene, Ok)
 }
 
-/// As [`start`], with the drivers sent to `via(car endpoint address)` instead
-/// (benchmarks put a UDP tap there to timestamp what leaves the gateway).
-pub fn start_via(
+/// As [`start`], with the car speaking `vehicle`.
+pub fn start_with(
     config: &Config,
     human: SimHuman,
     scene: Option<&Path>,
-    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+    vehicle: SimVehicle,
 ) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    match vehicle {
+        SimVehicle::Udp => start_via(config, human, scene, Ok),
+        SimVehicle::Ros2 => start_ros2(config, human, scene),
+    }
+}
+
+#[cfg(not(feature = "ros2"))]
+fn start_ros2(_: &Config, _: SimHuman, _: Option<&Path>) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    anyhow::bail!(
+        "--sim-vehicle ros2: this teleop-gateway was built without the ROS 2 link \
+         (cargo feature `ros2`, on by default)"
+    )
+}
+
+/// The sonar topics of the simulated ROS 2 car, in sensor order.
+pub const SIM_SONAR_TOPICS: [&str; 4] = [
+    "/sensors/sonar/front",
+    "/sensors/sonar/left",
+    "/sensors/sonar/right",
+    "/sensors/sonar/rear",
+];
+
+/// The configuration `--sim-vehicle ros2` runs the link with: DDS on
+/// loopback only, the simulated car's sonars as range topics, the rest as configured.
+#[cfg(feature = "ros2")]
+pub fn ros2_sim_config(config: &Config) -> Config {
+    let mut c = config.clone();
+    let r = &mut c.vehicle.ros2;
+    r.interfaces = vec![std::net::IpAddr::from([127, 0, 0, 1])];
+    r.range_topics = SIM_SONAR_TOPICS
+        .iter()
+        .take(c.vehicle.sensors.len())
+        .map(|t| t.to_string())
+        .collect();
+    r.range_frame_ids = Vec::new();
+    c
+}
+
+#[cfg(feature = "ros2")]
+fn start_ros2(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    use sim::emu::ros2car::{Ros2Car, Ros2CarConfig};
+    let config = ros2_sim_config(config);
+    let link = hardware::ros2_config(&config);
+    let (car, scene, probe) = sim_car(scene)?;
+    let (firmware, pty, external) = sim_arm(&config, human, &probe)?;
+    let emu = Ros2Car::spawn(
+        car,
+        Ros2CarConfig {
+            domain_id: link.domain_id,
+            interfaces: link.interfaces.clone(),
+            topics: link.topics.clone(),
+            ..Ros2CarConfig::default()
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("starting the simulated ROS 2 car: {e}"))?;
+    let handle = hardware::connect_ros2(link)?;
+    let devices = hardware::connect_with(hardware::arm_config(&config, &pty), handle)
+        .context("connecting the drivers to the emulators")?;
+    tracing::info!(pty = %pty.display(), domain = config.vehicle.ros2.domain_id, scene = %scene.name,
+        "simulated arm and ROS 2 car started (DDS on loopback only)");
+    let rig = SimRig {
+        human,
+        scene: serde_json::to_value(&scene).unwrap_or_default(),
+        probe,
+        hand: matches!(human, SimHuman::Browser).then_some(external),
+        endpoint: Mutex::new(Some(CarEmu::Ros2(emu))),
+        _firmware: firmware,
+    };
+    Ok((devices, Arc::new(rig)))
+}
+
+/// The simulated car in its scene, and its probe.
+fn sim_car(scene: Option<&Path>) -> anyhow::Result<(Car, Scene, CarProbe)> {
     let scene = match scene {
         Some(path) => load_scene(path).map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
         None => Scene::indoor(),
     };
     let mut car = Car::new(CarParams::default(), scene.clone(), 1);
     let probe = car.probe();
+    Ok((car, scene, probe))
+}
+
+/// The simulated arm held by `human`, served on a pty: the firmware, its path, the API's hand.
+fn sim_arm(
+    config: &Config,
+    human: SimHuman,
+    probe: &CarProbe,
+) -> anyhow::Result<(Firmware, std::path::PathBuf, ExternalHand)> {
     let external = ExternalHand::default();
     let script = match human {
         // The paper's drive-then-release cycle, looping, by a human who
@@ -199,6 +317,19 @@ pub fn start_via(
     let pty = firmware
         .path()
         .context("the firmware emulator has no pty")?;
+    Ok((firmware, pty, external))
+}
+
+/// As [`start`], with the drivers sent to `via(car endpoint address)` instead
+/// (benchmarks put a UDP tap there to timestamp what leaves the gateway).
+pub fn start_via(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    let (car, scene, probe) = sim_car(scene)?;
+    let (firmware, pty, external) = sim_arm(config, human, &probe)?;
 
     // A fresh key every run, shared by the simulated car and the gateway only.
     let (_, key) = Key::generate().context("no randomness for the vehicle key")?;
@@ -225,7 +356,7 @@ pub fn start_via(
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         probe,
         hand: matches!(human, SimHuman::Browser).then_some(external),
-        endpoint: Mutex::new(Some(endpoint)),
+        endpoint: Mutex::new(Some(CarEmu::Udp(endpoint))),
         _firmware: firmware,
     };
     Ok((devices, Arc::new(rig)))

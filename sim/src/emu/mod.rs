@@ -8,10 +8,13 @@
 //!   are the sans-IO [`firmware::session`], the pty thread only its adapter.
 //! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
+//! - `ros2car` (feature `ros2`): the car as a ROS 2 node on F1TENTH's topics, over DDS.
 
 pub mod car;
 pub mod firmware;
 pub mod roboclaw;
+#[cfg(feature = "ros2")]
+pub mod ros2car;
 
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,0 +1,90 @@
+//! End-to-end over ROS 2: the real `teleop-gateway --sim --sim-vehicle ros2`
+//! (the simulated car is a ROS 2 node with a lidar, reached over DDS through
+//! the ROS 2 link), inside a private network namespace with only loopback,
+//! so DDS discovery never leaves the machine.
+#![allow(clippy::unwrap_used)]
+
+#[path = "../../drivers/tests/ros2/support.rs"]
+mod support;
+
+use e2e::gateway::{Gateway, Ws};
+use serde_json::Value;
+
+/// The binary cargo built for these tests.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+/// Grip at home, wait for `Driving`, then hold the handle `amount` rad forward.
+async fn arm_and_push(ws: &mut Ws, amount: f64) {
+    ws.hold([0.0, 0.0, 0.0], true).await.unwrap();
+    ws.until("Driving", |f| f["state"] == "Driving")
+        .await
+        .unwrap();
+    let f = ws.next_of("telemetry").await.unwrap();
+    let sign = num(&f["home"]["signs"]["speed"]);
+    ws.hold([0.0, 0.0, sign * amount], true).await.unwrap();
+}
+
+/// Run `name` again inside a fresh network namespace unless already there.
+fn outside(name: &str) -> bool {
+    if support::in_netns() {
+        return false;
+    }
+    support::rerun_in_netns(name);
+    true
+}
+
+#[tokio::test]
+async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
+    if outside("the_ros2_car_drives_stops_on_estop_and_faults_when_killed") {
+        return;
+    }
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "browser"],
+    )
+    .await
+    .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    let up = ws
+        .until("the ROS 2 vehicle link up", |f| {
+            f["links"]["vehicle"]["up"] == true
+        })
+        .await
+        .unwrap();
+    // The sim car's four sonars and its lidar both feed the ranges.
+    assert_eq!(up["ranges"].as_array().map(Vec::len), Some(4), "{up}");
+
+    arm_and_push(&mut ws, 0.2).await;
+    ws.until("the simulated car moving", |f| num(&f["true_speed"]) > 0.1)
+        .await
+        .unwrap();
+
+    // E-stop: the car stops (its node sees zero drives and the e-stop flag).
+    let (status, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(status, 200);
+    ws.until("the car at rest", |f| {
+        f["estop"] == true && num(&f["true_speed"]).abs() < 0.02
+    })
+    .await
+    .unwrap();
+
+    // The car's node goes away: link down, Fault, zero.
+    let (status, v) = gw
+        .request("POST", "/api/sim/vehicle/kill", &[], None)
+        .await
+        .unwrap();
+    assert_eq!(status, 200, "{v}");
+    let down = ws
+        .until("the vehicle link down", |f| {
+            f["links"]["vehicle"]["up"] == false
+        })
+        .await
+        .unwrap();
+    assert_eq!(num(&down["v"]), 0.0, "{down}");
+    let event = ws.event("link_down").await.unwrap();
+    assert_eq!(event["link"], "vehicle", "{event}");
+}
