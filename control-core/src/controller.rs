@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use crate::estimator::{Estimate, Estimator, EstimatorParams};
 use crate::forces::{self, ForceTerms};
-use crate::gains::{Drive, GainError, Gains, Mode};
+use crate::gains::{Drive, GainError, Gains, Mode, ObstacleLaw};
 use crate::kinematics;
 use crate::mapping::{self, MappingSigns, VehicleCommand};
 use crate::params::{ArmGeometry, G, MAX_SENSORS, Phantom15, RangeSensor};
@@ -36,6 +36,85 @@ pub struct Config {
     pub estimator: EstimatorParams,
     /// Joint ranges and speed an arm reading must stay within (else `Fault`).
     pub arm_limits: ArmLimits,
+    /// The speed governor's car model (`mode.governor`).
+    pub governor: GovernorParams,
+}
+
+/// What the speed governor knows of the car.
+///
+/// ```text
+///  v ≤ sqrt(2·a_brake·max(0, d − margin − |v|·t_latency)),  t_latency = latency_s + link age
+/// ```
+/// with `d` the nearest obstacle in the direction of travel (sensors whose
+/// bearing is within ±80° of it: forward ones going forward, rear ones reversing).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GovernorParams {
+    /// Braking deceleration the car is sure to reach, m/s².
+    pub brake_decel: f64,
+    /// Distance to keep from the obstacle, m.
+    pub margin: f64,
+    /// Command period plus ESC lag, s (the link's age is added each tick).
+    pub latency_s: f64,
+    /// The closing speed at which the `ttc` obstacle law reads as `distance`, m/s.
+    pub ttc_ref_speed: f64,
+}
+
+impl Default for GovernorParams {
+    /// 2 m/s² (a loaded RC car on a smooth floor), 0.3 m margin, 0.25 s (an ESC and drivetrain lag), 0.5 m/s.
+    fn default() -> Self {
+        Self {
+            brake_decel: 2.0,
+            margin: 0.3,
+            latency_s: 0.25,
+            ttc_ref_speed: 0.5,
+        }
+    }
+}
+
+/// The governor's limit this tick.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Governor {
+    /// Largest speed toward the obstacle, m/s.
+    pub limit: f64,
+    /// The sensor that sets it.
+    pub sensor: usize,
+    /// Its distance, m.
+    pub distance: f64,
+}
+
+/// Cosine of the widest bearing from the direction of travel a sensor may
+/// have to count for the governor (80°: side sensors do not stop the car).
+const GOVERNOR_COS: f64 = 0.173_648_18;
+
+/// The governor's limit for travel in direction `dir` (+1 forward, −1 reverse)
+/// at speed `v`, from the nearest sensor facing that way.
+pub fn governor_limit(
+    p: &GovernorParams,
+    sensors: &[RangeSensor],
+    ranges: &[f64],
+    dir: f64,
+    v: f64,
+    link_age_s: f64,
+) -> Option<Governor> {
+    let (sensor, distance) = sensors
+        .iter()
+        .zip(ranges)
+        .enumerate()
+        .filter(|(_, (s, _))| dir * s.bearing.cos() > GOVERNOR_COS)
+        .map(|(i, (_, &d))| (i, d))
+        .fold(None, |best: Option<(usize, f64)>, (i, d)| match best {
+            Some((_, bd)) if bd <= d => best,
+            _ => Some((i, d)),
+        })?;
+    let t = p.latency_s + link_age_s.max(0.0);
+    let room = (distance - p.margin - v.abs() * t).max(0.0);
+    let limit = (2.0 * p.brake_decel * room).sqrt();
+    // Nothing within the sensor's reach (f64::MAX): no limit to show.
+    limit.is_finite().then_some(Governor {
+        limit,
+        sensor,
+        distance,
+    })
 }
 
 impl Default for Config {
@@ -57,6 +136,7 @@ impl Default for Config {
             accel_at_rest: [0.0, 0.0, G],
             estimator: EstimatorParams::default(),
             arm_limits: ArmLimits::default(),
+            governor: GovernorParams::default(),
         }
     }
 }
@@ -86,6 +166,8 @@ pub struct Inputs {
     pub estop: bool,
     /// Request a reset of the e-stop this tick.
     pub reset: bool,
+    /// How old the vehicle's data is, s (the governor's latency allowance).
+    pub vehicle_age_s: f64,
 }
 
 impl Default for Inputs {
@@ -103,6 +185,7 @@ impl Default for Inputs {
             vehicle_link_up: true,
             estop: false,
             reset: false,
+            vehicle_age_s: 0.0,
         }
     }
 }
@@ -150,6 +233,8 @@ pub struct Outputs {
     pub obstacle_warning: Option<ObstacleWarning>,
     /// Dead-reckoned car state.
     pub estimate: Estimate,
+    /// The speed governor's limit, when an obstacle faces the direction of travel.
+    pub governor: Option<Governor>,
 }
 
 /// The control law with its state: supervisor, estimator, rate limiter.
@@ -277,6 +362,7 @@ impl Controller {
             at_home,
             obstacle_warning: None,
             estimate: self.estimator.estimate(),
+            governor: None,
         };
 
         if non_finite.is_some() {
@@ -327,12 +413,30 @@ impl Controller {
             zero
         };
         let f_obstacle = if use_obstacle {
-            forces::obstacle(
-                self.gains.obstacle_k,
-                &self.gains.obstacle_threshold_m,
-                &cfg.sensors[..n],
-                ranges,
-            )
+            match fb.obstacle_law {
+                ObstacleLaw::Distance => forces::obstacle(
+                    self.gains.obstacle_k,
+                    &self.gains.obstacle_threshold_m,
+                    &cfg.sensors[..n],
+                    ranges,
+                ),
+                ObstacleLaw::Ttc => {
+                    let mut felt = [f64::MAX; MAX_SENSORS];
+                    for (i, (s, &d)) in cfg.sensors[..n].iter().zip(ranges).enumerate() {
+                        felt[i] = forces::ttc_distance(
+                            d,
+                            self.v_cmd * s.bearing.cos(),
+                            cfg.governor.ttc_ref_speed,
+                        );
+                    }
+                    forces::obstacle(
+                        self.gains.obstacle_k,
+                        &self.gains.obstacle_threshold_m,
+                        &cfg.sensors[..n],
+                        &felt[..n],
+                    )
+                }
+            }
         } else {
             zero
         };
@@ -369,6 +473,29 @@ impl Controller {
                 target.v = 0.0;
             }
             self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
+            let dir = if target.v > 0.0 {
+                1.0
+            } else if target.v < 0.0 {
+                -1.0
+            } else {
+                0.0
+            };
+            if self.mode.governor && dir != 0.0 {
+                out.governor = governor_limit(
+                    &cfg.governor,
+                    &cfg.sensors[..n],
+                    ranges,
+                    dir,
+                    self.v_cmd,
+                    inputs.vehicle_age_s,
+                );
+                // Only ever toward zero, and at once: stopping is never rate limited.
+                if let Some(g) = out.governor
+                    && self.v_cmd * dir > g.limit
+                {
+                    self.v_cmd = dir * g.limit;
+                }
+            }
             out.command = VehicleCommand {
                 v: self.v_cmd,
                 steer: target.steer,

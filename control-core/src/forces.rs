@@ -47,6 +47,17 @@ pub fn obstacle(
     }
 }
 
+/// The distance the `ttc` obstacle law feels: `min(d, v_ref·d/v_closing)`,
+/// i.e. the distance at which the time to collision would be the same at
+/// `v_ref`. Receding, still or slower than `v_ref`: `d` itself (eq 12).
+pub fn ttc_distance(d: f64, v_closing: f64, v_ref: f64) -> f64 {
+    if v_closing > v_ref && v_ref > 0.0 {
+        d * (v_ref / v_closing)
+    } else {
+        d
+    }
+}
+
 /// Home spring `F_p = −K_p·(x − x_0) − K_d·ẋ` (eqs 13–14).
 pub fn home_spring(
     kp: f64,

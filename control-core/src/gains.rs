@@ -40,6 +40,18 @@ pub enum GripMode {
     AlwaysHeld,
 }
 
+/// How the obstacle spring reads the distance (`mode.feedback.obstacle_law`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObstacleLaw {
+    /// Eq 12 as the paper has it: the spring compresses by `d_th − d`.
+    #[default]
+    Distance,
+    /// Time to collision: the distance is read as `min(d, v_ref·d/v_closing)`,
+    /// so approaching faster than `v_ref` is felt earlier, creeping as eq 12.
+    Ttc,
+}
+
 /// Which force terms are applied while driving; each can be switched off alone.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -52,6 +64,9 @@ pub struct Feedback {
     pub homing: bool,
     /// Gravity and viscous feed-forward `τ_ff` (eq 8).
     pub gravity: bool,
+    /// How the obstacle spring reads the distance.
+    #[serde(default)]
+    pub obstacle_law: ObstacleLaw,
 }
 
 impl Default for Feedback {
@@ -61,12 +76,13 @@ impl Default for Feedback {
             obstacle: true,
             homing: true,
             gravity: true,
+            obstacle_law: ObstacleLaw::Distance,
         }
     }
 }
 
 /// The mode object of the API.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Mode {
     /// Handle → car mapping.
@@ -77,6 +93,27 @@ pub struct Mode {
     pub feedback: Feedback,
     /// Release detection.
     pub grip: GripMode,
+    /// The speed governor: toward an obstacle, never faster than the car can
+    /// stop from before the margin (`controller::Governor`).
+    #[serde(default = "governor_on")]
+    pub governor: bool,
+}
+
+fn governor_on() -> bool {
+    true
+}
+
+impl Default for Mode {
+    /// Joint mapping, drive disabled, every force term, grip sensor, governor on.
+    fn default() -> Self {
+        Self {
+            mapping: Mapping::default(),
+            drive: Drive::default(),
+            feedback: Feedback::default(),
+            grip: GripMode::default(),
+            governor: true,
+        }
+    }
 }
 
 /// Every live-tunable gain. Units are SI; the safe range of each is in [`Gains::RANGES`].

@@ -25,7 +25,9 @@ pub mod params;
 pub mod plausibility;
 pub mod supervisor;
 
-pub use controller::{Config, Controller, Inputs, ObstacleWarning, Outputs};
-pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
+pub use controller::{
+    Config, Controller, Governor, GovernorParams, Inputs, ObstacleWarning, Outputs,
+};
+pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode, ObstacleLaw};
 pub use mapping::{MappingSigns, VehicleCommand};
 pub use supervisor::{Input, Reason, ResetRefusal, State};

@@ -207,9 +207,20 @@ fn lost_links_command_zero() {
     }
 }
 
+/// Armed, with the paper's law alone: the speed governor would (rightly)
+/// hold a car 0.2 m from a wall at zero.
+fn armed_ungoverned() -> Controller {
+    let mut c = armed();
+    c.set_mode(Mode {
+        governor: false,
+        ..driving_mode()
+    });
+    c
+}
+
 #[test]
 fn dropped_handle_homes_with_pure_pd_and_commands_zero() {
-    let mut c = armed();
+    let mut c = armed_ungoverned();
     let mut inputs = pushed(0.5);
     inputs.acc = [3.0, 1.0, 9.81];
     inputs.ranges[0] = 0.2;
@@ -218,7 +229,7 @@ fn dropped_handle_homes_with_pure_pd_and_commands_zero() {
     assert!(held.forces.accel.iter().any(|f| f.abs() > 0.0));
     assert!(held.forces.obstacle.iter().any(|f| f.abs() > 0.0));
     for grip in [Some(false), None] {
-        let mut c = armed();
+        let mut c = armed_ungoverned();
         run(&mut c, &inputs, 300);
         let out = c.step(&Inputs { grip, ..inputs }, DT);
         assert_eq!(out.state, State::Homing);
@@ -627,4 +638,94 @@ fn a_range_sensor_the_car_stops_reporting_is_a_fault_never_a_clear_road() {
     // Every sensor back: the fault clears to Disarmed; the handle must come home.
     let out = c.step(&Inputs::default(), DT);
     assert_ne!(out.state, State::Fault);
+}
+
+#[test]
+fn the_governor_holds_the_speed_to_what_the_car_can_stop_from() {
+    let p = Config::default().governor;
+    let mut c = armed();
+    // Full throttle, clear road: the handle's speed.
+    let free = run(&mut c, &pushed(1.0), 1000);
+    assert!(free.command.v > 1.0, "{:?}", free.command);
+    assert_eq!(free.governor, None, "nothing ahead within range: no limit");
+    // A wall 0.8 m ahead: at most sqrt(2·a·(d − margin − v·t)).
+    let mut wall = pushed(1.0);
+    wall.ranges[0] = 0.8;
+    let out = run(&mut c, &wall, 5);
+    let g = out.governor.expect("a limit");
+    assert_eq!((g.sensor, g.distance), (0, 0.8));
+    let bound = (2.0 * p.brake_decel * (0.8 - p.margin)).sqrt();
+    assert!(out.command.v <= bound + 1e-9, "{} > {bound}", out.command.v);
+    assert!(out.command.v > 0.0);
+    // Within the margin: zero forward, but reversing away is free (no rear obstacle).
+    wall.ranges[0] = 0.25;
+    assert_eq!(run(&mut c, &wall, 5).command.v, 0.0);
+    let mut back = pushed(-0.5);
+    back.ranges[0] = 0.25;
+    assert!(run(&mut c, &back, 1000).command.v < -0.5);
+}
+
+#[test]
+fn reversing_toward_a_rear_obstacle_is_governed_by_the_rear_sensor() {
+    let mut c = armed();
+    let mut inputs = pushed(-0.5);
+    inputs.ranges[3] = 0.35;
+    // A side sensor nearer still does not stop the car.
+    inputs.ranges[1] = 0.1;
+    let out = run(&mut c, &inputs, 1000);
+    let g = out.governor.unwrap_or_else(|| panic!("a limit: {out:?}"));
+    assert_eq!(g.sensor, 3);
+    assert!(
+        out.command.v < 0.0 && out.command.v.abs() <= g.limit + 1e-9,
+        "{out:?}"
+    );
+    inputs.ranges[3] = 0.2;
+    assert_eq!(run(&mut c, &inputs, 5).command.v, 0.0);
+}
+
+#[test]
+fn the_governor_never_adds_speed_and_can_be_switched_off() {
+    let mut c = armed();
+    let mut slow = pushed(0.05);
+    slow.ranges[0] = 3.0;
+    let governed = run(&mut c, &slow, 1000).command.v;
+    let mut c = armed_ungoverned();
+    assert_eq!(run(&mut c, &slow, 1000).command.v, governed);
+    let mut near = pushed(1.0);
+    near.ranges[0] = 0.25;
+    assert!(run(&mut c, &near, 1000).command.v > 1.0, "off means off");
+}
+
+#[test]
+fn the_ttc_law_feels_a_fast_approach_earlier_than_a_creep() {
+    use control_core::ObstacleLaw;
+    let ttc = |c: &mut Controller| {
+        c.set_mode(Mode {
+            governor: false,
+            feedback: Feedback {
+                obstacle_law: ObstacleLaw::Ttc,
+                ..Feedback::default()
+            },
+            ..driving_mode()
+        });
+    };
+    let norm = |f: [f64; 3]| f.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // 0.6 m ahead: beyond the 0.5 m threshold, so eq 12 is silent.
+    let mut fast = pushed(1.0);
+    fast.ranges[0] = 0.6;
+    let mut c = armed_ungoverned();
+    assert_eq!(norm(run(&mut c, &fast, 1000).forces.obstacle), 0.0);
+    let mut c = armed();
+    ttc(&mut c);
+    let pushed_fast = norm(run(&mut c, &fast, 1000).forces.obstacle);
+    assert!(pushed_fast > 0.0, "approaching at >1 m/s is felt at 0.6 m");
+    let mut creep = pushed(0.03);
+    creep.ranges[0] = 0.6;
+    let mut c = armed();
+    ttc(&mut c);
+    assert_eq!(
+        norm(run(&mut c, &creep, 1000).forces.obstacle),
+        0.0,
+        "creeping is eq 12"
+    );
 }

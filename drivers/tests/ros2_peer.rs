@@ -225,6 +225,14 @@ fn link_against_a_cyclone_dds_car() {
         peer.ask("stats 0.5")["count"].as_u64() > Some(0)
     });
     assert!(link.health().reconnects >= 1);
+
+    // An IMU driver publishing g instead of m/s²: refused, the link goes down.
+    let before = link.health().implausible;
+    peer.ask("imu 50 0.0 0.0 1.0");
+    wait_for("a g-unit IMU refused", Duration::from_secs(5), || {
+        let h = link.health();
+        !h.up && h.implausible > before + 10
+    });
     drop(lp);
     link.shutdown();
     peer.kill();

@@ -224,6 +224,14 @@ pub struct VehicleConfig {
     pub link_id: u8,
     /// Which link reaches the car: our UDP protocol, or ROS 2 (`[vehicle.ros2]`).
     pub link: VehicleLinkKind,
+    /// Braking deceleration the car surely reaches, m/s² (the speed governor's).
+    pub brake_decel_m_s2: f64,
+    /// Distance the governor keeps from an obstacle, m.
+    pub stop_margin_m: f64,
+    /// The ESC's and drivetrain's lag, ms, added to the command period and the link's age.
+    pub esc_lag_ms: u64,
+    /// Closing speed at which the `ttc` obstacle law reads as `distance`, m/s.
+    pub ttc_ref_speed_m_s: f64,
     /// The ROS 2 link (`link = "ros2"`).
     pub ros2: Ros2Config,
 }
@@ -390,6 +398,10 @@ impl Default for VehicleConfig {
             insecure: false,
             link_id: 0,
             link: VehicleLinkKind::Udp,
+            brake_decel_m_s2: 2.0,
+            stop_margin_m: 0.3,
+            esc_lag_ms: 250,
+            ttc_ref_speed_m_s: 0.5,
             ros2: Ros2Config::default(),
         }
     }
@@ -704,6 +716,12 @@ impl Config {
                 100.0,
             )?;
         }
+        check_range("vehicle.brake_decel_m_s2", v.brake_decel_m_s2, 0.1, 50.0)?;
+        check_range("vehicle.stop_margin_m", v.stop_margin_m, 0.0, 10.0)?;
+        if v.esc_lag_ms > 5_000 {
+            return Err(bad("vehicle.esc_lag_ms", "must be within [0, 5000]"));
+        }
+        check_range("vehicle.ttc_ref_speed_m_s", v.ttc_ref_speed_m_s, 0.05, 10.0)?;
         self.validate_ros2()?;
         self.initial_gains()?;
         self.initial_mode(Mode::default())?;
@@ -804,6 +822,13 @@ impl Config {
             arm_limits: self.arm.limits(),
             accel_at_rest: self.vehicle.accel_at_rest,
             n_sensors: self.vehicle.sensors.len(),
+            governor: control_core::GovernorParams {
+                brake_decel: self.vehicle.brake_decel_m_s2,
+                margin: self.vehicle.stop_margin_m,
+                latency_s: 1.0 / self.vehicle.command_rate_hz
+                    + self.vehicle.esc_lag_ms as f64 / 1000.0,
+                ttc_ref_speed: self.vehicle.ttc_ref_speed_m_s,
+            },
             ..control_core::Config::default()
         };
         for (slot, sensor) in core.sensors.iter_mut().zip(&self.vehicle.sensors) {

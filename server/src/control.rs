@@ -643,6 +643,12 @@ impl Ticker {
         }
         let vehicle = self.lp.vehicle.health();
         inputs.vehicle_link_up = vehicle.up;
+        // The governor's latency allowance; a link that never spoke is down anyway.
+        inputs.vehicle_age_s = if vehicle.age_s.is_finite() {
+            vehicle.age_s
+        } else {
+            0.0
+        };
         Read {
             arm,
             vehicle,

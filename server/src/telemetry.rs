@@ -113,6 +113,7 @@ pub struct Frame {
     ranges: Vec<f64>,
     sensors: Vec<SensorView>,
     obstacle_warning: Option<control_core::ObstacleWarning>,
+    governor: Option<GovernorView>,
     grip: bool,
     grip_signal: bool,
     estop: bool,
@@ -196,6 +197,13 @@ impl Frame {
             ranges,
             sensors,
             obstacle_warning: out.obstacle_warning,
+            governor: snap.mode.governor.then(|| GovernorView {
+                limit: out.governor.map(|g| g.limit),
+                obstacle: out.governor.map(|g| GovernorObstacle {
+                    sensor: g.sensor,
+                    distance: g.distance,
+                }),
+            }),
             grip: snap.inputs.grip == Some(true),
             grip_signal: snap.inputs.grip.is_some(),
             estop: out.state == State::EStopped,
@@ -348,4 +356,22 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
             others: Utf8Bytes::from(others),
         });
     }
+}
+
+/// The speed governor in a frame: `null` when `mode.governor` is off.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct GovernorView {
+    /// Largest speed toward the obstacle, m/s; `null` when nothing faces the direction of travel.
+    limit: Option<f64>,
+    /// The obstacle that sets it.
+    obstacle: Option<GovernorObstacle>,
+}
+
+/// Which sensor sets the governor's limit, and how far it reads.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct GovernorObstacle {
+    /// Sensor index.
+    sensor: usize,
+    /// Its distance, m.
+    distance: f64,
 }

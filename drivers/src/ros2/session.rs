@@ -32,6 +32,8 @@ pub const LAST_WORDS: u8 = 3;
 pub const LAST_WORDS_GAP: Duration = Duration::from_millis(2);
 /// Most beams a scan may have (an RPLidar S2 has 3200).
 pub const MAX_BEAMS: usize = 8192;
+/// Body rate below which the car counts as still for the gravity check, rad/s.
+const GYRO_QUIET: f64 = 0.2;
 /// Largest wheel speed an odometry message may report, m/s.
 const MAX_WHEEL_SPEED: f64 = MAX_SPEED;
 
@@ -79,6 +81,9 @@ pub struct Ros2SessionConfig {
     pub scan_max_hz: f64,
     /// Most odometry or range messages per second accepted, per topic.
     pub other_max_hz: f64,
+    /// What the accelerometer reads at rest, m/s² (`vehicle.accel_at_rest`):
+    /// a still IMU whose gravity is far from its norm is refused.
+    pub accel_at_rest: [f64; 3],
 }
 
 impl Default for Ros2SessionConfig {
@@ -108,6 +113,7 @@ impl Default for Ros2SessionConfig {
             imu_max_hz: 1000.0,
             scan_max_hz: 50.0,
             other_max_hz: 200.0,
+            accel_at_rest: [0.0, 0.0, control_core::params::G],
         }
     }
 }
@@ -217,6 +223,7 @@ pub struct Ros2Session {
     estop_sent: Option<bool>,
     last_sent: Option<AckermannDrive>,
     closing: Option<(u8, Instant)>,
+    gravity_warned: bool,
 }
 
 /// The drive for what the loop asks: NaN becomes zero, an e-stop zero, the rest clamped.
@@ -279,6 +286,7 @@ impl Ros2Session {
             estop_sent: None,
             last_sent: None,
             closing: None,
+            gravity_warned: false,
         }
     }
 
@@ -316,6 +324,22 @@ impl Ros2Session {
         let acc = finite3(&m.linear_acceleration).ok_or(Refusal::Implausible)?;
         let gyro = finite3(&m.angular_velocity).ok_or(Refusal::Implausible)?;
         if acc.iter().any(|a| a.abs() > MAX_ACCEL) || gyro.iter().any(|g| g.abs() > MAX_GYRO) {
+            return Err(Refusal::Implausible);
+        }
+        // At rest (gyro quiet) the accelerometer reads gravity: an IMU driver
+        // publishing g instead of m/s² reads ~1, and is not taken as m/s².
+        let norm = |v: &[f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let g = norm(&self.cfg.accel_at_rest);
+        if norm(&gyro) < GYRO_QUIET && (norm(&acc) - g).abs() > 0.5 * g {
+            if !self.gravity_warned {
+                self.gravity_warned = true;
+                tracing::warn!(
+                    read = norm(&acc),
+                    expected = g,
+                    "the IMU at rest reads gravity far from vehicle.accel_at_rest: \
+                     is its driver publishing g instead of m/s²? Its messages are refused"
+                );
+            }
             return Err(Refusal::Implausible);
         }
         if !self.imu_rate.admit(now) {
@@ -671,6 +695,21 @@ mod tests {
         assert_eq!((h.implausible, h.foreign, h.frames), (2, 1, 0));
         assert!(s.latest(t0).is_none(), "nothing refused is acted on");
         s.handle_imu(t0, &good);
+        assert_eq!(s.health(t0).frames, 1);
+    }
+
+    #[test]
+    fn an_imu_publishing_g_is_not_taken_as_m_s2() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        s.handle_imu(t0, &imu([0.0, 0.0, 1.0]));
+        s.handle_imu(t0, &imu([0.01, -0.02, 0.98]));
+        let h = s.health(t0);
+        assert_eq!((h.implausible, h.frames, h.up), (2, 0, false));
+        // Turning hard is not "at rest": only a still IMU is checked.
+        let mut turning = imu([0.0, 0.0, 1.0]);
+        turning.angular_velocity.z = 1.0;
+        s.handle_imu(t0, &turning);
         assert_eq!(s.health(t0).frames, 1);
     }
 

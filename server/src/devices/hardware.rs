@@ -191,6 +191,7 @@ pub fn ros2_config(config: &Config) -> drivers::ros2::link::Ros2LinkConfig {
             imu_max_hz: r.imu_max_hz,
             scan_max_hz: r.scan_max_hz,
             other_max_hz: r.other_max_hz,
+            accel_at_rest: v.accel_at_rest,
         },
     }
 }

@@ -68,6 +68,11 @@ impl CarEmu {
 }
 
 impl SimRig {
+    /// The simulated car's whole true state (collisions included).
+    pub fn car_truth(&self) -> sim::car::CarTruth {
+        self.probe.get()
+    }
+
     /// The simulated UDP car endpoint's counters (`None` once killed, or on the ROS 2 car).
     pub fn car_stats(&self) -> Option<CarStats> {
         match lock(&self.endpoint).as_ref() {

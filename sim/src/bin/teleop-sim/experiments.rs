@@ -154,12 +154,15 @@ impl LetGo {
                     obstacle: false,
                     homing: true,
                     gravity: true,
+                    obstacle_law: Default::default(),
                 },
                 grip: if self.grip_sensor {
                     GripMode::Sensor
                 } else {
                     GripMode::AlwaysHeld
                 },
+                // The paper's law, which has no speed governor.
+                governor: false,
             },
             ..SimConfig::default()
         };
@@ -362,6 +365,8 @@ impl ObstacleApproach {
                     ..Feedback::default()
                 },
                 grip: GripMode::Sensor,
+                // The paper's law, which has no speed governor.
+                governor: false,
             },
             ..SimConfig::default()
         }

@@ -243,6 +243,8 @@ fn driving(
             drive: Drive::Full,
             feedback,
             grip: GripMode::Sensor,
+            // The paper's law, which has no speed governor.
+            governor: false,
         },
         ..SimConfig::default()
     };

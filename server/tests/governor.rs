@@ -1,0 +1,137 @@
+//! The speed governor on the simulator, in process: full throttle at the
+//! obstacle scene's wall stops short of it, over the UDP link and over the
+//! ROS 2 link (the latter inside a private network namespace).
+#![allow(clippy::unwrap_used)]
+
+#[path = "../../drivers/tests/ros2/support.rs"]
+mod support;
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use server::cli::{SimHuman, SimVehicle};
+use server::config::Config;
+use server::state::{HandTarget, Shared};
+
+/// One rig at a time: two simulated rigs (and DDS) on a loaded 2-core machine
+/// would starve each other's links into a false `Fault`.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// The obstacle scene's end wall, m (`sim/scenes/obstacle.toml`).
+const WALL_X: f64 = 6.3;
+
+async fn wait_for(
+    what: &str,
+    within: Duration,
+    mut cond: impl FnMut() -> bool,
+) -> Result<(), String> {
+    let deadline = Instant::now() + within;
+    while !cond() {
+        if Instant::now() > deadline {
+            return Err(format!("timed out waiting for {what}"));
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    Ok(())
+}
+
+/// Hold the hand at `target`, streamed as the dashboard does, until the task is dropped.
+fn hold(
+    shared: &Arc<Shared>,
+    target: Arc<std::sync::Mutex<[f64; 3]>>,
+) -> tokio::task::JoinHandle<()> {
+    let s = shared.clone();
+    tokio::spawn(async move {
+        let me = server::lease::Holder::Ws(999);
+        loop {
+            let now = *target.lock().unwrap();
+            if s.hand(
+                &me,
+                HandTarget {
+                    target: now,
+                    grip: true,
+                },
+            )
+            .is_err()
+            {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(33)).await;
+        }
+    })
+}
+
+async fn full_throttle_at_the_wall(vehicle: SimVehicle) {
+    // The e2e tests' relaxed timing: a loaded machine must not fake a link-down.
+    let mut config = Config::default();
+    config.control.spin_us = 0;
+    config.arm.link_timeout_ms = 1000;
+    config.vehicle.link_timeout_ms = 500;
+    server::devices::sim::align_sensors(&mut config);
+    let (devices, rig) = server::devices::sim::start_with(
+        &config,
+        SimHuman::Browser,
+        Some(Path::new("obstacle")),
+        vehicle,
+    )
+    .unwrap();
+    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+        .await
+        .unwrap();
+    let shared = g.shared.clone();
+    let target = Arc::new(std::sync::Mutex::new([0.0; 3]));
+    let _hand = hold(&shared, target.clone());
+    wait_for("driving", Duration::from_secs(20), || {
+        shared.snapshot.load().out.state == control_core::State::Driving
+    })
+    .await
+    .unwrap();
+    // The throttle joint as far as it goes forward: v_max.
+    *target.lock().unwrap() = [0.0, 0.0, shared.signs.speed * 0.6];
+    let why = || format!("{:?} {:?}", rig.car_truth(), shared.snapshot.load().out);
+    wait_for("the car fast", Duration::from_secs(10), || {
+        rig.car_truth().v > 1.0
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}: {}", why()));
+    wait_for(
+        "the car stopped at the wall",
+        Duration::from_secs(20),
+        || {
+            let t = rig.car_truth();
+            t.pose[0] > 4.0 && t.v.abs() < 0.01
+        },
+    )
+    .await
+    .unwrap_or_else(|e| panic!("{e}: {}", why()));
+    // Held there for a while more, still pushing.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let t = rig.car_truth();
+    let snap = shared.snapshot.load();
+    let params = sim::car::CarParams::default();
+    let gap = WALL_X - (t.pose[0] + params.body_center + params.radius);
+    assert_eq!(t.collisions, 0, "{vehicle:?}: it touched the wall: {t:?}");
+    assert!(gap > 0.05, "{vehicle:?}: {gap:.3} m from the wall: {t:?}");
+    assert!(t.v.abs() < 0.01, "{vehicle:?}: {t:?}");
+    let gov = snap.out.governor.expect("the governor names its limit");
+    assert_eq!(gov.sensor, 0, "the front sensor sets it");
+    assert!(gov.limit < 0.05, "{gov:?}");
+    drop(g);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_throttle_at_the_wall_stops_short_over_udp() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    full_throttle_at_the_wall(SimVehicle::Udp).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_throttle_at_the_wall_stops_short_over_ros2() {
+    let _one = ONE_AT_A_TIME.lock().await;
+    if !support::in_netns() {
+        support::rerun_in_netns("full_throttle_at_the_wall_stops_short_over_ros2");
+        return;
+    }
+    full_throttle_at_the_wall(SimVehicle::Ros2).await;
+}
