@@ -11,59 +11,13 @@ mod support;
 
 use control_core::VehicleCommand;
 use drivers::ros2::link::{Ros2LinkConfig, Ros2VehicleLink};
-use std::io::{BufRead, BufReader, Write};
 use std::net::{IpAddr, Ipv4Addr};
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Discovery plus a busy machine: generous.
 const UP_WITHIN: Duration = Duration::from_secs(20);
-
-struct Peer {
-    child: Child,
-    stdin: ChildStdin,
-    stdout: BufReader<ChildStdout>,
-}
-
-impl Peer {
-    fn start(python: &std::path::Path) -> Self {
-        let mut child = Command::new(python)
-            .arg("-u")
-            .arg(support::peer_dir().join("car_peer.py"))
-            .current_dir(support::peer_dir())
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start the Cyclone peer");
-        let stdin = child.stdin.take().expect("stdin");
-        let stdout = BufReader::new(child.stdout.take().expect("stdout"));
-        let mut p = Self {
-            child,
-            stdin,
-            stdout,
-        };
-        assert_eq!(p.read()["ready"], true);
-        p
-    }
-    fn read(&mut self) -> serde_json::Value {
-        let mut line = String::new();
-        self.stdout.read_line(&mut line).expect("peer answers");
-        serde_json::from_str(&line).unwrap_or_else(|e| panic!("peer said {line:?}: {e}"))
-    }
-    fn say(&mut self, cmd: &str) {
-        writeln!(self.stdin, "{cmd}").expect("peer listens");
-    }
-    fn ask(&mut self, cmd: &str) -> serde_json::Value {
-        self.say(cmd);
-        self.read()
-    }
-    fn kill(mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 /// Calls `send` every 10 ms, as the control loop would.
 struct Loop {
@@ -121,7 +75,7 @@ fn link_against_a_cyclone_dds_car() {
         support::rerun_in_netns("link_against_a_cyclone_dds_car");
         return;
     }
-    let mut peer = Peer::start(&python);
+    let mut peer = support::Peer::start(&python);
     let mut cfg = Ros2LinkConfig {
         interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
         ..Ros2LinkConfig::default()
@@ -216,7 +170,7 @@ fn link_against_a_cyclone_dds_car() {
 
     // A restarted car is a new participant: picked up without restarting the link.
     peer.kill();
-    let mut peer = Peer::start(&python);
+    let mut peer = support::Peer::start(&python);
     peer.ask("imu 50 0.0 0.0 9.81");
     wait_for("link up after the car restarted", UP_WITHIN, || {
         link.health().up && link.latest().is_some_and(|r| r.value.acc[0] == 0.0)

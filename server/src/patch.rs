@@ -5,7 +5,7 @@
 //! mode fields too, so every 422 has one shape.
 
 use control_core::params::MAX_SENSORS;
-use control_core::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
+use control_core::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode, ObstacleLaw};
 use serde_json::{Map, Value};
 
 fn err(field: impl Into<String>, reason: impl Into<String>) -> GainError {
@@ -122,6 +122,10 @@ pub fn mode(current: &Mode, patch: &Value) -> Result<Mode, Vec<GainError>> {
             "drive" => choice::<Drive>(k, v, "disabled, steer_only, full").map(|x| m.drive = x),
             "grip" => choice::<GripMode>(k, v, "sensor, always_held").map(|x| m.grip = x),
             "feedback" => feedback(&mut m.feedback, v),
+            "governor" => v
+                .as_bool()
+                .map(|b| m.governor = b)
+                .ok_or_else(|| err(k, format!("must be true or false, got {v}"))),
             _ => Err(err(k, "unknown field")),
         };
         if let Err(e) = result {
@@ -150,6 +154,10 @@ fn feedback(fb: &mut Feedback, v: &Value) -> Result<(), GainError> {
         .ok_or_else(|| err("feedback", "must be an object of booleans"))?;
     for (key, v) in map {
         let field = format!("feedback.{key}");
+        if key == "obstacle_law" {
+            fb.obstacle_law = choice::<ObstacleLaw>(&field, v, "distance, ttc")?;
+            continue;
+        }
         let slot = match key.as_str() {
             "acceleration" => &mut fb.acceleration,
             "obstacle" => &mut fb.obstacle,
@@ -256,6 +264,28 @@ mod tests {
         assert_eq!(e[0].field, "feedback.wind");
         let e = mode(&Mode::default(), &json!({"mapping": "polar"})).unwrap_err();
         assert_eq!(e[0].field, "mapping");
+    }
+
+    #[test]
+    fn mode_takes_the_governor_and_the_obstacle_law() {
+        let m = mode(
+            &Mode::default(),
+            &json!({"governor": false, "feedback": {"obstacle_law": "ttc"}}),
+        )
+        .unwrap();
+        assert!(!m.governor);
+        assert_eq!(m.feedback.obstacle_law, control_core::ObstacleLaw::Ttc);
+        // What GET /api/mode shows is accepted back whole (the dashboard sends it so).
+        let whole = serde_json::to_value(Mode::default()).unwrap();
+        assert_eq!(mode(&m, &whole).unwrap(), Mode::default());
+        let e = mode(
+            &Mode::default(),
+            &json!({"feedback": {"obstacle_law": "sonar"}}),
+        )
+        .unwrap_err();
+        assert_eq!(e[0].field, "feedback.obstacle_law");
+        let e = mode(&Mode::default(), &json!({"governor": 1})).unwrap_err();
+        assert_eq!(e[0].field, "governor");
     }
 
     #[test]

@@ -299,8 +299,11 @@ function renderStatus() {
   if (w && typeof w === 'object') {
     const s = sensors[w.sensor];
     const name = s ? sensorName(s.bearing) : null;
+    // The speed governor's cap toward it, when it is on and something faces the way of travel.
+    const g = f.governor;
+    const cap = g && Number.isFinite(g.limit) ? ` · governor ≤ ${fmt(g.limit, 2)} m/s` : '';
     $('obstacle-detail').textContent =
-      `sensor S${w.sensor}${name ? ` (${name.where}, ${name.deg}°)` : ''} at ${fmt(w.distance, 2)} m — threshold ${fmt(w.threshold, 2)} m`;
+      `sensor S${w.sensor}${name ? ` (${name.where}, ${name.deg}°)` : ''} at ${fmt(w.distance, 2)} m — threshold ${fmt(w.threshold, 2)} m${cap}`;
   }
   $('banner-obstacle').hidden = !w;
 

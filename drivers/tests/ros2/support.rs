@@ -2,8 +2,9 @@
 //! a test re-runs itself inside a private network namespace.
 #![allow(dead_code)]
 
+use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
-use std::process::Command;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 /// The directory of the Python peer scripts.
 pub fn peer_dir() -> PathBuf {
@@ -84,4 +85,54 @@ fn is_root() -> bool {
                 .map(|l| l.split_whitespace().nth(1) == Some("0"))
         })
         .unwrap_or(false)
+}
+
+/// The Cyclone DDS car (`car_peer.py`), driven line by line.
+pub struct Peer {
+    child: Child,
+    stdin: ChildStdin,
+    stdout: BufReader<ChildStdout>,
+}
+
+impl Peer {
+    /// Start it and wait for `ready`.
+    pub fn start(python: &std::path::Path) -> Self {
+        let mut child = Command::new(python)
+            .arg("-u")
+            .arg(peer_dir().join("car_peer.py"))
+            .current_dir(peer_dir())
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start the Cyclone peer");
+        let stdin = child.stdin.take().expect("stdin");
+        let stdout = BufReader::new(child.stdout.take().expect("stdout"));
+        let mut p = Self {
+            child,
+            stdin,
+            stdout,
+        };
+        assert_eq!(p.read()["ready"], true);
+        p
+    }
+    /// Its next answer.
+    pub fn read(&mut self) -> serde_json::Value {
+        let mut line = String::new();
+        self.stdout.read_line(&mut line).expect("peer answers");
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("peer said {line:?}: {e}"))
+    }
+    /// Send a command line.
+    pub fn say(&mut self, cmd: &str) {
+        writeln!(self.stdin, "{cmd}").expect("peer listens");
+    }
+    /// Send a command line and read the answer.
+    pub fn ask(&mut self, cmd: &str) -> serde_json::Value {
+        self.say(cmd);
+        self.read()
+    }
+    /// Kill it (a car that dies without a word).
+    pub fn kill(mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
