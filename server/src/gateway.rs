@@ -112,6 +112,7 @@ pub async fn start(
             flags,
             metrics,
             stopper: devices.stopper,
+            scan: devices.scan,
             settings: Settings { gains, mode },
             epoch,
             sim,

@@ -115,6 +115,8 @@ pub struct Shared {
     pub settings: tokio::sync::Mutex<Settings>,
     /// Zeroes the car and the arm from outside the loop.
     pub stopper: Stopper,
+    /// The car's lidar, if its link has one (read at the telemetry rate).
+    pub scan: Option<crate::devices::ScanSource>,
     /// The car's sensors.
     pub sensors: Vec<SensorConfig>,
     /// Configured loop rate, Hz.
@@ -158,6 +160,8 @@ pub struct SharedParts {
     pub epoch: Instant,
     /// The simulated rig (`--sim`).
     pub sim: Option<Arc<dyn SimControl>>,
+    /// The car's lidar, if its link has one.
+    pub scan: Option<crate::devices::ScanSource>,
     /// The address the HTTP server is bound to.
     pub listen: std::net::SocketAddr,
     /// What the HTTP server tolerates (the WebSocket cap among it).
@@ -191,6 +195,7 @@ impl Shared {
             geometry: config.core_config().geometry,
             telemetry_hz: config.server.telemetry_hz,
             sim: parts.sim,
+            scan: parts.scan,
             epoch: parts.epoch,
             rates: Mutex::new(Rates::default()),
             hand_watch: Mutex::new(HandWatch::default()),

@@ -114,6 +114,9 @@ pub struct Frame {
     sensors: Vec<SensorView>,
     obstacle_warning: Option<control_core::ObstacleWarning>,
     governor: Option<GovernorView>,
+    /// Lidar returns `[bearing, range]`, decimated; absent when the car has no lidar.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scan: Option<Vec<[f32; 2]>>,
     grip: bool,
     grip_signal: bool,
     estop: bool,
@@ -204,6 +207,7 @@ impl Frame {
                     distance: g.distance,
                 }),
             }),
+            scan: shared.scan.as_ref().and_then(|s| s()),
             grip: snap.inputs.grip == Some(true),
             grip_signal: snap.inputs.grip.is_some(),
             estop: out.state == State::EStopped,

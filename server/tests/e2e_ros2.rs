@@ -57,6 +57,13 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
         .unwrap();
     // The sim car's four sonars and its lidar both feed the ranges.
     assert_eq!(up["ranges"].as_array().map(Vec::len), Some(4), "{up}");
+    // The scan reaches the dashboard, decimated to what a canvas needs.
+    let scanned = ws
+        .until("a lidar scan in the telemetry", |f| f["scan"].is_array())
+        .await
+        .unwrap();
+    let n = scanned["scan"].as_array().map_or(0, Vec::len);
+    assert!((100..=180).contains(&n), "{n} points");
 
     arm_and_push(&mut ws, 0.2).await;
     ws.until("the simulated car moving", |f| num(&f["true_speed"]) > 0.1)

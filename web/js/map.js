@@ -130,6 +130,17 @@ export class MapView {
       });
     }
 
+    // lidar returns (ROS 2 link): points around where the car really is.
+    if (f && Array.isArray(f.scan)) {
+      const at = truth || pose;
+      ctx.fillStyle = 'rgba(255,203,107,.8)';
+      for (const p of f.scan) {
+        if (!Array.isArray(p) || p.length < 2 || !Number.isFinite(p[1])) continue;
+        const a = at[2] + p[0];
+        ctx.fillRect(X(at[0] + Math.cos(a) * p[1]) - 1, Y(at[1] + Math.sin(a) * p[1]) - 1, 2.5, 2.5);
+      }
+    }
+
     const car = (p, fill, stroke, dashed) => {
       ctx.save();
       ctx.translate(X(p[0]), Y(p[1]));

@@ -14,7 +14,9 @@ use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
 use crate::config::Config;
-use crate::devices::{ArmLink, ArmSample, CarSample, Devices, LinkHealth, Stopper, VehicleLink};
+use crate::devices::{
+    ArmLink, ArmSample, CarSample, Devices, LinkHealth, ScanSource, Stopper, VehicleLink,
+};
 use crate::metrics::{DropReason, RxDropped};
 
 pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
@@ -209,20 +211,27 @@ pub enum CarHandle {
 pub fn connect_with(arm: ArmLinkConfig, car: CarHandle) -> std::io::Result<Devices> {
     let arm = Arc::new(SerialArmLink::spawn(arm)?);
     let a = arm.clone();
-    let (vehicle, zero): (Box<dyn VehicleLink>, Box<dyn Fn() + Send + Sync>) = match car {
+    type Zero = Box<dyn Fn() + Send + Sync>;
+    let (vehicle, zero, scan): (Box<dyn VehicleLink>, Zero, Option<ScanSource>) = match car {
         CarHandle::Udp(c) => {
             let z = c.clone();
             (
                 Box::new(UdpCar(c)),
                 Box::new(move || z.send(VehicleCommand::ZERO, true)),
+                None,
             )
         }
         #[cfg(feature = "ros2")]
         CarHandle::Ros2(c) => {
-            let z = c.clone();
+            let (z, l) = (c.clone(), c.clone());
+            let scan: ScanSource = Arc::new(move || {
+                l.scan()
+                    .map(|s| crate::devices::decimate(&s.points, crate::devices::SCAN_POINTS))
+            });
             (
                 Box::new(Ros2Car(c)),
                 Box::new(move || z.send(VehicleCommand::ZERO, true)),
+                Some(scan),
             )
         }
     };
@@ -234,6 +243,7 @@ pub fn connect_with(arm: ArmLinkConfig, car: CarHandle) -> std::io::Result<Devic
         arm: Box::new(SerialArm(arm)),
         vehicle,
         stopper,
+        scan,
     })
 }
 

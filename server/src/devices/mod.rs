@@ -106,6 +106,27 @@ pub trait VehicleLink: Send {
 /// (e-stop fast path, panic hook, shutdown). Must not block for long.
 pub type Stopper = Arc<dyn Fn() + Send + Sync>;
 
+/// Most lidar points a telemetry frame carries (what a canvas needs).
+pub const SCAN_POINTS: usize = 180;
+
+/// The newest lidar scan as `[bearing rad, range m]` points, at most
+/// [`SCAN_POINTS`] (read by the telemetry task, never by the loop).
+pub type ScanSource = Arc<dyn Fn() -> Option<Vec<[f32; 2]>> + Send + Sync>;
+
+/// `points` cut to at most `max`: each kept point is the nearest return of
+/// its run of neighbours, so decimation never hides an obstacle.
+pub fn decimate(points: &[(f32, f32)], max: usize) -> Vec<[f32; 2]> {
+    let k = points.len().div_ceil(max.max(1)).max(1);
+    points
+        .chunks(k)
+        .filter_map(|c| {
+            c.iter()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|&(b, r)| [b, r])
+        })
+        .collect()
+}
+
 /// The links the loop runs on, plus the out-of-band zeroing path.
 pub struct Devices {
     /// Arm link.
@@ -114,6 +135,8 @@ pub struct Devices {
     pub vehicle: Box<dyn VehicleLink>,
     /// Zeroes both links from outside the loop.
     pub stopper: Stopper,
+    /// The car's lidar, when its link has one (the ROS 2 link).
+    pub scan: Option<ScanSource>,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground
@@ -200,5 +223,25 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(err.contains("built without the simulator"), "{err}");
+    }
+}
+
+#[cfg(test)]
+mod scan_tests {
+    use super::*;
+
+    #[test]
+    fn decimation_keeps_the_nearest_return_of_each_run() {
+        let points: Vec<(f32, f32)> = (0..360).map(|i| (i as f32, 5.0)).collect();
+        let mut near = points.clone();
+        near[100].1 = 0.4;
+        let d = decimate(&near, SCAN_POINTS);
+        assert_eq!(d.len(), 180);
+        assert!(
+            d.contains(&[100.0, 0.4]),
+            "the obstacle survives decimation"
+        );
+        assert_eq!(decimate(&points[..10], SCAN_POINTS).len(), 10);
+        assert!(decimate(&[], SCAN_POINTS).is_empty());
     }
 }
