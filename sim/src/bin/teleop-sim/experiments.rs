@@ -299,6 +299,10 @@ pub struct ObstacleApproach {
     pub push_rad: f64,
     /// Obstacle term on.
     pub obstacle: bool,
+    /// How the obstacle term reads the distance (eq 12, or time to collision).
+    pub obstacle_law: control_core::ObstacleLaw,
+    /// The speed governor (not in the paper).
+    pub governor: bool,
     /// Front-sonar warning distance, m.
     pub threshold_m: f64,
     /// Length of the run, s.
@@ -314,6 +318,8 @@ impl Default for ObstacleApproach {
             signs: MappingSigns::PAPER,
             push_rad: 0.1,
             obstacle: true,
+            obstacle_law: control_core::ObstacleLaw::Distance,
+            governor: false,
             threshold_m: 1.0,
             duration: 30.0,
             seed: 1,
@@ -362,11 +368,12 @@ impl ObstacleApproach {
                 drive: Drive::Full,
                 feedback: Feedback {
                     obstacle: self.obstacle,
+                    obstacle_law: self.obstacle_law,
                     ..Feedback::default()
                 },
                 grip: GripMode::Sensor,
-                // The paper's law, which has no speed governor.
-                governor: false,
+                // Off by default: the paper's law has no speed governor.
+                governor: self.governor,
             },
             ..SimConfig::default()
         }
@@ -493,5 +500,47 @@ mod tests {
         let r = short(15.0, 5.0, 0.0, false);
         assert!(r.converged, "{r:?}");
         assert!(r.settle_time_s.unwrap() < 5.0);
+    }
+
+    /// Fig 7 held (consistent signs): eq 12, the time-to-collision law, and
+    /// eq 12 with the governor, side by side; the table in
+    /// `docs/paper-reproduction.md` is this test's output (`--nocapture`).
+    #[test]
+    fn fig7_hold_distance_ttc_and_governor() {
+        use control_core::ObstacleLaw;
+        println!(
+            "| push (rad) | law | farthest x (m) | closest front range (m) | contact ticks | max v (m/s) |"
+        );
+        println!("|---|---|---|---|---|---|");
+        for push in [0.1, 0.15, 0.25] {
+            let run = |law, governor| {
+                ObstacleApproach {
+                    signs: MappingSigns::CONSISTENT_WITH_R,
+                    push_rad: push,
+                    obstacle_law: law,
+                    governor,
+                    ..ObstacleApproach::default()
+                }
+                .run()
+                .unwrap()
+            };
+            let d = run(ObstacleLaw::Distance, false);
+            let t = run(ObstacleLaw::Ttc, false);
+            let g = run(ObstacleLaw::Distance, true);
+            for (name, r) in [
+                ("distance (eq 12)", d),
+                ("ttc", t),
+                ("distance + governor", g),
+            ] {
+                println!(
+                    "| {push} | {name} | {:.2} | {:.2} | {} | {:.2} |",
+                    r.max_x_m, r.min_front_range_m, r.collisions, r.max_speed_mps
+                );
+            }
+            // The ttc spring acts earlier: the car gets no closer than with eq 12.
+            assert!(t.max_x_m <= d.max_x_m + 1e-6, "push {push}: {t:?} vs {d:?}");
+            // The governor keeps it off the wall whatever the push.
+            assert_eq!(g.collisions, 0, "push {push}: {g:?}");
+        }
     }
 }
