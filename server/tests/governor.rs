@@ -87,34 +87,54 @@ async fn full_throttle_at_the_wall(vehicle: SimVehicle) {
     })
     .await
     .unwrap();
-    // The throttle joint as far as it goes forward: v_max.
-    *target.lock().unwrap() = [0.0, 0.0, shared.signs.speed * 0.6];
+    // The throttle joint as far as it goes forward: v_max. A loaded machine
+    // can starve the hand's stream past its 0.5 s dead-man (the supervisor
+    // then homes and disarms); the driver then does what a person would:
+    // back home, grip, push again.
+    let push = [0.0, 0.0, shared.signs.speed * 0.6];
     let why = || format!("{:?} {:?}", rig.car_truth(), shared.snapshot.load().out);
-    wait_for("the car fast", Duration::from_secs(10), || {
-        rig.car_truth().v > 1.0
-    })
-    .await
-    .unwrap_or_else(|e| panic!("{e}: {}", why()));
-    wait_for(
-        "the car stopped at the wall",
-        Duration::from_secs(20),
-        || {
-            let t = rig.car_truth();
-            t.pose[0] > 4.0 && t.v.abs() < 0.01
-        },
-    )
-    .await
-    .unwrap_or_else(|e| panic!("{e}: {}", why()));
-    // Held there for a while more, still pushing.
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let t = rig.car_truth();
+    let driving = || shared.snapshot.load().out.state == control_core::State::Driving;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut fast = false;
+    let stopped_at_the_wall = loop {
+        assert!(
+            Instant::now() < deadline,
+            "{vehicle:?}: never stopped at the wall: {}",
+            why()
+        );
+        if !driving() {
+            *target.lock().unwrap() = [0.0; 3];
+            wait_for("driving again", Duration::from_secs(20), driving)
+                .await
+                .unwrap_or_else(|e| panic!("{e}: {}", why()));
+        }
+        *target.lock().unwrap() = push;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let t = rig.car_truth();
+        fast |= t.v > 1.0;
+        // Held there a while, still pushing, and still driving.
+        if t.pose[0] > 4.0 && t.v.abs() < 0.01 && driving() {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            if driving() {
+                break rig.car_truth();
+            }
+        }
+    };
+    assert!(
+        fast,
+        "{vehicle:?}: full throttle never got the car over 1 m/s"
+    );
+    let t = stopped_at_the_wall;
     let snap = shared.snapshot.load();
     let params = sim::car::CarParams::default();
     let gap = WALL_X - (t.pose[0] + params.body_center + params.radius);
     assert_eq!(t.collisions, 0, "{vehicle:?}: it touched the wall: {t:?}");
     assert!(gap > 0.05, "{vehicle:?}: {gap:.3} m from the wall: {t:?}");
     assert!(t.v.abs() < 0.01, "{vehicle:?}: {t:?}");
-    let gov = snap.out.governor.expect("the governor names its limit");
+    let gov = snap
+        .out
+        .governor
+        .unwrap_or_else(|| panic!("{vehicle:?}: the governor names its limit: {:?}", snap.out));
     assert_eq!(gov.sensor, 0, "the front sensor sets it");
     assert!(gov.limit < 0.05, "{gov:?}");
     drop(g);
