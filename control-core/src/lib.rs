@@ -27,7 +27,9 @@ pub mod passivity;
 pub mod plausibility;
 pub mod supervisor;
 
-pub use controller::{Config, Controller, Inputs, ObstacleWarning, Outputs};
-pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode};
+pub use controller::{
+    Config, Controller, Governor, GovernorParams, Inputs, ObstacleWarning, Outputs,
+};
+pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode, ObstacleLaw};
 pub use mapping::{MappingSigns, VehicleCommand};
 pub use supervisor::{ArmMotorFault, Input, MotorFault, Reason, ResetRefusal, State};

@@ -47,6 +47,17 @@ fn delay_ms(s: &str) -> Result<f64, String> {
     }
 }
 
+/// Which link the simulated car speaks (`--sim-vehicle`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum SimVehicle {
+    /// Our authenticated UDP protocol on loopback.
+    #[default]
+    Udp,
+    /// ROS 2 over DDS on loopback only: the simulated car is a ROS 2 node on
+    /// F1TENTH's topics, with a lidar (needs the `ros2` feature, on by default).
+    Ros2,
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
@@ -62,6 +73,9 @@ pub struct Cli {
     /// two emulated Roboclaws).
     #[arg(long, value_enum, default_value_t = SimArm::Teensy)]
     pub sim_arm: SimArm,
+    /// Which link the simulated car speaks.
+    #[arg(long, value_enum, default_value_t = SimVehicle::Udp)]
+    pub sim_vehicle: SimVehicle,
     /// Scene file (walls and boxes) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,

@@ -115,6 +115,10 @@ pub struct Frame {
     ranges: Vec<f64>,
     sensors: Vec<SensorView>,
     obstacle_warning: Option<control_core::ObstacleWarning>,
+    governor: Option<GovernorView>,
+    /// Lidar returns `[bearing, range]`, decimated; absent when the car has no lidar.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scan: Option<Vec<[f32; 2]>>,
     grip: bool,
     grip_signal: bool,
     estop: bool,
@@ -201,6 +205,14 @@ impl Frame {
             ranges,
             sensors,
             obstacle_warning: out.obstacle_warning,
+            governor: snap.mode.governor.then(|| GovernorView {
+                limit: out.governor.map(|g| g.limit),
+                obstacle: out.governor.map(|g| GovernorObstacle {
+                    sensor: g.sensor,
+                    distance: g.distance,
+                }),
+            }),
+            scan: shared.scan.as_ref().and_then(|s| s()),
             grip: snap.inputs.grip == Some(true),
             grip_signal: snap.inputs.grip.is_some(),
             estop: out.state == State::EStopped,
@@ -364,4 +376,22 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
             others: Utf8Bytes::from(others),
         });
     }
+}
+
+/// The speed governor in a frame: `null` when `mode.governor` is off.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct GovernorView {
+    /// Largest speed toward the obstacle, m/s; `null` when nothing faces the direction of travel.
+    limit: Option<f64>,
+    /// The obstacle that sets it.
+    obstacle: Option<GovernorObstacle>,
+}
+
+/// Which sensor sets the governor's limit, and how far it reads.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct GovernorObstacle {
+    /// Sensor index.
+    sensor: usize,
+    /// Its distance, m.
+    distance: f64,
 }

@@ -23,6 +23,7 @@ pub mod delay;
 pub mod emu;
 pub mod human;
 pub mod letgo;
+pub mod lidar;
 pub mod plant;
 pub mod rc;
 pub mod scene;

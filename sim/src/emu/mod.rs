@@ -10,11 +10,14 @@
 //! - [`roboclaw`]: Roboclaw motor controllers on a pty (packet serial, several multi-dropped on one
 //!   line, replies paced at the line's baud).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
+//! - `ros2car` (feature `ros2`): the car as a ROS 2 node on F1TENTH's topics, over DDS.
 
 pub mod car;
 pub mod firmware;
 pub mod relay;
 pub mod roboclaw;
+#[cfg(feature = "ros2")]
+pub mod ros2car;
 
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};

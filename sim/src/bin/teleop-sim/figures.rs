@@ -263,6 +263,8 @@ fn driving(
                 ..feedback
             },
             grip: GripMode::Sensor,
+            // The paper's law, which has no speed governor.
+            governor: false,
         },
         ..SimConfig::default()
     };

@@ -45,6 +45,8 @@ fn run(accel: f64, seed: u64) -> Result<Vec<Sample>, String> {
                 ..Feedback::default()
             },
             grip: GripMode::Sensor,
+            // The paper's experiments run without the governor it did not have.
+            governor: false,
         },
         rc_throttle: Some(RcThrottle::default()),
         ..SimConfig::default()
