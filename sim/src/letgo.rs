@@ -185,12 +185,27 @@ pub struct Trial {
     pub near_m: f64,
 }
 
-/// What a [`Trial`] measured.
+/// One release of the handle: where it happened and how far the car went after it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ReleaseStop {
+    /// Simulated time of the release, s (from the start of the input).
+    pub at_s: f64,
+    /// Car speed then, m/s.
+    pub speed_mps: f64,
+    /// Distance driven from the release until the car first stopped (or the hand gripped again), m.
+    pub distance_m: f64,
+    /// The car stopped before the hand gripped again or the run ended.
+    pub stopped: bool,
+}
+
+/// What a [`Trial`] measured.
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Outcome {
     /// From the final release on.
     #[serde(flatten)]
     pub released: Released,
+    /// Every release, those in the input and the final one, in order.
+    pub stops: Vec<ReleaseStop>,
     /// Largest haptic force over the whole input and after it, N.
     pub peak_force_n: f64,
     /// Time any range sensor read under `near_m`, s (whole run).
@@ -241,6 +256,10 @@ impl Trial {
         let (mut peak, mut near_ticks, mut releases) = (0.0f64, 0u64, 0u32);
         let mut i = 0;
         let mut prev_grip = None;
+        let mut stops: Vec<ReleaseStop> = Vec::new();
+        // The release being followed: its index in `stops` and the odometer then.
+        let mut open: Option<(usize, f64)> = None;
+        let mut last_grip = true;
         let n = (end / sim.dt()).round().max(0.0) as u64;
         for _ in 0..n {
             let t = sim.time();
@@ -259,8 +278,28 @@ impl Trial {
             } else {
                 ([0.0; 3], false)
             };
+            let released_now = last_grip && !grip && t >= lead;
             hand.set(offset, grip);
             let s = sim.step();
+            if released_now {
+                open = Some((stops.len(), s.car.odometer));
+                stops.push(ReleaseStop {
+                    at_s: (t - lead).max(0.0),
+                    speed_mps: s.car.v,
+                    distance_m: 0.0,
+                    stopped: false,
+                });
+            } else if let Some((k, odo)) = open {
+                let stop = &mut stops[k];
+                stop.distance_m = s.car.odometer - odo;
+                if grip && t < release_at {
+                    open = None;
+                } else if s.car.v.abs() < STOP_SPEED {
+                    stop.stopped = true;
+                    open = None;
+                }
+            }
+            last_grip = grip;
             metrics.observe(&s);
             peak = peak.max(norm(s.forces.total));
             if s.ranges[..s.n_ranges].iter().any(|r| *r < self.near_m) {
@@ -269,6 +308,7 @@ impl Trial {
         }
         Ok(Outcome {
             released: metrics.finish(self.settle_margin),
+            stops,
             peak_force_n: peak,
             near_obstacle_s: near_ticks as f64 * sim.dt(),
             releases_in_input: releases,

@@ -3,6 +3,7 @@
 //! ```text
 //! teleop-sim letgo --kp 15 --kd 0.5 --accel 20 [--grip-sensor] [--json] [--signs paper|consistent]
 //! teleop-sim figures --out docs/figures [--signs paper|consistent]
+//! teleop-sim replay FILE.mcap [--gains '{"kp": 10}'] [--json] [--scene indoor] [--seed 1]
 //! ```
 //!
 //! Usage errors and bad values exit with code 2, other failures with 1.
@@ -11,6 +12,7 @@
 //! - `experiments`: the let-go experiment of the paper's §III.C and its measurements.
 //! - `figures`: the paper's Figs 4–11, the convergence sweep and the summary table.
 //! - `svg`: hand-written SVG line plots and heat maps.
+//! - `replay`: a gateway recording (MCAP) played back with its gains or others.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use control_core::{Config, Gains, MappingSigns};
@@ -19,6 +21,7 @@ use std::process::ExitCode;
 
 mod experiments;
 mod figures;
+mod replay;
 mod svg;
 
 use experiments::{LetGo, LetGoResult};
@@ -53,6 +56,33 @@ enum Command {
     /// sweeps, and summary.md with every gain set of the paper, with and
     /// without the grip sensor.
     Figures(FiguresArgs),
+    /// Play a gateway recording (MCAP, `--record DIR`) back through the simulator.
+    ///
+    /// The recorded handle trajectory and grip drive the simulated arm and car
+    /// with the recorded gains and, with --gains, with those merged over them;
+    /// the hand lets go at the end. Reports, for each: the stop distance after
+    /// each release, the peak force, the time near obstacles (a range under
+    /// 0.5 m), and the final release's figures. Deterministic for a given file,
+    /// scene and seed.
+    Replay(ReplayArgs),
+}
+
+#[derive(Args, Debug)]
+struct ReplayArgs {
+    /// The recording (a torn file reads up to its last complete chunk).
+    file: PathBuf,
+    /// Gains to compare, a JSON object merged over the recorded ones, e.g. '{"kp": 10, "kd": 2}'.
+    #[arg(long)]
+    gains: Option<String>,
+    /// Print one JSON object on stdout instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Scene: `indoor` (default, shipped), `obstacle`, or a .toml/.json file.
+    #[arg(long, default_value = "indoor", value_parser = scene)]
+    scene: Scene,
+    /// Seed of the car's IMU and range-sensor noise.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1)]
+    seed: u64,
 }
 
 /// Which way the handle drives forward and steers left (spec §3).
@@ -243,10 +273,100 @@ fn letgo(a: LetGoArgs) -> ExitCode {
     }
 }
 
+fn replay_cmd(a: ReplayArgs) -> ExitCode {
+    let rec = match replay::load(&a.file) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let candidate = match a
+        .gains
+        .as_deref()
+        .map(|g| replay::merge_gains(&rec.gains, g))
+    {
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+        Some(Ok(g)) => Some(g),
+        None => None,
+    };
+    let recorded = match replay::run(&rec, rec.gains, &a.scene, a.seed) {
+        Ok(o) => o,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let other = match candidate.map(|g| replay::run(&rec, g, &a.scene, a.seed)) {
+        Some(Err(e)) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+        Some(Ok(o)) => Some(o),
+        None => None,
+    };
+    let input_s = rec.input.last().map_or(0.0, |h| h.t);
+    if a.json {
+        let v = serde_json::json!({
+            "file": a.file.display().to_string(),
+            "torn": rec.torn,
+            "messages": rec.messages,
+            "input_s": input_s,
+            "recorded_gains": rec.gains,
+            "recorded": recorded,
+            "gains": candidate,
+            "candidate": other,
+        });
+        println!("{v}");
+        return ExitCode::SUCCESS;
+    }
+    println!(
+        "{}: {:.1} s of input, {} messages{}",
+        a.file.display(),
+        input_s,
+        rec.messages,
+        if rec.torn {
+            " (torn: read to its last complete chunk)"
+        } else {
+            ""
+        }
+    );
+    let cols: Vec<(&str, &sim::letgo::Outcome)> = std::iter::once(("recorded gains", &recorded))
+        .chain(other.as_ref().map(|o| ("--gains", o)))
+        .collect();
+    let settle = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.2} s"));
+    for (name, o) in &cols {
+        println!("\n{name}:");
+        for (i, s) in o.stops.iter().enumerate() {
+            println!(
+                "  release {} at {:.2} s, {:.2} m/s: stopped after {:.3} m{}",
+                i + 1,
+                s.at_s,
+                s.speed_mps,
+                s.distance_m,
+                if s.stopped { "" } else { " (had not stopped)" }
+            );
+        }
+        println!("  peak force         {:.2} N", o.peak_force_n);
+        println!("  near obstacles     {:.2} s", o.near_obstacle_s);
+        println!(
+            "  final stop         {:.3} m, settle {}",
+            o.released.stop_distance_m,
+            settle(o.released.settle_time_s)
+        );
+        println!("  converged          {}", o.released.converged);
+    }
+    ExitCode::SUCCESS
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Letgo(a) => letgo(a),
+        Command::Replay(a) => replay_cmd(a),
         Command::Figures(a) => {
             let opts = FigureOptions {
                 duration: a.duration,
