@@ -892,7 +892,7 @@ mod tests {
     }
 
     #[test]
-    fn a_write_error_stops_recording_with_a_warning() {
+    fn a_full_disk_is_an_error_that_says_so() {
         // /dev/full accepts the open and fails every write with ENOSPC.
         let file = File::options().write(true).open("/dev/full").unwrap();
         let st = Arc::new(Status::default());
@@ -945,6 +945,47 @@ mod tests {
         });
         let file = rec.status.view().file.unwrap();
         assert!(std::fs::metadata(&file).unwrap().len() > 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn files_rotate_by_size_and_each_closes_complete() {
+        let dir = std::env::temp_dir().join(format!("rec-rotate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut c = ctx(Some(dir.clone()));
+        // A few kB per file (the configuration refuses less than 1 MB; the
+        // writer does not care).
+        c.config.rotate_mb = 0.02;
+        let rec = spawn(c).unwrap();
+        wait_for("recording", || rec.status.active());
+        let mut tick = Tick {
+            t: 0.0,
+            inputs: Inputs::default(),
+            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
+            wheel_speed: None,
+            car_frames: 0,
+        };
+        let until = Instant::now() + Duration::from_secs(10);
+        while rec.status.view().files < 3 {
+            assert!(Instant::now() < until, "{:?}", rec.status.view());
+            tick.t += 0.001;
+            tick.car_frames += 1;
+            rec.tap.push(Item::Tick(tick));
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        rec.status.request(false);
+        wait_for("stopped", || !rec.status.active());
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert!(files.len() >= 3, "{files:?}");
+        // The rotated files were finished: each ends with the MCAP magic.
+        for f in &files[..files.len() - 1] {
+            let bytes = std::fs::read(f).unwrap();
+            assert!(bytes.ends_with(b"\x89MCAP0\r\n"), "{f:?} not closed");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

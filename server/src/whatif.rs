@@ -114,7 +114,10 @@ pub fn live(
     let ranges: Vec<(f64, f64, f64)> = sensors
         .iter()
         .enumerate()
-        .map(|(i, s)| (s.bearing, snap.inputs.ranges[i], s.max_range))
+        .map(|(i, s)| {
+            let r = snap.inputs.ranges.get(i).copied().unwrap_or(f64::INFINITY);
+            (s.bearing, r, s.max_range)
+        })
         .collect();
     let nearest = ranges
         .iter()
