@@ -251,7 +251,8 @@ async fn post_record(
     tracing::info!(%who, on, "recording requested");
     // The writer acts within 100 ms; answer with what it did.
     let until = Instant::now() + std::time::Duration::from_secs(2);
-    while s.record.active() != on && s.record.view().warning.is_none() && Instant::now() < until {
+    // `on` in the view is whether a file is open: after a stop, once it is closed.
+    while s.record.view().on != on && s.record.view().warning.is_none() && Instant::now() < until {
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     }
     Ok(Json(json!(s.record.view())))

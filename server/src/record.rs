@@ -64,7 +64,7 @@ pub enum Item {
 /// What the dashboard and `/api/record` show.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct StatusView {
-    /// A file is being written.
+    /// A file is open (after a stop, false once it is closed).
     pub on: bool,
     /// The file being written.
     pub file: Option<String>,
@@ -86,7 +86,10 @@ pub struct StatusView {
 #[derive(Debug, Default)]
 pub struct Status {
     want: AtomicBool,
+    /// The loop queues ticks.
     active: AtomicBool,
+    /// A file is open (still true while a stopping writer drains and closes it).
+    open: AtomicBool,
     dropped: AtomicU64,
     messages: AtomicU64,
     bytes: AtomicU64,
@@ -122,7 +125,7 @@ impl Status {
     pub fn view(&self) -> StatusView {
         let d = lock(&self.detail);
         StatusView {
-            on: self.active(),
+            on: self.open.load(Ordering::Acquire),
             file: d.file.as_ref().map(|p| p.display().to_string()),
             bytes: self.bytes.load(Ordering::Relaxed),
             duration_s: d.started.map_or(0.0, |s| s.elapsed().as_secs_f64()),
@@ -720,6 +723,7 @@ impl Writer {
                 }
                 self.session = Some(s);
                 self.st.files.fetch_add(1, Ordering::Relaxed);
+                self.st.open.store(true, Ordering::Release);
                 self.st.active.store(true, Ordering::Release);
                 self.st.changed(false, format!("recording to {path}"));
             }
@@ -747,6 +751,7 @@ impl Writer {
             }
         }
         lock(&self.st.detail).started = None;
+        self.st.open.store(false, Ordering::Release);
     }
 
     /// The next file of the same session.
@@ -819,6 +824,7 @@ impl Writer {
 
     fn give_up(&mut self, msg: String) {
         self.st.active.store(false, Ordering::Release);
+        self.st.open.store(false, Ordering::Release);
         self.st.want.store(false, Ordering::Release);
         // What the loop queued meanwhile has nowhere to go.
         while self.rx.try_recv().is_ok() {}
@@ -974,7 +980,7 @@ mod tests {
             std::thread::sleep(Duration::from_micros(200));
         }
         rec.status.request(false);
-        wait_for("stopped", || !rec.status.active());
+        wait_for("closed", || !rec.status.view().on);
         let mut files: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().path())
