@@ -28,6 +28,25 @@ impl SimHuman {
     }
 }
 
+/// What drives the simulated arm's motors (`--sim-arm`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum SimArm {
+    /// The Teensy firmware's own drivers.
+    #[default]
+    Teensy,
+    /// Two emulated Roboclaws multi-dropped on a second pty, the firmware streaming encoders only.
+    Roboclaw,
+}
+
+fn delay_ms(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if (0.0..=2000.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("must be within [0, 2000] ms, got {s}"))
+    }
+}
+
 /// teleop-gateway: haptic arm ↔ RC car, with a REST + WebSocket API and a dashboard.
 #[derive(Clone, Debug, Parser)]
 #[command(name = "teleop-gateway", version, about)]
@@ -39,9 +58,18 @@ pub struct Cli {
     /// Who holds the simulated handle.
     #[arg(long, value_enum, default_value_t = SimHuman::Browser)]
     pub sim_human: SimHuman,
+    /// What drives the simulated arm's motors (`roboclaw`: `[arm] motors = "roboclaw"` against
+    /// two emulated Roboclaws).
+    #[arg(long, value_enum, default_value_t = SimArm::Teensy)]
+    pub sim_arm: SimArm,
     /// Scene file (walls and boxes) for the simulated world.
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,
+    /// Delay every datagram to and from the simulated car this long each
+    /// way, ms (0–2000): a slow wifi link to feel in the dashboard. The
+    /// vehicle protocol's 100 ms timers hold up to about 45 ms.
+    #[arg(long, value_name = "MS", allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
+    pub sim_delay_ms: f64,
     /// Configuration file (see docs/config.md); defaults apply without one.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,

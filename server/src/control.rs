@@ -668,6 +668,7 @@ impl Ticker {
         }
         let arm = self.lp.arm.health();
         inputs.arm_link_up = arm.up;
+        inputs.arm_motor_fault = self.lp.arm.motor_fault();
         if let Some(c) = self.lp.vehicle.latest() {
             inputs.acc = c.acc;
             inputs.gyro = c.gyro;
@@ -677,6 +678,7 @@ impl Ticker {
         }
         let vehicle = self.lp.vehicle.health();
         inputs.vehicle_link_up = vehicle.up;
+        inputs.vehicle_rtt_s = vehicle.rtt_s;
         Read {
             arm,
             vehicle,

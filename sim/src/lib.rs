@@ -10,6 +10,8 @@
 //! - [`simulation`]: arm + hand + car + `control_core::Controller` in virtual time.
 //! - [`letgo`]: what a release does, measured; trials that play a hand input and let go
 //!   (the gateway's what-if, `teleop-sim replay`).
+//! - [`delay`]: a link that delivers late (telemetry and commands), with jitter.
+//! - [`rc`]: an RC transmitter's scripted throttle (the paper's §IV run).
 //!
 //! This library is the physics and the protocol emulators only, what the
 //! gateway's `--sim` links. The paper's experiments, figures and SVG plots
@@ -17,9 +19,11 @@
 
 pub mod arm;
 pub mod car;
+pub mod delay;
 pub mod emu;
 pub mod human;
 pub mod letgo;
 pub mod plant;
+pub mod rc;
 pub mod scene;
 pub mod simulation;

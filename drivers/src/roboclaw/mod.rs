@@ -14,6 +14,7 @@
 //!  14   set serial timeout       u8 (×100 ms, 0 = off)  ack
 //!  16   read encoder M1          —                      i32 count | u8 status
 //!  17   read encoder M2          —                      i32 count | u8 status
+//!  21   read firmware version    —                      text (≤ 48 B, ends "\n\0")
 //!  24   read main battery        —                      u16 (×0.1 V)
 //!  32   duty M1                  i16 (±32767)           ack
 //!  33   duty M2                  i16                    ack
@@ -25,6 +26,7 @@
 //! (serial timeout and the S3 E-stop input).
 
 pub mod client;
+pub mod motors;
 
 use crate::crc::{crc16_xmodem, crc16_xmodem_update};
 use thiserror::Error;
@@ -77,7 +79,12 @@ pub enum Request {
     DutyM1M2(i16, i16),
     /// 90: status bits.
     ReadStatus,
+    /// 21: firmware version, a text of up to 48 bytes ending `\n\0`.
+    ReadVersion,
 }
+
+/// Longest version text a Roboclaw sends (its `\n\0` included).
+pub const VERSION_MAX: usize = 48;
 
 /// A Roboclaw's answer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -95,6 +102,23 @@ pub enum Reply {
     MainBattery(u16),
     /// `STATUS_*` bits.
     Status(u32),
+    /// Firmware version text (without its `\n\0`), `len` bytes of `text`.
+    Version {
+        /// The bytes, zero-padded.
+        text: [u8; VERSION_MAX],
+        /// How many are the text.
+        len: u8,
+    },
+}
+
+impl Reply {
+    /// A version reply carrying `s` (cut to fit, `\n\0` not included).
+    pub fn version(s: &str) -> Self {
+        let mut text = [0; VERSION_MAX];
+        let n = s.len().min(VERSION_MAX - 2);
+        text[..n].copy_from_slice(&s.as_bytes()[..n]);
+        Reply::Version { text, len: n as u8 }
+    }
 }
 
 /// What went wrong on a Roboclaw exchange.
@@ -133,6 +157,7 @@ impl Request {
             Request::DutyM2(_) => 33,
             Request::DutyM1M2(..) => 34,
             Request::ReadStatus => 90,
+            Request::ReadVersion => 21,
         }
     }
 
@@ -155,9 +180,10 @@ impl Request {
         }
     }
 
-    /// Bytes of the reply on the wire.
+    /// Bytes of the reply on the wire (for [`Request::ReadVersion`], the longest it can be).
     pub const fn reply_len(&self) -> usize {
         match self {
+            Request::ReadVersion => VERSION_MAX + 2,
             Request::ReadEncoderM1 | Request::ReadEncoderM2 => 5 + 2,
             Request::ReadMainBattery => 2 + 2,
             Request::ReadStatus => 4 + 2,
@@ -177,7 +203,21 @@ const fn write_data_len(cmd: u8) -> Option<usize> {
 }
 
 const fn is_read(cmd: u8) -> bool {
-    matches!(cmd, 16 | 17 | 24 | 90)
+    matches!(cmd, 16 | 17 | 21 | 24 | 90)
+}
+
+/// Whether `bytes` hold the whole reply to `req` (a version ends at its `\n\0` and CRC).
+pub fn reply_complete(req: &Request, bytes: &[u8]) -> bool {
+    match req {
+        Request::ReadVersion => {
+            bytes.len() >= VERSION_MAX + 2
+                || bytes
+                    .windows(2)
+                    .position(|w| w == [b'\n', 0])
+                    .is_some_and(|i| bytes.len() >= i + 2 + 2)
+        }
+        _ => bytes.len() >= req.reply_len(),
+    }
 }
 
 fn check_addr(addr: u8) -> Result<(), RoboclawError> {
@@ -210,7 +250,11 @@ pub fn encode_request(addr: u8, req: &Request, out: &mut Vec<u8>) -> Result<(), 
 
 /// Parse the complete reply to `req` sent to `addr`.
 pub fn parse_reply(addr: u8, req: &Request, bytes: &[u8]) -> Result<Reply, RoboclawError> {
-    if bytes.len() != req.reply_len() {
+    let fits = match req {
+        Request::ReadVersion => (4..=req.reply_len()).contains(&bytes.len()),
+        _ => bytes.len() == req.reply_len(),
+    };
+    if !fits {
         return Err(RoboclawError::Length);
     }
     if req.is_write() {
@@ -230,6 +274,17 @@ pub fn parse_reply(addr: u8, req: &Request, bytes: &[u8]) -> Result<Reply, Roboc
             status: data[4],
         },
         Request::ReadMainBattery => Reply::MainBattery(u16::from_be_bytes([data[0], data[1]])),
+        Request::ReadVersion => {
+            let Some(body) = data.strip_suffix(b"\n\0") else {
+                return Err(RoboclawError::Length);
+            };
+            let mut text = [0; VERSION_MAX];
+            text[..body.len()].copy_from_slice(body);
+            Reply::Version {
+                text,
+                len: body.len() as u8,
+            }
+        }
         _ => Reply::Status(u32::from_be_bytes([data[0], data[1], data[2], data[3]])),
     })
 }
@@ -248,6 +303,10 @@ pub fn encode_reply(addr: u8, req: &Request, reply: &Reply, out: &mut Vec<u8>) {
         }
         Reply::MainBattery(v) => out.extend_from_slice(&v.to_be_bytes()),
         Reply::Status(s) => out.extend_from_slice(&s.to_be_bytes()),
+        Reply::Version { text, len } => {
+            out.extend_from_slice(&text[..usize::from(len).min(VERSION_MAX - 2)]);
+            out.extend_from_slice(b"\n\0");
+        }
         Reply::Ack => {}
     }
     let crc = crc16_xmodem_update(crc16_xmodem(&[addr, req.command()]), &out[start..]);
@@ -277,24 +336,35 @@ pub struct RequestStats {
 /// Device-side streaming decoder of requests (the emulator's half of the protocol).
 ///
 /// Packet serial has no delimiter: a packet is known by its address byte and
-/// its command's length. A bad packet is dropped whole; a partial packet is
-/// dropped by [`RequestDecoder::gap`] when the line goes quiet, as the device
-/// does after its inter-byte timeout.
+/// its command's length. On a shared (multi-drop) line every packet to any
+/// address 0x80…0x87 is framed by its command's length, and only those to
+/// this device's address are acted on: skipping another device's packet a
+/// byte at a time could find this address inside its data and answer a
+/// packet never sent here (`DutyM1` to 0x81 with duty −32752 is
+/// `81 20 80 10 24 E3`, whose `80 10` reads as ReadEncoderM1 to 0x80).
+/// A bad packet is dropped whole; a partial packet is dropped by
+/// [`RequestDecoder::gap`] when the line goes quiet, as the device does
+/// after its inter-byte timeout. A packet with a command this decoder does
+/// not know has no known length: the decoder waits for the gap before it
+/// trusts an address byte again.
 #[derive(Clone, Debug)]
 pub struct RequestDecoder {
     address: u8,
     buf: [u8; 8],
     len: usize,
+    /// Inside a packet of unknown length: ignore bytes until the next gap.
+    lost: bool,
     stats: RequestStats,
 }
 
 impl RequestDecoder {
-    /// A decoder for the device at `address` (requests to other addresses are skipped).
+    /// A decoder for the device at `address` (requests to other addresses are framed and ignored).
     pub fn new(address: u8) -> Self {
         Self {
             address,
             buf: [0; 8],
             len: 0,
+            lost: false,
             stats: RequestStats::default(),
         }
     }
@@ -307,11 +377,16 @@ impl RequestDecoder {
     /// The line was quiet: forget any partial packet.
     pub fn gap(&mut self) {
         self.len = 0;
+        self.lost = false;
     }
 
-    /// Feed one byte; returns a request when it completes a valid one.
+    /// Feed one byte; returns a request when it completes a valid one to this address.
     pub fn push(&mut self, b: u8) -> Option<Request> {
-        if self.len == 0 && b != self.address {
+        if self.lost {
+            self.stats.skipped += 1;
+            return None;
+        }
+        if self.len == 0 && !(ADDR_MIN..=ADDR_MAX).contains(&b) {
             self.stats.skipped += 1;
             return None;
         }
@@ -320,29 +395,40 @@ impl RequestDecoder {
         if self.len < 2 {
             return None;
         }
-        let cmd = self.buf[1];
-        if is_read(cmd) {
+        let (addr, cmd) = (self.buf[0], self.buf[1]);
+        let ours = addr == self.address;
+        let total = if is_read(cmd) {
+            2
+        } else if let Some(n) = write_data_len(cmd) {
+            2 + n + 2
+        } else {
+            // Unknown command: its length is unknown, so nothing after it can be framed.
+            self.stats.skipped += 2;
             self.len = 0;
+            self.lost = true;
+            return None;
+        };
+        if self.len < total {
+            return None;
+        }
+        self.len = 0;
+        if !ours {
+            self.stats.skipped += total as u64;
+            return None;
+        }
+        let p = &self.buf[..total];
+        if total == 2 {
             self.stats.requests += 1;
             return Some(match cmd {
                 16 => Request::ReadEncoderM1,
                 17 => Request::ReadEncoderM2,
+                21 => Request::ReadVersion,
                 24 => Request::ReadMainBattery,
                 _ => Request::ReadStatus,
             });
         }
-        let Some(n) = write_data_len(cmd) else {
-            self.stats.skipped += 2;
-            self.len = 0;
-            return None;
-        };
-        if self.len < 2 + n + 2 {
-            return None;
-        }
-        self.len = 0;
-        let p = &self.buf[..2 + n + 2];
-        let crc = u16::from_be_bytes([p[2 + n], p[3 + n]]);
-        if crc16_xmodem(&p[..2 + n]) != crc {
+        let crc = u16::from_be_bytes([p[total - 2], p[total - 1]]);
+        if crc16_xmodem(&p[..total - 2]) != crc {
             self.stats.crc_errors += 1;
             return None;
         }
@@ -482,6 +568,65 @@ mod tests {
             .filter_map(|b| d.push(*b))
             .collect();
         assert_eq!(got, [Request::DutyM2(9)]);
+    }
+
+    #[test]
+    fn on_a_shared_line_another_devices_packet_is_never_read_as_ours() {
+        // The defect found against the vendor's library: DutyM1(-32752) to 0x81.
+        let p = wire(0x81, &Request::DutyM1(-32752));
+        assert_eq!(p, [0x81, 0x20, 0x80, 0x10, 0x24, 0xE3]);
+        let mut d80 = RequestDecoder::new(0x80);
+        let mut d81 = RequestDecoder::new(0x81);
+        let mut stream = p.clone();
+        stream.extend(wire(0x80, &Request::ReadStatus));
+        let got80: Vec<_> = stream.iter().filter_map(|b| d80.push(*b)).collect();
+        let got81: Vec<_> = stream.iter().filter_map(|b| d81.push(*b)).collect();
+        assert_eq!(
+            got80,
+            [Request::ReadStatus],
+            "0x80 answers only its own packet"
+        );
+        assert_eq!(got81, [Request::DutyM1(-32752)]);
+        // Every duty value, to either device, next to the other's packets.
+        for v in (i16::MIN..=i16::MAX).step_by(7) {
+            let mut s = wire(0x81, &Request::DutyM1M2(v, v.wrapping_neg()));
+            s.extend(wire(0x81, &Request::DutyM2(v)));
+            s.extend(wire(0x80, &Request::ReadEncoderM2));
+            let got: Vec<_> = s.iter().filter_map(|b| d80.push(*b)).collect();
+            assert_eq!(got, [Request::ReadEncoderM2], "duty {v}");
+        }
+        // An unknown command leaves the line unframeable until the gap.
+        let mut d = RequestDecoder::new(0x80);
+        for b in [0x81, 0x30, 0x80, 0x10] {
+            assert_eq!(d.push(b), None);
+        }
+        d.gap();
+        assert_eq!(d.push(0x80), None);
+        assert_eq!(d.push(0x10), Some(Request::ReadEncoderM1));
+    }
+
+    #[test]
+    fn version_replies_end_at_their_newline_and_zero() {
+        let req = Request::ReadVersion;
+        assert_eq!(wire(0x80, &req), [0x80, 21]);
+        let mut out = Vec::new();
+        encode_reply(
+            0x80,
+            &req,
+            &Reply::version("USB Roboclaw 2x7a v4.1.34"),
+            &mut out,
+        );
+        assert_eq!(out.len(), 25 + 2 + 2);
+        assert!(!reply_complete(&req, &out[..out.len() - 1]));
+        assert!(reply_complete(&req, &out));
+        assert_eq!(
+            parse_reply(0x80, &req, &out),
+            Ok(Reply::version("USB Roboclaw 2x7a v4.1.34"))
+        );
+        assert_eq!(parse_reply(0x81, &req, &out), Err(RoboclawError::Crc));
+        let mut d = RequestDecoder::new(0x80);
+        assert_eq!(d.push(0x80), None);
+        assert_eq!(d.push(21), Some(Request::ReadVersion));
     }
 
     #[test]

@@ -19,8 +19,8 @@
 
 use super::auth::{Key, NONCE_LEN, SessionKeys};
 use super::{
-    Body, CMD_ESTOP, CarCommand, Header, Heartbeat, MAX_SPEED, MAX_STEER, Packet, PacketError,
-    Telemetry, encode, parse,
+    Body, CMD_ESTOP, CarCommand, Heartbeat, MAX_SPEED, MAX_STEER, PacketError, Telemetry, parse,
+    seal,
 };
 use crate::health::{HealthTracker, LinkHealth, SeqFilter, SeqVerdict};
 use control_core::VehicleCommand;
@@ -86,12 +86,29 @@ struct Established {
     alive_at: Instant,
 }
 
-/// A peer heartbeat waiting to be echoed.
+/// A peer heartbeat waiting to be echoed (both ends).
 #[derive(Clone, Copy, Debug)]
-struct Echo {
-    seq: u32,
-    time_us: u64,
-    at: Instant,
+pub(crate) struct Echo {
+    pub(crate) seq: u32,
+    pub(crate) time_us: u64,
+    pub(crate) at: Instant,
+}
+
+impl Echo {
+    /// The heartbeat to send at `now`: the echo of `last` with how long it was held here.
+    pub(crate) fn heartbeat(last: Option<Echo>, now: Instant) -> Heartbeat {
+        match last {
+            Some(e) => Heartbeat {
+                echo_seq: e.seq,
+                echo_time_us: e.time_us,
+                hold_us: now
+                    .saturating_duration_since(e.at)
+                    .as_micros()
+                    .min(u128::from(u32::MAX)) as u32,
+            },
+            None => Heartbeat::default(),
+        }
+    }
 }
 
 /// The gateway's side of the link; see the module doc.
@@ -110,6 +127,8 @@ pub struct GatewaySession {
     last_sent: Option<CarCommand>,
     rtt: Option<Duration>,
     seeking: Option<[u8; NONCE_LEN]>,
+    /// When the current seeking period began (its length is at least one round trip).
+    seek_started: Instant,
     next_hello: Instant,
     handshake_seq: u32,
     session: Option<Established>,
@@ -164,6 +183,7 @@ impl GatewaySession {
             last_sent: None,
             rtt: None,
             seeking: None,
+            seek_started: now,
             next_hello: now,
             handshake_seq: 0,
             session: None,
@@ -252,17 +272,7 @@ impl GatewaySession {
     /// Take in one datagram from `from` that arrived at `now`.
     pub fn handle_datagram(&mut self, now: Instant, from: SocketAddr, data: &[u8]) {
         if let Err(reason) = self.accept(now, from, data) {
-            let c = self.tracker.counters_mut();
-            match reason {
-                Refusal::Foreign => c.foreign += 1,
-                Refusal::Framing => c.framing_errors += 1,
-                Refusal::Malformed => c.malformed += 1,
-                Refusal::Forged => c.forged += 1,
-                Refusal::Replayed => c.replayed += 1,
-                Refusal::Unauthenticated => c.unauthenticated += 1,
-                Refusal::Stale => c.stale += 1,
-                Refusal::Implausible => c.implausible += 1,
-            }
+            reason.count(self.tracker.counters_mut());
         }
     }
 
@@ -290,11 +300,15 @@ impl GatewaySession {
                 self.old_sessions.rotate_right(1);
                 self.old_sessions[0] = old.keys.id;
             }
+            // The first telemetry needs one more round trip (our first command
+            // opens the session at the car): a slow link gets that long on top
+            // of the timeout before the session counts as quiet.
+            let round_trip = now.saturating_duration_since(self.seek_started);
             self.session = Some(Established {
                 keys,
                 seq_out: 0,
                 rx: SeqFilter::default(),
-                alive_at: now,
+                alive_at: now + round_trip,
             });
             self.seeking = None;
             self.tracker.set_connected(true);
@@ -340,8 +354,13 @@ impl GatewaySession {
                     time_us: frame.header.time_us,
                     at: now,
                 });
-                if h.echo_seq != 0 {
-                    let sent = self.epoch + Duration::from_micros(h.echo_time_us);
+                // The echoed time is ours, but it came over the wire: an absurd
+                // one (beyond the clock's range, or in the future) is ignored.
+                let sent = self
+                    .epoch
+                    .checked_add(Duration::from_micros(h.echo_time_us))
+                    .filter(|&t| h.echo_seq != 0 && t <= now);
+                if let Some(sent) = sent {
                     let held = Duration::from_micros(u64::from(h.hold_us));
                     self.rtt = Some(now.saturating_duration_since(sent).saturating_sub(held));
                 }
@@ -379,17 +398,7 @@ impl GatewaySession {
             }
             if now >= self.next_hb {
                 self.next_hb = next_on_grid(self.next_hb, self.heartbeat_period, now);
-                let hb = match self.echo {
-                    Some(e) => Heartbeat {
-                        echo_seq: e.seq,
-                        echo_time_us: e.time_us,
-                        hold_us: now
-                            .saturating_duration_since(e.at)
-                            .as_micros()
-                            .min(u128::from(u32::MAX)) as u32,
-                    },
-                    None => Heartbeat::default(),
-                };
+                let hb = Echo::heartbeat(self.echo, now);
                 return self.send_in_session(now, Body::Heartbeat(hb), buf);
             }
         }
@@ -400,23 +409,20 @@ impl GatewaySession {
                     let mut n = [0u8; NONCE_LEN];
                     self.rng.fill_bytes(&mut n);
                     self.seeking = Some(n);
+                    self.seek_started = now;
                     self.next_hello = now;
                     n
                 }
             };
             if now >= self.next_hello {
                 self.next_hello = now + self.cfg.hello_interval;
-                self.handshake_seq = self.handshake_seq.wrapping_add(1);
-                let p = Packet {
-                    header: Header {
-                        link_id: self.cfg.link_id,
-                        session: 0,
-                        seq: self.handshake_seq,
-                        time_us: self.time_us(now),
-                    },
-                    body: Body::Hello { nonce_g: nonce },
-                };
-                encode(&p, &self.key, buf);
+                seal(
+                    (self.cfg.link_id, 0, self.time_us(now)),
+                    &mut self.handshake_seq,
+                    Body::Hello { nonce_g: nonce },
+                    &self.key,
+                    buf,
+                );
                 self.tracker.counters_mut().sent += 1;
                 return Some(self.peer);
             }
@@ -443,17 +449,13 @@ impl GatewaySession {
     ) -> Option<SocketAddr> {
         let time_us = self.time_us(now);
         let s = self.session.as_mut()?;
-        s.seq_out = s.seq_out.wrapping_add(1);
-        let p = Packet {
-            header: Header {
-                link_id: self.cfg.link_id,
-                session: s.keys.id,
-                seq: s.seq_out,
-                time_us,
-            },
+        seal(
+            (self.cfg.link_id, s.keys.id, time_us),
+            &mut s.seq_out,
             body,
-        };
-        encode(&p, &s.keys.g2c, buf);
+            &s.keys.g2c,
+            buf,
+        );
         self.tracker.counters_mut().sent += 1;
         Some(self.peer)
     }
@@ -484,7 +486,7 @@ impl GatewaySession {
 }
 
 /// The next deadline on a fixed grid after `now`; deadlines missed in a stall are skipped, not burst.
-fn next_on_grid(prev: Instant, period: Duration, now: Instant) -> Instant {
+pub(crate) fn next_on_grid(prev: Instant, period: Duration, now: Instant) -> Instant {
     let next = prev + period;
     if next <= now { now + period } else { next }
 }
@@ -500,6 +502,22 @@ pub(crate) enum Refusal {
     Unauthenticated,
     Stale,
     Implausible,
+}
+
+impl Refusal {
+    /// Add one to the counter of this reason.
+    pub(crate) fn count(self, c: &mut LinkHealth) {
+        *match self {
+            Self::Foreign => &mut c.foreign,
+            Self::Framing => &mut c.framing_errors,
+            Self::Malformed => &mut c.malformed,
+            Self::Forged => &mut c.forged,
+            Self::Replayed => &mut c.replayed,
+            Self::Unauthenticated => &mut c.unauthenticated,
+            Self::Stale => &mut c.stale,
+            Self::Implausible => &mut c.implausible,
+        } += 1;
+    }
 }
 
 impl From<PacketError> for Refusal {

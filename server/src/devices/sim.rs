@@ -2,6 +2,8 @@
 //!
 //! ```text
 //!  sim::HeldArm (arm + hand) ◄── sim::emu::Firmware ══ pty ══ drivers ArmLink ──┐
+//!     ▲ (--sim-arm roboclaw: duties from)                                       │
+//!     └─ sim::emu::RoboclawEmu ×2 ══ pty (multi-drop) ══ drivers RoboclawMotors ─┤
 //!                                                                               ├─ control loop
 //!  sim::Car (+ scene)        ◄── sim::emu::CarEndpoint ◄─ UDP 127.0.0.1 ─► drivers VehicleLink ─┘
 //! ```
@@ -20,8 +22,11 @@ use drivers::vehicle::auth::Key;
 use serde_json::Value;
 use sim::arm::ArmParams;
 use sim::car::{Car, CarParams, CarProbe};
+use sim::delay::LinkDelay;
 use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
+use sim::emu::relay::DelayRelay;
+use sim::emu::roboclaw::{RoboclawBusConfig, RoboclawConfig, RoboclawDriven, RoboclawEmu};
 use sim::human::{Demo, ExternalHand, HandParams, Human, Script};
 use sim::scene::Scene;
 use sim::simulation::HeldArm;
@@ -29,7 +34,7 @@ use sim::simulation::HeldArm;
 use super::hardware;
 use super::{Devices, SimControl};
 use crate::cli::SimHuman;
-use crate::config::{Config, SensorConfig};
+use crate::config::{Config, Motors, SensorConfig};
 use crate::state::HandTarget;
 
 /// The simulated arm and car: owns the emulators the drivers talk to, and
@@ -44,9 +49,18 @@ pub struct SimRig {
     endpoint: Mutex<Option<CarEndpoint>>,
     /// Serves the pty the arm driver reads; kept for as long as the rig.
     _firmware: Firmware,
+    /// The emulated Roboclaws, when they drive the arm (`--sim-arm roboclaw`).
+    roboclaws: Option<RoboclawEmu>,
+    /// The slow network to the car (`--sim-delay-ms`), if any.
+    _relay: Option<DelayRelay>,
 }
 
 impl SimRig {
+    /// The emulated Roboclaws, when they drive the arm (`--sim-arm roboclaw`).
+    pub fn roboclaws(&self) -> Option<&RoboclawEmu> {
+        self.roboclaws.as_ref()
+    }
+
     /// The simulated car endpoint's counters (`None` once killed).
     pub fn car_stats(&self) -> Option<CarStats> {
         lock(&self.endpoint).as_ref().map(CarEndpoint::stats)
@@ -169,6 +183,27 @@ pub fn start_via(
     scene: Option<&Path>,
     via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
 ) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    start_inner(config, human, scene, via, 0.0)
+}
+
+/// As [`start`], with every datagram to and from the car held `delay_ms`
+/// each way by a UDP relay (`--sim-delay-ms`: a slow wifi hop to feel).
+pub fn start_delayed(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    delay_ms: f64,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
+    start_inner(config, human, scene, Ok, delay_ms)
+}
+
+fn start_inner(
+    config: &Config,
+    human: SimHuman,
+    scene: Option<&Path>,
+    via: impl FnOnce(SocketAddr) -> anyhow::Result<SocketAddr>,
+    delay_ms: f64,
+) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     let scene = match scene {
         Some(path) => load_scene(path).map_err(|e| anyhow::anyhow!("--sim-scene: {e}"))?,
         None => Scene::indoor(),
@@ -194,8 +229,40 @@ pub fn start_via(
             q_home: config.arm.q_home,
         },
     );
-    let firmware = Firmware::spawn(arm, FirmwareConfig::default())
-        .context("starting the arm firmware emulator")?;
+    // `[arm] motors = "roboclaw"` (`--sim-arm roboclaw`): two (or as configured) emulated
+    // Roboclaws on one pty drive the arm; the firmware streams its encoders and grip.
+    let rc = &config.arm.roboclaw;
+    let (firmware, roboclaws) = if config.arm.motors == Motors::Roboclaw {
+        let emu = RoboclawEmu::spawn_bus(RoboclawBusConfig {
+            devices: rc
+                .addresses
+                .iter()
+                .map(|&address| RoboclawConfig {
+                    address,
+                    ..RoboclawConfig::default()
+                })
+                .collect(),
+            baud: rc.baud,
+            link_path: None,
+        })
+        .context("starting the Roboclaw emulators")?;
+        let joints = std::array::from_fn(|i| {
+            let m2 = rc.joint_motor[i].eq_ignore_ascii_case("m2");
+            (
+                rc.joint_address[i],
+                usize::from(m2),
+                f64::from(rc.joint_sign[i]),
+            )
+        });
+        let plant = RoboclawDriven::new(arm, emu.probe(), joints);
+        let fw = Firmware::spawn(plant, FirmwareConfig::default())
+            .context("starting the arm firmware emulator")?;
+        (fw, Some(emu))
+    } else {
+        let fw = Firmware::spawn(arm, FirmwareConfig::default())
+            .context("starting the arm firmware emulator")?;
+        (fw, None)
+    };
     let pty = firmware
         .path()
         .context("the firmware emulator has no pty")?;
@@ -213,12 +280,29 @@ pub fn start_via(
     )
     .context("starting the car endpoint")?;
     let car_addr = via(endpoint.local_addr())?;
+    let relay = if delay_ms > 0.0 {
+        let delay = LinkDelay {
+            delay_s: delay_ms * 1e-3,
+            ..LinkDelay::default()
+        };
+        Some(DelayRelay::spawn(car_addr, delay).context("starting the --sim-delay-ms relay")?)
+    } else {
+        None
+    };
+    let car_addr = relay.as_ref().map_or(car_addr, DelayRelay::local_addr);
 
     let mut vehicle = hardware::vehicle_config(config, car_addr, key);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
-    let devices = hardware::connect(hardware::arm_config(config, &pty), vehicle)
+    let motors = roboclaws.as_ref().map(|e| rc.motors_config(e.path()));
+    let devices = hardware::connect_with(hardware::arm_config(config, &pty), motors, vehicle)
         .context("connecting the drivers to the emulators")?;
-    tracing::info!(pty = %pty.display(), car = %car_addr, scene = %scene.name, "simulated arm and car started");
+    tracing::info!(
+        pty = %pty.display(),
+        roboclaws = ?roboclaws.as_ref().map(RoboclawEmu::path),
+        car = %car_addr,
+        scene = %scene.name,
+        "simulated arm and car started"
+    );
 
     let rig = SimRig {
         human,
@@ -227,6 +311,8 @@ pub fn start_via(
         hand: matches!(human, SimHuman::Browser).then_some(external),
         endpoint: Mutex::new(Some(endpoint)),
         _firmware: firmware,
+        roboclaws,
+        _relay: relay,
     };
     Ok((devices, Arc::new(rig)))
 }

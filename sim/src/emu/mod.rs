@@ -4,13 +4,16 @@
 //! `drivers` from the device's side over a real pseudo-terminal or UDP
 //! socket, and drives a plant from [`crate::plant`].
 //!
-//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog); its rules
-//!   are the sans-IO [`firmware::session`], the pty thread only its adapter.
-//! - [`roboclaw`]: a Roboclaw motor controller on a pty (packet serial).
+//! - [`firmware`]: the Teensy arm firmware on a pty (1 kHz, 50 ms command watchdog): the
+//!   `arm-firmware` crate itself on a simulated arm ([`firmware::session`]), the pty thread only
+//!   its host adapter.
+//! - [`roboclaw`]: Roboclaw motor controllers on a pty (packet serial, several multi-dropped on one
+//!   line, replies paced at the line's baud).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
 
 pub mod car;
 pub mod firmware;
+pub mod relay;
 pub mod roboclaw;
 
 use std::io;
