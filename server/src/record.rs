@@ -64,7 +64,7 @@ pub enum Item {
 /// What the dashboard and `/api/record` show.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct StatusView {
-    /// A file is being written.
+    /// A file is open (after a stop, false once it is closed).
     pub on: bool,
     /// The file being written.
     pub file: Option<String>,
@@ -86,7 +86,10 @@ pub struct StatusView {
 #[derive(Debug, Default)]
 pub struct Status {
     want: AtomicBool,
+    /// The loop queues ticks.
     active: AtomicBool,
+    /// A file is open (still true while a stopping writer drains and closes it).
+    open: AtomicBool,
     dropped: AtomicU64,
     messages: AtomicU64,
     bytes: AtomicU64,
@@ -122,7 +125,7 @@ impl Status {
     pub fn view(&self) -> StatusView {
         let d = lock(&self.detail);
         StatusView {
-            on: self.active(),
+            on: self.open.load(Ordering::Acquire),
             file: d.file.as_ref().map(|p| p.display().to_string()),
             bytes: self.bytes.load(Ordering::Relaxed),
             duration_s: d.started.map_or(0.0, |s| s.elapsed().as_secs_f64()),
@@ -720,6 +723,7 @@ impl Writer {
                 }
                 self.session = Some(s);
                 self.st.files.fetch_add(1, Ordering::Relaxed);
+                self.st.open.store(true, Ordering::Release);
                 self.st.active.store(true, Ordering::Release);
                 self.st.changed(false, format!("recording to {path}"));
             }
@@ -747,6 +751,7 @@ impl Writer {
             }
         }
         lock(&self.st.detail).started = None;
+        self.st.open.store(false, Ordering::Release);
     }
 
     /// The next file of the same session.
@@ -819,6 +824,7 @@ impl Writer {
 
     fn give_up(&mut self, msg: String) {
         self.st.active.store(false, Ordering::Release);
+        self.st.open.store(false, Ordering::Release);
         self.st.want.store(false, Ordering::Release);
         // What the loop queued meanwhile has nowhere to go.
         while self.rx.try_recv().is_ok() {}
@@ -892,7 +898,7 @@ mod tests {
     }
 
     #[test]
-    fn a_write_error_stops_recording_with_a_warning() {
+    fn a_full_disk_is_an_error_that_says_so() {
         // /dev/full accepts the open and fails every write with ENOSPC.
         let file = File::options().write(true).open("/dev/full").unwrap();
         let st = Arc::new(Status::default());
@@ -945,6 +951,47 @@ mod tests {
         });
         let file = rec.status.view().file.unwrap();
         assert!(std::fs::metadata(&file).unwrap().len() > 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn files_rotate_by_size_and_each_closes_complete() {
+        let dir = std::env::temp_dir().join(format!("rec-rotate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut c = ctx(Some(dir.clone()));
+        // A few kB per file (the configuration refuses less than 1 MB; the
+        // writer does not care).
+        c.config.rotate_mb = 0.02;
+        let rec = spawn(c).unwrap();
+        wait_for("recording", || rec.status.active());
+        let mut tick = Tick {
+            t: 0.0,
+            inputs: Inputs::default(),
+            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
+            wheel_speed: None,
+            car_frames: 0,
+        };
+        let until = Instant::now() + Duration::from_secs(10);
+        while rec.status.view().files < 3 {
+            assert!(Instant::now() < until, "{:?}", rec.status.view());
+            tick.t += 0.001;
+            tick.car_frames += 1;
+            rec.tap.push(Item::Tick(tick));
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        rec.status.request(false);
+        wait_for("closed", || !rec.status.view().on);
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert!(files.len() >= 3, "{files:?}");
+        // The rotated files were finished: each ends with the MCAP magic.
+        for f in &files[..files.len() - 1] {
+            let bytes = std::fs::read(f).unwrap();
+            assert!(bytes.ends_with(b"\x89MCAP0\r\n"), "{f:?} not closed");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
