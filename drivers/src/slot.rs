@@ -54,3 +54,51 @@ impl<T> Slot<T> {
 pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
+
+/// An adapter thread's ending: the handle asks it to stop, the thread says
+/// when its last words are out, and the handle waits for that, bounded.
+#[derive(Debug, Default)]
+pub(crate) struct Closing {
+    requested: std::sync::atomic::AtomicBool,
+    done: Mutex<bool>,
+    done_cv: Condvar,
+}
+
+impl Closing {
+    /// Whether the handle asked the thread to stop.
+    pub(crate) fn requested(&self) -> bool {
+        self.requested.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// The thread's last words are out; it is about to return.
+    pub(crate) fn done(&self) {
+        *lock(&self.done) = true;
+        self.done_cv.notify_all();
+    }
+
+    /// Ask `thread` to stop, wait up to `wait` for its last words, then join
+    /// it (a thread that did not finish in time is left to end by itself).
+    /// Later calls return at once.
+    pub(crate) fn shutdown(
+        &self,
+        thread: &Mutex<Option<std::thread::JoinHandle<()>>>,
+        wait: Duration,
+    ) {
+        self.requested
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+        let Some(t) = lock(thread).take() else {
+            return;
+        };
+        t.thread().unpark();
+        let done = lock(&self.done);
+        let (done, _) = self
+            .done_cv
+            .wait_timeout_while(done, wait, |d| !*d)
+            .unwrap_or_else(PoisonError::into_inner);
+        if *done {
+            drop(done);
+            // The thread never panics on data; a panic here is a bug already reported.
+            let _ = t.join();
+        }
+    }
+}

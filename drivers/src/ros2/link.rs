@@ -18,15 +18,14 @@
 use super::msgs::{AckermannDriveStamped, Bool, Imu, LaserScan, Odometry, Range, Time};
 use super::session::{Outgoing, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
 use crate::health::{LinkHealth, Received};
-use crate::slot::lock;
+use crate::slot::{Closing, lock};
 use control_core::VehicleCommand;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions};
 pub use ros2_client::{Node, Publisher, Subscription};
 use std::net::IpAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex, mpsc};
+use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant, SystemTime};
 use thiserror::Error;
@@ -331,9 +330,7 @@ fn endpoints(cfg: &Ros2LinkConfig) -> Result<Endpoints, Ros2Error> {
 
 struct Shared {
     session: Mutex<Ros2Session>,
-    stop: AtomicBool,
-    closed: Mutex<bool>,
-    closed_cv: Condvar,
+    closing: Closing,
 }
 
 /// Handle to the ROS 2 link; every method returns at once, but `shutdown`.
@@ -353,9 +350,7 @@ impl Ros2VehicleLink {
         session_cfg.odom = config.topics.odom.is_some();
         let shared = Arc::new(Shared {
             session: Mutex::new(Ros2Session::new(session_cfg, Instant::now())),
-            stop: AtomicBool::new(false),
-            closed: Mutex::new(false),
-            closed_cv: Condvar::new(),
+            closing: Closing::default(),
         });
         let sh = Arc::clone(&shared);
         let (ready_tx, ready_rx) = mpsc::channel();
@@ -427,21 +422,7 @@ impl Ros2VehicleLink {
 
     /// Send the last words and stop the thread; waits at most 200 ms. Later calls return at once.
     pub fn shutdown(&self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        let Some(t) = lock(&self.thread).take() else {
-            return;
-        };
-        t.thread().unpark();
-        let closed = lock(&self.shared.closed);
-        let (closed, _) = self
-            .shared
-            .closed_cv
-            .wait_timeout_while(closed, SHUTDOWN_WAIT, |c| !*c)
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if *closed {
-            drop(closed);
-            let _ = t.join();
-        }
+        self.shared.closing.shutdown(&self.thread, SHUTDOWN_WAIT);
     }
 }
 
@@ -473,7 +454,7 @@ fn drain<M: 'static + serde::de::DeserializeOwned>(
 fn run(e: &Endpoints, sh: &Shared) {
     loop {
         let now = Instant::now();
-        let stopping = sh.stop.load(Ordering::SeqCst);
+        let stopping = sh.closing.requested();
         let (out, wake, closed) = {
             let mut s = lock(&sh.session);
             if stopping {
@@ -519,6 +500,5 @@ fn run(e: &Endpoints, sh: &Shared) {
             thread::park_timeout(wait);
         }
     }
-    *lock(&sh.closed) = true;
-    sh.closed_cv.notify_all();
+    sh.closing.done();
 }

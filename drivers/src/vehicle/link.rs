@@ -19,12 +19,11 @@ use super::auth::Key;
 use super::session::{CarReading, GatewaySession, SessionConfig};
 use super::{CarCommand, MAX_PACKET};
 use crate::health::{LinkHealth, Received};
-use crate::slot::lock;
+use crate::slot::{Closing, lock};
 use control_core::VehicleCommand;
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Mutex};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
@@ -65,9 +64,7 @@ impl VehicleLinkConfig {
 
 struct Shared {
     session: Mutex<GatewaySession>,
-    stop: AtomicBool,
-    closed: Mutex<bool>,
-    closed_cv: Condvar,
+    closing: Closing,
 }
 
 /// Handle to the vehicle link; every method returns at once, but `shutdown`.
@@ -95,9 +92,7 @@ impl VehicleLink {
         );
         let shared = Arc::new(Shared {
             session: Mutex::new(session),
-            stop: AtomicBool::new(false),
-            closed: Mutex::new(false),
-            closed_cv: Condvar::new(),
+            closing: Closing::default(),
         });
         let sh = Arc::clone(&shared);
         let thread = thread::Builder::new()
@@ -154,22 +149,7 @@ impl VehicleLink {
     /// Send the last words (three e-stops, 2 ms apart) and stop the thread;
     /// waits at most 100 ms. Later calls return at once.
     pub fn shutdown(&self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        let Some(t) = lock(&self.thread).take() else {
-            return;
-        };
-        t.thread().unpark();
-        let closed = lock(&self.shared.closed);
-        let (closed, _) = self
-            .shared
-            .closed_cv
-            .wait_timeout_while(closed, SHUTDOWN_WAIT, |c| !*c)
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if *closed {
-            drop(closed);
-            // The thread never panics on data; a panic here is a bug already reported.
-            let _ = t.join();
-        }
+        self.shared.closing.shutdown(&self.thread, SHUTDOWN_WAIT);
     }
 }
 
@@ -206,7 +186,7 @@ fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
         }
         let (closed, wake, polled) = {
             let mut s = lock(&sh.session);
-            if sh.stop.load(Ordering::SeqCst) {
+            if sh.closing.requested() {
                 s.close(now);
             }
             let mut polled = 0;
@@ -243,6 +223,5 @@ fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
             thread::park_timeout(wait);
         }
     }
-    *lock(&sh.closed) = true;
-    sh.closed_cv.notify_all();
+    sh.closing.done();
 }
