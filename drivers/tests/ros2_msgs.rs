@@ -192,3 +192,54 @@ fn truncated_or_foreign_payloads_are_errors_not_panics() {
     scan[n - 8..n - 4].copy_from_slice(&u32::MAX.to_le_bytes());
     assert!(from_cdr::<LaserScan>(&scan).is_err());
 }
+
+/// One definition, two encoders: the recorder's (`ros_msgs::Message`, its
+/// own CDR writer) and the link's (serde through RustDDS's CDR) give the same
+/// bytes for the types both use.
+#[test]
+fn the_recorders_encoder_and_the_links_agree_byte_for_byte() {
+    use ros_msgs::CdrWriter;
+    fn same<T: ros_msgs::Message + serde::Serialize>(m: &T) {
+        let mut w = CdrWriter::new();
+        let ours = m.encode(&mut w).to_vec();
+        let theirs = to_cdr(m).expect("serde CDR");
+        assert_eq!(ours, theirs, "{}", T::NAME);
+    }
+    let h = header(3, 500, "base_link");
+    same(&AckermannDriveStamped {
+        header: h.clone(),
+        drive: AckermannDrive {
+            steering_angle: -0.1,
+            speed: 1.5,
+            ..AckermannDrive::default()
+        },
+    });
+    same(&Imu {
+        header: h.clone(),
+        linear_acceleration: Vector3 {
+            x: 0.1,
+            y: -0.2,
+            z: 9.81,
+        },
+        orientation_covariance: [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ..Imu::default()
+    });
+    same(&Range {
+        header: h.clone(),
+        radiation_type: 0,
+        field_of_view: 0.5,
+        min_range: 0.02,
+        max_range: 4.0,
+        range: 1.25,
+    });
+    same(&LaserScan {
+        header: h,
+        angle_min: -3.1,
+        angle_max: 3.1,
+        angle_increment: 0.0174,
+        range_min: 0.15,
+        range_max: 12.0,
+        ranges: vec![1.0, 2.0, f32::INFINITY],
+        ..LaserScan::default()
+    });
+}

@@ -14,9 +14,14 @@
 //! - [`teleop`]: the project's own types.
 
 pub mod cdr;
+pub mod nav;
 pub mod teleop;
 
 pub use cdr::{CdrError, CdrReader, CdrWriter};
+pub use nav::{
+    Bool, Covariance6, Odometry, Point, Pose, PoseWithCovariance, Twist, TwistWithCovariance,
+};
+use serde::{Deserialize, Serialize};
 
 /// A message type: its name, its definition, its CDR body.
 pub trait Message: Sized {
@@ -83,7 +88,7 @@ const ACKERMANN_DRIVE: (&str, &str) = (
 );
 
 /// `builtin_interfaces/Time`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Time {
     /// Seconds.
     pub sec: i32,
@@ -97,6 +102,16 @@ impl Time {
         Self {
             sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX),
             nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+
+    /// The time `t` seconds after the epoch the stamps count from (negative: 0).
+    pub fn from_secs_f64(t: f64) -> Self {
+        let t = t.max(0.0);
+        let sec = t.floor();
+        Self {
+            sec: sec.min(f64::from(i32::MAX)) as i32,
+            nanosec: (((t - sec) * 1e9) as u32).min(999_999_999),
         }
     }
 
@@ -122,7 +137,7 @@ impl Message for Time {
 }
 
 /// `std_msgs/Header`.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Header {
     /// When the data was taken.
     pub stamp: Time,
@@ -147,7 +162,7 @@ impl Message for Header {
 }
 
 /// `geometry_msgs/Vector3`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Vector3 {
     /// x.
     pub x: f64,
@@ -181,7 +196,7 @@ impl Message for Vector3 {
 }
 
 /// `geometry_msgs/Quaternion`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Quaternion {
     /// x.
     pub x: f64,
@@ -261,7 +276,7 @@ impl Message for JointState {
 }
 
 /// `sensor_msgs/Imu`.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Imu {
     /// Stamp and frame.
     pub header: Header,
@@ -318,7 +333,7 @@ impl Message for Imu {
 }
 
 /// `sensor_msgs/Range`.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Range {
     /// Stamp and frame.
     pub header: Header,
@@ -366,7 +381,7 @@ impl Message for Range {
 }
 
 /// `sensor_msgs/LaserScan`.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LaserScan {
     /// Stamp and frame.
     pub header: Header,
@@ -484,11 +499,9 @@ impl Message for TwistStamped {
     }
 }
 
-/// `ackermann_msgs/AckermannDriveStamped`.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct AckermannDriveStamped {
-    /// Stamp and frame.
-    pub header: Header,
+/// `ackermann_msgs/AckermannDrive`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AckermannDrive {
     /// Steering angle, rad (left positive).
     pub steering_angle: f32,
     /// Steering rate, rad/s (0: as fast as possible).
@@ -501,18 +514,28 @@ pub struct AckermannDriveStamped {
     pub jerk: f32,
 }
 
+/// `ackermann_msgs/AckermannDriveStamped`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AckermannDriveStamped {
+    /// Stamp and frame.
+    pub header: Header,
+    /// The command.
+    pub drive: AckermannDrive,
+}
+
 impl Message for AckermannDriveStamped {
     const NAME: &'static str = "ackermann_msgs/msg/AckermannDriveStamped";
     const BODY: &'static str = "std_msgs/Header header\nackermann_msgs/AckermannDrive drive\n";
     const DEPS: &'static [(&'static str, &'static str)] = &[HEADER, TIME, ACKERMANN_DRIVE];
     fn write(&self, w: &mut CdrWriter) {
         self.header.write(w);
+        let d = &self.drive;
         for v in [
-            self.steering_angle,
-            self.steering_angle_velocity,
-            self.speed,
-            self.acceleration,
-            self.jerk,
+            d.steering_angle,
+            d.steering_angle_velocity,
+            d.speed,
+            d.acceleration,
+            d.jerk,
         ] {
             w.f32(v);
         }
@@ -520,11 +543,13 @@ impl Message for AckermannDriveStamped {
     fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
         Ok(Self {
             header: Header::read(r)?,
-            steering_angle: r.f32()?,
-            steering_angle_velocity: r.f32()?,
-            speed: r.f32()?,
-            acceleration: r.f32()?,
-            jerk: r.f32()?,
+            drive: AckermannDrive {
+                steering_angle: r.f32()?,
+                steering_angle_velocity: r.f32()?,
+                speed: r.f32()?,
+                acceleration: r.f32()?,
+                jerk: r.f32()?,
+            },
         })
     }
 }
@@ -655,9 +680,11 @@ mod tests {
         });
         round_trip(&AckermannDriveStamped {
             header: header(),
-            speed: 0.7,
-            steering_angle: -0.1,
-            ..AckermannDriveStamped::default()
+            drive: AckermannDrive {
+                speed: 0.7,
+                steering_angle: -0.1,
+                ..AckermannDrive::default()
+            },
         });
         round_trip(&Log {
             stamp: header().stamp,

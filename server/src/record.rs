@@ -497,9 +497,11 @@ impl Session {
         self.put(self.ch.duty, ns, &duty)?;
         let cmd = AckermannDriveStamped {
             header: header("base_link"),
-            speed: out.command.v as f32,
-            steering_angle: out.command.steer as f32,
-            ..AckermannDriveStamped::default()
+            drive: ros_msgs::AckermannDrive {
+                speed: out.command.v as f32,
+                steering_angle: out.command.steer as f32,
+                ..Default::default()
+            },
         };
         self.put(self.ch.cmd, ns, &cmd)?;
         n += 2;
