@@ -427,20 +427,6 @@ fn us(h: &Histogram<u64>, q: f64) -> f64 {
     h.value_at_quantile(q) as f64 / 1e3
 }
 
-fn row(name: &str, r: &LoopReport) -> String {
-    let h = &r.lateness_ns;
-    format!(
-        "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {} |",
-        r.ticks,
-        us(h, 0.5),
-        us(h, 0.99),
-        us(h, 0.999),
-        h.max() as f64 / 1e3,
-        r.missed,
-        r.overruns
-    )
-}
-
 fn main() -> Result<()> {
     let a = args();
     REALTIME.store(a.realtime, Ordering::Relaxed);
@@ -474,17 +460,15 @@ fn main() -> Result<()> {
     );
     println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
-    println!("{}", row("empty loop alone", &empty));
-    println!("{}", row("gateway --sim, no clients", &idle.report));
-    println!("{}", row("  empty loop beside it", &idle.beside));
+    println!("{}", empty.lateness_row("empty loop alone"));
+    println!("{}", idle.report.lateness_row("gateway --sim, no clients"));
+    println!("{}", idle.beside.lateness_row("  empty loop beside it"));
     println!(
         "{}",
-        row(
-            &format!("gateway --sim, {} WS clients", a.clients),
-            &busy.report
-        )
+        busy.report
+            .lateness_row(&format!("gateway --sim, {} WS clients", a.clients))
     );
-    println!("{}", row("  empty loop beside it", &busy.beside));
+    println!("{}", busy.beside.lateness_row("  empty loop beside it"));
     let p99 = |r: &LoopReport| us(&r.lateness_ns, 0.99);
     println!(
         "\np99 ratio gateway / empty loop run beside it: {:.2} idle, {:.2} with clients",

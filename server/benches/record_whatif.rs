@@ -121,24 +121,6 @@ fn run(rt: &tokio::runtime::Runtime, secs: u64, record: bool, sweep: bool) -> Re
     })
 }
 
-fn us(h: &Histogram<u64>, q: f64) -> f64 {
-    h.value_at_quantile(q) as f64 / 1e3
-}
-
-fn row(name: &str, r: &LoopReport) -> String {
-    let h = &r.lateness_ns;
-    format!(
-        "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {} |",
-        r.ticks,
-        us(h, 0.5),
-        us(h, 0.99),
-        us(h, 0.999),
-        h.max() as f64 / 1e3,
-        r.missed,
-        r.overruns
-    )
-}
-
 fn main() -> Result<()> {
     let mut secs = 10u64;
     let mut it = std::env::args().skip(1);
@@ -161,11 +143,15 @@ fn main() -> Result<()> {
     println!("Loop lateness at 1 kHz, µs ({secs} s each, normal scheduling):\n");
     println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
-    println!("{}", row("gateway --sim, not recording", &off.report));
-    println!("{}", row("gateway --sim, recording", &on.report));
     println!(
         "{}",
-        row("recording + 20-candidate what-if sweeps", &busy.report)
+        off.report.lateness_row("gateway --sim, not recording")
+    );
+    println!("{}", on.report.lateness_row("gateway --sim, recording"));
+    println!(
+        "{}",
+        busy.report
+            .lateness_row("recording + 20-candidate what-if sweeps")
     );
     println!(
         "\nrecorder: {:.0} kB/s on disk (zstd), {:.1} % of one core, {} items dropped; flush every {} s",

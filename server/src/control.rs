@@ -337,6 +337,23 @@ pub struct LoopReport {
 }
 
 impl LoopReport {
+    /// The lateness figures as one Markdown table row, µs (`docs/benchmarks.md`'s
+    /// columns: ticks, p50, p99, p99.9, max, missed, overruns).
+    pub fn lateness_row(&self, name: &str) -> String {
+        let h = &self.lateness_ns;
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        format!(
+            "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.0} | {} | {} |",
+            self.ticks,
+            us(0.5),
+            us(0.99),
+            us(0.999),
+            h.max() as f64 / 1e3,
+            self.missed,
+            self.overruns
+        )
+    }
+
     fn new() -> Self {
         Self {
             lateness_ns: histogram(),
