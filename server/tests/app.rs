@@ -6,52 +6,14 @@
 //! they are about what the API accepts.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::{call, gateway};
+
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
-use control_core::{Drive, Mode};
-use http_body_util::BodyExt as _;
+use control_core::Drive;
 use serde_json::{Value, json};
-use server::config::Config;
-use server::gateway::{self, Options, Running};
 use tower::ServiceExt as _;
-
-async fn gateway(token: Option<&str>) -> Running {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let mut config = Config::default();
-    config.arm.port = "/nonexistent/ttyACM-teleop-test".into();
-    // A port on loopback that nobody serves: commands go out, nothing answers.
-    let nobody = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    config.vehicle.address = nobody.local_addr().unwrap();
-    drop(nobody);
-    config.vehicle.local = "127.0.0.1:0".parse().unwrap();
-    // Nobody answers anyway; the key does not matter here.
-    config.vehicle.insecure = true;
-    let devices = server::devices::hardware::devices(&config).unwrap();
-    gateway::start(
-        Options {
-            config,
-            token: token.map(String::from),
-            base_mode: Mode::default(),
-        },
-        devices,
-        None,
-        listener,
-    )
-    .await
-    .unwrap()
-}
-
-async fn call(g: &Running, req: Request<Body>) -> (StatusCode, Value) {
-    let res = server::api::app(g.shared.clone())
-        .oneshot(req)
-        .await
-        .unwrap();
-    let status = res.status();
-    let bytes = res.into_body().collect().await.unwrap().to_bytes();
-    let body = serde_json::from_slice(&bytes)
-        .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into()));
-    (status, body)
-}
 
 fn req(method: &str, uri: &str, body: &str) -> Request<Body> {
     Request::builder()
@@ -328,10 +290,12 @@ async fn stop_zeroes_and_ends_the_loop() {
 #[test]
 fn non_loopback_bind_needs_a_token() {
     let any: std::net::SocketAddr = "0.0.0.0:8080".parse().unwrap();
-    let e = gateway::check_bind(&any, None).unwrap_err().to_string();
+    let e = server::gateway::check_bind(&any, None)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("token"), "{e}");
-    assert!(gateway::check_bind(&any, Some("")).is_err());
-    assert!(gateway::check_bind(&any, Some("t")).is_ok());
-    assert!(gateway::check_bind(&"127.0.0.1:0".parse().unwrap(), None).is_ok());
-    assert!(gateway::check_bind(&"[::1]:0".parse().unwrap(), None).is_ok());
+    assert!(server::gateway::check_bind(&any, Some("")).is_err());
+    assert!(server::gateway::check_bind(&any, Some("t")).is_ok());
+    assert!(server::gateway::check_bind(&"127.0.0.1:0".parse().unwrap(), None).is_ok());
+    assert!(server::gateway::check_bind(&"[::1]:0".parse().unwrap(), None).is_ok());
 }

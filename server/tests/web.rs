@@ -7,18 +7,19 @@
 //! simulator.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::call;
+
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
-use control_core::{Drive, Mode};
+use control_core::Drive;
 use futures_util::{SinkExt as _, StreamExt as _};
-use http_body_util::BodyExt as _;
-use serde_json::Value;
 use server::config::Config;
-use server::gateway::{self, Options, Running};
+use server::gateway::Running;
 use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite;
@@ -28,40 +29,7 @@ use tower::ServiceExt as _;
 const WAIT: Duration = Duration::from_secs(10);
 
 async fn gateway() -> Running {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let mut config = Config::default();
-    config.arm.port = "/nonexistent/ttyACM-teleop-test".into();
-    let nobody = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    config.vehicle.address = nobody.local_addr().unwrap();
-    drop(nobody);
-    config.vehicle.local = "127.0.0.1:0".parse().unwrap();
-    // Nobody answers anyway; the key does not matter here.
-    config.vehicle.insecure = true;
-    let devices = server::devices::hardware::devices(&config).unwrap();
-    gateway::start(
-        Options {
-            config,
-            token: None,
-            base_mode: Mode::default(),
-        },
-        devices,
-        None,
-        listener,
-    )
-    .await
-    .unwrap()
-}
-
-async fn call(g: &Running, req: Request<Body>) -> (StatusCode, Value) {
-    let res = server::api::app(g.shared.clone())
-        .oneshot(req)
-        .await
-        .unwrap();
-    let status = res.status();
-    let bytes = res.into_body().collect().await.unwrap().to_bytes();
-    let body = serde_json::from_slice(&bytes)
-        .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into()));
-    (status, body)
+    common::gateway(None).await
 }
 
 fn req(method: &str, uri: &str, headers: &[(&str, &str)], body: &str) -> Request<Body> {
