@@ -55,6 +55,8 @@ pub struct LinkHealth {
     pub send_errors: u64,
     /// The peer answered the handshake with another protocol version.
     pub version_mismatch: bool,
+    /// The network's round trip, where the link measures one (the vehicle link).
+    pub rtt: Option<Duration>,
 }
 
 impl LinkHealth {

@@ -219,7 +219,10 @@ impl GatewaySession {
 
     /// Health at `now`: up while telemetry is fresh.
     pub fn health(&mut self, now: Instant) -> LinkHealth {
-        self.tracker.snapshot(now)
+        LinkHealth {
+            rtt: self.rtt,
+            ..self.tracker.snapshot(now)
+        }
     }
 
     /// The counters, for the adapter to count failed sends.

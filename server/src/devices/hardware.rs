@@ -44,7 +44,7 @@ pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
         rx_dropped,
         send_errors: h.send_errors,
         age_s: h.last_frame_age.map_or(f64::INFINITY, |a| a.as_secs_f64()),
-        rtt_s: None,
+        rtt_s: h.rtt.map(|d| d.as_secs_f64()),
         motors: None,
     }
 }
@@ -129,10 +129,8 @@ impl VehicleLink for UdpCar {
         })
     }
     fn health(&mut self) -> LinkHealth {
-        LinkHealth {
-            rtt_s: self.0.rtt().map(|d| d.as_secs_f64()),
-            ..health(&self.0.health())
-        }
+        // One lock of the link per call: the round trip comes with the rest.
+        health(&self.0.health())
     }
     fn send(&mut self, cmd: VehicleCommand, estop: bool) {
         self.0.send(cmd, estop);
