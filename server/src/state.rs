@@ -460,6 +460,14 @@ impl Shared {
         let settings = *self.settings.lock().await;
         let candidate =
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
+        // Wait for the worker before copying 10 s of history: waiting
+        // requests then hold a connection each, not a copy of the history.
+        let _permit = self
+            .whatif
+            .permit
+            .acquire()
+            .await
+            .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
         let snap = self.snapshot.load_full();
         let pose = self.sim.as_ref().map(|s| s.truth().0);
         let req = crate::whatif::Request {
@@ -473,12 +481,6 @@ impl Shared {
             scene: self.sim.as_ref().map(|s| s.scene().clone()),
         };
         drop(snap);
-        let _permit = self
-            .whatif
-            .permit
-            .acquire()
-            .await
-            .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
         let answer = crate::whatif::run_in_background(req)
             .await
             .ok_or(OpError::Unavailable("the prediction failed"))?;
