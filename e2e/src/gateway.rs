@@ -45,7 +45,7 @@ static SLOTS: Semaphore = Semaphore::const_new(MAX_GATEWAYS);
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Timing {
     /// `control.spin_us = 0` (no busy-wait to share the cores with), an arm
-    /// link timeout of 250 ms and a vehicle link timeout of 500 ms, so an
+    /// link timeout of 500 ms and a vehicle link timeout of 500 ms, so an
     /// emulator descheduled on a loaded machine (a headless browser and
     /// other builds beside it) is not a link-down; what the test checks is
     /// behaviour, not the deadline.
@@ -58,7 +58,7 @@ pub enum Timing {
 
 /// The configuration [`Timing::Relaxed`] lays under the test's own.
 const RELAXED: &str =
-    "[control]\nspin_us = 0\n[arm]\nlink_timeout_ms = 250\n[vehicle]\nlink_timeout_ms = 500\n";
+    "[control]\nspin_us = 0\n[arm]\nlink_timeout_ms = 500\n[vehicle]\nlink_timeout_ms = 500\n";
 
 /// How to start a gateway beyond its arguments.
 #[derive(Clone, Debug, Default)]
