@@ -19,6 +19,7 @@
 //! - [`ros2`]: the ROS 2 vehicle link: [`ros2::msgs`] (message types), [`ros2::session`]
 //!   (sans-IO rules), `ros2::link` (the DDS adapter, feature `ros2`).
 //! - [`serial`]: listing serial ports.
+//! - [`video`]: camera frames (JPEG) as the gateway carries them, checked.
 //!
 //! Protocol documents: `docs/protocols/{arm,roboclaw,vehicle}.md`.
 
@@ -31,6 +32,7 @@ pub mod ros2;
 pub mod serial;
 mod slot;
 pub mod vehicle;
+pub mod video;
 
 pub use health::{LinkHealth, Received};
 

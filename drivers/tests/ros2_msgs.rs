@@ -119,6 +119,15 @@ fn every_type_matches_cyclone_dds_byte_for_byte() {
         },
         &theirs,
     );
+    check(
+        "image",
+        &CompressedImage {
+            header: header(11, 12, "camera"),
+            format: "jpeg".into(),
+            data: Bytes(vec![0xFF, 0xD8, 0x01, 0x02, 0x03, 0xFF, 0xD9]),
+        },
+        &theirs,
+    );
     let mut cov = [0.0; 36];
     for (i, x) in cov.iter_mut().enumerate() {
         *x = i as f64 / 10.0;
@@ -231,6 +240,11 @@ fn the_recorders_encoder_and_the_links_agree_byte_for_byte() {
         min_range: 0.02,
         max_range: 4.0,
         range: 1.25,
+    });
+    same(&CompressedImage {
+        header: h.clone(),
+        format: "jpeg".into(),
+        data: Bytes((0..=255).collect()),
     });
     same(&LaserScan {
         header: h,

@@ -130,6 +130,12 @@ impl CdrWriter {
         v.iter().for_each(|x| self.f32(*x));
     }
 
+    /// A `uint8[]` (bytes, copied at once).
+    pub fn u8_seq(&mut self, v: &[u8]) {
+        self.len(v.len());
+        self.buf.extend_from_slice(v);
+    }
+
     /// A `string[]`.
     pub fn string_seq<S: AsRef<str>>(&mut self, v: &[S]) {
         self.len(v.len());
@@ -253,6 +259,17 @@ impl<'a> CdrReader<'a> {
     pub fn f32_seq(&mut self) -> Result<Vec<f32>, CdrError> {
         let n = self.len(4)?;
         (0..n).map(|_| self.f32()).collect()
+    }
+
+    /// A `uint8[]`, borrowed from the message.
+    pub fn u8_seq(&mut self) -> Result<&'a [u8], CdrError> {
+        let n = self.len(1)?;
+        let bytes = self
+            .buf
+            .get(self.pos..self.pos + n)
+            .ok_or(CdrError::Truncated(self.pos))?;
+        self.pos += n;
+        Ok(bytes)
     }
 
     /// A `string[]`.

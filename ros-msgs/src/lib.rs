@@ -441,6 +441,72 @@ impl Message for LaserScan {
     }
 }
 
+/// `sensor_msgs/CompressedImage`: one JPEG (or PNG) frame of a camera.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    /// Capture time and the camera's optical frame.
+    pub header: Header,
+    /// `"jpeg"`, `"png"`, or image_transport's `"bgr8; jpeg compressed bgr8"`.
+    pub format: String,
+    /// The compressed image.
+    pub data: Bytes,
+}
+
+impl Message for CompressedImage {
+    const NAME: &'static str = "sensor_msgs/msg/CompressedImage";
+    const BODY: &'static str = "std_msgs/Header header\nstring format\nuint8[] data\n";
+    const DEPS: &'static [(&'static str, &'static str)] = &[HEADER, TIME];
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.string(&self.format);
+        w.u8_seq(&self.data.0);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(Self {
+            header: Header::read(r)?,
+            format: r.string()?,
+            data: Bytes(r.u8_seq()?.to_vec()),
+        })
+    }
+}
+
+/// A `uint8[]` that serde moves as one byte string (a length and the bytes
+/// in CDR), not element by element: a camera frame is 10⁴–10⁵ of them.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Bytes(pub Vec<u8>);
+
+impl Serialize for Bytes {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(&self.0)
+    }
+}
+
+impl<'de> Deserialize<'de> for Bytes {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Bytes;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a byte sequence")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Bytes, E> {
+                Ok(Bytes(v.to_vec()))
+            }
+            fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Bytes, E> {
+                Ok(Bytes(v))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Bytes, A::Error> {
+                let mut v = Vec::with_capacity(a.size_hint().unwrap_or(0).min(1 << 20));
+                while let Some(b) = a.next_element()? {
+                    v.push(b);
+                }
+                Ok(Bytes(v))
+            }
+        }
+        d.deserialize_byte_buf(V)
+    }
+}
+
 /// `geometry_msgs/WrenchStamped` (force and torque).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct WrenchStamped {

@@ -71,7 +71,9 @@ pub fn app(state: AppState) -> Router {
         .route("/api/whatif", post(post_whatif))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
-        .route("/ws", get(crate::ws::upgrade));
+        .route("/api/video", get(crate::video::get_status))
+        .route("/ws", get(crate::ws::upgrade))
+        .route("/ws/video", get(crate::video::upgrade));
     // The simulator's test hooks exist only in a build with it.
     #[cfg(feature = "sim")]
     let api = api
@@ -308,11 +310,13 @@ async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
         state: snap.out.state as u8,
     };
     drop(snap);
+    let mut text = s.metrics.render(&figures);
+    s.video.render_metrics(&mut text);
     (
         [(
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        s.metrics.render(&figures),
+        text,
     )
 }

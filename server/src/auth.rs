@@ -171,7 +171,7 @@ fn changes_state(method: &Method) -> bool {
 
 /// Paths the API owns; everything else is the dashboard's static files.
 fn is_api(path: &str) -> bool {
-    path.starts_with("/api/") || path == "/metrics" || path == "/ws"
+    path.starts_with("/api/") || path == "/metrics" || path == "/ws" || path == "/ws/video"
 }
 
 /// The web-security gate in front of every route, in this order:

@@ -31,6 +31,73 @@ pub struct Config {
     pub mode: toml::Table,
     /// Session recording (MCAP).
     pub record: RecordConfig,
+    /// Camera video.
+    pub video: VideoConfig,
+}
+
+/// `[video]`: the camera's frames (`docs/video.md`).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VideoConfig {
+    /// Larger frames from the car are refused (and counted), KiB.
+    pub max_frame_kb: usize,
+    /// Video viewers (`/ws/video`) served at once.
+    pub max_viewers: usize,
+    /// The simulated car's camera in `--sim`: `"WxH"` (`"320x240"`, `"640x480"`), or `"off"`.
+    pub sim_resolution: String,
+    /// Its frame rate, Hz.
+    pub sim_fps: f64,
+    /// Its JPEG quality, 1–100.
+    pub sim_quality: u8,
+}
+
+impl Default for VideoConfig {
+    fn default() -> Self {
+        Self {
+            max_frame_kb: 2048,
+            max_viewers: 8,
+            sim_resolution: "320x240".into(),
+            sim_fps: 15.0,
+            sim_quality: 75,
+        }
+    }
+}
+
+impl VideoConfig {
+    /// `sim_resolution` as `(width, height)`; `None` for `"off"` (or anything unreadable).
+    pub fn sim_size(&self) -> Option<(u32, u32)> {
+        let (w, h) = self.sim_resolution.split_once(['x', 'X'])?;
+        Some((w.trim().parse().ok()?, h.trim().parse().ok()?))
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !(16..=65_536).contains(&self.max_frame_kb) {
+            return Err(bad("video.max_frame_kb", "must be within [16, 65536]"));
+        }
+        if !(1..=64).contains(&self.max_viewers) {
+            return Err(bad("video.max_viewers", "must be within [1, 64]"));
+        }
+        if self.sim_resolution != "off" {
+            let Some((w, h)) = self.sim_size() else {
+                return Err(bad(
+                    "video.sim_resolution",
+                    "must be \"WxH\" (\"320x240\", \"640x480\") or \"off\"",
+                ));
+            };
+            if w % 16 != 0 || h % 16 != 0 || !(160..=1280).contains(&w) || !(112..=960).contains(&h)
+            {
+                return Err(bad(
+                    "video.sim_resolution",
+                    "width within [160, 1280] and height within [112, 960], each a multiple of 16",
+                ));
+            }
+        }
+        check_range("video.sim_fps", self.sim_fps, 1.0, 60.0)?;
+        if !(1..=100).contains(&self.sim_quality) {
+            return Err(bad("video.sim_quality", "must be within [1, 100]"));
+        }
+        Ok(())
+    }
 }
 
 /// `[record]`: one MCAP file per session (`docs/recording.md`).
@@ -49,6 +116,8 @@ pub struct RecordConfig {
     pub queue: usize,
     /// zstd worker threads; 0 compresses on the writer thread itself.
     pub compression_threads: u32,
+    /// Camera frames recorded per second at most (by capture time); 0 records none.
+    pub video_hz: f64,
 }
 
 impl Default for RecordConfig {
@@ -60,6 +129,7 @@ impl Default for RecordConfig {
             flush_s: 1.0,
             queue: 2048,
             compression_threads: 0,
+            video_hz: 5.0,
         }
     }
 }
@@ -469,6 +539,8 @@ pub struct Ros2Qos {
     pub odom: Ros2Delivery,
     /// The range topics.
     pub ranges: Ros2Delivery,
+    /// The camera.
+    pub camera: Ros2Delivery,
 }
 
 impl Default for Ros2Qos {
@@ -481,6 +553,7 @@ impl Default for Ros2Qos {
             scan: BestEffort,
             odom: BestEffort,
             ranges: BestEffort,
+            camera: BestEffort,
         }
     }
 }
@@ -529,6 +602,8 @@ pub struct Ros2Config {
     pub other_max_hz: f64,
     /// Delivery per topic.
     pub qos: Ros2Qos,
+    /// `sensor_msgs/CompressedImage` (JPEG) in, from the car's camera; `""` for none.
+    pub camera_topic: String,
 }
 
 impl Default for Ros2Config {
@@ -554,6 +629,7 @@ impl Default for Ros2Config {
             scan_max_hz: 50.0,
             other_max_hz: 200.0,
             qos: Ros2Qos::default(),
+            camera_topic: "/camera/image_raw/compressed".into(),
         }
     }
 }
@@ -938,6 +1014,8 @@ impl Config {
         }
         check_range("vehicle.ttc_ref_speed_m_s", v.ttc_ref_speed_m_s, 0.05, 10.0)?;
         self.validate_ros2()?;
+        self.video.validate()?;
+        check_range("record.video_hz", self.record.video_hz, 0.0, 60.0)?;
         self.initial_gains()?;
         self.initial_mode(Mode::default())?;
         Ok(())
@@ -956,6 +1034,7 @@ impl Config {
         let optional = [
             ("vehicle.ros2.scan_topic", &r.scan_topic),
             ("vehicle.ros2.odom_topic", &r.odom_topic),
+            ("vehicle.ros2.camera_topic", &r.camera_topic),
         ];
         let named = required
             .into_iter()

@@ -38,6 +38,8 @@ pub struct Running {
     pub shared: AppState,
     control: Option<JoinHandle<LoopReport>>,
     recorder: Option<JoinHandle<()>>,
+    /// Keeps the camera's source running until the gateway stops.
+    camera: Option<Box<dyn Send>>,
     server: tokio::task::JoinHandle<()>,
     telemetry: tokio::task::JoinHandle<()>,
     dead_man: tokio::task::JoinHandle<()>,
@@ -91,6 +93,7 @@ pub async fn start(
         epoch_unix_ns: crate::record::epoch_unix_ns(epoch),
     })
     .context("starting the recorder thread")?;
+    devices.video.set_record(recorder.video);
 
     let control = ControlLoop {
         controller,
@@ -130,6 +133,7 @@ pub async fn start(
             listen: addr,
             limits,
             record: recorder.status,
+            video: devices.video,
         },
         config,
         token,
@@ -150,6 +154,7 @@ pub async fn start(
         shared,
         control: Some(control),
         recorder: Some(recorder.thread),
+        camera: devices.camera,
         server,
         telemetry,
         dead_man,
@@ -187,6 +192,8 @@ impl Running {
                 .flatten(),
             None => None,
         };
+        // The camera's thread stops here; the video hub's tap into the recorder goes with the state.
+        drop(self.camera.take());
         // The loop held the recorder's queue: with it gone, the writer
         // drains what is left and closes the file.
         if let Some(h) = self.recorder.take() {

@@ -14,6 +14,7 @@
 //! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
 //! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
 //! - [`record`]: the MCAP session recorder's thread and the loop's tap into it.
+//! - [`video`]: the camera's newest frame, `/ws/video` and `/api/video`.
 //! - [`whatif`]: predictions of candidate gains on the simulator (`POST /api/whatif`).
 //! - [`gateway`]: start and stop it all.
 
@@ -33,6 +34,7 @@ pub mod record;
 pub mod safety;
 pub mod state;
 pub mod telemetry;
+pub mod video;
 pub mod web;
 pub mod whatif;
 pub mod ws;

@@ -23,12 +23,18 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use control_core::{Gains, Inputs, Mode, Outputs, State};
 use ros_msgs::teleop::{Grip, MotorDuty};
 use ros_msgs::{
-    AckermannDriveStamped, CdrWriter, Header, Imu, JointState, Log, Message, Range, Time,
-    TwistStamped, WrenchStamped,
+    AckermannDriveStamped, CdrWriter, CompressedImage, Header, Imu, JointState, Log, Message,
+    Range, Time, TwistStamped, WrenchStamped,
 };
 use serde::Serialize;
 
 use crate::config::{RecordConfig, SensorConfig};
+use drivers::video::VideoFrame;
+
+/// The recording's camera topic (image_transport's name for JPEG frames).
+pub const IMAGE_TOPIC: &str = "/camera/image_raw/compressed";
+/// The camera frames' `frame_id`.
+const CAMERA_FRAME: &str = "camera";
 use crate::control::LoopEvent;
 
 /// One tick as the recorder needs it (a plain copy of the loop's values).
@@ -78,6 +84,10 @@ pub struct StatusView {
     pub messages: u64,
     /// Files started since start.
     pub files: u64,
+    /// Camera frames written since start.
+    pub video_frames: u64,
+    /// Camera frames the video queue dropped since start.
+    pub video_dropped: u64,
     /// Why recording stopped by itself (disk full, unwritable directory), if it did.
     pub warning: Option<String>,
 }
@@ -94,6 +104,8 @@ pub struct Status {
     messages: AtomicU64,
     bytes: AtomicU64,
     files: AtomicU64,
+    video_frames: AtomicU64,
+    video_dropped: AtomicU64,
     changes: AtomicU64,
     detail: Mutex<Detail>,
 }
@@ -132,6 +144,8 @@ impl Status {
             dropped: self.dropped.load(Ordering::Relaxed),
             messages: self.messages.load(Ordering::Relaxed),
             files: self.files.load(Ordering::Relaxed),
+            video_frames: self.video_frames.load(Ordering::Relaxed),
+            video_dropped: self.video_dropped.load(Ordering::Relaxed),
             warning: d.warning.clone(),
         }
     }
@@ -187,6 +201,57 @@ impl Tap {
     }
 }
 
+/// Frames the writer's video queue holds before the camera's are dropped (and counted).
+const VIDEO_QUEUE: usize = 8;
+
+/// The camera's end of the recorder: at most `record.video_hz` frames a
+/// second (by capture time), handed over without waiting.
+#[derive(Debug)]
+pub struct VideoTap {
+    tx: SyncSender<VideoFrame>,
+    status: Arc<Status>,
+    period_ns: u64,
+    /// Capture time from which the next frame may be recorded, ns.
+    next_ns: AtomicU64,
+}
+
+impl VideoTap {
+    /// The configured rate, Hz (0: frames are not recorded).
+    pub fn rate_hz(&self) -> f64 {
+        if self.period_ns == 0 {
+            0.0
+        } else {
+            1e9 / self.period_ns as f64
+        }
+    }
+
+    /// Queue `frame` if recording and its turn has come; count it as dropped if the queue is full.
+    pub fn offer(&self, frame: &VideoFrame) {
+        if self.period_ns == 0 || !self.status.active() {
+            return;
+        }
+        let t = frame.capture_unix_ns;
+        let next = self.next_ns.load(Ordering::Relaxed);
+        if t < next && next - t < 10 * self.period_ns {
+            return;
+        }
+        // The next slot is one period on from this one's, not from now, so the average rate
+        // is the configured one; a clock step (or a long gap) restarts the schedule.
+        let after = if t >= next && t - next < self.period_ns {
+            next + self.period_ns
+        } else {
+            t + self.period_ns
+        };
+        self.next_ns.store(after, Ordering::Relaxed);
+        match self.tx.try_send(frame.clone()) {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(_)) => {
+                self.status.video_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
 /// What the writer needs to know besides the ticks.
 #[derive(Clone, Debug)]
 pub struct Context {
@@ -212,11 +277,19 @@ pub struct Recorder {
     pub status: Arc<Status>,
     /// The writer thread (ends when every [`Tap`] is dropped).
     pub thread: JoinHandle<()>,
+    /// The camera's end.
+    pub video: VideoTap,
 }
 
 /// Start the writer thread; it records at once when `record.dir` is set.
 pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
+    let period_ns = if ctx.config.video_hz > 0.0 {
+        (1e9 / ctx.config.video_hz) as u64
+    } else {
+        0
+    };
     let (tx, rx) = sync_channel(ctx.config.queue);
+    let (video_tx, video_rx) = sync_channel(VIDEO_QUEUE);
     let status = Arc::new(Status::default());
     status
         .want
@@ -224,14 +297,20 @@ pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
     let st = status.clone();
     let thread = std::thread::Builder::new()
         .name("recorder".into())
-        .spawn(move || Writer::new(ctx, rx, st).run())?;
+        .spawn(move || Writer::new(ctx, rx, video_rx, st).run())?;
     Ok(Recorder {
         tap: Tap {
             tx,
             status: status.clone(),
         },
-        status,
+        status: status.clone(),
         thread,
+        video: VideoTap {
+            tx: video_tx,
+            status,
+            period_ns,
+            next_ns: AtomicU64::new(0),
+        },
     })
 }
 
@@ -275,6 +354,7 @@ struct Channels {
     ranges: Vec<u16>,
     wheel: u16,
     log: u16,
+    image: u16,
 }
 
 /// The names of the force channels, in [`Channels::forces`] order.
@@ -363,6 +443,7 @@ impl Session {
             ranges,
             wheel: add::<TwistStamped>(m, sc, "/vehicle/wheel_speed")?,
             log: add::<Log>(m, sc, "/rosout")?,
+            image: add::<CompressedImage>(m, sc, IMAGE_TOPIC)?,
         };
         let now = Instant::now();
         let mut s = Self {
@@ -429,6 +510,27 @@ impl Session {
         };
         let bytes = msg.encode(&mut self.cdr);
         self.mcap.write_to_known_channel(&header, bytes)
+    }
+
+    /// A camera frame: logged when it arrived, published when it was taken.
+    fn image(&mut self, f: &VideoFrame) -> mcap::McapResult<()> {
+        self.seq = self.seq.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: self.ch.image,
+            sequence: self.seq,
+            log_time: f.received_unix_ns,
+            publish_time: f.capture_unix_ns,
+        };
+        // The JPEG is copied once, into the CDR buffer the writer reuses.
+        self.cdr.begin();
+        Header {
+            stamp: Time::from_nanos(f.capture_unix_ns),
+            frame_id: CAMERA_FRAME.into(),
+        }
+        .write(&mut self.cdr);
+        self.cdr.string("jpeg");
+        self.cdr.u8_seq(&f.jpeg);
+        self.mcap.write_to_known_channel(&header, self.cdr.bytes())
     }
 
     fn log(&mut self, ns: u64, level: u8, msg: String) -> mcap::McapResult<()> {
@@ -647,17 +749,24 @@ fn create_file(dir: &Path) -> std::io::Result<(File, PathBuf)> {
 struct Writer {
     ctx: Context,
     rx: Receiver<Item>,
+    video_rx: Receiver<VideoFrame>,
     st: Arc<Status>,
     session: Option<Session>,
     flush_every: Duration,
 }
 
 impl Writer {
-    fn new(ctx: Context, rx: Receiver<Item>, st: Arc<Status>) -> Self {
+    fn new(
+        ctx: Context,
+        rx: Receiver<Item>,
+        video_rx: Receiver<VideoFrame>,
+        st: Arc<Status>,
+    ) -> Self {
         let flush_every = Duration::from_secs_f64(ctx.config.flush_s);
         Self {
             ctx,
             rx,
+            video_rx,
             st,
             session: None,
             flush_every,
@@ -670,6 +779,9 @@ impl Writer {
                 Ok(item) => self.write(item),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
+            }
+            while let Ok(frame) = self.video_rx.try_recv() {
+                self.write_video(&frame);
             }
             self.housekeeping();
         }
@@ -800,6 +912,17 @@ impl Writer {
         match r {
             Ok(n) => {
                 self.st.messages.fetch_add(n, Ordering::Relaxed);
+            }
+            Err(e) => self.fail(&e),
+        }
+    }
+
+    fn write_video(&mut self, f: &VideoFrame) {
+        let Some(s) = &mut self.session else { return };
+        match s.image(f) {
+            Ok(()) => {
+                self.st.messages.fetch_add(1, Ordering::Relaxed);
+                self.st.video_frames.fetch_add(1, Ordering::Relaxed);
             }
             Err(e) => self.fail(&e),
         }

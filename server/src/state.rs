@@ -139,6 +139,10 @@ pub struct Shared {
     pub record: Arc<crate::record::Status>,
     /// Predictions of candidate gains.
     pub whatif: crate::whatif::WhatIf,
+    /// The camera's newest frame and its viewers.
+    pub video: Arc<crate::video::VideoHub>,
+    /// Video viewers served at once.
+    pub max_video_viewers: usize,
     hand_watch: Mutex<HandWatch>,
     next_client: AtomicU64,
 }
@@ -172,6 +176,8 @@ pub struct SharedParts {
     pub limits: crate::http::Limits,
     /// The session recorder.
     pub record: Arc<crate::record::Status>,
+    /// The camera's hub.
+    pub video: Arc<crate::video::VideoHub>,
 }
 
 impl Shared {
@@ -206,6 +212,8 @@ impl Shared {
             rates: Mutex::new(Rates::default()),
             record: parts.record,
             whatif: crate::whatif::WhatIf::new(config.arm.force_limit),
+            video: parts.video,
+            max_video_viewers: config.video.max_viewers,
             hand_watch: Mutex::new(HandWatch::default()),
             next_client: AtomicU64::new(1),
         }

@@ -10,6 +10,7 @@ import { HandleView, mappedAxes } from './handle.js';
 import { Tuning } from './tuning.js';
 import { Hand } from './hand.js';
 import { fmt, rangeColour, Surface } from './canvas.js';
+import { VideoView } from './video.js';
 
 const $ = (id) => document.getElementById(id);
 const STALE_MS = 600;        // no telemetry for this long counts as lost
@@ -52,6 +53,7 @@ const C = {
     series: [{ name: 'ω_z', colour: '#c792ea' }] }),
 };
 const map = new MapView($('map'));
+const video = new VideoView($('video-box'), $('video-stats'));
 const handle = new HandleView($('handle'));
 
 const eventsEl = $('events');
@@ -326,6 +328,10 @@ function renderStatus() {
       `sensor S${w.sensor}${name ? ` (${name.where}, ${name.deg}°)` : ''} at ${fmt(w.distance, 2)} m — threshold ${fmt(w.threshold, 2)} m${cap}`;
   }
   $('banner-obstacle').hidden = !w;
+  // The same warning and the drive, over the camera's picture.
+  $('video-obstacle').hidden = !w;
+  if (w) $('video-obstacle').textContent = `OBSTACLE ${fmt(w.distance, 2)} m`;
+  $('video-drive').textContent = `v ${fmt(f.v, 2)} m/s · steer ${fmt(f.steer, 2)} rad`;
 
   // sensor bars
   if (sensorRows.length !== sensors.length) buildSensors(sensors);
@@ -371,7 +377,7 @@ setInterval(renderStatus, DOM_EVERY_MS);
 // ---------- drawing (requestAnimationFrame) ----------
 // Figures for diagnostics and the soak measurement (docs/benchmarks.md).
 const stats = { frames: 0, draws: 0, drawMsTotal: 0, drawMsMax: 0 };
-window.dashboard = { stats, hand };
+window.dashboard = { stats, hand, video };
 
 function draw() {
   if (dirty) {
@@ -473,6 +479,7 @@ tokenEl.value = token.get();
 tokenEl.addEventListener('change', () => {
   token.set(tokenEl.value.trim());
   link.restart();
+  video.restart();
   tuning.load();
 });
 

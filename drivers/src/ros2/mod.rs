@@ -10,15 +10,19 @@
 //!  /scan          sensor_msgs/LaserScan ◄──  lidar driver        best effort: obstacle sectors
 //!  /odom          nav_msgs/Odometry ◄──────  vesc_to_odom        optional: wheel speed
 //!  ranges[i]      sensor_msgs/Range ◄──────  sonar drivers       optional, one per sensor
+//!  /camera/image_raw/compressed  CompressedImage ◄── camera driver  best effort, own participant
 //! ```
 //!
 //! # Layout
 //! - [`msgs`]: the message types (serde, plain CDR as rmw puts on the wire).
 //! - [`session`]: the protocol rules, sans-IO: checks, staleness, rates, e-stop.
 //! - `link` (feature `ros2`): the DDS adapter (ros2-client over RustDDS) on its own thread.
+//! - `camera` (feature `ros2`): the camera's CompressedImage frames, on a participant of their own.
 
 pub mod msgs;
 pub mod session;
 
+#[cfg(feature = "ros2")]
+pub mod camera;
 #[cfg(feature = "ros2")]
 pub mod link;

@@ -9,6 +9,7 @@
 //!  sensor_msgs/msg/LaserScan                  C→G  /scan               best effort
 //!  nav_msgs/msg/Odometry                      C→G  /odom               best effort
 //!  sensor_msgs/msg/Range                      C→G  one topic per sonar best effort
+//!  sensor_msgs/msg/CompressedImage            C→G  /camera/image_raw/compressed  best effort (own participant)
 //! ```
 //!
 //! Field order is the wire order; fixed-size arrays (`double[9]`,
@@ -19,19 +20,21 @@
 //! DDS names and the CDR encapsulation the link puts on the wire.
 
 pub use ros_msgs::{
-    AckermannDrive, AckermannDriveStamped, Bool, Covariance6, Header, Imu, LaserScan, Odometry,
-    Point, Pose, PoseWithCovariance, Quaternion, Range, Time, Twist, TwistWithCovariance, Vector3,
+    AckermannDrive, AckermannDriveStamped, Bool, Bytes, CompressedImage, Covariance6, Header, Imu,
+    LaserScan, Odometry, Point, Pose, PoseWithCovariance, Quaternion, Range, Time, Twist,
+    TwistWithCovariance, Vector3,
 };
 
 /// `(package, name)` of each type, as ROS 2 names it (`package/msg/Name`);
 /// DDS sees `package::msg::dds_::Name_`.
-pub const TYPE_NAMES: [(&str, &str); 6] = [
+pub const TYPE_NAMES: [(&str, &str); 7] = [
     ("ackermann_msgs", "AckermannDriveStamped"),
     ("std_msgs", "Bool"),
     ("sensor_msgs", "Imu"),
     ("sensor_msgs", "LaserScan"),
     ("nav_msgs", "Odometry"),
     ("sensor_msgs", "Range"),
+    ("sensor_msgs", "CompressedImage"),
 ];
 
 /// The 4-byte encapsulation header of plain CDR, little endian (XCDR1 `CDR_LE`).

@@ -38,6 +38,9 @@ samples = {
     "range": Range_(
         header=header(9, 10, "sonar_front"), radiation_type=0, field_of_view=0.5,
         min_range=0.02, max_range=4.0, range=1.25),
+    "image": CompressedImage_(
+        header=header(11, 12, "camera"), format="jpeg",
+        data=[0xFF, 0xD8, 0x01, 0x02, 0x03, 0xFF, 0xD9]),
 }
 
 for name, msg in samples.items():

@@ -85,6 +85,13 @@ class Range_(IdlStruct, typename="sensor_msgs::msg::dds_::Range_"):
 
 
 @dataclass
+class CompressedImage_(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedImage_"):
+    header: Header_ = field(default_factory=Header_)
+    format: str = ""
+    data: sequence[uint8] = field(default_factory=list)
+
+
+@dataclass
 class Pose_(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
     position: Point_ = field(default_factory=Point_)
     orientation: Quaternion_ = field(default_factory=Quaternion_)

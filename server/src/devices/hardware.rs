@@ -294,6 +294,8 @@ pub fn connect_with(
         vehicle,
         stopper,
         scan,
+        video: crate::video::VideoHub::new(),
+        camera: None,
     })
 }
 
@@ -365,13 +367,44 @@ pub fn connect_ros2(config: drivers::ros2::link::Ros2LinkConfig) -> anyhow::Resu
     Ok(CarHandle::Ros2(Arc::new(link)))
 }
 
+/// Subscribe to the car's camera (`vehicle.ros2.camera_topic`, unless empty) into `devices.video`.
+#[cfg(feature = "ros2")]
+pub fn attach_ros2_camera(config: &Config, devices: &mut Devices) -> anyhow::Result<()> {
+    use drivers::ros2::camera::{Ros2Camera, Ros2CameraConfig};
+    let r = &config.vehicle.ros2;
+    if r.camera_topic.is_empty() {
+        return Ok(());
+    }
+    let camera = Ros2Camera::spawn(
+        Ros2CameraConfig {
+            domain_id: r.domain_id,
+            interfaces: r.interfaces.clone(),
+            node_name: format!("{}_camera", r.node_name),
+            topic: r.camera_topic.clone(),
+            delivery: match r.qos.camera {
+                crate::config::Ros2Delivery::BestEffort => {
+                    drivers::ros2::link::Delivery::BestEffort
+                }
+                crate::config::Ros2Delivery::Reliable => drivers::ros2::link::Delivery::Reliable,
+            },
+            max_frame_bytes: config.video.max_frame_kb * 1024,
+        },
+        devices.video.sink(),
+    )
+    .map_err(|e| anyhow::anyhow!("subscribing to the camera ({}): {e}", r.camera_topic))?;
+    devices.video.set_source(format!("ros2 {}", r.camera_topic));
+    devices.camera = Some(Box::new(camera));
+    Ok(())
+}
+
 #[cfg(feature = "ros2")]
 fn ros2_devices(config: &Config) -> anyhow::Result<Devices> {
     let r = &config.vehicle.ros2;
     let car = connect_ros2(ros2_config(config))?;
     let motors = (config.arm.motors == Motors::Roboclaw)
         .then(|| config.arm.roboclaw.motors_config(&config.arm.roboclaw.port));
-    let devices = connect_with(arm_config(config, &config.arm.port), motors, car)?;
+    let mut devices = connect_with(arm_config(config, &config.arm.port), motors, car)?;
+    attach_ros2_camera(config, &mut devices)?;
     tracing::info!(
         arm = %config.arm.port,
         domain = r.domain_id,

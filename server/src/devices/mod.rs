@@ -159,6 +159,10 @@ pub struct Devices {
     pub stopper: Stopper,
     /// The car's lidar, when its link has one (the ROS 2 link).
     pub scan: Option<ScanSource>,
+    /// The camera's frames (empty, "no camera", until a source is attached).
+    pub video: Arc<crate::video::VideoHub>,
+    /// What keeps the camera's source running (its thread stops when this is dropped).
+    pub camera: Option<Box<dyn Send>>,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground

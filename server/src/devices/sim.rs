@@ -290,8 +290,9 @@ fn start_ros2(
     let motors = roboclaws
         .as_ref()
         .map(|e| config.arm.roboclaw.motors_config(e.path()));
-    let devices = hardware::connect_with(hardware::arm_config(&config, &pty), motors, handle)
+    let mut devices = hardware::connect_with(hardware::arm_config(&config, &pty), motors, handle)
         .context("connecting the drivers to the emulators")?;
+    hardware::attach_ros2_camera(&config, &mut devices)?;
     tracing::info!(pty = %pty.display(), domain = config.vehicle.ros2.domain_id, scene = %scene.name,
         "simulated arm and ROS 2 car started (DDS on loopback only)");
     let rig = SimRig {

@@ -1,0 +1,590 @@
+//! Camera video: the newest frame, handed to each viewer when it is ready
+//! for one (`/ws/video`), to the recorder, and described at `/api/video`.
+//!
+//! ```text
+//!  camera thread (ROS 2 or the simulator) ──► VideoHub::offer ──► watch slot (newest only)
+//!                                                    └─► recorder's VideoTap (rate-limited, try_send)
+//!  viewer task, one per /ws/video client:  slot changed ∧ credit > 0 ──► send newest, credit − 1
+//!                                          {"type":"shown"} from the browser ──► credit + 1
+//! ```
+//!
+//! Latest frame wins everywhere: the slot holds one frame, a viewer with no
+//! credit left is sent nothing, and when its credit comes back it gets the
+//! newest frame, never the ones it missed (they are counted as skipped). A
+//! viewer may have [`WINDOW`] frames unacknowledged, so a slow link or a
+//! slow screen costs frames, not age: at most that many frames sit in its
+//! TCP buffers, whatever the camera's rate. Wire format: `docs/video.md`.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
+use std::time::{Duration, Instant, SystemTime};
+
+use axum::body::Bytes;
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::HeaderMap;
+use axum::response::{IntoResponse, Response};
+use drivers::video::{FrameSink, VideoError, VideoFrame};
+use futures_util::{SinkExt, StreamExt};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+use tokio::sync::watch;
+
+use crate::auth::{origin_allowed, token_matches};
+use crate::error::{ApiError, OpError};
+use crate::state::AppState;
+
+/// Frames a viewer may have sent and not yet acknowledged.
+pub const WINDOW: u32 = 2;
+/// Bytes before the JPEG in each binary message.
+pub const HEADER_LEN: usize = 44;
+/// The first four bytes of each binary message.
+pub const MAGIC: &[u8; 4] = b"TVF1";
+/// A camera that sent nothing for this long is shown as absent.
+pub const CAMERA_TIMEOUT: Duration = Duration::from_secs(2);
+/// Largest message accepted from a viewer, bytes.
+const MESSAGE_LIMIT: usize = 1024;
+/// A viewer whose socket accepts nothing for this long is dropped.
+const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A frame as the hub publishes it: numbered in arrival order.
+#[derive(Debug)]
+pub struct Published {
+    /// 1, 2, 3, … per frame the hub accepted.
+    pub seq: u64,
+    /// The frame.
+    pub frame: VideoFrame,
+}
+
+/// One viewer's figures, refreshed every second by its task.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ViewerFigures {
+    /// Frames sent.
+    pub frames: u64,
+    /// Bytes sent (headers included).
+    pub bytes: u64,
+    /// Frames it never got because a newer one replaced them first.
+    pub skipped: u64,
+    /// Frames per second over the last second.
+    pub fps: f64,
+    /// Bytes per second over the last second.
+    pub bytes_per_s: f64,
+}
+
+/// Frames-per-second over the last arrivals.
+#[derive(Debug, Default)]
+struct Rate {
+    times: std::collections::VecDeque<Instant>,
+}
+
+impl Rate {
+    fn push(&mut self, t: Instant) {
+        self.times.push_back(t);
+        while self.times.len() > 64
+            || self
+                .times
+                .front()
+                .is_some_and(|f| t.duration_since(*f) > Duration::from_secs(2))
+        {
+            self.times.pop_front();
+        }
+    }
+
+    fn per_s(&self, now: Instant) -> f64 {
+        match (self.times.front(), self.times.back()) {
+            (Some(a), Some(b))
+                if self.times.len() > 1 && now.duration_since(*b) < CAMERA_TIMEOUT =>
+            {
+                let span = b.duration_since(*a).as_secs_f64();
+                if span > 0.0 {
+                    (self.times.len() - 1) as f64 / span
+                } else {
+                    0.0
+                }
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// The newest frame and who watches it.
+pub struct VideoHub {
+    slot: watch::Sender<Option<Arc<Published>>>,
+    seq: AtomicU64,
+    refused: AtomicU64,
+    bytes_in: AtomicU64,
+    sent_frames: AtomicU64,
+    sent_bytes: AtomicU64,
+    skipped: AtomicU64,
+    last_refusal: Mutex<Option<String>>,
+    source: Mutex<Option<String>>,
+    arrivals: Mutex<Rate>,
+    last_at: Mutex<Option<Instant>>,
+    viewers: Mutex<BTreeMap<u64, ViewerFigures>>,
+    record: OnceLock<crate::record::VideoTap>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Now as µs since the Unix epoch.
+fn unix_us_now() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX))
+}
+
+impl VideoHub {
+    /// An empty hub: "no camera" until a source offers frames.
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self {
+            slot: watch::Sender::new(None),
+            seq: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+            bytes_in: AtomicU64::new(0),
+            sent_frames: AtomicU64::new(0),
+            sent_bytes: AtomicU64::new(0),
+            skipped: AtomicU64::new(0),
+            last_refusal: Mutex::new(None),
+            source: Mutex::new(None),
+            arrivals: Mutex::new(Rate::default()),
+            last_at: Mutex::new(None),
+            viewers: Mutex::new(BTreeMap::new()),
+            record: OnceLock::new(),
+        })
+    }
+
+    /// Name the source (`"sim 320x240 @ 15 fps"`, `"ros2 /camera/…"`), shown on `/api/video`.
+    pub fn set_source(&self, name: impl Into<String>) {
+        *lock(&self.source) = Some(name.into());
+    }
+
+    /// Also hand frames to the recorder (once, at start).
+    pub fn set_record(&self, tap: crate::record::VideoTap) {
+        let _ = self.record.set(tap);
+    }
+
+    /// A sink for a source's thread; it holds the hub weakly, so a source
+    /// outliving the gateway hands its frames to nobody.
+    pub fn sink(self: &Arc<Self>) -> FrameSink {
+        let hub: Weak<Self> = Arc::downgrade(self);
+        Box::new(move |r| {
+            if let Some(h) = hub.upgrade() {
+                h.offer(r);
+            }
+        })
+    }
+
+    /// A frame (or a refusal, counted) from a source.
+    pub fn offer(&self, r: Result<VideoFrame, VideoError>) {
+        match r {
+            Ok(f) => self.publish(f),
+            Err(e) => {
+                self.refused.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(error = %e, "camera frame refused");
+                *lock(&self.last_refusal) = Some(e.to_string());
+            }
+        }
+    }
+
+    /// Make `frame` the newest.
+    pub fn publish(&self, frame: VideoFrame) {
+        let now = Instant::now();
+        lock(&self.arrivals).push(now);
+        *lock(&self.last_at) = Some(now);
+        self.bytes_in
+            .fetch_add(frame.jpeg.len() as u64, Ordering::Relaxed);
+        if let Some(tap) = self.record.get() {
+            tap.offer(&frame);
+        }
+        let seq = self.seq.fetch_add(1, Ordering::Relaxed) + 1;
+        self.slot
+            .send_replace(Some(Arc::new(Published { seq, frame })));
+    }
+
+    /// Whether a frame came within [`CAMERA_TIMEOUT`].
+    pub fn camera_up(&self) -> bool {
+        lock(&self.last_at).is_some_and(|t| t.elapsed() < CAMERA_TIMEOUT)
+    }
+
+    /// Frames accepted so far.
+    pub fn frames(&self) -> u64 {
+        self.seq.load(Ordering::Relaxed)
+    }
+
+    /// What `/api/video` shows (and each viewer's status message).
+    pub fn status(&self, with_viewers: bool) -> Value {
+        let now = Instant::now();
+        let newest = self.slot.borrow().clone();
+        let (width, height, age_ms) = newest.as_ref().map_or((None, None, None), |p| {
+            let age = unix_us_now().saturating_sub(p.frame.received_unix_ns / 1000);
+            (
+                Some(p.frame.width),
+                Some(p.frame.height),
+                Some(age as f64 / 1000.0),
+            )
+        });
+        let mut v = json!({
+            "camera": self.camera_up(),
+            "source": *lock(&self.source),
+            "fps_in": round2(lock(&self.arrivals).per_s(now)),
+            "frames": self.frames(),
+            "refused": self.refused.load(Ordering::Relaxed),
+            "last_refusal": *lock(&self.last_refusal),
+            "width": width,
+            "height": height,
+            "age_ms": age_ms.map(round2),
+            "record_hz": self.record.get().map(crate::record::VideoTap::rate_hz),
+        });
+        if with_viewers {
+            let viewers: Vec<Value> = lock(&self.viewers)
+                .iter()
+                .map(|(id, f)| {
+                    let mut o = serde_json::to_value(f).unwrap_or_default();
+                    o["id"] = json!(id);
+                    o
+                })
+                .collect();
+            v["viewers"] = Value::Array(viewers);
+        }
+        v
+    }
+
+    /// The `/metrics` lines.
+    pub fn render_metrics(&self, out: &mut String) {
+        use std::fmt::Write as _;
+        for (name, help, kind, v) in [
+            (
+                "teleop_video_frames_total",
+                "Camera frames accepted.",
+                "counter",
+                self.frames() as f64,
+            ),
+            (
+                "teleop_video_refused_total",
+                "Camera frames refused (not JPEG, too big, malformed).",
+                "counter",
+                self.refused.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_received_bytes_total",
+                "JPEG bytes accepted from the camera.",
+                "counter",
+                self.bytes_in.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_sent_frames_total",
+                "Frames sent to video viewers.",
+                "counter",
+                self.sent_frames.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_sent_bytes_total",
+                "Bytes sent to video viewers.",
+                "counter",
+                self.sent_bytes.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_skipped_frames_total",
+                "Frames a viewer never got because a newer one replaced them first.",
+                "counter",
+                self.skipped.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_viewers",
+                "Video viewers connected.",
+                "gauge",
+                lock(&self.viewers).len() as f64,
+            ),
+        ] {
+            let _ = writeln!(out, "# HELP {name} {help}");
+            let _ = writeln!(out, "# TYPE {name} {kind}");
+            let _ = writeln!(out, "{name} {v}");
+        }
+    }
+
+    fn viewers(&self) -> usize {
+        lock(&self.viewers).len()
+    }
+}
+
+fn round2(x: f64) -> f64 {
+    (x * 100.0).round() / 100.0
+}
+
+/// One binary message: the header of `docs/video.md`, then the JPEG.
+pub fn encode(p: &Published, skipped: u32, sent_unix_us: u64) -> Bytes {
+    let f = &p.frame;
+    let mut b = Vec::with_capacity(HEADER_LEN + f.jpeg.len());
+    b.extend_from_slice(MAGIC);
+    b.extend_from_slice(&p.seq.to_le_bytes());
+    b.extend_from_slice(&f.id.to_le_bytes());
+    b.extend_from_slice(&(f.capture_unix_ns / 1000).to_le_bytes());
+    b.extend_from_slice(&sent_unix_us.to_le_bytes());
+    b.extend_from_slice(&f.width.to_le_bytes());
+    b.extend_from_slice(&f.height.to_le_bytes());
+    b.extend_from_slice(&skipped.to_le_bytes());
+    b.extend_from_slice(&f.jpeg);
+    Bytes::from(b)
+}
+
+/// What a binary message's header says.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Header {
+    /// The hub's number.
+    pub seq: u64,
+    /// The source's number.
+    pub id: u64,
+    /// Capture time, µs since the Unix epoch.
+    pub capture_unix_us: u64,
+    /// When the gateway sent it, µs since the Unix epoch.
+    pub sent_unix_us: u64,
+    /// Width, px.
+    pub width: u16,
+    /// Height, px.
+    pub height: u16,
+    /// Frames skipped since the previous one sent to this viewer.
+    pub skipped: u32,
+}
+
+/// Read a binary message's header (clients and tests); `None` if it is not one.
+pub fn decode_header(b: &[u8]) -> Option<(Header, &[u8])> {
+    if b.len() < HEADER_LEN || &b[..4] != MAGIC {
+        return None;
+    }
+    let u64_at = |i: usize| b[i..i + 8].try_into().ok().map(u64::from_le_bytes);
+    let u16_at = |i: usize| b[i..i + 2].try_into().ok().map(u16::from_le_bytes);
+    Some((
+        Header {
+            seq: u64_at(4)?,
+            id: u64_at(12)?,
+            capture_unix_us: u64_at(20)?,
+            sent_unix_us: u64_at(28)?,
+            width: u16_at(36)?,
+            height: u16_at(38)?,
+            skipped: b[40..44].try_into().ok().map(u32::from_le_bytes)?,
+        },
+        &b[HEADER_LEN..],
+    ))
+}
+
+/// `?token=` on the upgrade.
+#[derive(Deserialize)]
+pub struct VideoQuery {
+    token: Option<String>,
+}
+
+/// The `/ws/video` upgrade: the Origin, Host and token rules of `/ws`
+/// (viewing, like telemetry, needs no token; a wrong one is refused).
+pub async fn upgrade(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    Query(q): Query<VideoQuery>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    if let Err(why) = origin_allowed(&state, &headers) {
+        return ApiError::Forbidden(why).into_response();
+    }
+    if let (Some(_), Some(given)) = (&state.token, &q.token)
+        && !token_matches(&state, given)
+    {
+        return ApiError::Unauthorized.into_response();
+    }
+    if state.video.viewers() >= state.max_video_viewers {
+        return ApiError::Op(OpError::Unavailable(
+            "too many video viewers; try again later",
+        ))
+        .into_response();
+    }
+    ws.max_message_size(MESSAGE_LIMIT)
+        .max_frame_size(MESSAGE_LIMIT)
+        .on_upgrade(move |socket| viewer(socket, state))
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+enum ViewerMsg {
+    /// The browser displayed a frame: one more may come.
+    Shown {
+        #[allow(dead_code)]
+        #[serde(default)]
+        seq: Option<u64>,
+    },
+}
+
+fn text(v: &Value) -> Message {
+    Message::Text(Utf8Bytes::from(v.to_string()))
+}
+
+/// Per-viewer counters and their one-second rates.
+#[derive(Default)]
+struct Tally {
+    figures: ViewerFigures,
+    mark: (u64, u64),
+}
+
+impl Tally {
+    fn second(&mut self) {
+        let f = &mut self.figures;
+        f.fps = (f.frames - self.mark.0) as f64;
+        f.bytes_per_s = (f.bytes - self.mark.1) as f64;
+        self.mark = (f.frames, f.bytes);
+    }
+}
+
+async fn viewer(socket: WebSocket, state: AppState) {
+    let id = state.next_client_id();
+    let hub = state.video.clone();
+    lock(&hub.viewers).insert(id, ViewerFigures::default());
+    tracing::debug!(viewer = id, "video viewer connected");
+    let (mut sink, mut stream) = socket.split();
+    let mut newest = hub.slot.subscribe();
+    // The frame already there goes out at once.
+    newest.mark_changed();
+    let mut credit = WINDOW;
+    let mut last_seq: Option<u64> = None;
+    let mut tally = Tally::default();
+    let mut every_second = tokio::time::interval(Duration::from_secs(1));
+    every_second.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+
+    loop {
+        let msg = tokio::select! {
+            changed = newest.changed(), if credit > 0 => {
+                if changed.is_err() {
+                    break;
+                }
+                let Some(p) = newest.borrow_and_update().clone() else { continue };
+                let skipped = last_seq.map_or(0, |s| p.seq.saturating_sub(s + 1));
+                last_seq = Some(p.seq);
+                credit -= 1;
+                let bytes = encode(&p, u32::try_from(skipped).unwrap_or(u32::MAX), unix_us_now());
+                let f = &mut tally.figures;
+                f.frames += 1;
+                f.bytes += bytes.len() as u64;
+                f.skipped += skipped;
+                hub.sent_frames.fetch_add(1, Ordering::Relaxed);
+                hub.sent_bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+                hub.skipped.fetch_add(skipped, Ordering::Relaxed);
+                Message::Binary(bytes)
+            }
+            read = stream.next() => match read {
+                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ViewerMsg>(t.as_str()) {
+                    Ok(ViewerMsg::Shown { .. }) => {
+                        credit = (credit + 1).min(WINDOW);
+                        continue;
+                    }
+                    Err(e) => text(&json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),
+                },
+                Some(Ok(Message::Binary(_))) => text(&json!({"type": "error", "error": "binary messages are not understood"})),
+                Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+                Some(Ok(Message::Close(_))) | None => break,
+                Some(Err(e)) => {
+                    tracing::debug!(viewer = id, error = %e, "video viewer protocol error");
+                    let _ = sink.send(Message::Close(Some(CloseFrame {
+                        code: 1009,
+                        reason: Utf8Bytes::from_static("messages to /ws/video are small JSON"),
+                    }))).await;
+                    break;
+                }
+            },
+            _ = every_second.tick() => {
+                tally.second();
+                if let Some(f) = lock(&hub.viewers).get_mut(&id) {
+                    *f = tally.figures.clone();
+                }
+                let mut s = hub.status(false);
+                s["type"] = json!("status");
+                text(&s)
+            }
+        };
+        match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
+            Ok(Ok(())) => {}
+            Ok(Err(_)) => break,
+            Err(_) => {
+                tracing::info!(
+                    viewer = id,
+                    "video viewer accepted nothing for {SEND_TIMEOUT:?}; dropped"
+                );
+                break;
+            }
+        }
+    }
+    lock(&hub.viewers).remove(&id);
+    tracing::debug!(viewer = id, "video viewer gone");
+}
+
+/// `GET /api/video`.
+pub async fn get_status(State(state): State<AppState>) -> axum::Json<Value> {
+    axum::Json(state.video.status(true))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(id: u64) -> VideoFrame {
+        VideoFrame {
+            id,
+            capture_unix_ns: 1_700_000_000_123_456_789,
+            received_unix_ns: 1_700_000_000_200_000_000,
+            width: 320,
+            height: 240,
+            jpeg: Arc::from(&[0xFF, 0xD8, 1, 2, 3, 0xFF, 0xD9][..]),
+        }
+    }
+
+    #[test]
+    fn the_header_round_trips() {
+        let p = Published {
+            seq: 9,
+            frame: frame(41),
+        };
+        let b = encode(&p, 3, 1_700_000_000_300_000);
+        let (h, jpeg) = decode_header(&b).expect("a header");
+        assert_eq!(
+            h,
+            Header {
+                seq: 9,
+                id: 41,
+                capture_unix_us: 1_700_000_000_123_456,
+                sent_unix_us: 1_700_000_000_300_000,
+                width: 320,
+                height: 240,
+                skipped: 3,
+            }
+        );
+        assert_eq!(jpeg, &p.frame.jpeg[..]);
+        assert!(decode_header(&b[..HEADER_LEN - 1]).is_none());
+        assert!(decode_header(b"XXXX0000000000000000000000000000000000000000").is_none());
+    }
+
+    #[test]
+    fn the_slot_holds_the_newest_frame_only_and_refusals_are_counted() {
+        let hub = VideoHub::new();
+        let rx = hub.slot.subscribe();
+        assert!(!hub.camera_up());
+        let mut sink = hub.sink();
+        for id in 0..5 {
+            sink(Ok(frame(id)));
+        }
+        sink(Err(VideoError::NotJpeg("format \"png\"".into())));
+        let newest = rx.borrow().clone().expect("a frame");
+        assert_eq!((newest.seq, newest.frame.id), (5, 4));
+        assert!(hub.camera_up());
+        let s = hub.status(true);
+        assert_eq!(s["frames"], 5);
+        assert_eq!(s["refused"], 1);
+        assert_eq!(s["width"], 320);
+        assert!(
+            s["last_refusal"]
+                .as_str()
+                .is_some_and(|r| r.contains("png"))
+        );
+        assert_eq!(s["viewers"], json!([]));
+        // A sink outliving its hub hands frames to nobody, without a panic.
+        drop(hub);
+        sink(Ok(frame(6)));
+    }
+}
