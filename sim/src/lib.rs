@@ -11,6 +11,8 @@
 //! - [`letgo`]: what a release does, measured; trials that play a hand input and let go
 //!   (the gateway's what-if, `teleop-sim replay`).
 //! - [`delay`]: a link that delivers late (telemetry and commands), with jitter.
+//! - [`camera`]: the car's forward camera, ray-cast and JPEG-encoded, with a
+//!   machine-readable frame counter.
 //! - [`rc`]: an RC transmitter's scripted throttle (the paper's §IV run).
 //!
 //! This library is the physics and the protocol emulators only, what the
@@ -18,6 +20,7 @@
 //! live with the `teleop-sim` binary (`src/bin/teleop-sim/`).
 
 pub mod arm;
+pub mod camera;
 pub mod car;
 pub mod delay;
 pub mod emu;
