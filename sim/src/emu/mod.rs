@@ -10,8 +10,11 @@
 //! - [`roboclaw`]: Roboclaw motor controllers on a pty (packet serial, several multi-dropped on one
 //!   line, replies paced at the line's baud).
 //! - [`car`]: the car's on-board endpoint on a UDP port.
+//! - [`camera`]: the car's forward camera, JPEG frames at a fixed rate into a callback (a thread,
+//!   no wire protocol).
 //! - `ros2car` (feature `ros2`): the car as a ROS 2 node on F1TENTH's topics, over DDS.
 
+pub mod camera;
 pub mod car;
 pub mod firmware;
 pub mod relay;
