@@ -192,6 +192,14 @@ const FONT: [[u8; 5]; 10] = [
     [0b111, 0b101, 0b111, 0b001, 0b111],
 ];
 
+/// One column's ray for the current frame.
+#[derive(Clone, Copy, Debug)]
+struct ColRay {
+    dir: [f64; 2],
+    cos_off: f64,
+    step: [f64; 2],
+}
+
 /// One surface a column's ray crosses.
 #[derive(Clone, Copy, Debug)]
 struct Hit {
@@ -211,9 +219,14 @@ pub struct Camera {
     focal: f64,
     /// Per column: the ray's angle right of the heading.
     col_angle: Vec<f64>,
-    /// Per row: sky colour above the horizon, perpendicular floor depth below (0 above).
-    row_sky: Vec<Rgb>,
+    /// Per row: perpendicular floor depth (0 above the horizon).
     row_depth: Vec<f64>,
+    /// Per row: the two floor tile colours, hazed and faded for the row's
+    /// depth (both the sky colour above the horizon). Fixed by the params.
+    row_colours: Vec<[[u8; 3]; 2]>,
+    /// Per column, this frame: the ray's direction, the cosine of its angle
+    /// off the heading, and the floor point's step in tiles per metre of depth.
+    col_rays: Vec<ColRay>,
     hits: Vec<Hit>,
     rgb: Vec<u8>,
     jpeg: Vec<u8>,
@@ -233,25 +246,37 @@ impl Camera {
             })
             .collect();
         let horizon = h as f64 / 2.0;
-        let mut row_sky = Vec::with_capacity(h);
         let mut row_depth = Vec::with_capacity(h);
+        let mut row_colours = Vec::with_capacity(h);
         for y in 0..h {
             // Screen height of the row's centre above the horizon, pixels.
             let v = horizon - (y as f64 + 0.5);
-            let k = (v / horizon).clamp(0.0, 1.0).sqrt();
-            row_sky.push(mix(SKY_HORIZON, SKY_TOP, k));
-            row_depth.push(if v < 0.0 {
-                focal * params.mount_height_m / -v
+            if v >= 0.0 {
+                let sky = bytes(mix(SKY_HORIZON, SKY_TOP, (v / horizon).sqrt()));
+                row_depth.push(0.0);
+                row_colours.push([sky, sky]);
             } else {
-                0.0
-            });
+                let z = focal * params.mount_height_m / -v;
+                // One row covers z²/(f·mount) m of floor: fade the checker
+                // out as that nears a tile, instead of aliasing.
+                let footprint = z * z / (focal * params.mount_height_m);
+                let contrast = (1.0 - footprint / TILE).clamp(0.0, 1.0);
+                let mid = mix(FLOOR_LIGHT, FLOOR_DARK, 0.5);
+                let frac = z / params.max_range_m;
+                row_depth.push(z);
+                row_colours.push([
+                    bytes(haze(mix(mid, FLOOR_LIGHT, contrast), frac)),
+                    bytes(haze(mix(mid, FLOOR_DARK, contrast), frac)),
+                ]);
+            }
         }
         Ok(Camera {
             params,
             focal,
             col_angle,
-            row_sky,
             row_depth,
+            row_colours,
+            col_rays: Vec::with_capacity(w),
             hits: Vec::new(),
             rgb: vec![0; w * h * 3],
             jpeg: Vec::new(),
@@ -281,34 +306,40 @@ impl Camera {
         counter: u32,
     ) -> &[u8] {
         let p = self.params;
-        let (w, h) = (p.width as usize, p.height as usize);
+        let w = p.width as usize;
         let [px, py, th] = pose;
-        let max = p.max_range_m;
-        for col in 0..w {
-            let off = self.col_angle[col];
+        self.col_rays.clear();
+        for &off in &self.col_angle {
             let (sin, cos) = (th - off).sin_cos();
-            let dir = [cos, sin];
             let cos_off = off.cos();
-            for y in 0..h {
-                let z = self.row_depth[y];
-                let c = if z == 0.0 {
-                    self.row_sky[y]
-                } else {
-                    // Where the pixel's ray meets the floor.
-                    let s = z / cos_off;
-                    let (fx, fy) = (px + dir[0] * s, py + dir[1] * s);
-                    let odd = ((fx / TILE).floor() as i64 + (fy / TILE).floor() as i64) & 1 == 1;
-                    // One row covers z²/(f·mount) m of floor: fade the checker
-                    // out as that nears a tile, instead of aliasing.
-                    let footprint = z * z / (self.focal * p.mount_height_m);
-                    let contrast = (1.0 - footprint / TILE).clamp(0.0, 1.0);
-                    let mid = mix(FLOOR_LIGHT, FLOOR_DARK, 0.5);
-                    let tile = if odd { FLOOR_DARK } else { FLOOR_LIGHT };
-                    haze(mix(mid, tile, contrast), z / max)
-                };
-                put(&mut self.rgb, w, col, y, c);
+            self.col_rays.push(ColRay {
+                dir: [cos, sin],
+                cos_off,
+                step: [cos / cos_off / TILE, sin / cos_off / TILE],
+            });
+        }
+        // Sky and floor row by row (the cache-friendly order), then the
+        // surfaces column by column over them.
+        let origin = [px / TILE, py / TILE];
+        for (y, row) in self.rgb.chunks_exact_mut(w * 3).enumerate() {
+            let z = self.row_depth[y];
+            let colours = self.row_colours[y];
+            if z == 0.0 {
+                for out in row.chunks_exact_mut(3) {
+                    out.copy_from_slice(&colours[0]);
+                }
+                continue;
             }
-            self.column_surfaces(segments, walls, [px, py], dir, cos_off, col);
+            for (out, ray) in row.chunks_exact_mut(3).zip(&self.col_rays) {
+                // The tile under the pixel, in tile units.
+                let tx = floor(origin[0] + ray.step[0] * z);
+                let ty = floor(origin[1] + ray.step[1] * z);
+                out.copy_from_slice(&colours[((tx + ty) & 1) as usize]);
+            }
+        }
+        for col in 0..w {
+            let ray = self.col_rays[col];
+            self.column_surfaces(segments, walls, [px, py], ray.dir, ray.cos_off, col);
         }
         draw_counter(&mut self.rgb, p.width, p.height, counter);
         &self.rgb
@@ -371,7 +402,7 @@ impl Camera {
             if ((hit.u * len) / PANEL).fract() < 0.03 {
                 shade *= 0.8;
             }
-            let c = haze(scale(base, shade), hit.t / p.max_range_m);
+            let c = bytes(haze(scale(base, shade), hit.t / p.max_range_m));
             for y in first..end {
                 put(&mut self.rgb, w, col, y, c);
             }
@@ -416,6 +447,17 @@ fn mix(a: Rgb, b: Rgb, k: f64) -> Rgb {
     ]
 }
 
+fn bytes(c: Rgb) -> [u8; 3] {
+    // `as u8` saturates: no overflow from shading.
+    [c[0] as u8, c[1] as u8, c[2] as u8]
+}
+
+/// `x.floor() as i64` without the libm call baseline x86-64 makes for `floor`.
+fn floor(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
+}
+
 fn scale(a: Rgb, k: f64) -> Rgb {
     [a[0] * k, a[1] * k, a[2] * k]
 }
@@ -425,12 +467,9 @@ fn haze(c: Rgb, frac: f64) -> Rgb {
     mix(c, HAZE, 0.85 * frac.clamp(0.0, 1.0))
 }
 
-fn put(rgb: &mut [u8], w: usize, x: usize, y: usize, c: Rgb) {
+fn put(rgb: &mut [u8], w: usize, x: usize, y: usize, c: [u8; 3]) {
     let i = (y * w + x) * 3;
-    // `as u8` saturates: no overflow from shading.
-    rgb[i] = c[0] as u8;
-    rgb[i + 1] = c[1] as u8;
-    rgb[i + 2] = c[2] as u8;
+    rgb[i..i + 3].copy_from_slice(&c);
 }
 
 fn fill(rgb: &mut [u8], width: u32, height: u32, rect: [u32; 4], v: u8) {
@@ -559,6 +598,13 @@ mod tests {
     }
     fn is_floor(c: [i32; 3]) -> bool {
         c[0] > c[2] + 10 && c[0] < c[2] + 70
+    }
+
+    #[test]
+    fn fast_floor_is_floor() {
+        for x in [-2.5, -2.0, -1e-9, 0.0, 0.3, 1.0, 7.99, -1e6 - 0.5] {
+            assert_eq!(floor(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]
