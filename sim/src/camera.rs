@@ -14,8 +14,9 @@
 //! spans rows `h/2 − f·(top − mount)/z` to `h/2 + f·mount/z`, `f =
 //! (w/2)/tan(hfov/2)` in pixels (square pixels). Walls are `wall_height_m`
 //! tall, box faces [`BOX_HEIGHT_M`]. Every surface a column's ray crosses is
-//! painted far to near, so a wall shows above a nearer, lower box. Above the
-//! horizon a sky gradient, below it a 0.5 m floor checker fading with
+//! painted far to near, so a wall shows above a nearer, lower box (tops are
+//! not drawn: a camera mounted above a box sees its far faces there). Above
+//! the horizon a sky gradient, below it a 0.5 m floor checker fading with
 //! distance; everything fades into haze toward `max_range_m`.
 //!
 //! # The frame counter (exact layout, read by the dashboard)
@@ -32,10 +33,12 @@
 //! | 26      | even parity: white iff an odd number of those 24 bits are 1     |
 //! | 27      | black (guard)                                                   |
 //!
-//! White is RGB(255,255,255) = 1, black RGB(0,0,0) = 0. To read: sample each
-//! cell's centre (the mean of the central `cell/2 × cell/2` pixels), threshold
-//! the luminance (0.299 R + 0.587 G + 0.114 B) at 128, check the three guards
-//! and that the 25 bits 2..=26 hold an even number of ones ([`read_counter`]).
+//! White is RGB(255,255,255) = 1, black RGB(0,0,0) = 0. To read
+//! ([`read_counter`]): for each cell take the mean luminance
+//! `0.299 R + 0.587 G + 0.114 B` of the `2r × 2r` pixels `x ∈ [cx − r, cx + r)`,
+//! `y ∈ [cy − r, cy + r)` around its centre (`cx = k·cell + cell/2`,
+//! `cy = cell/2`, `r = max(1, cell/4)`), threshold it at 128, check the three
+//! guards and that the 25 bits of cells 2..=26 hold an even number of ones.
 //! Below the strip, from `y = cell`, the full counter in decimal (white 3×5
 //! digits scaled by `max(1, cell/4)` on black), for people.
 
