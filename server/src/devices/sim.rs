@@ -21,10 +21,13 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context as _;
 use control_core::{Drive, Mode};
 use drivers::vehicle::auth::Key;
+use drivers::video::VideoFrame;
 use serde_json::Value;
 use sim::arm::ArmParams;
+use sim::camera::CameraParams;
 use sim::car::{Car, CarParams, CarProbe};
 use sim::delay::LinkDelay;
+use sim::emu::camera::CameraFeed;
 use sim::emu::car::{CarEndpoint, CarEndpointConfig, CarStats};
 use sim::emu::firmware::{Firmware, FirmwareConfig};
 use sim::emu::relay::DelayRelay;
@@ -57,23 +60,95 @@ pub struct SimRig {
     _relay: Option<DelayRelay>,
 }
 
-/// The simulated car's far end of the link.
+/// The simulated car's far end of the link, with its camera.
 enum CarEmu {
-    /// The UDP endpoint.
-    Udp(CarEndpoint),
-    /// The ROS 2 node.
+    /// The UDP endpoint; the camera hands its frames to the gateway's hub directly
+    /// (the UDP protocol carries no video).
+    Udp(CarEndpoint, Option<CameraFeed>),
+    /// The ROS 2 node, and the camera as a ROS 2 camera driver.
     #[cfg(feature = "ros2")]
-    Ros2(sim::emu::ros2car::Ros2Car),
+    Ros2(
+        sim::emu::ros2car::Ros2Car,
+        Option<sim::emu::ros2camera::Ros2CameraEmu>,
+    ),
 }
 
 impl CarEmu {
     fn stop(self) {
         match self {
-            CarEmu::Udp(e) => e.stop(),
+            CarEmu::Udp(e, camera) => {
+                e.stop();
+                if let Some(c) = camera {
+                    c.stop();
+                }
+            }
             #[cfg(feature = "ros2")]
-            CarEmu::Ros2(e) => e.stop(),
+            CarEmu::Ros2(e, camera) => {
+                e.stop();
+                if let Some(c) = camera {
+                    c.stop();
+                }
+            }
         }
     }
+}
+
+/// The simulated camera as `[video]` configures it; `None` when `sim_resolution = "off"`.
+fn camera_params(config: &Config) -> Option<(CameraParams, f64)> {
+    let v = &config.video;
+    let (width, height) = v.sim_size()?;
+    Some((
+        CameraParams {
+            width,
+            height,
+            quality: v.sim_quality,
+            ..CameraParams::default()
+        },
+        v.sim_fps,
+    ))
+}
+
+/// The simulated camera straight into the gateway's hub (`--sim-vehicle udp`).
+fn direct_camera(
+    config: &Config,
+    scene: &Scene,
+    probe: &CarProbe,
+    hub: &Arc<crate::video::VideoHub>,
+) -> anyhow::Result<Option<CameraFeed>> {
+    let Some((params, fps)) = camera_params(config) else {
+        return Ok(None);
+    };
+    let mut sink = hub.sink();
+    let max = config.video.max_frame_kb * 1024;
+    let feed = CameraFeed::spawn(
+        params,
+        fps,
+        scene,
+        probe.clone(),
+        Box::new(move |f| {
+            let now = sim_unix_ns();
+            sink(VideoFrame::checked(
+                u64::from(f.counter),
+                f.capture_unix_ns,
+                now,
+                None,
+                &f.jpeg,
+                max,
+            ));
+        }),
+    )
+    .context("starting the simulated camera")?;
+    hub.set_source(format!(
+        "sim camera {}x{} @ {fps} fps",
+        params.width, params.height
+    ));
+    Ok(Some(feed))
+}
+
+fn sim_unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 impl SimRig {
@@ -91,7 +166,7 @@ impl SimRig {
     /// The simulated UDP car endpoint's counters (`None` once killed, or on the ROS 2 car).
     pub fn car_stats(&self) -> Option<CarStats> {
         match lock(&self.endpoint).as_ref() {
-            Some(CarEmu::Udp(e)) => Some(e.stats()),
+            Some(CarEmu::Udp(e, _)) => Some(e.stats()),
             _ => None,
         }
     }
@@ -100,7 +175,7 @@ impl SimRig {
     #[cfg(feature = "ros2")]
     pub fn ros2_car_stats(&self) -> Option<sim::emu::ros2car::Ros2CarStats> {
         match lock(&self.endpoint).as_ref() {
-            Some(CarEmu::Ros2(e)) => Some(e.stats()),
+            Some(CarEmu::Ros2(e, _)) => Some(e.stats()),
             _ => None,
         }
     }
@@ -286,6 +361,25 @@ fn start_ros2(
         },
     )
     .map_err(|e| anyhow::anyhow!("starting the simulated ROS 2 car: {e}"))?;
+    let r = &config.vehicle.ros2;
+    let camera = match camera_params(&config) {
+        Some((params, fps)) if !r.camera_topic.is_empty() => Some(
+            sim::emu::ros2camera::Ros2CameraEmu::spawn(
+                params,
+                fps,
+                &scene,
+                probe.clone(),
+                sim::emu::ros2camera::Ros2CameraConfig {
+                    domain_id: r.domain_id,
+                    interfaces: r.interfaces.clone(),
+                    topic: r.camera_topic.clone(),
+                    ..Default::default()
+                },
+            )
+            .map_err(|e| anyhow::anyhow!("starting the simulated ROS 2 camera: {e}"))?,
+        ),
+        _ => None,
+    };
     let handle = hardware::connect_ros2(link)?;
     let motors = roboclaws
         .as_ref()
@@ -300,7 +394,7 @@ fn start_ros2(
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         probe,
         hand: matches!(human, SimHuman::Browser).then_some(external),
-        endpoint: Mutex::new(Some(CarEmu::Ros2(emu))),
+        endpoint: Mutex::new(Some(CarEmu::Ros2(emu, camera))),
         _firmware: firmware,
         roboclaws,
         _relay: None,
@@ -445,6 +539,7 @@ fn start_inner(
     );
     let devices = hardware::connect_with(hardware::arm_config(config, &pty), motors, car)
         .context("connecting the drivers to the emulators")?;
+    let camera = direct_camera(config, &scene, &probe, &devices.video)?;
     tracing::info!(
         pty = %pty.display(),
         roboclaws = ?roboclaws.as_ref().map(RoboclawEmu::path),
@@ -458,7 +553,7 @@ fn start_inner(
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         probe,
         hand: matches!(human, SimHuman::Browser).then_some(external),
-        endpoint: Mutex::new(Some(CarEmu::Udp(endpoint))),
+        endpoint: Mutex::new(Some(CarEmu::Udp(endpoint, camera))),
         _firmware: firmware,
         roboclaws,
         _relay: relay,

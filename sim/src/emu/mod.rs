@@ -13,12 +13,15 @@
 //! - [`camera`]: the car's forward camera, JPEG frames at a fixed rate into a callback (a thread,
 //!   no wire protocol).
 //! - `ros2car` (feature `ros2`): the car as a ROS 2 node on F1TENTH's topics, over DDS.
+//! - `ros2camera` (feature `ros2`): the camera as a ROS 2 camera driver, CompressedImage over DDS.
 
 pub mod camera;
 pub mod car;
 pub mod firmware;
 pub mod relay;
 pub mod roboclaw;
+#[cfg(feature = "ros2")]
+pub mod ros2camera;
 #[cfg(feature = "ros2")]
 pub mod ros2car;
 

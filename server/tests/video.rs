@@ -1,0 +1,418 @@
+//! `/ws/video` against the real bound server: latest frame wins, per viewer.
+//!
+//! The gateway runs on the real drivers configured for absent hardware
+//! (links down, no camera); these tests hand its video hub real JPEGs that
+//! the simulator's camera renders, with the frame counter drawn into them,
+//! and read them back over a real WebSocket on loopback.
+#![cfg(feature = "sim")]
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use drivers::video::{VideoError, VideoFrame};
+use futures_util::{SinkExt as _, StreamExt as _};
+use server::gateway::Running;
+use server::video::{Header, decode_header};
+use sim::camera::{Camera, CameraParams, read_counter};
+use sim::scene::Scene;
+use tokio_tungstenite::tungstenite::{self, Message};
+
+/// Generous: this box is shared; only "never" is a failure.
+const WAIT: Duration = Duration::from_secs(10);
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Renders the indoor scene's view with `counter` drawn in, as JPEG.
+struct Renderer {
+    camera: Camera,
+    segments: Vec<sim::scene::Segment>,
+    walls: usize,
+    pose: [f64; 3],
+}
+
+impl Renderer {
+    fn new(width: u32, height: u32) -> Self {
+        let scene = Scene::indoor();
+        Self {
+            camera: Camera::new(CameraParams {
+                width,
+                height,
+                ..CameraParams::default()
+            })
+            .unwrap(),
+            segments: scene.segments(),
+            walls: scene.walls.len(),
+            pose: scene.start,
+        }
+    }
+
+    fn frame(&mut self, counter: u32) -> VideoFrame {
+        let jpeg = self
+            .camera
+            .capture(&self.segments, self.walls, self.pose, counter)
+            .unwrap()
+            .to_vec();
+        let now = unix_ns();
+        VideoFrame::checked(u64::from(counter), now, now, None, &jpeg, 1 << 20).unwrap()
+    }
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+/// The counter drawn into a JPEG.
+fn counter_in(jpeg: &[u8]) -> Option<u32> {
+    let mut d = zune_jpeg::JpegDecoder::new(zune_jpeg::zune_core::bytestream::ZCursor::new(jpeg));
+    let rgb = d.decode().ok()?;
+    let (w, h) = d.dimensions()?;
+    read_counter(&rgb, w as u32, h as u32)
+}
+
+async fn viewer(g: &Running) -> Ws {
+    tokio_tungstenite::connect_async(format!("ws://{}/ws/video", g.addr))
+        .await
+        .unwrap()
+        .0
+}
+
+/// The next binary frame (status texts are skipped), or `None` within `within`.
+async fn next_frame(ws: &mut Ws, within: Duration) -> Option<(Header, Vec<u8>)> {
+    let deadline = tokio::time::Instant::now() + within;
+    loop {
+        match tokio::time::timeout_at(deadline, ws.next()).await {
+            Err(_) => return None,
+            Ok(Some(Ok(Message::Binary(b)))) => {
+                let (h, jpeg) = decode_header(&b).expect("a TVF1 header");
+                return Some((h, jpeg.to_vec()));
+            }
+            Ok(Some(Ok(_))) => continue,
+            Ok(other) => panic!("the video socket ended: {other:?}"),
+        }
+    }
+}
+
+async fn shown(ws: &mut Ws, seq: u64) {
+    ws.send(Message::text(format!(r#"{{"type":"shown","seq":{seq}}}"#)))
+        .await
+        .unwrap();
+}
+
+#[tokio::test]
+async fn a_viewer_with_no_credit_left_gets_nothing_and_then_the_newest_frame() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    let mut cam = Renderer::new(320, 240);
+    let mut ws = viewer(&g).await;
+
+    // Two frames may be unacknowledged.
+    hub.publish(cam.frame(100));
+    let (a, jpeg) = next_frame(&mut ws, WAIT).await.expect("the first frame");
+    assert_eq!(
+        (a.seq, a.id, a.width, a.height, a.skipped),
+        (1, 100, 320, 240, 0)
+    );
+    assert_eq!(
+        counter_in(&jpeg),
+        Some(100),
+        "the frame is the one its header says"
+    );
+    hub.publish(cam.frame(101));
+    let (b, _) = next_frame(&mut ws, WAIT).await.expect("the second frame");
+    assert_eq!(b.seq, 2);
+
+    // With none acknowledged, three more come and go unsent.
+    for c in 102..105 {
+        hub.publish(cam.frame(c));
+    }
+    assert!(
+        next_frame(&mut ws, Duration::from_millis(400))
+            .await
+            .is_none(),
+        "a viewer without credit was sent a frame"
+    );
+
+    // One acknowledgement: the newest, not the oldest unsent, with the skipped counted.
+    shown(&mut ws, 1).await;
+    let (c, jpeg) = next_frame(&mut ws, WAIT)
+        .await
+        .expect("a frame after the ack");
+    assert_eq!((c.seq, c.id, c.skipped), (5, 104, 2));
+    assert_eq!(counter_in(&jpeg), Some(104));
+    assert!(c.capture_unix_us <= c.sent_unix_us);
+    g.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_viewer_gets_fewer_frames_not_older_ones() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    // 30 frames a second for the whole test, from a thread of its own.
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let camera = {
+        let (hub, stop) = (hub.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut cam = Renderer::new(320, 240);
+            let mut n = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                hub.publish(cam.frame(n));
+                n += 1;
+                std::thread::sleep(Duration::from_millis(33));
+            }
+        })
+    };
+    let mut fast = viewer(&g).await;
+    let mut slow = viewer(&g).await;
+    let fast_task = tokio::spawn(async move {
+        let mut got = Vec::new();
+        let until = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < until {
+            let Some((h, _)) = next_frame(&mut fast, WAIT).await else {
+                break;
+            };
+            shown(&mut fast, h.seq).await;
+            got.push(h);
+        }
+        got
+    });
+    // The slow one takes 300 ms per frame. Frame i goes out on the credit that
+    // the acknowledgement of frame i − WINDOW gave back, so it is at least as
+    // new as the newest frame at the time of that acknowledgement.
+    let window = server::video::WINDOW as usize;
+    let mut slow_got = Vec::new();
+    let mut newest_at_ack = Vec::new();
+    let until = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < until {
+        let (h, jpeg) = next_frame(&mut slow, WAIT).await.expect("frames keep coming");
+        let i = slow_got.len();
+        if i >= window {
+            let newest = newest_at_ack[i - window];
+            assert!(
+                h.seq >= newest,
+                "frame {} sent on the credit of an ack when {newest} was the newest",
+                h.seq
+            );
+        }
+        assert_eq!(counter_in(&jpeg).map(u64::from), Some(h.id));
+        slow_got.push(h);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        newest_at_ack.push(hub.frames());
+        shown(&mut slow, h.seq).await;
+    }
+    let fast_got = fast_task.await.unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    camera.join().unwrap();
+
+    assert!(
+        slow_got.len() * 2 < fast_got.len(),
+        "slow {} frames, fast {}",
+        slow_got.len(),
+        fast_got.len()
+    );
+    let skipped: u64 = slow_got.iter().map(|h| u64::from(h.skipped)).sum();
+    assert!(skipped > 0, "the slow viewer skipped nothing");
+    for w in slow_got.windows(2).chain(fast_got.windows(2)) {
+        assert_eq!(
+            w[1].seq,
+            w[0].seq + 1 + u64::from(w[1].skipped),
+            "skips counted exactly"
+        );
+    }
+    g.stop().await;
+}
+
+#[tokio::test]
+async fn api_video_shows_the_source_and_each_viewer_s_bytes() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    let (s, v) = common::call(&g, get("/api/video")).await;
+    assert_eq!(s, 200);
+    assert_eq!(v["camera"], false, "{v}");
+    assert_eq!(v["frames"], 0);
+
+    let mut ws = viewer(&g).await;
+    let mut cam = Renderer::new(640, 480);
+    let mut bytes = 0;
+    for c in 0..3 {
+        hub.publish(cam.frame(c));
+        let (h, jpeg) = next_frame(&mut ws, WAIT).await.unwrap();
+        bytes += jpeg.len() + server::video::HEADER_LEN;
+        shown(&mut ws, h.seq).await;
+    }
+    // Viewer figures are refreshed every second.
+    let deadline = Instant::now() + WAIT;
+    let v = loop {
+        let (_, v) = common::call(&g, get("/api/video")).await;
+        if v["viewers"][0]["frames"] == 3 {
+            break v;
+        }
+        assert!(Instant::now() < deadline, "viewer figures never came: {v}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(v["camera"], true);
+    assert_eq!(
+        (v["width"].as_u64(), v["height"].as_u64()),
+        (Some(640), Some(480))
+    );
+    assert_eq!(v["frames"], 3);
+    assert_eq!(v["viewers"][0]["bytes"].as_u64(), Some(bytes as u64));
+
+    // A refusal changes nothing but the counter.
+    hub.offer(Err(VideoError::NotJpeg("format \"png\"".into())));
+    let (_, v) = common::call(&g, get("/api/video")).await;
+    assert_eq!(
+        (v["frames"].as_u64(), v["refused"].as_u64()),
+        (Some(3), Some(1))
+    );
+    let (_, m) = common::call(&g, get("/metrics")).await;
+    let m = m.as_str().unwrap().to_string();
+    assert!(m.contains("teleop_video_refused_total 1"), "{m}");
+    assert!(m.contains("teleop_video_sent_frames_total 3"), "{m}");
+    assert!(m.contains("teleop_video_viewers 1"), "{m}");
+    g.stop().await;
+}
+
+#[tokio::test]
+async fn bad_messages_get_an_answer_and_the_stream_goes_on() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    let mut cam = Renderer::new(320, 240);
+    let mut ws = viewer(&g).await;
+    ws.send(Message::text("{not json")).await.unwrap();
+    ws.send(Message::binary(vec![1, 2, 3])).await.unwrap();
+    let mut errors = 0;
+    let deadline = tokio::time::Instant::now() + WAIT;
+    while errors < 2 {
+        match tokio::time::timeout_at(deadline, ws.next()).await.unwrap() {
+            Some(Ok(Message::Text(t))) if t.contains("\"error\"") => errors += 1,
+            Some(Ok(_)) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+    hub.publish(cam.frame(7));
+    let (h, _) = next_frame(&mut ws, WAIT)
+        .await
+        .expect("frames after bad messages");
+    assert_eq!(h.id, 7);
+    // Anything over 1 KiB closes with 1009.
+    ws.send(Message::text("x".repeat(2048))).await.unwrap();
+    let code = tokio::time::timeout(WAIT, async {
+        while let Some(m) = ws.next().await {
+            if let Ok(Message::Close(Some(f))) = m {
+                return Some(u16::from(f.code));
+            }
+            if m.is_err() {
+                return None;
+            }
+        }
+        None
+    })
+    .await
+    .unwrap();
+    assert_eq!(code, Some(1009));
+    g.stop().await;
+}
+
+fn get(uri: &str) -> axum::http::Request<axum::body::Body> {
+    axum::http::Request::get(uri)
+        .body(axum::body::Body::empty())
+        .unwrap()
+}
+
+fn upgrade_request(
+    g: &Running,
+    path: &str,
+    host: Option<&str>,
+    origin: Option<&str>,
+) -> tungstenite::http::Request<()> {
+    use tungstenite::client::IntoClientRequest as _;
+    let mut r = format!("ws://{}{path}", g.addr)
+        .into_client_request()
+        .unwrap();
+    if let Some(h) = host {
+        r.headers_mut().insert("host", h.parse().unwrap());
+    }
+    if let Some(o) = origin {
+        r.headers_mut().insert("origin", o.parse().unwrap());
+    }
+    r
+}
+
+async fn status(r: tungstenite::http::Request<()>) -> u16 {
+    match tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(r))
+        .await
+        .unwrap()
+    {
+        Ok((_, res)) => res.status().as_u16(),
+        Err(tungstenite::Error::Http(res)) => res.status().as_u16(),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[tokio::test]
+async fn the_upgrade_follows_the_rules_of_ws() {
+    let g = common::gateway(Some("s3cret")).await;
+    let evil_host = format!("evil.example:{}", g.addr.port());
+    assert_eq!(
+        status(upgrade_request(&g, "/ws/video", Some(&evil_host), None)).await,
+        421
+    );
+    let own = format!("http://{}", g.addr);
+    assert_eq!(
+        status(upgrade_request(
+            &g,
+            "/ws/video",
+            None,
+            Some("http://evil.example")
+        ))
+        .await,
+        403
+    );
+    assert_eq!(
+        status(upgrade_request(&g, "/ws/video?token=nope", None, None)).await,
+        401
+    );
+    assert_eq!(
+        status(upgrade_request(
+            &g,
+            "/ws/video?token=s3cret",
+            None,
+            Some(&own)
+        ))
+        .await,
+        101
+    );
+    // Viewing, like telemetry, needs no token.
+    assert_eq!(
+        status(upgrade_request(&g, "/ws/video", None, None)).await,
+        101
+    );
+
+    // The viewer cap: the ninth of eight is told to come back later.
+    let mut open = Vec::new();
+    for _ in 0..8 {
+        open.push(viewer(&g).await);
+    }
+    let deadline = Instant::now() + WAIT;
+    while g.shared.video.status(true)["viewers"]
+        .as_array()
+        .map_or(0, Vec::len)
+        < 8
+    {
+        assert!(Instant::now() < deadline);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        status(upgrade_request(&g, "/ws/video", None, None)).await,
+        503
+    );
+    drop(open);
+    g.stop().await;
+}
