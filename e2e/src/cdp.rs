@@ -140,6 +140,25 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The browser, or `None` (after a loud notice) when it is not installed.
+/// Under `CI=true` a missing browser fails the test.
+pub fn browser_or_skip() -> Option<PathBuf> {
+    let found = Browser::find();
+    if found.is_none() {
+        let msg = "\n\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
+                   !!  chromium NOT FOUND: the dashboard browser tests DID NOT RUN.    !!\n\
+                   !!  Install it (apt-get install chromium) or set CHROMIUM=/path.    !!\n\
+                   !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n";
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("{msg}under CI=true a missing browser is a failure");
+        }
+        // Straight to stderr: the test harness captures eprintln! of passing tests.
+        use std::io::Write;
+        let _ = std::io::stderr().write_all(msg.as_bytes());
+    }
+    found
+}
+
 /// A headless Chromium process with its own throw-away profile; killed on drop.
 pub struct Browser {
     child: Child,

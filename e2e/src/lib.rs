@@ -3,3 +3,4 @@
 
 pub mod cdp;
 pub mod gateway;
+pub mod video;

@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use e2e::cdp::{Browser, Key, Page};
+use e2e::cdp::{Browser, Key, Page, browser_or_skip};
 use e2e::gateway::{Gateway, Setup, WAIT};
 use serde_json::Value;
 
@@ -197,25 +197,6 @@ async fn start_on(addr: std::net::SocketAddr) -> Result<Gateway> {
 /// One browser and one gateway at a time: two 1 kHz gateways and two
 /// browsers at once overload a 2-core machine.
 static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
-/// The browser, or `None` (after a loud notice) when it is not installed.
-/// Under `CI=true` a missing browser fails the test.
-fn browser_or_skip() -> Option<PathBuf> {
-    let found = Browser::find();
-    if found.is_none() {
-        let msg = "\n\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-                   !!  chromium NOT FOUND: the dashboard browser tests DID NOT RUN.    !!\n\
-                   !!  Install it (apt-get install chromium) or set CHROMIUM=/path.    !!\n\
-                   !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n";
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("{msg}under CI=true a missing browser is a failure");
-        }
-        // Straight to stderr: the test harness captures eprintln! of passing tests.
-        use std::io::Write;
-        let _ = std::io::stderr().write_all(msg.as_bytes());
-    }
-    found
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_with_operator_token() {

@@ -13,10 +13,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use drivers::video::{VideoError, VideoFrame};
-use futures_util::{SinkExt as _, StreamExt as _};
+use e2e::video::{Viewer, counter_in};
 use server::gateway::Running;
 use server::video::{Header, decode_header};
-use sim::camera::{Camera, CameraParams, read_counter};
+use sim::camera::{Camera, CameraParams};
 use sim::scene::Scene;
 use tokio_tungstenite::tungstenite::{self, Message};
 
@@ -68,41 +68,19 @@ fn unix_ns() -> u64 {
         .as_nanos() as u64
 }
 
-/// The counter drawn into a JPEG.
-fn counter_in(jpeg: &[u8]) -> Option<u32> {
-    let mut d = zune_jpeg::JpegDecoder::new(zune_jpeg::zune_core::bytestream::ZCursor::new(jpeg));
-    let rgb = d.decode().ok()?;
-    let (w, h) = d.dimensions()?;
-    read_counter(&rgb, w as u32, h as u32)
+async fn viewer(g: &Running) -> Viewer {
+    Viewer::connect(g.addr, "").await.unwrap()
 }
 
-async fn viewer(g: &Running) -> Ws {
-    tokio_tungstenite::connect_async(format!("ws://{}/ws/video", g.addr))
-        .await
-        .unwrap()
-        .0
+/// The next frame's header and JPEG (status texts are skipped), or `None` within `within`.
+async fn next_frame(ws: &mut Viewer, within: Duration) -> Option<(Header, Vec<u8>)> {
+    let b = ws.next_frame(within).await.unwrap()?;
+    let (h, jpeg) = decode_header(&b).expect("a TVF1 header");
+    Some((h, jpeg.to_vec()))
 }
 
-/// The next binary frame (status texts are skipped), or `None` within `within`.
-async fn next_frame(ws: &mut Ws, within: Duration) -> Option<(Header, Vec<u8>)> {
-    let deadline = tokio::time::Instant::now() + within;
-    loop {
-        match tokio::time::timeout_at(deadline, ws.next()).await {
-            Err(_) => return None,
-            Ok(Some(Ok(Message::Binary(b)))) => {
-                let (h, jpeg) = decode_header(&b).expect("a TVF1 header");
-                return Some((h, jpeg.to_vec()));
-            }
-            Ok(Some(Ok(_))) => continue,
-            Ok(other) => panic!("the video socket ended: {other:?}"),
-        }
-    }
-}
-
-async fn shown(ws: &mut Ws, seq: u64) {
-    ws.send(Message::text(format!(r#"{{"type":"shown","seq":{seq}}}"#)))
-        .await
-        .unwrap();
+async fn shown(ws: &mut Viewer, seq: u64) {
+    ws.shown(seq).await.unwrap();
 }
 
 #[tokio::test]
@@ -190,7 +168,9 @@ async fn a_slow_viewer_gets_fewer_frames_not_older_ones() {
     let mut newest_at_ack = Vec::new();
     let until = Instant::now() + Duration::from_secs(3);
     while Instant::now() < until {
-        let (h, jpeg) = next_frame(&mut slow, WAIT).await.expect("frames keep coming");
+        let (h, jpeg) = next_frame(&mut slow, WAIT)
+            .await
+            .expect("frames keep coming");
         let i = slow_got.len();
         if i >= window {
             let newest = newest_at_ack[i - window];
@@ -285,15 +265,14 @@ async fn bad_messages_get_an_answer_and_the_stream_goes_on() {
     let hub = g.shared.video.clone();
     let mut cam = Renderer::new(320, 240);
     let mut ws = viewer(&g).await;
-    ws.send(Message::text("{not json")).await.unwrap();
-    ws.send(Message::binary(vec![1, 2, 3])).await.unwrap();
+    ws.send_text("{not json".into()).await.unwrap();
+    ws.send_text(r#"{"type":"more"}"#.into()).await.unwrap();
     let mut errors = 0;
-    let deadline = tokio::time::Instant::now() + WAIT;
     while errors < 2 {
-        match tokio::time::timeout_at(deadline, ws.next()).await.unwrap() {
-            Some(Ok(Message::Text(t))) if t.contains("\"error\"") => errors += 1,
-            Some(Ok(_)) => {}
-            other => panic!("{other:?}"),
+        match ws.next_message(WAIT).await.unwrap() {
+            Some(Message::Text(t)) if t.contains("\"error\"") => errors += 1,
+            Some(_) => {}
+            None => panic!("no answer to a bad message"),
         }
     }
     hub.publish(cam.frame(7));
@@ -302,20 +281,14 @@ async fn bad_messages_get_an_answer_and_the_stream_goes_on() {
         .expect("frames after bad messages");
     assert_eq!(h.id, 7);
     // Anything over 1 KiB closes with 1009.
-    ws.send(Message::text("x".repeat(2048))).await.unwrap();
-    let code = tokio::time::timeout(WAIT, async {
-        while let Some(m) = ws.next().await {
-            if let Ok(Message::Close(Some(f))) = m {
-                return Some(u16::from(f.code));
-            }
-            if m.is_err() {
-                return None;
-            }
+    ws.send_text("x".repeat(2048)).await.unwrap();
+    let mut code = None;
+    while let Ok(Some(m)) = ws.next_message(WAIT).await {
+        if let Message::Close(Some(f)) = m {
+            code = Some(u16::from(f.code));
+            break;
         }
-        None
-    })
-    .await
-    .unwrap();
+    }
     assert_eq!(code, Some(1009));
     g.stop().await;
 }

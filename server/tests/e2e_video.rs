@@ -1,0 +1,206 @@
+//! The camera in the dashboard, in a real headless Chromium against the real
+//! gateway (`--sim`): the simulated car renders its forward view with a
+//! frame counter drawn in, the page shows each frame it is sent, and reads
+//! the counter back from the pixels it displayed.
+//!
+//! Checks: every displayed frame is the one its header names (the counter
+//! read from the canvas equals the frame's number), frames are displayed in
+//! order, each has a capture time before its display time, the overlays
+//! (frame age, speed and steering) are on the picture, `/api/video` sees the
+//! page as a viewer with its bytes per second; and with the camera off the
+//! panel says "no camera" while the rest of the dashboard keeps working.
+//!
+//! Without Chromium the test says so loudly and passes; under `CI=true` a
+//! missing browser fails it.
+#![allow(clippy::unwrap_used)]
+
+use anyhow::{Context, Result, ensure};
+use e2e::cdp::{Browser, browser_or_skip};
+use e2e::gateway::{Gateway, WAIT};
+use serde_json::Value;
+
+/// The binary cargo built for these tests.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+
+/// One browser and one gateway at a time.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+fn text_of(id: &str) -> String {
+    format!("(document.getElementById('{id}') || {{}}).textContent")
+}
+
+/// A `--config` file with `[video]` as given; removed on drop.
+struct VideoConfig(std::path::PathBuf);
+
+impl VideoConfig {
+    fn new(name: &str, toml: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("e2e-video-{}-{name}.toml", std::process::id()));
+        std::fs::write(&p, toml).unwrap();
+        Self(p)
+    }
+    fn path(&self) -> &str {
+        self.0.to_str().unwrap()
+    }
+}
+
+impl Drop for VideoConfig {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_camera_in_headless_chromium() {
+    let Some(exe) = browser_or_skip() else {
+        return;
+    };
+    let _one = ONE_AT_A_TIME.lock().await;
+    if let Err(e) = shows_each_frame(&exe).await {
+        panic!("{e:#}");
+    }
+}
+
+async fn shows_each_frame(exe: &std::path::Path) -> Result<()> {
+    let cfg = VideoConfig::new(
+        "on",
+        "[video]\nsim_resolution = \"320x240\"\nsim_fps = 15\n",
+    );
+    let gw = Gateway::start(GATEWAY, &["--sim", "--config", cfg.path()]).await?;
+    let browser = Browser::launch(exe).await?;
+    let page = browser.new_page().await?;
+    page.set_viewport(1400, 1000, 1.0).await?;
+    page.navigate(&format!("http://{}/?videolog", gw.addr()))
+        .await?;
+    page.wait_for(
+        "window.dashboard && window.dashboard.video.log.length >= 40",
+        WAIT * 2,
+    )
+    .await
+    .context("the page never displayed 40 camera frames")?;
+    let log = page
+        .eval("JSON.stringify(window.dashboard.video.log)")
+        .await?;
+    let log: Vec<Value> = serde_json::from_str(log.as_str().unwrap_or("[]"))?;
+    let counters = page.eval("window.dashboard.video.counters").await?;
+    println!("frames on the page: {counters}");
+
+    let num = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let mut latencies = Vec::new();
+    for pair in log.windows(2) {
+        ensure!(
+            num(&pair[1], "seq") > num(&pair[0], "seq"),
+            "frames displayed out of order: {pair:?}"
+        );
+    }
+    for f in &log {
+        // The picture on the canvas is the frame the header named.
+        ensure!(
+            f["counter"].as_u64() == f["id"].as_u64(),
+            "displayed counter {} for frame {}",
+            f["counter"],
+            f["id"]
+        );
+        let capture_ms = num(f, "capture_us") / 1000.0;
+        let shown_ms = num(f, "shown_ms");
+        ensure!(
+            capture_ms <= num(f, "received_ms") && num(f, "received_ms") <= shown_ms,
+            "capture, arrival and display out of order: {f}"
+        );
+        latencies.push(shown_ms - capture_ms);
+    }
+    latencies.sort_by(f64::total_cmp);
+    println!(
+        "capture → display over {} frames: p50 {:.1} ms, max {:.1} ms (figures: cargo bench -p server --bench video)",
+        latencies.len(),
+        latencies[latencies.len() / 2],
+        latencies[latencies.len() - 1]
+    );
+
+    // The overlays: the frame's age in a corner, the drive, and the panel not "no camera".
+    let age = page
+        .wait_for(
+            &format!("{}.match(/^age \\d+ ms$/) && {0}", text_of("video-age")),
+            WAIT,
+        )
+        .await?;
+    let drive = page.eval(&text_of("video-drive")).await?;
+    ensure!(
+        drive
+            .as_str()
+            .is_some_and(|d| d.starts_with("v ") && d.contains("steer")),
+        "drive overlay: {drive}"
+    );
+    let none_hidden = page
+        .eval("document.querySelector('#video-box .video-none').hidden")
+        .await?;
+    ensure!(
+        none_hidden == true,
+        "the panel says no camera while frames come"
+    );
+    let stats = page
+        .wait_for(
+            &format!("{}.includes('fps') && {0}", text_of("video-stats")),
+            WAIT,
+        )
+        .await?;
+    println!("overlay {age}, {drive}; stats {stats}");
+
+    // The gateway counts the page as a viewer, with its bytes per second.
+    let v = gw.get("/api/video").await?;
+    let viewers = v["viewers"].as_array().cloned().unwrap_or_default();
+    ensure!(viewers.len() == 1, "{v}");
+    ensure!(
+        viewers[0]["bytes_per_s"].as_f64().is_some_and(|b| b > 0.0),
+        "{v}"
+    );
+    ensure!(v["source"] == "sim camera 320x240 @ 15 fps", "{v}");
+    let errors = browser.page_errors();
+    ensure!(
+        errors.is_empty(),
+        "JavaScript errors on the page: {errors:#?}"
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_a_camera_the_panel_says_so_and_the_rest_works() {
+    let Some(exe) = browser_or_skip() else {
+        return;
+    };
+    let _one = ONE_AT_A_TIME.lock().await;
+    if let Err(e) = no_camera(&exe).await {
+        panic!("{e:#}");
+    }
+}
+
+async fn no_camera(exe: &std::path::Path) -> Result<()> {
+    let cfg = VideoConfig::new("off", "[video]\nsim_resolution = \"off\"\n");
+    let gw = Gateway::start(GATEWAY, &["--sim", "--config", cfg.path()]).await?;
+    let browser = Browser::launch(exe).await?;
+    let page = browser.new_page().await?;
+    page.navigate(&format!("http://{}/", gw.addr())).await?;
+    page.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+        .await?;
+    let t0 = page
+        .wait_for(&format!("{} !== '' && {0}", text_of("ro-t")), WAIT)
+        .await?;
+    page.wait_for(&format!("{} !== {}", text_of("ro-t"), t0), WAIT)
+        .await
+        .context("telemetry stopped moving without a camera")?;
+    let none = page
+        .wait_for(
+            "(() => { const n = document.querySelector('#video-box .video-none'); \
+             return !n.hidden && n.textContent; })()",
+            WAIT,
+        )
+        .await?;
+    ensure!(none == "no camera", "panel says {none}");
+    let v = gw.get("/api/video").await?;
+    ensure!(v["camera"] == false && v["frames"] == 0, "{v}");
+    let errors = browser.page_errors();
+    ensure!(
+        errors.is_empty(),
+        "JavaScript errors on the page: {errors:#?}"
+    );
+    Ok(())
+}
