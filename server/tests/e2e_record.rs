@@ -105,6 +105,7 @@ fn check_contents(r: &Value) {
         "geometry_msgs/msg/WrenchStamped",
         "ackermann_msgs/msg/AckermannDriveStamped",
         "rcl_interfaces/msg/Log",
+        "sensor_msgs/msg/CompressedImage",
     ] {
         assert!(
             r["schemas"].as_array().unwrap().contains(&json!(schema)),
@@ -129,6 +130,7 @@ fn check_contents(r: &Value) {
     for t in ["/vehicle/imu", "/vehicle/range/0", "/arm/grip", "/rosout"] {
         assert!(topics[t].as_u64().unwrap_or(0) > 0, "{t}: {topics}");
     }
+    check_images(r);
     let js = &r["sample"]["joint_states"];
     assert_eq!(js["name"], json!(["joint1", "joint2", "joint3"]));
     for k in ["position", "velocity", "effort"] {
@@ -151,6 +153,40 @@ fn check_contents(r: &Value) {
     let settings = &r["sample"]["settings"];
     let gains: Value = serde_json::from_str(settings["gains"].as_str().unwrap()).unwrap();
     assert!(gains["kp"].is_number(), "{settings}");
+}
+
+/// The camera's frames: JPEGs as the simulator drew them, stamped at capture,
+/// at most `record.video_hz` (5 by default) a second.
+fn check_images(r: &Value) {
+    let images = r["images"].as_array().unwrap();
+    assert!(images.len() >= 2, "{} camera frames recorded", images.len());
+    for im in images {
+        assert_eq!(im["format"], "jpeg", "{im}");
+        assert_eq!(im["soi_eoi"], true, "{im}");
+        let (stamp, log, publish) = (
+            im["stamp_ns"].as_u64().unwrap(),
+            im["log_ns"].as_u64().unwrap(),
+            im["publish_ns"].as_u64().unwrap(),
+        );
+        assert!(stamp == publish && stamp <= log, "{im}");
+    }
+    let stamps: Vec<u64> = images.iter().map(|i| i["stamp_ns"].as_u64().unwrap()).collect();
+    let span_s = (stamps[stamps.len() - 1] - stamps[0]) as f64 / 1e9;
+    let rate = (stamps.len() - 1) as f64 / span_s;
+    assert!(rate <= 5.5, "{rate:.2} frames/s recorded, limit 5");
+    // The frame counter the simulator drew reads back from the recorded JPEG.
+    let counters: Vec<u32> = images
+        .iter()
+        .filter_map(|i| i["jpeg_hex"].as_str())
+        .map(|hex| {
+            let jpeg: Vec<u8> = (0..hex.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+                .collect();
+            e2e::video::counter_in(&jpeg).expect("a counter in the recorded frame")
+        })
+        .collect();
+    assert!(counters.windows(2).all(|w| w[1] > w[0]), "{counters:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

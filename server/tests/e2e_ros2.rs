@@ -65,6 +65,21 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
     let n = scanned["scan"].as_array().map_or(0, Vec::len);
     assert!((100..=180).contains(&n), "{n} points");
 
+    // The camera: CompressedImage from the simulated car's camera node, over
+    // DDS on a participant of its own, to a /ws/video viewer.
+    let mut viewer = e2e::video::Viewer::connect(gw.addr(), "").await.unwrap();
+    let frame = viewer
+        .next_frame(e2e::gateway::WAIT)
+        .await
+        .unwrap()
+        .expect("a camera frame over ROS 2");
+    let (h, jpeg) = server::video::decode_header(&frame).expect("a video header");
+    assert_eq!((h.width, h.height), (320, 240));
+    assert!(e2e::video::counter_in(jpeg).is_some(), "the simulator's counter in the frame");
+    let v = gw.get("/api/video").await.unwrap();
+    assert_eq!(v["source"], "ros2 /camera/image_raw/compressed", "{v}");
+    assert_eq!(v["camera"], true, "{v}");
+
     arm_and_push(&mut ws, 0.2).await;
     ws.until("the simulated car moving", |f| num(&f["true_speed"]) > 0.1)
         .await
@@ -94,4 +109,13 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
     assert_eq!(num(&down["v"]), 0.0, "{down}");
     let event = ws.event("link_down").await.unwrap();
     assert_eq!(event["link"], "vehicle", "{event}");
+    // Its camera went with it: the viewer is told there is none.
+    let deadline = std::time::Instant::now() + e2e::gateway::WAIT;
+    loop {
+        let s = viewer.next_status(e2e::gateway::WAIT).await.unwrap();
+        if s["camera"] == false {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "{s}");
+    }
 }

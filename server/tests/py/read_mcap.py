@@ -29,6 +29,7 @@ def main(path):
         "logs": [],
         "stopped_by": None,
         "sample": {},
+        "images": [],
     }
     with open(path, "rb") as f:
         try:
@@ -80,6 +81,18 @@ def main(path):
                         out["sample"]["range0"] = msg.range
                     elif ch.topic == "/arm/grip":
                         out["sample"]["grip"] = msg.state
+                    elif ch.topic == "/camera/image_raw/compressed":
+                        data = bytes(msg.data)
+                        out["images"].append({
+                            "stamp_ns": msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                            "log_ns": rec.log_time,
+                            "publish_ns": rec.publish_time,
+                            "format": msg.format,
+                            "frame_id": msg.header.frame_id,
+                            "bytes": len(data),
+                            "jpeg_hex": data.hex() if len(out["images"]) < 3 else None,
+                            "soi_eoi": data[:2] == b"\xff\xd8" and data[-2:] == b"\xff\xd9",
+                        })
                     elif ch.topic == "/rosout":
                         out["logs"].append([msg.level, msg.msg])
         except Exception as e:  # noqa: BLE001 - a torn tail ends the stream
