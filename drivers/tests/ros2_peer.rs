@@ -191,3 +191,132 @@ fn link_against_a_cyclone_dds_car() {
     link.shutdown();
     peer.kill();
 }
+
+/// The camera subscription against Cyclone DDS publishing CompressedImage:
+/// frames arrive byte for byte with their stamps, refused ones are counted,
+/// and a flood of large frames never takes the IMU's link down.
+#[test]
+fn camera_against_a_cyclone_dds_camera() {
+    use drivers::ros2::camera::{Ros2Camera, Ros2CameraConfig};
+    use drivers::video::VideoFrame;
+    let Some(python) = support::python() else {
+        return;
+    };
+    if !support::in_netns() {
+        support::rerun_in_netns("camera_against_a_cyclone_dds_camera");
+        return;
+    }
+    // A real JPEG: the simulator's camera at 640×480.
+    let scene = sim::scene::Scene::indoor();
+    let mut cam = sim::camera::Camera::new(sim::camera::CameraParams {
+        width: 640,
+        height: 480,
+        ..Default::default()
+    })
+    .expect("camera");
+    let jpeg = cam
+        .capture(&scene.segments(), scene.walls.len(), scene.start, 4242)
+        .expect("a JPEG")
+        .to_vec();
+    let file = std::env::temp_dir().join(format!("ros2-camera-{}.jpg", std::process::id()));
+    std::fs::write(&file, &jpeg).expect("write the JPEG");
+
+    let mut peer = support::Peer::start(&python);
+    let mut cfg = Ros2LinkConfig {
+        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+        ..Ros2LinkConfig::default()
+    };
+    cfg.session.silence_timeout = Duration::from_millis(300);
+    cfg.session.imu_max_hz = 200.0;
+    cfg.session.imu_frame_id = "imu".into();
+    let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
+    let got: Arc<Mutex<Vec<Result<VideoFrame, String>>>> = Arc::default();
+    let sink = got.clone();
+    let camera = Ros2Camera::spawn(
+        Ros2CameraConfig {
+            interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+            max_frame_bytes: 1 << 20,
+            ..Ros2CameraConfig::default()
+        },
+        Box::new(move |r| {
+            sink.lock()
+                .expect("sink")
+                .push(r.map_err(|e| e.to_string()))
+        }),
+    )
+    .expect("start the camera");
+    let frames = || {
+        got.lock()
+            .expect("frames")
+            .iter()
+            .filter(|r| r.is_ok())
+            .count()
+    };
+
+    peer.ask("imu 100 0.0 0.0 9.81");
+    wait_for("link up", UP_WITHIN, || link.health().up);
+    let sent_at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_nanos() as u64;
+    peer.ask(&format!("camera 15 {}", file.display()));
+    wait_for("camera frames", UP_WITHIN, || frames() >= 10);
+    {
+        let g = got.lock().expect("frames");
+        let f = g
+            .iter()
+            .rev()
+            .find_map(|r| r.as_ref().ok())
+            .expect("a frame");
+        assert_eq!(&f.jpeg[..], &jpeg[..], "the JPEG byte for byte");
+        assert_eq!((f.width, f.height), (640, 480));
+        assert!(
+            f.capture_unix_ns >= sent_at.saturating_sub(1_000_000_000)
+                && f.capture_unix_ns <= f.received_unix_ns,
+            "stamped at capture by the peer: {} / {} / {}",
+            sent_at,
+            f.capture_unix_ns,
+            f.received_unix_ns
+        );
+    }
+
+    // Not JPEG by format, by content, cut short: refused and counted, nothing passed on.
+    let (ok_before, refused_before) = (frames(), camera.stats().refused);
+    assert_eq!(peer.ask("badimages")["sent"], 3);
+    wait_for("three refusals", Duration::from_secs(5), || {
+        camera.stats().refused >= refused_before + 3
+    });
+    let g = got.lock().expect("frames");
+    let refusals: Vec<&String> = g.iter().filter_map(|r| r.as_ref().err()).collect();
+    assert_eq!(refusals.len(), 3, "{refusals:?}");
+    assert!(refusals[0].contains("png"), "{refusals:?}");
+    assert!(g.iter().filter(|r| r.is_ok()).count() >= ok_before);
+    drop(g);
+
+    // A flood of 640×480 frames at 60 Hz while the IMU runs at 100 Hz: the
+    // vehicle link stays up and its frames keep coming.
+    peer.ask(&format!("camera 60 {}", file.display()));
+    let imu_before = link.health().frames;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        assert!(
+            link.health().up,
+            "the vehicle link went down during the video flood"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let imu = link.health().frames - imu_before;
+    assert!(
+        imu >= 100,
+        "{imu} IMU frames in 2 s at 100 Hz during the flood"
+    );
+    let published = peer.ask("frames")["frames"].as_u64().unwrap_or(0);
+    let s = camera.stats();
+    println!("during the flood: {imu} IMU frames; camera {s:?}, peer published {published}");
+    assert!(s.frames > 40, "{s:?}");
+    peer.ask("camera 0");
+    drop(camera);
+    link.shutdown();
+    peer.kill();
+    let _ = std::fs::remove_file(&file);
+}

@@ -170,7 +170,10 @@ fn check_images(r: &Value) {
         );
         assert!(stamp == publish && stamp <= log, "{im}");
     }
-    let stamps: Vec<u64> = images.iter().map(|i| i["stamp_ns"].as_u64().unwrap()).collect();
+    let stamps: Vec<u64> = images
+        .iter()
+        .map(|i| i["stamp_ns"].as_u64().unwrap())
+        .collect();
     let span_s = (stamps[stamps.len() - 1] - stamps[0]) as f64 / 1e9;
     let rate = (stamps.len() - 1) as f64 / span_s;
     assert!(rate <= 5.5, "{rate:.2} frames/s recorded, limit 5");

@@ -75,7 +75,10 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
         .expect("a camera frame over ROS 2");
     let (h, jpeg) = server::video::decode_header(&frame).expect("a video header");
     assert_eq!((h.width, h.height), (320, 240));
-    assert!(e2e::video::counter_in(jpeg).is_some(), "the simulator's counter in the frame");
+    assert!(
+        e2e::video::counter_in(jpeg).is_some(),
+        "the simulator's counter in the frame"
+    );
     let v = gw.get("/api/video").await.unwrap();
     assert_eq!(v["source"], "ros2 /camera/image_raw/compressed", "{v}");
     assert_eq!(v["camera"], true, "{v}");

@@ -1,5 +1,6 @@
 """A ROS 2 car as seen over DDS, played by Eclipse Cyclone DDS (not our code):
-publishes Imu and LaserScan, reads AckermannDriveStamped and the e-stop Bool.
+publishes Imu, LaserScan and its camera's CompressedImage, reads
+AckermannDriveStamped and the e-stop Bool.
 
 Driven line by line on stdin by the Rust tests; answers one JSON line per
 command on stdout. Every topic is a rosidl one (`rt/drive`, ...); QoS as the
@@ -29,6 +30,8 @@ LATCHED = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(millisecond
 dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
 imu_w = DataWriter(dp, Topic(dp, "rt/sensors/imu/raw", Imu_), qos=BEST_EFFORT)
 scan_w = DataWriter(dp, Topic(dp, "rt/scan", LaserScan_), qos=BEST_EFFORT)
+camera_w = DataWriter(dp, Topic(dp, "rt/camera/image_raw/compressed", CompressedImage_),
+                      qos=Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
 drive_r = DataReader(dp, Topic(dp, "rt/drive", AckermannDriveStamped_), qos=RELIABLE)
 estop_r = DataReader(dp, Topic(dp, "rt/teleop/estop", Bool_), qos=LATCHED)
 
@@ -36,7 +39,8 @@ lock = threading.Lock()
 drives = []          # (monotonic t, speed, steer, frame_id)
 estops = []          # (monotonic t, data)
 mark = None          # monotonic t of the last "mark"
-state = {"imu_hz": 0.0, "acc": [0.1, 0.2, 9.81], "scan": False, "wall": 2.0}
+state = {"imu_hz": 0.0, "acc": [0.1, 0.2, 9.81], "scan": False, "wall": 2.0,
+         "camera_hz": 0.0, "jpeg": b"", "frames": 0}
 
 
 def header(frame):
@@ -58,6 +62,33 @@ def scan(n=360, wall=2.0):
     return LaserScan_(header=header("laser"), angle_min=-math.pi, angle_max=-math.pi + inc * (n - 1),
                       angle_increment=inc, time_increment=0.1 / n, scan_time=0.1,
                       range_min=0.15, range_max=12.0, ranges=ranges, intensities=[])
+
+
+def camera():
+    # A camera driver of its own: frames never wait behind the IMU, nor it behind them.
+    nxt = time.monotonic()
+    while True:
+        with lock:
+            hz, jpeg = state["camera_hz"], state["jpeg"]
+        now = time.monotonic()
+        if hz > 0 and now >= nxt:
+            camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(jpeg)))
+            with lock:
+                state["frames"] += 1
+            nxt = max(nxt + 1.0 / hz, now)
+        time.sleep(0.001)
+
+
+def bad_images():
+    # Refused by the gateway, and counted: not JPEG by format, by content, cut short.
+    good = state["jpeg"]
+    camera_w.write(CompressedImage_(header=header("camera"), format="png", data=list(good)))
+    time.sleep(0.05)
+    camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(b"\x89PNG\r\n\x1a\n" + bytes(64))))
+    time.sleep(0.05)
+    camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(good[: len(good) // 2])))
+    time.sleep(0.05)
+    return 3
 
 
 def publisher():
@@ -135,6 +166,7 @@ def bad(flood_hz, flood_s):
 
 
 threading.Thread(target=publisher, daemon=True).start()
+threading.Thread(target=camera, daemon=True).start()
 threading.Thread(target=reader, daemon=True).start()
 answer(ready=True, pid=os.getpid())
 
@@ -155,6 +187,26 @@ for line in sys.stdin:
             if len(args) > 1:
                 state["wall"] = float(args[1])
         answer(ok=True)
+    elif op == "camera":
+        # camera HZ [FILE]: publish FILE's JPEG at HZ (0: stop).
+        with lock:
+            state["camera_hz"] = float(args[0])
+            if len(args) > 1:
+                with open(args[1], "rb") as f:
+                    state["jpeg"] = f.read()
+        answer(ok=True)
+    elif op == "frames":
+        with lock:
+            answer(frames=state["frames"])
+    elif op == "badimages":
+        with lock:
+            hz = state["camera_hz"]
+            state["camera_hz"] = 0.0
+        time.sleep(0.1)
+        n = bad_images()
+        with lock:
+            state["camera_hz"] = hz
+        answer(sent=n)
     elif op == "stats":
         answer(**stats(float(args[0])))
     elif op == "mark":
