@@ -1,5 +1,6 @@
 //! Gateway benchmarks: loop lateness (beside an empty loop with the same
-//! pacing), telemetry fan-out CPU, and e-stop latency to the wire.
+//! pacing), telemetry fan-out CPU, the camera's cost to the loop (off, and
+//! 640×480 at 30 fps to 5 viewers), and e-stop latency to the wire.
 //!
 //! ```text
 //! cargo bench -p server --bench gateway              # 10 s per loop run
@@ -148,8 +149,18 @@ fn thread_cpu(prefix: &str) -> f64 {
     total
 }
 
-fn config() -> Config {
+/// The simulated camera of a run: `None` off, else `(resolution, fps)`.
+type Video = Option<(&'static str, f64)>;
+
+fn config(video: Video) -> Config {
     let mut config = Config::default();
+    match video {
+        None => config.video.sim_resolution = "off".into(),
+        Some((res, fps)) => {
+            config.video.sim_resolution = res.into();
+            config.video.sim_fps = fps;
+        }
+    }
     config.control.realtime = REALTIME.load(Ordering::Relaxed);
     config.control.cpu = CPU.load(Ordering::Relaxed);
     server::devices::sim::align_sensors(&mut config);
@@ -160,8 +171,9 @@ fn start(
     rt: &tokio::runtime::Runtime,
     human: SimHuman,
     via: impl FnOnce(SocketAddr) -> Result<SocketAddr>,
+    video: Video,
 ) -> Result<(Running, Arc<SimRig>)> {
-    let config = config();
+    let config = config(video);
     let (devices, rig) = server::devices::sim::start_via(&config, human, None, via)?;
     let g = rt.block_on(server::devices::sim::serve_loopback(
         devices,
@@ -176,6 +188,9 @@ struct LoopRun {
     beside: LoopReport,
     io_cpu: f64,
     loop_cpu: f64,
+    camera_cpu: f64,
+    video_frames: u64,
+    video_bytes: u64,
     wall: f64,
     frames: u64,
     built: u64,
@@ -183,8 +198,41 @@ struct LoopRun {
     dropped: u64,
 }
 
-fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Result<LoopRun> {
-    let (g, _rig) = start(rt, SimHuman::Script, Ok)?;
+/// A `/ws/video` viewer that acknowledges each frame at once, counting frames and bytes.
+async fn video_viewer(
+    addr: SocketAddr,
+    frames: Arc<AtomicU64>,
+    bytes: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+) {
+    use futures_util::{SinkExt as _, StreamExt as _};
+    use tokio_tungstenite::tungstenite::Message;
+    let Ok((mut ws, _)) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/video")).await
+    else {
+        return;
+    };
+    while let Some(Ok(msg)) = ws.next().await {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Message::Binary(b) = msg {
+            frames.fetch_add(1, Ordering::Relaxed);
+            bytes.fetch_add(b.len() as u64, Ordering::Relaxed);
+            if ws.send(Message::text(r#"{"type":"shown"}"#)).await.is_err() {
+                break;
+            }
+        }
+    }
+}
+
+fn gateway_loop(
+    rt: &tokio::runtime::Runtime,
+    secs: f64,
+    clients: usize,
+    video: Video,
+    viewers: usize,
+) -> Result<LoopRun> {
+    let (g, _rig) = start(rt, SimHuman::Script, Ok, video)?;
     let addr = g.addr;
     let loop_cpu = usize::try_from(CPU.load(Ordering::Relaxed)).ok();
     let client_rt = tokio::runtime::Builder::new_multi_thread()
@@ -213,9 +261,22 @@ fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Resu
             }
         });
     }
+    let (video_frames, video_bytes) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    for _ in 0..viewers {
+        client_rt.spawn(video_viewer(
+            addr,
+            video_frames.clone(),
+            video_bytes.clone(),
+            stop.clone(),
+        ));
+    }
     // Let the links come up and the clients connect.
     std::thread::sleep(Duration::from_millis(500));
     let frames0 = frames.load(Ordering::Relaxed);
+    let (vf0, vb0) = (
+        video_frames.load(Ordering::Relaxed),
+        video_bytes.load(Ordering::Relaxed),
+    );
     let m = &g.shared.metrics;
     let (built0, sent0, dropped0) = (
         m.telemetry_frames.load(Ordering::Relaxed),
@@ -223,19 +284,23 @@ fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Resu
         m.ws_frames_dropped.load(Ordering::Relaxed),
     );
     g.shared.flags.restart_report.store(true, Ordering::Relaxed);
-    let (io0, loop0, t0) = (
+    let (io0, loop0, cam0, t0) = (
         thread_cpu("gateway-io"),
         thread_cpu("control-loop"),
+        thread_cpu("camera"),
         Instant::now(),
     );
     // The empty loop runs at the same time, so both see the same machine.
     let beside = empty_loop(secs);
     std::thread::sleep(Duration::from_secs_f64(secs));
-    let (io1, loop1, wall) = (
+    let (io1, loop1, cam1, wall) = (
         thread_cpu("gateway-io"),
         thread_cpu("control-loop"),
+        thread_cpu("camera"),
         t0.elapsed().as_secs_f64(),
     );
+    let vf = video_frames.load(Ordering::Relaxed) - vf0;
+    let vb = video_bytes.load(Ordering::Relaxed) - vb0;
     let got = frames.load(Ordering::Relaxed) - frames0;
     let built = m.telemetry_frames.load(Ordering::Relaxed) - built0;
     let sent = m.ws_frames_sent.load(Ordering::Relaxed) - sent0;
@@ -251,6 +316,9 @@ fn gateway_loop(rt: &tokio::runtime::Runtime, secs: f64, clients: usize) -> Resu
         beside,
         io_cpu: io1 - io0,
         loop_cpu: loop1 - loop0,
+        camera_cpu: cam1 - cam0,
+        video_frames: vf,
+        video_bytes: vb,
         wall,
         frames: got,
         built,
@@ -363,12 +431,17 @@ fn wait_until(what: &str, mut cond: impl FnMut() -> bool) -> Result<()> {
 fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u64>, f64)> {
     let tap_cell: Arc<Mutex<Option<Arc<Tap>>>> = Arc::default();
     let cell = tap_cell.clone();
-    let (g, rig) = start(rt, SimHuman::Idle, move |car| {
-        let t = tap(car)?;
-        let front = t.front;
-        *cell.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Some(t);
-        Ok(front)
-    })?;
+    let (g, rig) = start(
+        rt,
+        SimHuman::Idle,
+        move |car| {
+            let t = tap(car)?;
+            let front = t.front;
+            *cell.lock().map_err(|_| anyhow::anyhow!("poisoned"))? = Some(t);
+            Ok(front)
+        },
+        None,
+    )?;
     let t = tap_cell
         .lock()
         .ok()
@@ -442,10 +515,19 @@ fn main() -> Result<()> {
     let empty = empty_loop(a.secs)
         .join()
         .map_err(|_| anyhow::anyhow!("empty loop panicked"))?;
-    eprintln!("gateway, no clients, {} s ...", a.secs);
-    let idle = gateway_loop(&rt, a.secs, 0)?;
-    eprintln!("gateway, {} clients, {} s ...", a.clients, a.secs);
-    let busy = gateway_loop(&rt, a.secs, a.clients)?;
+    eprintln!("gateway, no clients, camera off, {} s ...", a.secs);
+    let idle = gateway_loop(&rt, a.secs, 0, None, 0)?;
+    eprintln!(
+        "gateway, {} clients, camera off, {} s ...",
+        a.clients, a.secs
+    );
+    let busy = gateway_loop(&rt, a.secs, a.clients, None, 0)?;
+    const VIEWERS: usize = 5;
+    eprintln!(
+        "gateway, camera 640x480 @ 30 fps, {VIEWERS} video viewers, {} s ...",
+        a.secs
+    );
+    let video = gateway_loop(&rt, a.secs, 0, Some(("640x480", 30.0)), VIEWERS)?;
     eprintln!("e-stop latency, {} stops ...", a.estops);
     let (estop, command_rate) = estop_latency(&rt, a.estops)?;
 
@@ -469,11 +551,28 @@ fn main() -> Result<()> {
             .lateness_row(&format!("gateway --sim, {} WS clients", a.clients))
     );
     println!("{}", busy.beside.lateness_row("  empty loop beside it"));
+    println!(
+        "{}",
+        video.report.lateness_row(&format!(
+            "gateway --sim, camera 640×480 @ 30 fps, {VIEWERS} video viewers"
+        ))
+    );
+    println!("{}", video.beside.lateness_row("  empty loop beside it"));
     let p99 = |r: &LoopReport| us(&r.lateness_ns, 0.99);
     println!(
-        "\np99 ratio gateway / empty loop run beside it: {:.2} idle, {:.2} with clients",
+        "\np99 ratio gateway / empty loop run beside it: {:.2} idle (camera off), {:.2} with clients, \
+         {:.2} with the camera and {VIEWERS} viewers",
         p99(&idle.report) / p99(&idle.beside),
-        p99(&busy.report) / p99(&busy.beside)
+        p99(&busy.report) / p99(&busy.beside),
+        p99(&video.report) / p99(&video.beside)
+    );
+    println!(
+        "camera: render + encode thread {:.1} % of one core (nice 10); the {VIEWERS} viewers got {:.1} frames/s \
+         and {:.0} kB/s each; gateway-io {:.1} % of a core",
+        100.0 * video.camera_cpu / video.wall,
+        video.video_frames as f64 / video.wall / VIEWERS as f64,
+        video.video_bytes as f64 / video.wall / VIEWERS as f64 / 1e3,
+        100.0 * video.io_cpu / video.wall
     );
     println!(
         "compute per tick: p50 {:.1} µs, p99 {:.1} µs, max {:.0} µs (with clients)",

@@ -23,9 +23,6 @@ use tokio_tungstenite::tungstenite::{self, Message};
 /// Generous: this box is shared; only "never" is a failure.
 const WAIT: Duration = Duration::from_secs(10);
 
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
 /// Renders the indoor scene's view with `counter` drawn in, as JPEG.
 struct Renderer {
     camera: Camera,

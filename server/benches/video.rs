@@ -1,0 +1,234 @@
+//! Camera latency, capture → display, in real headless Chromium: the
+//! release `teleop-gateway --sim` (field timing) renders its camera with a
+//! frame counter drawn in; each dashboard page (`/?videolog`) logs, per
+//! frame it painted, the counter read back from its canvas, the capture
+//! time from the frame's header and its own display time (same clock: one
+//! machine). Per resolution, with 1 and then 5 pages watching; plus the
+//! camera off. Beside each phase: the loop's per-second p99 lateness from
+//! the telemetry and each viewer's bytes per second from `/api/video`.
+//!
+//! ```text
+//! cargo bench -p server --bench video                 # 10 s per phase
+//! TELEOP_VIDEO_S=30 cargo bench -p server --bench video
+//! ```
+//!
+//! Without Chromium it says so and exits.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, ensure};
+use e2e::cdp::{Browser, Page};
+use e2e::gateway::{Gateway, WAIT};
+use serde_json::Value;
+
+/// The binary cargo built for this bench.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+
+struct Phase {
+    name: String,
+    latencies_ms: Vec<f64>,
+    unreadable: u64,
+    mismatched: u64,
+    fps_per_viewer: f64,
+    kbps_per_viewer: f64,
+    loop_p99_us: Vec<f64>,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The gateway with `[video]` as given, field timing, config file kept until dropped.
+async fn gateway(video: &str) -> Result<(Gateway, tempfile_path::Path)> {
+    let cfg = tempfile_path::Path::new(&format!("[video]\n{video}\n"))?;
+    let gw = Gateway::start_field(GATEWAY, &["--sim", "--config", cfg.as_str()]).await?;
+    Ok((gw, cfg))
+}
+
+/// A config file in the temp directory, removed on drop.
+mod tempfile_path {
+    pub struct Path(std::path::PathBuf);
+    impl Path {
+        pub fn new(text: &str) -> anyhow::Result<Self> {
+            static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+            let p = std::env::temp_dir().join(format!(
+                "bench-video-{}-{}.toml",
+                std::process::id(),
+                N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            ));
+            std::fs::write(&p, text)?;
+            Ok(Self(p))
+        }
+        pub fn as_str(&self) -> &str {
+            self.0.to_str().unwrap_or_default()
+        }
+    }
+    impl Drop for Path {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+}
+
+/// The loop's p99 lateness of the last second, µs.
+async fn loop_p99(gw: &Gateway) -> Result<f64> {
+    let s = gw.get("/api/state").await?;
+    s["telemetry"]["loop"]["lateness_p99_us"]
+        .as_f64()
+        .context("no loop figures in /api/state")
+}
+
+async fn phase(
+    exe: &std::path::Path,
+    gw: &Gateway,
+    name: &str,
+    viewers: usize,
+    secs: f64,
+) -> Result<Phase> {
+    let browser = Browser::launch(exe).await?;
+    let mut pages: Vec<Page> = Vec::new();
+    for _ in 0..viewers.max(1) {
+        let page = browser.new_page().await?;
+        page.set_viewport(1400, 1000, 1.0).await?;
+        page.navigate(&format!("http://{}/?videolog", gw.addr()))
+            .await?;
+        pages.push(page);
+    }
+    let video = gw.get("/api/video").await?;
+    let camera = video["camera"] == true;
+    if camera {
+        for p in &pages {
+            p.wait_for(
+                "window.dashboard && window.dashboard.video.log.length > 5",
+                WAIT,
+            )
+            .await?;
+        }
+    }
+    // Warm, then measure from a clean log.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    for p in &pages {
+        p.eval("window.dashboard.video.log.length = 0").await?;
+    }
+    let t0 = Instant::now();
+    let mut loop_p99_us = Vec::new();
+    let mut rates = Vec::new();
+    while t0.elapsed().as_secs_f64() < secs {
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        loop_p99_us.push(loop_p99(gw).await?);
+        let v = gw.get("/api/video").await?;
+        for w in v["viewers"].as_array().into_iter().flatten() {
+            rates.push((
+                w["fps"].as_f64().unwrap_or(0.0),
+                w["bytes_per_s"].as_f64().unwrap_or(0.0),
+            ));
+        }
+    }
+    let mut latencies_ms = Vec::new();
+    let (mut unreadable, mut mismatched) = (0, 0);
+    for p in &pages {
+        let log = p.eval("JSON.stringify(window.dashboard.video.log)").await?;
+        let log: Vec<Value> = serde_json::from_str(log.as_str().unwrap_or("[]"))?;
+        for f in log {
+            match f["counter"].as_u64() {
+                None => unreadable += 1,
+                Some(c) if Some(c) != f["id"].as_u64() => mismatched += 1,
+                Some(_) => {}
+            }
+            let capture_ms = f["capture_us"].as_f64().unwrap_or(f64::NAN) / 1000.0;
+            latencies_ms.push(f["shown_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
+        }
+    }
+    latencies_ms.sort_by(f64::total_cmp);
+    loop_p99_us.sort_by(f64::total_cmp);
+    let n = rates.len().max(1) as f64;
+    let errors = browser.page_errors();
+    ensure!(errors.is_empty(), "page errors: {errors:?}");
+    Ok(Phase {
+        name: name.into(),
+        latencies_ms,
+        unreadable,
+        mismatched,
+        fps_per_viewer: rates.iter().map(|r| r.0).sum::<f64>() / n,
+        kbps_per_viewer: rates.iter().map(|r| r.1).sum::<f64>() / n / 1e3,
+        loop_p99_us,
+    })
+}
+
+async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
+    let mut phases = Vec::new();
+    {
+        let (gw, _cfg) = gateway("sim_resolution = \"off\"").await?;
+        eprintln!("camera off, 1 page, {secs} s ...");
+        phases.push(phase(exe, &gw, "camera off, 1 page", 1, secs).await?);
+    }
+    for (res, fps) in [("320x240", 15), ("640x480", 30)] {
+        let (gw, _cfg) = gateway(&format!("sim_resolution = \"{res}\"\nsim_fps = {fps}")).await?;
+        for viewers in [1, 5] {
+            eprintln!("{res} @ {fps} fps, {viewers} page(s), {secs} s ...");
+            let name = format!(
+                "{res} @ {fps} fps, {viewers} viewer{}",
+                if viewers > 1 { "s" } else { "" }
+            );
+            phases.push(phase(exe, &gw, &name, viewers, secs).await?);
+        }
+    }
+    println!(
+        "Capture → display in headless Chromium, release gateway --sim, field timing, {secs} s per phase:\n"
+    );
+    println!(
+        "| phase | frames shown | p50 ms | p99 ms | max ms | counter unreadable / wrong | fps per viewer | kB/s per viewer | loop p99 per 1 s window, µs: median / worst |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for p in &phases {
+        let l = &p.latencies_ms;
+        let shown = if l.is_empty() {
+            "—".to_string()
+        } else {
+            l.len().to_string()
+        };
+        let ms = |q: f64| {
+            if l.is_empty() {
+                "—".to_string()
+            } else {
+                format!("{:.1}", quantile(l, q))
+            }
+        };
+        println!(
+            "| {} | {} | {} | {} | {} | {} / {} | {:.1} | {:.0} | {:.0} / {:.0} |",
+            p.name,
+            shown,
+            ms(0.5),
+            ms(0.99),
+            ms(1.0),
+            p.unreadable,
+            p.mismatched,
+            p.fps_per_viewer,
+            p.kbps_per_viewer,
+            quantile(&p.loop_p99_us, 0.5),
+            quantile(&p.loop_p99_us, 1.0),
+        );
+    }
+    Ok(())
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> Result<()> {
+    // `cargo test --benches` runs this without `--bench`; only measure under `cargo bench`.
+    if !std::env::args().any(|a| a == "--bench") {
+        return Ok(());
+    }
+    let Some(exe) = Browser::find() else {
+        eprintln!("chromium not found: video latency not measured");
+        return Ok(());
+    };
+    let secs: f64 = std::env::var("TELEOP_VIDEO_S")
+        .ok()
+        .map(|s| s.parse().context("TELEOP_VIDEO_S"))
+        .transpose()?
+        .unwrap_or(10.0);
+    run(&exe, secs).await
+}
