@@ -260,10 +260,18 @@ impl Browser {
 
     /// Open a new tab and attach to it.
     pub async fn new_page(&self) -> Result<Page> {
-        let target = self
-            .conn
-            .call(None, "Target.createTarget", json!({"url": "about:blank"}))
-            .await?;
+        self.open(json!({"url": "about:blank"})).await
+    }
+
+    /// Open a page in a window of its own: visible (it paints, its animation
+    /// frames run) beside the others, as separate browser windows on a screen.
+    pub async fn new_window(&self) -> Result<Page> {
+        self.open(json!({"url": "about:blank", "newWindow": true}))
+            .await
+    }
+
+    async fn open(&self, params: Value) -> Result<Page> {
+        let target = self.conn.call(None, "Target.createTarget", params).await?;
         let target_id = target["targetId"]
             .as_str()
             .ok_or_else(|| anyhow!("createTarget: no targetId in {target}"))?;

@@ -81,17 +81,35 @@ async fn loop_p99(gw: &Gateway) -> Result<f64> {
         .context("no loop figures in /api/state")
 }
 
+/// A viewer that is not a browser: it acknowledges each frame as it arrives
+/// (another machine's screen, as far as the gateway can tell).
+fn network_viewer(addr: std::net::SocketAddr) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let Ok(mut v) = e2e::video::Viewer::connect(addr, "").await else {
+            return;
+        };
+        while let Ok(Some(b)) = v.next_frame(WAIT).await {
+            let seq = server::video::decode_header(&b).map_or(0, |(h, _)| h.seq);
+            if v.shown(seq).await.is_err() {
+                break;
+            }
+        }
+    })
+}
+
 async fn phase(
     exe: &std::path::Path,
     gw: &Gateway,
     name: &str,
-    viewers: usize,
+    (browsers, others): (usize, usize),
     secs: f64,
 ) -> Result<Phase> {
     let browser = Browser::launch(exe).await?;
+    let network: Vec<_> = (0..others).map(|_| network_viewer(gw.addr())).collect();
     let mut pages: Vec<Page> = Vec::new();
-    for _ in 0..viewers.max(1) {
-        let page = browser.new_page().await?;
+    for _ in 0..browsers.max(1) {
+        // Each viewer a window of its own: a background tab paints nothing and so asks for nothing.
+        let page = browser.new_window().await?;
         page.set_viewport(1400, 1000, 1.0).await?;
         page.navigate(&format!("http://{}/?videolog", gw.addr()))
             .await?;
@@ -142,6 +160,9 @@ async fn phase(
             latencies_ms.push(f["shown_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
         }
     }
+    for n in network {
+        n.abort();
+    }
     latencies_ms.sort_by(f64::total_cmp);
     loop_p99_us.sort_by(f64::total_cmp);
     let n = rates.len().max(1) as f64;
@@ -163,17 +184,18 @@ async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
     {
         let (gw, _cfg) = gateway("sim_resolution = \"off\"").await?;
         eprintln!("camera off, 1 page, {secs} s ...");
-        phases.push(phase(exe, &gw, "camera off, 1 page", 1, secs).await?);
+        phases.push(phase(exe, &gw, "camera off, 1 page", (1, 0), secs).await?);
     }
     for (res, fps) in [("320x240", 15), ("640x480", 30)] {
         let (gw, _cfg) = gateway(&format!("sim_resolution = \"{res}\"\nsim_fps = {fps}")).await?;
-        for viewers in [1, 5] {
-            eprintln!("{res} @ {fps} fps, {viewers} page(s), {secs} s ...");
-            let name = format!(
-                "{res} @ {fps} fps, {viewers} viewer{}",
-                if viewers > 1 { "s" } else { "" }
-            );
-            phases.push(phase(exe, &gw, &name, viewers, secs).await?);
+        for (browsers, others, what) in [
+            (1, 0, "1 viewer (the page)"),
+            (1, 4, "5 viewers: the page + 4 network viewers"),
+            (5, 0, "5 viewers: 5 pages on this machine"),
+        ] {
+            eprintln!("{res} @ {fps} fps, {what}, {secs} s ...");
+            let name = format!("{res} @ {fps} fps, {what}");
+            phases.push(phase(exe, &gw, &name, (browsers, others), secs).await?);
         }
     }
     println!(

@@ -1384,6 +1384,47 @@ mod tests {
     }
 
     #[test]
+    fn video_keys_are_checked_naming_the_key() {
+        let c = Config::parse("[video]\nsim_resolution = \"640x480\"\nsim_fps = 30\n").unwrap();
+        assert_eq!(c.video.sim_size(), Some((640, 480)));
+        assert_eq!(
+            Config::parse("[video]\nsim_resolution = \"off\"\n")
+                .unwrap()
+                .video
+                .sim_size(),
+            None
+        );
+        assert_eq!(Config::parse("").unwrap().record.video_hz, 5.0);
+        for (text, key) in [
+            (
+                "[video]\nsim_resolution = \"320\"\n",
+                "video.sim_resolution",
+            ),
+            (
+                "[video]\nsim_resolution = \"330x240\"\n",
+                "video.sim_resolution",
+            ),
+            (
+                "[video]\nsim_resolution = \"4096x4096\"\n",
+                "video.sim_resolution",
+            ),
+            ("[video]\nsim_fps = 0.0\n", "video.sim_fps"),
+            ("[video]\nsim_fps = nan\n", "video.sim_fps"),
+            ("[video]\nsim_quality = 0\n", "video.sim_quality"),
+            ("[video]\nmax_viewers = 0\n", "video.max_viewers"),
+            ("[video]\nmax_frame_kb = 1\n", "video.max_frame_kb"),
+            ("[record]\nvideo_hz = -1.0\n", "record.video_hz"),
+            (
+                "[vehicle.ros2]\ncamera_topic = \"camera\"\n",
+                "vehicle.ros2.camera_topic",
+            ),
+        ] {
+            let e = Config::parse(text).unwrap_err().to_string();
+            assert!(e.contains(key), "{text:?} → {e}");
+        }
+    }
+
+    #[test]
     fn sample_file_in_docs_parses() {
         let text = include_str!("../../docs/gateway.toml");
         let c = Config::parse(text).unwrap();
