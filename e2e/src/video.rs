@@ -33,6 +33,17 @@ impl Viewer {
         Ok(Self { ws })
     }
 
+    /// Connect through `via` (a proxy in front of the gateway), naming the gateway at `host`.
+    pub async fn connect_via(via: SocketAddr, host: SocketAddr) -> Result<Self> {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest as _;
+        let mut req = format!("ws://{via}/ws/video").into_client_request()?;
+        req.headers_mut().insert("host", host.to_string().parse()?);
+        let (ws, _) = tokio_tungstenite::connect_async(req)
+            .await
+            .context("opening /ws/video")?;
+        Ok(Self { ws })
+    }
+
     /// The next binary message (status texts skipped), `None` if none comes `within`.
     pub async fn next_frame(&mut self, within: Duration) -> Result<Option<Vec<u8>>> {
         let deadline = tokio::time::Instant::now() + within;

@@ -386,3 +386,92 @@ async fn the_upgrade_follows_the_rules_of_ws() {
     drop(open);
     g.stop().await;
 }
+
+/// Forwards `listen` → `to`; the way back runs at `bytes_per_s` (a slow wifi hop).
+async fn slow_link(to: std::net::SocketAddr, bytes_per_s: f64) -> std::net::SocketAddr {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move {
+        while let Ok((client, _)) = listener.accept().await {
+            let server = tokio::net::TcpStream::connect(to).await.unwrap();
+            let (mut cr, mut cw) = client.into_split();
+            let (mut sr, mut sw) = server.into_split();
+            tokio::spawn(async move {
+                let _ = tokio::io::copy(&mut cr, &mut sw).await;
+            });
+            tokio::spawn(async move {
+                let mut buf = [0u8; 2048];
+                while let Ok(n) = sr.read(&mut buf).await {
+                    if n == 0 || cw.write_all(&buf[..n]).await.is_err() {
+                        break;
+                    }
+                    tokio::time::sleep(Duration::from_secs_f64(n as f64 / bytes_per_s)).await;
+                }
+            });
+        }
+    });
+    addr
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    // 640×480 at 30 fps is about 0.5 MB/s; the link carries 60 kB/s.
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let camera = {
+        let (hub, stop) = (hub.clone(), stop.clone());
+        std::thread::spawn(move || {
+            // Rendered once (a debug build renders 640×480 slower than 30 fps), numbered 0–9.
+            let mut cam = Renderer::new(640, 480);
+            let frames: Vec<VideoFrame> = (0..10).map(|c| cam.frame(c)).collect();
+            let mut n = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let mut f = frames[n % frames.len()].clone();
+                f.capture_unix_ns = unix_ns();
+                hub.publish(f);
+                n += 1;
+                std::thread::sleep(Duration::from_millis(33));
+            }
+        })
+    };
+    let via = slow_link(g.addr, 60_000.0).await;
+    let mut v = Viewer::connect_via(via, g.addr).await.unwrap();
+    // How far behind the newest frame each arriving frame is, in frames.
+    let mut behind = Vec::new();
+    let mut skipped = 0;
+    let until = Instant::now() + Duration::from_secs(4);
+    while Instant::now() < until {
+        let (h, jpeg) = next_frame(&mut v, WAIT)
+            .await
+            .expect("frames over the slow link");
+        behind.push(hub.frames().saturating_sub(h.seq));
+        skipped += u64::from(h.skipped);
+        assert_eq!(counter_in(&jpeg).map(u64::from), Some(h.id));
+        shown(&mut v, h.seq).await;
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    camera.join().unwrap();
+    let produced = hub.frames();
+    println!(
+        "{} of {produced} frames over the slow link, {skipped} skipped; frames behind the newest on arrival: {behind:?}",
+        behind.len()
+    );
+    assert!(
+        skipped > 0 && behind.len() < produced as usize / 2,
+        "fewer frames"
+    );
+    // A queue behind TCP would fall further behind with every frame (by
+    // now about 100 frames); with two frames of credit it stays bounded.
+    let worst_late = behind[behind.len() / 2..]
+        .iter()
+        .max()
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        worst_late <= 20,
+        "frames arrive {worst_late} frames behind the newest: {behind:?}"
+    );
+    g.stop().await;
+}
