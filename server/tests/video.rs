@@ -464,14 +464,15 @@ async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
     );
     // A queue behind TCP would fall further behind with every frame (by
     // now about 100 frames); with two frames of credit it stays bounded.
-    let worst_late = behind[behind.len() / 2..]
-        .iter()
-        .max()
-        .copied()
-        .unwrap_or(0);
+    // (Two frames in flight at 60 kB/s are about 0.5 s: some 12 frames of this camera.)
+    let mean = |s: &[u64]| s.iter().sum::<u64>() as f64 / s.len().max(1) as f64;
+    let early = mean(&behind[..behind.len() / 2]);
+    let late = mean(&behind[behind.len() * 3 / 4..]);
+    assert!(late <= early + 6.0, "falling behind: {behind:?}");
+    let worst = behind.iter().max().copied().unwrap_or(0);
     assert!(
-        worst_late <= 20,
-        "frames arrive {worst_late} frames behind the newest: {behind:?}"
+        worst <= 40,
+        "a frame arrived {worst} frames behind the newest: {behind:?}"
     );
     g.stop().await;
 }
