@@ -97,3 +97,34 @@ impl Viewer {
         }
     }
 }
+
+/// A TCP hop in front of `to` whose way back (server → client) carries
+/// `bytes_per_s` (a slow wifi link); the way there is not limited. Returns
+/// the address to connect to; it serves until the process ends.
+pub async fn slow_link(to: SocketAddr, bytes_per_s: f64) -> Result<SocketAddr> {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    tokio::spawn(async move {
+        while let Ok((client, _)) = listener.accept().await {
+            let Ok(server) = tokio::net::TcpStream::connect(to).await else {
+                continue;
+            };
+            let (mut cr, mut cw) = client.into_split();
+            let (mut sr, mut sw) = server.into_split();
+            tokio::spawn(async move {
+                let _ = tokio::io::copy(&mut cr, &mut sw).await;
+            });
+            tokio::spawn(async move {
+                let mut buf = [0u8; 2048];
+                while let Ok(n) = sr.read(&mut buf).await {
+                    if n == 0 || cw.write_all(&buf[..n]).await.is_err() {
+                        break;
+                    }
+                    tokio::time::sleep(Duration::from_secs_f64(n as f64 / bytes_per_s)).await;
+                }
+            });
+        }
+    });
+    Ok(addr)
+}

@@ -43,7 +43,10 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 /// The gateway with `[video]` as given, field timing, config file kept until dropped.
 async fn gateway(video: &str) -> Result<(Gateway, tempfile_path::Path)> {
-    let cfg = tempfile_path::Path::new(&format!("[video]\n{video}\n"))?;
+    // The pages behind the slow link reach the gateway under another port of 127.0.0.1.
+    let cfg = tempfile_path::Path::new(&format!(
+        "[server]\nallowed_hosts = [\"127.0.0.1\"]\n[video]\n{video}\n"
+    ))?;
     let gw = Gateway::start_field(GATEWAY, &["--sim", "--config", cfg.as_str()]).await?;
     Ok((gw, cfg))
 }
@@ -102,16 +105,21 @@ async fn phase(
     gw: &Gateway,
     name: &str,
     (browsers, others): (usize, usize),
+    link_bytes_per_s: Option<f64>,
     secs: f64,
 ) -> Result<Phase> {
     let browser = Browser::launch(exe).await?;
+    let page_addr = match link_bytes_per_s {
+        Some(rate) => e2e::video::slow_link(gw.addr(), rate).await?,
+        None => gw.addr(),
+    };
     let network: Vec<_> = (0..others).map(|_| network_viewer(gw.addr())).collect();
     let mut pages: Vec<Page> = Vec::new();
     for _ in 0..browsers.max(1) {
         // Each viewer a window of its own: a background tab paints nothing and so asks for nothing.
         let page = browser.new_window().await?;
         page.set_viewport(1400, 1000, 1.0).await?;
-        page.navigate(&format!("http://{}/?videolog", gw.addr()))
+        page.navigate(&format!("http://{page_addr}/?videolog"))
             .await?;
         pages.push(page);
     }
@@ -184,7 +192,7 @@ async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
     {
         let (gw, _cfg) = gateway("sim_resolution = \"off\"").await?;
         eprintln!("camera off, 1 page, {secs} s ...");
-        phases.push(phase(exe, &gw, "camera off, 1 page", (1, 0), secs).await?);
+        phases.push(phase(exe, &gw, "camera off, 1 page", (1, 0), None, secs).await?);
     }
     for (res, fps) in [("320x240", 15), ("640x480", 30)] {
         let (gw, _cfg) = gateway(&format!("sim_resolution = \"{res}\"\nsim_fps = {fps}")).await?;
@@ -195,8 +203,12 @@ async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
         ] {
             eprintln!("{res} @ {fps} fps, {what}, {secs} s ...");
             let name = format!("{res} @ {fps} fps, {what}");
-            phases.push(phase(exe, &gw, &name, (browsers, others), secs).await?);
+            phases.push(phase(exe, &gw, &name, (browsers, others), None, secs).await?);
         }
+        // The whole page (telemetry too, about 100 kB/s of it) over 2 Mbit/s.
+        eprintln!("{res} @ {fps} fps, the page over a 2 Mbit/s link, {secs} s ...");
+        let name = format!("{res} @ {fps} fps, 1 viewer over a 2 Mbit/s link");
+        phases.push(phase(exe, &gw, &name, (1, 0), Some(250_000.0), secs).await?);
     }
     println!(
         "Capture → display in headless Chromium, release gateway --sim, field timing, {secs} s per phase:\n"

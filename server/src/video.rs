@@ -11,9 +11,11 @@
 //! Latest frame wins everywhere: the slot holds one frame, a viewer with no
 //! credit left is sent nothing, and when its credit comes back it gets the
 //! newest frame, never the ones it missed (they are counted as skipped). A
-//! viewer may have [`WINDOW`] frames unacknowledged, so a slow link or a
-//! slow screen costs frames, not age: at most that many frames sit in its
-//! TCP buffers, whatever the camera's rate. Wire format: `docs/video.md`.
+//! viewer may have [`DEFAULT_WINDOW`] frame unacknowledged (`?window=` up to
+//! [`MAX_WINDOW`], for a link whose round trip is longer than a frame), so a
+//! slow link or a slow screen costs frames, not age: at most that many
+//! frames sit in its TCP buffers, whatever the camera's rate. Wire format:
+//! `docs/video.md`.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -35,8 +37,11 @@ use crate::auth::{origin_allowed, token_matches};
 use crate::error::{ApiError, OpError};
 use crate::state::AppState;
 
-/// Frames a viewer may have sent and not yet acknowledged.
-pub const WINDOW: u32 = 2;
+/// Frames a viewer may have been sent and not yet acknowledged, unless it asks for more:
+/// one, so each frame sent is the newest when the viewer is ready for it.
+pub const DEFAULT_WINDOW: u32 = 1;
+/// The most a viewer may ask for (`?window=`).
+pub const MAX_WINDOW: u32 = 4;
 /// Bytes before the JPEG in each binary message.
 pub const HEADER_LEN: usize = 44;
 /// The first four bytes of each binary message.
@@ -370,10 +375,11 @@ pub fn decode_header(b: &[u8]) -> Option<(Header, &[u8])> {
     ))
 }
 
-/// `?token=` on the upgrade.
+/// `?token=` and `?window=` on the upgrade.
 #[derive(Deserialize)]
 pub struct VideoQuery {
     token: Option<String>,
+    window: Option<u32>,
 }
 
 /// The `/ws/video` upgrade: the Origin, Host and token rules of `/ws`
@@ -392,6 +398,14 @@ pub async fn upgrade(
     {
         return ApiError::Unauthorized.into_response();
     }
+    let window = q.window.unwrap_or(DEFAULT_WINDOW);
+    if !(1..=MAX_WINDOW).contains(&window) {
+        return (
+            axum::http::StatusCode::BAD_REQUEST,
+            axum::Json(json!({"error": format!("window must be within [1, {MAX_WINDOW}] frames")})),
+        )
+            .into_response();
+    }
     if state.video.viewers() >= state.max_video_viewers {
         return ApiError::Op(OpError::Unavailable(
             "too many video viewers; try again later",
@@ -400,7 +414,7 @@ pub async fn upgrade(
     }
     ws.max_message_size(MESSAGE_LIMIT)
         .max_frame_size(MESSAGE_LIMIT)
-        .on_upgrade(move |socket| viewer(socket, state))
+        .on_upgrade(move |socket| viewer(socket, state, window))
 }
 
 #[derive(Deserialize)]
@@ -434,7 +448,7 @@ impl Tally {
     }
 }
 
-async fn viewer(socket: WebSocket, state: AppState) {
+async fn viewer(socket: WebSocket, state: AppState, window: u32) {
     let id = state.next_client_id();
     let hub = state.video.clone();
     lock(&hub.viewers).insert(id, ViewerFigures::default());
@@ -443,7 +457,7 @@ async fn viewer(socket: WebSocket, state: AppState) {
     let mut newest = hub.slot.subscribe();
     // The frame already there goes out at once.
     newest.mark_changed();
-    let mut credit = WINDOW;
+    let mut credit = window;
     let mut last_seq: Option<u64> = None;
     let mut tally = Tally::default();
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
@@ -472,7 +486,7 @@ async fn viewer(socket: WebSocket, state: AppState) {
             read = stream.next() => match read {
                 Some(Ok(Message::Text(t))) => match serde_json::from_str::<ViewerMsg>(t.as_str()) {
                     Ok(ViewerMsg::Shown { .. }) => {
-                        credit = (credit + 1).min(WINDOW);
+                        credit = (credit + 1).min(window);
                         continue;
                     }
                     Err(e) => text(&json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),

@@ -69,6 +69,12 @@ async fn viewer(g: &Running) -> Viewer {
     Viewer::connect(g.addr, "").await.unwrap()
 }
 
+async fn viewer_with_window(g: &Running, window: u32) -> Viewer {
+    Viewer::connect(g.addr, &format!("?window={window}"))
+        .await
+        .unwrap()
+}
+
 /// The next frame's header and JPEG (status texts are skipped), or `None` within `within`.
 async fn next_frame(ws: &mut Viewer, within: Duration) -> Option<(Header, Vec<u8>)> {
     let b = ws.next_frame(within).await.unwrap()?;
@@ -85,9 +91,9 @@ async fn a_viewer_with_no_credit_left_gets_nothing_and_then_the_newest_frame() {
     let g = common::gateway(None).await;
     let hub = g.shared.video.clone();
     let mut cam = Renderer::new(320, 240);
-    let mut ws = viewer(&g).await;
+    let mut ws = viewer_with_window(&g, 2).await;
 
-    // Two frames may be unacknowledged.
+    // With ?window=2, two frames may be unacknowledged.
     hub.publish(cam.frame(100));
     let (a, jpeg) = next_frame(&mut ws, WAIT).await.expect("the first frame");
     assert_eq!(
@@ -160,7 +166,7 @@ async fn a_slow_viewer_gets_fewer_frames_not_older_ones() {
     // The slow one takes 300 ms per frame. Frame i goes out on the credit that
     // the acknowledgement of frame i − WINDOW gave back, so it is at least as
     // new as the newest frame at the time of that acknowledgement.
-    let window = server::video::WINDOW as usize;
+    let window = server::video::DEFAULT_WINDOW as usize;
     let mut slow_got = Vec::new();
     let mut newest_at_ack = Vec::new();
     let until = Instant::now() + Duration::from_secs(3);
@@ -387,33 +393,6 @@ async fn the_upgrade_follows_the_rules_of_ws() {
     g.stop().await;
 }
 
-/// Forwards `listen` → `to`; the way back runs at `bytes_per_s` (a slow wifi hop).
-async fn slow_link(to: std::net::SocketAddr, bytes_per_s: f64) -> std::net::SocketAddr {
-    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(async move {
-        while let Ok((client, _)) = listener.accept().await {
-            let server = tokio::net::TcpStream::connect(to).await.unwrap();
-            let (mut cr, mut cw) = client.into_split();
-            let (mut sr, mut sw) = server.into_split();
-            tokio::spawn(async move {
-                let _ = tokio::io::copy(&mut cr, &mut sw).await;
-            });
-            tokio::spawn(async move {
-                let mut buf = [0u8; 2048];
-                while let Ok(n) = sr.read(&mut buf).await {
-                    if n == 0 || cw.write_all(&buf[..n]).await.is_err() {
-                        break;
-                    }
-                    tokio::time::sleep(Duration::from_secs_f64(n as f64 / bytes_per_s)).await;
-                }
-            });
-        }
-    });
-    addr
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
     let g = common::gateway(None).await;
@@ -436,7 +415,7 @@ async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
             }
         })
     };
-    let via = slow_link(g.addr, 60_000.0).await;
+    let via = e2e::video::slow_link(g.addr, 60_000.0).await.unwrap();
     let mut v = Viewer::connect_via(via, g.addr).await.unwrap();
     // How far behind the newest frame each arriving frame is, in frames.
     let mut behind = Vec::new();
@@ -463,8 +442,8 @@ async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
         "fewer frames"
     );
     // A queue behind TCP would fall further behind with every frame (by
-    // now about 100 frames); with two frames of credit it stays bounded.
-    // (Two frames in flight at 60 kB/s are about 0.5 s: some 12 frames of this camera.)
+    // now about 100 frames); with one frame of credit it stays bounded.
+    // (A frame in flight at 60 kB/s is about 0.25 s: some 6 frames of this camera.)
     let mean = |s: &[u64]| s.iter().sum::<u64>() as f64 / s.len().max(1) as f64;
     let early = mean(&behind[..behind.len() / 2]);
     let late = mean(&behind[behind.len() * 3 / 4..]);
