@@ -27,6 +27,7 @@ const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 struct Phase {
     name: String,
     latencies_ms: Vec<f64>,
+    arrival_ms: Vec<f64>,
     unreadable: u64,
     mismatched: u64,
     fps_per_viewer: f64,
@@ -154,6 +155,7 @@ async fn phase(
         }
     }
     let mut latencies_ms = Vec::new();
+    let mut arrival_ms = Vec::new();
     let (mut unreadable, mut mismatched) = (0, 0);
     for p in &pages {
         let log = p.eval("JSON.stringify(window.dashboard.video.log)").await?;
@@ -166,12 +168,14 @@ async fn phase(
             }
             let capture_ms = f["capture_us"].as_f64().unwrap_or(f64::NAN) / 1000.0;
             latencies_ms.push(f["shown_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
+            arrival_ms.push(f["received_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
         }
     }
     for n in network {
         n.abort();
     }
     latencies_ms.sort_by(f64::total_cmp);
+    arrival_ms.sort_by(f64::total_cmp);
     loop_p99_us.sort_by(f64::total_cmp);
     let n = rates.len().max(1) as f64;
     let errors = browser.page_errors();
@@ -179,6 +183,7 @@ async fn phase(
     Ok(Phase {
         name: name.into(),
         latencies_ms,
+        arrival_ms,
         unreadable,
         mismatched,
         fps_per_viewer: rates.iter().map(|r| r.0).sum::<f64>() / n,
@@ -214,9 +219,9 @@ async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
         "Capture → display in headless Chromium, release gateway --sim, field timing, {secs} s per phase:\n"
     );
     println!(
-        "| phase | frames shown | p50 ms | p99 ms | max ms | counter unreadable / wrong | fps per viewer | kB/s per viewer | loop p99 per 1 s window, µs: median / worst |"
+        "| phase | frames shown | p50 ms | p99 ms | max ms | of which capture → arrival, p50 ms | counter unreadable / wrong | fps per viewer | kB/s per viewer | loop p99 per 1 s window, µs: median / worst |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     for p in &phases {
         let l = &p.latencies_ms;
         let shown = if l.is_empty() {
@@ -232,12 +237,17 @@ async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
             }
         };
         println!(
-            "| {} | {} | {} | {} | {} | {} / {} | {:.1} | {:.0} | {:.0} / {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {:.1} | {:.0} | {:.0} / {:.0} |",
             p.name,
             shown,
             ms(0.5),
             ms(0.99),
             ms(1.0),
+            if p.arrival_ms.is_empty() {
+                "—".to_string()
+            } else {
+                format!("{:.1}", quantile(&p.arrival_ms, 0.5))
+            },
             p.unreadable,
             p.mismatched,
             p.fps_per_viewer,
