@@ -72,7 +72,26 @@ pub struct Setup<'a> {
 }
 
 /// A configuration file written for one gateway; removed on drop.
-struct TempConfig(PathBuf);
+pub struct TempConfig(PathBuf);
+
+impl TempConfig {
+    /// Write `text` to a fresh file in the temporary directory.
+    pub fn write(text: &str) -> Result<Self> {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let path = std::env::temp_dir().join(format!(
+            "e2e-gateway-{}-{}.toml",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self(path))
+    }
+
+    /// Its path, for `--config`.
+    pub fn path(&self) -> String {
+        self.0.to_string_lossy().into_owned()
+    }
+}
 
 impl Drop for TempConfig {
     fn drop(&mut self) {
@@ -95,7 +114,6 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 /// `args` with the relaxed timing merged under the `--config` they name
 /// (or as a new `--config`), and the file written for it.
 fn relaxed_args(args: &[&str]) -> Result<(Vec<String>, TempConfig)> {
-    static NEXT: AtomicU64 = AtomicU64::new(0);
     let mut table: toml::Table = RELAXED.parse().context("the relaxed timing")?;
     let mut out: Vec<String> = Vec::with_capacity(args.len() + 2);
     let mut it = args.iter();
@@ -111,16 +129,10 @@ fn relaxed_args(args: &[&str]) -> Result<(Vec<String>, TempConfig)> {
             out.push((*a).to_string());
         }
     }
-    let path = std::env::temp_dir().join(format!(
-        "e2e-gateway-{}-{}.toml",
-        std::process::id(),
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::write(&path, toml::to_string(&table)?)
-        .with_context(|| format!("writing {}", path.display()))?;
+    let file = TempConfig::write(&toml::to_string(&table)?)?;
     out.push("--config".into());
-    out.push(path.to_string_lossy().into_owned());
-    Ok((out, TempConfig(path)))
+    out.push(file.path());
+    Ok((out, file))
 }
 
 /// A running gateway process; killed on drop.

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, ensure};
 use e2e::cdp::{Browser, Page};
-use e2e::gateway::{Gateway, WAIT};
+use e2e::gateway::{Gateway, TempConfig, WAIT};
 use serde_json::Value;
 
 /// The binary cargo built for this bench.
@@ -43,38 +43,13 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// The gateway with `[video]` as given, field timing, config file kept until dropped.
-async fn gateway(video: &str) -> Result<(Gateway, tempfile_path::Path)> {
+async fn gateway(video: &str) -> Result<(Gateway, TempConfig)> {
     // The pages behind the slow link reach the gateway under another port of 127.0.0.1.
-    let cfg = tempfile_path::Path::new(&format!(
+    let cfg = TempConfig::write(&format!(
         "[server]\nallowed_hosts = [\"127.0.0.1\"]\n[video]\n{video}\n"
     ))?;
-    let gw = Gateway::start_field(GATEWAY, &["--sim", "--config", cfg.as_str()]).await?;
+    let gw = Gateway::start_field(GATEWAY, &["--sim", "--config", &cfg.path()]).await?;
     Ok((gw, cfg))
-}
-
-/// A config file in the temp directory, removed on drop.
-mod tempfile_path {
-    pub struct Path(std::path::PathBuf);
-    impl Path {
-        pub fn new(text: &str) -> anyhow::Result<Self> {
-            static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-            let p = std::env::temp_dir().join(format!(
-                "bench-video-{}-{}.toml",
-                std::process::id(),
-                N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            ));
-            std::fs::write(&p, text)?;
-            Ok(Self(p))
-        }
-        pub fn as_str(&self) -> &str {
-            self.0.to_str().unwrap_or_default()
-        }
-    }
-    impl Drop for Path {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_file(&self.0);
-        }
-    }
 }
 
 /// The loop's p99 lateness of the last second, µs.

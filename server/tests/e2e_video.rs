@@ -16,7 +16,7 @@
 
 use anyhow::{Context, Result, ensure};
 use e2e::cdp::{Browser, browser_or_skip};
-use e2e::gateway::{Gateway, WAIT};
+use e2e::gateway::{Gateway, TempConfig, WAIT};
 use serde_json::Value;
 
 /// The binary cargo built for these tests.
@@ -27,26 +27,6 @@ static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(())
 
 fn text_of(id: &str) -> String {
     format!("(document.getElementById('{id}') || {{}}).textContent")
-}
-
-/// A `--config` file with `[video]` as given; removed on drop.
-struct VideoConfig(std::path::PathBuf);
-
-impl VideoConfig {
-    fn new(name: &str, toml: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("e2e-video-{}-{name}.toml", std::process::id()));
-        std::fs::write(&p, toml).unwrap();
-        Self(p)
-    }
-    fn path(&self) -> &str {
-        self.0.to_str().unwrap()
-    }
-}
-
-impl Drop for VideoConfig {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -61,11 +41,8 @@ async fn the_camera_in_headless_chromium() {
 }
 
 async fn shows_each_frame(exe: &std::path::Path) -> Result<()> {
-    let cfg = VideoConfig::new(
-        "on",
-        "[video]\nsim_resolution = \"320x240\"\nsim_fps = 15\n",
-    );
-    let gw = Gateway::start(GATEWAY, &["--sim", "--config", cfg.path()]).await?;
+    let cfg = TempConfig::write("[video]\nsim_resolution = \"320x240\"\nsim_fps = 15\n")?;
+    let gw = Gateway::start(GATEWAY, &["--sim", "--config", &cfg.path()]).await?;
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
     page.set_viewport(1400, 1000, 1.0).await?;
@@ -174,8 +151,8 @@ async fn without_a_camera_the_panel_says_so_and_the_rest_works() {
 }
 
 async fn no_camera(exe: &std::path::Path) -> Result<()> {
-    let cfg = VideoConfig::new("off", "[video]\nsim_resolution = \"off\"\n");
-    let gw = Gateway::start(GATEWAY, &["--sim", "--config", cfg.path()]).await?;
+    let cfg = TempConfig::write("[video]\nsim_resolution = \"off\"\n")?;
+    let gw = Gateway::start(GATEWAY, &["--sim", "--config", &cfg.path()]).await?;
     let browser = Browser::launch(exe).await?;
     let page = browser.new_page().await?;
     page.navigate(&format!("http://{}/", gw.addr())).await?;

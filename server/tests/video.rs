@@ -8,6 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
+use common::{ws_request, ws_status};
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -18,7 +19,7 @@ use server::gateway::Running;
 use server::video::{Header, decode_header};
 use sim::camera::{Camera, CameraParams};
 use sim::scene::Scene;
-use tokio_tungstenite::tungstenite::{self, Message};
+use tokio_tungstenite::tungstenite::Message;
 
 /// Generous: this box is shared; only "never" is a failure.
 const WAIT: Duration = Duration::from_secs(10);
@@ -55,6 +56,47 @@ impl Renderer {
             .to_vec();
         let now = unix_ns();
         VideoFrame::checked(u64::from(counter), now, now, None, &jpeg, 1 << 20).unwrap()
+    }
+}
+
+/// Publishes to the hub at 30 frames a second from a thread of its own
+/// until dropped: ten frames rendered once (a debug build renders 640×480
+/// slower than that), numbered 0–9 in picture and header, stamped as sent.
+struct Publisher {
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Publisher {
+    fn start(hub: Arc<server::video::VideoHub>, width: u32, height: u32) -> Self {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut cam = Renderer::new(width, height);
+            let frames: Vec<VideoFrame> = (0..10).map(|c| cam.frame(c)).collect();
+            for f in frames.iter().cycle() {
+                if flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let mut f = f.clone();
+                f.capture_unix_ns = unix_ns();
+                hub.publish(f);
+                std::thread::sleep(Duration::from_millis(33));
+            }
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Publisher {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -136,19 +178,7 @@ async fn a_slow_viewer_gets_fewer_frames_not_older_ones() {
     let g = common::gateway(None).await;
     let hub = g.shared.video.clone();
     // 30 frames a second for the whole test, from a thread of its own.
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let camera = {
-        let (hub, stop) = (hub.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let mut cam = Renderer::new(320, 240);
-            let mut n = 0;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                hub.publish(cam.frame(n));
-                n += 1;
-                std::thread::sleep(Duration::from_millis(33));
-            }
-        })
-    };
+    let camera = Publisher::start(hub.clone(), 320, 240);
     let mut fast = viewer(&g).await;
     let mut slow = viewer(&g).await;
     let fast_task = tokio::spawn(async move {
@@ -190,8 +220,7 @@ async fn a_slow_viewer_gets_fewer_frames_not_older_ones() {
         shown(&mut slow, h.seq).await;
     }
     let fast_got = fast_task.await.unwrap();
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    camera.join().unwrap();
+    drop(camera);
 
     assert!(
         slow_got.len() * 2 < fast_got.len(),
@@ -302,72 +331,44 @@ fn get(uri: &str) -> axum::http::Request<axum::body::Body> {
         .unwrap()
 }
 
-fn upgrade_request(
-    g: &Running,
-    path: &str,
-    host: Option<&str>,
-    origin: Option<&str>,
-) -> tungstenite::http::Request<()> {
-    use tungstenite::client::IntoClientRequest as _;
-    let mut r = format!("ws://{}{path}", g.addr)
-        .into_client_request()
-        .unwrap();
-    if let Some(h) = host {
-        r.headers_mut().insert("host", h.parse().unwrap());
-    }
-    if let Some(o) = origin {
-        r.headers_mut().insert("origin", o.parse().unwrap());
-    }
-    r
-}
-
-async fn status(r: tungstenite::http::Request<()>) -> u16 {
-    match tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(r))
-        .await
-        .unwrap()
-    {
-        Ok((_, res)) => res.status().as_u16(),
-        Err(tungstenite::Error::Http(res)) => res.status().as_u16(),
-        Err(e) => panic!("{e}"),
-    }
-}
-
 #[tokio::test]
 async fn the_upgrade_follows_the_rules_of_ws() {
     let g = common::gateway(Some("s3cret")).await;
-    let evil_host = format!("evil.example:{}", g.addr.port());
+    let (addr, own_host) = (g.addr, g.addr.to_string());
+    let code = |path: &'static str, host: String, origin: Option<&'static str>| async move {
+        ws_status(ws_request(addr, path, &host, origin)).await
+    };
+    let evil_host = format!("evil.example:{}", addr.port());
+    assert_eq!(code("/ws/video", evil_host, None).await, 421);
     assert_eq!(
-        status(upgrade_request(&g, "/ws/video", Some(&evil_host), None)).await,
-        421
-    );
-    let own = format!("http://{}", g.addr);
-    assert_eq!(
-        status(upgrade_request(
-            &g,
-            "/ws/video",
-            None,
-            Some("http://evil.example")
-        ))
-        .await,
+        code("/ws/video", own_host.clone(), Some("http://evil.example")).await,
         403
     );
     assert_eq!(
-        status(upgrade_request(&g, "/ws/video?token=nope", None, None)).await,
+        code("/ws/video?token=nope", own_host.clone(), None).await,
         401
     );
+    for bad in [
+        "/ws/video?window=0",
+        "/ws/video?window=5",
+        "/ws/video?window=lots",
+    ] {
+        assert_eq!(code(bad, own_host.clone(), None).await, 400, "{bad}");
+    }
+    let own_page = format!("http://{addr}");
     assert_eq!(
-        status(upgrade_request(
-            &g,
+        ws_status(ws_request(
+            addr,
             "/ws/video?token=s3cret",
-            None,
-            Some(&own)
+            &own_host,
+            Some(&own_page)
         ))
         .await,
         101
     );
     // Viewing, like telemetry, needs no token.
     assert_eq!(
-        status(upgrade_request(&g, "/ws/video", None, None)).await,
+        code("/ws/video?window=4", own_host.clone(), None).await,
         101
     );
 
@@ -385,10 +386,7 @@ async fn the_upgrade_follows_the_rules_of_ws() {
         assert!(Instant::now() < deadline);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    assert_eq!(
-        status(upgrade_request(&g, "/ws/video", None, None)).await,
-        503
-    );
+    assert_eq!(code("/ws/video", own_host, None).await, 503);
     drop(open);
     g.stop().await;
 }
@@ -398,23 +396,7 @@ async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
     let g = common::gateway(None).await;
     let hub = g.shared.video.clone();
     // 640×480 at 30 fps is about 0.5 MB/s; the link carries 60 kB/s.
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let camera = {
-        let (hub, stop) = (hub.clone(), stop.clone());
-        std::thread::spawn(move || {
-            // Rendered once (a debug build renders 640×480 slower than 30 fps), numbered 0–9.
-            let mut cam = Renderer::new(640, 480);
-            let frames: Vec<VideoFrame> = (0..10).map(|c| cam.frame(c)).collect();
-            let mut n = 0;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                let mut f = frames[n % frames.len()].clone();
-                f.capture_unix_ns = unix_ns();
-                hub.publish(f);
-                n += 1;
-                std::thread::sleep(Duration::from_millis(33));
-            }
-        })
-    };
+    let camera = Publisher::start(hub.clone(), 640, 480);
     let via = e2e::video::slow_link(g.addr, 60_000.0).await.unwrap();
     let mut v = Viewer::connect_via(via, g.addr).await.unwrap();
     // How far behind the newest frame each arriving frame is, in frames.
@@ -430,8 +412,7 @@ async fn over_a_link_slower_than_the_camera_frames_are_skipped_not_queued() {
         assert_eq!(counter_in(&jpeg).map(u64::from), Some(h.id));
         shown(&mut v, h.seq).await;
     }
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    camera.join().unwrap();
+    drop(camera);
     let produced = hub.frames();
     println!(
         "{} of {produced} frames over the slow link, {skipped} skipped; frames behind the newest on arrival: {behind:?}",

@@ -8,7 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
-use common::call;
+use common::{call, ws_request, ws_status};
 
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
@@ -307,31 +307,6 @@ async fn the_real_server_refuses_huge_bodies_at_once() {
     g.stop().await;
 }
 
-fn ws_request(
-    addr: SocketAddr,
-    host: &str,
-    origin: Option<&str>,
-) -> tungstenite::http::Request<()> {
-    use tungstenite::client::IntoClientRequest as _;
-    let mut r = format!("ws://{addr}/ws").into_client_request().unwrap();
-    r.headers_mut().insert("host", host.parse().unwrap());
-    if let Some(o) = origin {
-        r.headers_mut().insert("origin", o.parse().unwrap());
-    }
-    r
-}
-
-async fn ws_status(r: tungstenite::http::Request<()>) -> u16 {
-    match tokio::time::timeout(WAIT, tokio_tungstenite::connect_async(r))
-        .await
-        .unwrap()
-    {
-        Ok((_, res)) => res.status().as_u16(),
-        Err(tungstenite::Error::Http(res)) => res.status().as_u16(),
-        Err(e) => panic!("{e}"),
-    }
-}
-
 #[tokio::test]
 async fn a_rebound_websocket_upgrade_is_refused() {
     let g = gateway().await;
@@ -342,22 +317,26 @@ async fn a_rebound_websocket_upgrade_is_refused() {
     assert_eq!(
         ws_status(ws_request(
             addr,
+            "/ws",
             &evil_host,
             Some(&format!("http://{evil_host}"))
         ))
         .await,
         421
     );
-    assert_eq!(ws_status(ws_request(addr, &evil_host, None)).await, 421);
+    assert_eq!(
+        ws_status(ws_request(addr, "/ws", &evil_host, None)).await,
+        421
+    );
     // Our Host, a foreign page.
     assert_eq!(
-        ws_status(ws_request(addr, &addr.to_string(), evil)).await,
+        ws_status(ws_request(addr, "/ws", &addr.to_string(), evil)).await,
         403
     );
     // Our own page.
     let own = format!("http://{addr}");
     assert_eq!(
-        ws_status(ws_request(addr, &addr.to_string(), Some(&own))).await,
+        ws_status(ws_request(addr, "/ws", &addr.to_string(), Some(&own))).await,
         101
     );
     g.stop().await;

@@ -364,15 +364,10 @@ impl Camera {
         // As `scene::ray_cast`, but every crossing, not only the nearest:
         // a low box does not hide the taller wall behind it.
         for (seg, s) in segments.iter().enumerate() {
-            let den = dir[0] * s.d[1] - dir[1] * s.d[0];
-            if den.abs() < 1e-12 {
-                continue;
-            }
-            let wx = s.p[0] - origin[0];
-            let wy = s.p[1] - origin[1];
-            let t = (wx * s.d[1] - wy * s.d[0]) / den;
-            let u = (wx * dir[1] - wy * dir[0]) / den;
-            if t > 1e-6 && t < p.max_range_m && (0.0..=1.0).contains(&u) {
+            if let Some((t, u)) = crate::scene::crossing(s, origin, dir)
+                && t > 1e-6
+                && t < p.max_range_m
+            {
                 self.hits.push(Hit { t, seg, u });
             }
         }

@@ -178,27 +178,30 @@ impl Scene {
     }
 }
 
+/// Where the line `origin + t·dir` crosses segment `s`: `(t, u)` with the
+/// crossing at `s.p + u·s.d`, `u ∈ [0, 1]`; `None` if it misses or runs parallel.
+/// `t` may be negative (behind the origin).
+pub fn crossing(s: &Segment, origin: [f64; 2], dir: [f64; 2]) -> Option<(f64, f64)> {
+    let den = dir[0] * s.d[1] - dir[1] * s.d[0];
+    if den.abs() < 1e-12 {
+        return None;
+    }
+    let wx = s.p[0] - origin[0];
+    let wy = s.p[1] - origin[1];
+    let t = (wx * s.d[1] - wy * s.d[0]) / den;
+    let u = (wx * dir[1] - wy * dir[0]) / den;
+    (0.0..=1.0).contains(&u).then_some((t, u))
+}
+
 /// Distance along the ray from `origin` in unit direction `dir` to the first
 /// segment hit, or `None` if none is hit within `max`.
 pub fn ray_cast(segments: &[Segment], origin: [f64; 2], dir: [f64; 2], max: f64) -> Option<f64> {
-    let mut best = max;
-    let mut hit = false;
-    for s in segments {
-        // Solve origin + t·dir = p + u·d for t ≥ 0, u ∈ [0, 1].
-        let den = dir[0] * s.d[1] - dir[1] * s.d[0];
-        if den.abs() < 1e-12 {
-            continue;
-        }
-        let wx = s.p[0] - origin[0];
-        let wy = s.p[1] - origin[1];
-        let t = (wx * s.d[1] - wy * s.d[0]) / den;
-        let u = (wx * dir[1] - wy * dir[0]) / den;
-        if t >= 0.0 && t < best && (0.0..=1.0).contains(&u) {
-            best = t;
-            hit = true;
-        }
-    }
-    hit.then_some(best)
+    segments
+        .iter()
+        .filter_map(|s| crossing(s, origin, dir))
+        .map(|(t, _)| t)
+        .filter(|t| (0.0..max).contains(t))
+        .min_by(f64::total_cmp)
 }
 
 /// Distance from `origin` to the nearest point of any segment inside the

@@ -51,3 +51,33 @@ pub async fn call(g: &Running, req: Request<Body>) -> (StatusCode, Value) {
         .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into()));
     (status, body)
 }
+
+/// A WebSocket upgrade of `ws://addr{path}` with this `Host` and, if given, `Origin`.
+pub fn ws_request(
+    addr: std::net::SocketAddr,
+    path: &str,
+    host: &str,
+    origin: Option<&str>,
+) -> tokio_tungstenite::tungstenite::http::Request<()> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest as _;
+    let mut r = format!("ws://{addr}{path}").into_client_request().unwrap();
+    r.headers_mut().insert("host", host.parse().unwrap());
+    if let Some(o) = origin {
+        r.headers_mut().insert("origin", o.parse().unwrap());
+    }
+    r
+}
+
+/// The status the upgrade was answered with (101 when it went through).
+pub async fn ws_status(r: tokio_tungstenite::tungstenite::http::Request<()>) -> u16 {
+    use tokio_tungstenite::tungstenite::Error;
+    let connect = tokio_tungstenite::connect_async(r);
+    match tokio::time::timeout(std::time::Duration::from_secs(10), connect)
+        .await
+        .unwrap()
+    {
+        Ok((_, res)) => res.status().as_u16(),
+        Err(Error::Http(res)) => res.status().as_u16(),
+        Err(e) => panic!("{e}"),
+    }
+}
