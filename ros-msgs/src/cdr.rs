@@ -235,12 +235,8 @@ impl<'a> CdrReader<'a> {
     /// A `string`.
     pub fn string(&mut self) -> Result<String, CdrError> {
         let at = self.pos;
-        let n = self.len(1)?;
-        let bytes = self
-            .buf
-            .get(self.pos..self.pos + n)
-            .ok_or(CdrError::Truncated(self.pos))?;
-        self.pos += n;
+        // On the wire a string is its bytes and a NUL, counted like a `uint8[]`.
+        let bytes = self.u8_seq()?;
         match bytes.split_last() {
             Some((0, text)) => std::str::from_utf8(text)
                 .map(str::to_owned)

@@ -709,6 +709,11 @@ mod tests {
 
     #[test]
     fn every_type_round_trips_and_refuses_every_truncation() {
+        round_trip(&CompressedImage {
+            header: header(),
+            format: "jpeg".into(),
+            data: Bytes(vec![0xFF, 0xD8, 0, 1, 2, 0xFF, 0xD9]),
+        });
         round_trip(&JointState {
             header: header(),
             name: vec!["j1".into(), "j2".into()],
