@@ -470,6 +470,12 @@ async fn viewer(socket: WebSocket, state: AppState, window: u32) {
                     break;
                 }
                 let Some(p) = newest.borrow_and_update().clone() else { continue };
+                // A camera that went silent long ago left its last frame in the
+                // slot: a viewer joining now is told "no camera", not shown it.
+                let age_us = unix_us_now().saturating_sub(p.frame.received_unix_ns / 1000);
+                if age_us > CAMERA_TIMEOUT.as_micros() as u64 {
+                    continue;
+                }
                 let skipped = last_seq.map_or(0, |s| p.seq.saturating_sub(s + 1));
                 last_seq = Some(p.seq);
                 credit -= 1;

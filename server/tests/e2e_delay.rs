@@ -19,16 +19,18 @@ async fn a_delayed_car_link_shows_its_round_trip_and_the_passivity_report() {
     .await
     .unwrap();
     let mut ws = gw.ws("").await.unwrap();
-    // The heartbeat echo crosses the relay both ways: at least 80 ms.
+    // The heartbeat echo crosses the relay both ways: at least 80 ms. The
+    // handshake's round trip can be measured before the first telemetry has
+    // crossed the relay, so the link is up a frame or two later.
     let f = ws
-        .until("a measured round trip", |f| {
+        .until("a measured round trip on a link that is up", |f| {
             f["links"]["vehicle"]["rtt_ms"].as_f64().is_some()
+                && f["links"]["vehicle"]["up"] == true
         })
         .await
         .unwrap();
     let rtt = f["links"]["vehicle"]["rtt_ms"].as_f64().unwrap();
     assert!(rtt >= 80.0, "rtt {rtt} ms: {f}\n{}", gw.log());
-    assert_eq!(f["links"]["vehicle"]["up"], true, "{f}");
     let p = &f["passivity"];
     for key in ["active", "alpha", "force", "energy_j", "dissipated_j"] {
         assert!(p.get(key).is_some(), "passivity lacks {key}: {f}");

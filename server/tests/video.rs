@@ -80,6 +80,7 @@ impl Publisher {
                 }
                 let mut f = f.clone();
                 f.capture_unix_ns = unix_ns();
+                f.received_unix_ns = f.capture_unix_ns;
                 hub.publish(f);
                 std::thread::sleep(Duration::from_millis(33));
             }
@@ -288,6 +289,28 @@ async fn api_video_shows_the_source_and_each_viewer_s_bytes() {
     assert!(m.contains("teleop_video_refused_total 1"), "{m}");
     assert!(m.contains("teleop_video_sent_frames_total 3"), "{m}");
     assert!(m.contains("teleop_video_viewers 1"), "{m}");
+    g.stop().await;
+}
+
+#[tokio::test]
+async fn a_frame_left_by_a_camera_long_silent_is_not_shown_to_a_new_viewer() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    let mut cam = Renderer::new(320, 240);
+    let mut old = cam.frame(1);
+    old.received_unix_ns -= 10_000_000_000;
+    old.capture_unix_ns -= 10_000_000_000;
+    hub.publish(old);
+    let mut ws = viewer(&g).await;
+    assert!(
+        next_frame(&mut ws, Duration::from_millis(300))
+            .await
+            .is_none(),
+        "a 10 s old frame was sent to a new viewer"
+    );
+    hub.publish(cam.frame(2));
+    let (h, _) = next_frame(&mut ws, WAIT).await.expect("a fresh frame");
+    assert_eq!(h.id, 2);
     g.stop().await;
 }
 
