@@ -7,6 +7,10 @@
 //! camera off. Beside each phase: the loop's per-second p99 lateness from
 //! the telemetry and each viewer's bytes per second from `/api/video`.
 //!
+//! As root the bench runs itself inside a private network namespace with only
+//! loopback, and adds the camera as a ROS 2 camera driver (`--sim-vehicle ros2`:
+//! CompressedImage over DDS to the gateway's subscription).
+//!
 //! ```text
 //! cargo bench -p server --bench video                 # 10 s per phase
 //! TELEOP_VIDEO_S=30 cargo bench -p server --bench video
@@ -42,15 +46,40 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// The gateway with `[video]` as given, field timing, config file kept until dropped.
-async fn gateway(video: &str) -> Result<(Gateway, TempConfig)> {
+/// The gateway `--sim` with `extra` arguments and `[video]` as given, field
+/// timing, config file kept until dropped.
+async fn gateway(extra: &[&str], video: &str) -> Result<(Gateway, TempConfig)> {
     // The pages behind the slow link reach the gateway under another port of 127.0.0.1.
     let cfg = TempConfig::write(&format!(
         "[server]\nallowed_hosts = [\"127.0.0.1\"]\n[video]\n{video}\n"
     ))?;
-    let gw = Gateway::start_field(GATEWAY, &["--sim", "--config", &cfg.path()]).await?;
+    let path = cfg.path();
+    let mut args = vec!["--sim", "--config", &path];
+    args.extend_from_slice(extra);
+    let gw = Gateway::start_field(GATEWAY, &args).await?;
     Ok((gw, cfg))
 }
+
+/// Who watches in a phase.
+#[derive(Clone, Copy)]
+struct Viewers {
+    /// Dashboard pages, each in a window of its own.
+    pages: usize,
+    /// Rust clients acknowledging each frame at once.
+    network: usize,
+    /// The pages' link, bytes per second back (`None`: loopback).
+    link: Option<f64>,
+    /// Whether a frame's id is the counter drawn in it (the simulator's
+    /// camera straight into the gateway; over ROS 2 the id is a count).
+    ids_are_counters: bool,
+}
+
+const PAGE: Viewers = Viewers {
+    pages: 1,
+    network: 0,
+    link: None,
+    ids_are_counters: true,
+};
 
 /// The loop's p99 lateness of the last second, µs.
 async fn loop_p99(gw: &Gateway) -> Result<f64> {
@@ -80,10 +109,10 @@ async fn phase(
     exe: &std::path::Path,
     gw: &Gateway,
     name: &str,
-    (browsers, others): (usize, usize),
-    link_bytes_per_s: Option<f64>,
+    who: Viewers,
     secs: f64,
 ) -> Result<Phase> {
+    let (browsers, others, link_bytes_per_s) = (who.pages, who.network, who.link);
     let browser = Browser::launch(exe).await?;
     let page_addr = match link_bytes_per_s {
         Some(rate) => e2e::video::slow_link(gw.addr(), rate).await?,
@@ -135,12 +164,16 @@ async fn phase(
     for p in &pages {
         let log = p.eval("JSON.stringify(window.dashboard.video.log)").await?;
         let log: Vec<Value> = serde_json::from_str(log.as_str().unwrap_or("[]"))?;
+        let mut last_counter = None;
         for f in log {
+            // "Wrong": not the frame its header named, or (over ROS 2) not newer than the last.
             match f["counter"].as_u64() {
                 None => unreadable += 1,
-                Some(c) if Some(c) != f["id"].as_u64() => mismatched += 1,
+                Some(c) if who.ids_are_counters && Some(c) != f["id"].as_u64() => mismatched += 1,
+                Some(c) if last_counter.is_some_and(|l| c <= l) => mismatched += 1,
                 Some(_) => {}
             }
+            last_counter = f["counter"].as_u64().or(last_counter);
             let capture_ms = f["capture_us"].as_f64().unwrap_or(f64::NAN) / 1000.0;
             latencies_ms.push(f["shown_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
             arrival_ms.push(f["received_ms"].as_f64().unwrap_or(f64::NAN) - capture_ms);
@@ -167,28 +200,51 @@ async fn phase(
     })
 }
 
-async fn run(exe: &std::path::Path, secs: f64) -> Result<()> {
+async fn run(exe: &std::path::Path, secs: f64, ros2: bool) -> Result<()> {
     let mut phases = Vec::new();
     {
-        let (gw, _cfg) = gateway("sim_resolution = \"off\"").await?;
+        let (gw, _cfg) = gateway(&[], "sim_resolution = \"off\"").await?;
         eprintln!("camera off, 1 page, {secs} s ...");
-        phases.push(phase(exe, &gw, "camera off, 1 page", (1, 0), None, secs).await?);
+        phases.push(phase(exe, &gw, "camera off, 1 page", PAGE, secs).await?);
     }
     for (res, fps) in [("320x240", 15), ("640x480", 30)] {
-        let (gw, _cfg) = gateway(&format!("sim_resolution = \"{res}\"\nsim_fps = {fps}")).await?;
-        for (browsers, others, what) in [
-            (1, 0, "1 viewer (the page)"),
-            (1, 4, "5 viewers: the page + 4 network viewers"),
-            (5, 0, "5 viewers: 5 pages on this machine"),
+        let video = format!("sim_resolution = \"{res}\"\nsim_fps = {fps}");
+        let (gw, _cfg) = gateway(&[], &video).await?;
+        for (who, what) in [
+            (PAGE, "1 viewer (the page)"),
+            (
+                Viewers { network: 4, ..PAGE },
+                "5 viewers: the page + 4 network viewers",
+            ),
+            (
+                Viewers { pages: 5, ..PAGE },
+                "5 viewers: 5 pages on this machine",
+            ),
+            // The whole page (telemetry too, about 100 kB/s of it) over 2 Mbit/s.
+            (
+                Viewers {
+                    link: Some(250_000.0),
+                    ..PAGE
+                },
+                "1 viewer over a 2 Mbit/s link",
+            ),
         ] {
             eprintln!("{res} @ {fps} fps, {what}, {secs} s ...");
             let name = format!("{res} @ {fps} fps, {what}");
-            phases.push(phase(exe, &gw, &name, (browsers, others), None, secs).await?);
+            phases.push(phase(exe, &gw, &name, who, secs).await?);
         }
-        // The whole page (telemetry too, about 100 kB/s of it) over 2 Mbit/s.
-        eprintln!("{res} @ {fps} fps, the page over a 2 Mbit/s link, {secs} s ...");
-        let name = format!("{res} @ {fps} fps, 1 viewer over a 2 Mbit/s link");
-        phases.push(phase(exe, &gw, &name, (1, 0), Some(250_000.0), secs).await?);
+        // The camera as a ROS 2 camera driver, CompressedImage over DDS on
+        // loopback (inside this bench's private network namespace).
+        if ros2 {
+            let (gw, _cfg) = gateway(&["--sim-vehicle", "ros2"], &video).await?;
+            eprintln!("{res} @ {fps} fps over ROS 2, 1 page, {secs} s ...");
+            let name = format!("{res} @ {fps} fps over ROS 2 (DDS), 1 viewer (the page)");
+            let who = Viewers {
+                ids_are_counters: false,
+                ..PAGE
+            };
+            phases.push(phase(exe, &gw, &name, who, secs).await?);
+        }
     }
     println!(
         "Capture → display in headless Chromium, release gateway --sim, field timing, {secs} s per phase:\n"
@@ -244,10 +300,41 @@ async fn main() -> Result<()> {
         eprintln!("chromium not found: video latency not measured");
         return Ok(());
     };
+    // DDS discovery is multicast: as root, run the whole bench again inside a
+    // private network namespace with only loopback, where the ROS 2 phases may run.
+    const IN_NETNS: &str = "TELEOP_TEST_IN_NETNS";
+    let in_netns = std::env::var_os(IN_NETNS).is_some();
+    if !in_netns && is_root() {
+        let script = "ip link set lo up && ip link set lo multicast on && \
+                      ip route add 224.0.0.0/4 dev lo && exec \"$0\" \"$@\"";
+        let status = std::process::Command::new("unshare")
+            .args(["--net", "--", "sh", "-c", script])
+            .arg(std::env::current_exe()?)
+            .args(std::env::args().skip(1))
+            .env(IN_NETNS, "1")
+            .status()
+            .context("unshare")?;
+        std::process::exit(status.code().unwrap_or(1));
+    }
+    if !in_netns {
+        eprintln!("not root: the ROS 2 phases need a private network namespace and are skipped");
+    }
     let secs: f64 = std::env::var("TELEOP_VIDEO_S")
         .ok()
         .map(|s| s.parse().context("TELEOP_VIDEO_S"))
         .transpose()?
         .unwrap_or(10.0);
-    run(&exe, secs).await
+    run(&exe, secs, in_netns).await
+}
+
+/// Whether this process runs as root (from `/proc`, no libc call).
+fn is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .map(|l| l.split_whitespace().nth(1) == Some("0"))
+        })
+        .unwrap_or(false)
 }
