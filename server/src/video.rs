@@ -426,6 +426,8 @@ enum ViewerMsg {
         #[serde(default)]
         seq: Option<u64>,
     },
+    /// From now on allow this many frames unacknowledged (1 to [`MAX_WINDOW`]).
+    Window { frames: u32 },
 }
 
 fn text(v: &Value) -> Message {
@@ -448,7 +450,7 @@ impl Tally {
     }
 }
 
-async fn viewer(socket: WebSocket, state: AppState, window: u32) {
+async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
     let id = state.next_client_id();
     let hub = state.video.clone();
     lock(&hub.viewers).insert(id, ViewerFigures::default());
@@ -495,6 +497,14 @@ async fn viewer(socket: WebSocket, state: AppState, window: u32) {
                         credit = (credit + 1).min(window);
                         continue;
                     }
+                    Ok(ViewerMsg::Window { frames }) if (1..=MAX_WINDOW).contains(&frames) => {
+                        let in_flight = window - credit;
+                        window = frames;
+                        credit = window.saturating_sub(in_flight);
+                        continue;
+                    }
+                    Ok(ViewerMsg::Window { frames }) => text(&json!({"type": "error",
+                        "error": format!("window {frames}: must be within [1, {MAX_WINDOW}] frames")})),
                     Err(e) => text(&json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),
                 },
                 Some(Ok(Message::Binary(_))) => text(&json!({"type": "error", "error": "binary messages are not understood"})),

@@ -293,6 +293,54 @@ async fn api_video_shows_the_source_and_each_viewer_s_bytes() {
 }
 
 #[tokio::test]
+async fn a_viewer_may_widen_its_window_mid_stream() {
+    let g = common::gateway(None).await;
+    let hub = g.shared.video.clone();
+    let mut cam = Renderer::new(320, 240);
+    let mut ws = viewer(&g).await;
+    hub.publish(cam.frame(1));
+    let (a, _) = next_frame(&mut ws, WAIT).await.expect("the first frame");
+    // One frame of credit, spent: nothing more until it is given back…
+    hub.publish(cam.frame(2));
+    assert!(
+        next_frame(&mut ws, Duration::from_millis(300))
+            .await
+            .is_none()
+    );
+    // …or the window widened: the newest comes at once, and then no more.
+    ws.send_text(r#"{"type":"window","frames":2}"#.into())
+        .await
+        .unwrap();
+    let (b, _) = next_frame(&mut ws, WAIT)
+        .await
+        .expect("a frame on the wider window");
+    assert_eq!((a.id, b.id), (1, 2));
+    hub.publish(cam.frame(3));
+    assert!(
+        next_frame(&mut ws, Duration::from_millis(300))
+            .await
+            .is_none()
+    );
+    // A window out of range is refused; the stream goes on as it was.
+    ws.send_text(r#"{"type":"window","frames":9}"#.into())
+        .await
+        .unwrap();
+    loop {
+        match ws.next_message(WAIT).await.unwrap() {
+            Some(Message::Text(t)) if t.contains("\"error\"") => break,
+            Some(_) => {}
+            None => panic!("no answer to a bad window"),
+        }
+    }
+    shown(&mut ws, a.seq).await;
+    let (c, _) = next_frame(&mut ws, WAIT)
+        .await
+        .expect("a frame after an ack");
+    assert_eq!(c.id, 3);
+    g.stop().await;
+}
+
+#[tokio::test]
 async fn a_frame_left_by_a_camera_long_silent_is_not_shown_to_a_new_viewer() {
     let g = common::gateway(None).await;
     let hub = g.shared.video.clone();

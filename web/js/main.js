@@ -53,7 +53,8 @@ const C = {
     series: [{ name: 'ω_z', colour: '#c792ea' }] }),
 };
 const map = new MapView($('map'));
-const video = new VideoView($('video-box'), $('video-stats'));
+// The camera's credit follows the WebSocket's round trip (its ping).
+const video = new VideoView($('video-box'), $('video-stats'), () => link.rttMs);
 const handle = new HandleView($('handle'));
 
 const eventsEl = $('events');

@@ -3,7 +3,9 @@
 // Flow control is ours: the gateway sends a frame only while this page has
 // credit, and each frame drawn (or dropped for a newer one) gives one back
 // with {"type":"shown"}. A slow link or a busy tab so gets fewer frames,
-// never a backlog of old ones. Wire format: docs/video.md.
+// never a backlog of old ones. One frame of credit, two while the
+// WebSocket's round trip is longer than 30 ms (a remote viewer would
+// otherwise lose a frame per round trip). Wire format: docs/video.md.
 
 import { token } from './net.js';
 
@@ -47,7 +49,9 @@ export class VideoView {
    * logged (counter read back from the pixels, capture and display times)
    * in `window.dashboard.video.log`, for the latency test and benchmark.
    */
-  constructor(box, stats) {
+  constructor(box, stats, rttMs = () => NaN) {
+    this.rttMs = rttMs;
+    this.window = 1;
     this.box = box;
     this.canvas = box.querySelector('canvas');
     this.ctx = this.canvas.getContext('2d', { willReadFrequently: true });
@@ -83,7 +87,7 @@ export class VideoView {
     try { ws = new WebSocket(this.url()); } catch { this.retry(); return; }
     ws.binaryType = 'arraybuffer';
     this.ws = ws;
-    ws.onopen = () => { this.attempt = 0; };
+    ws.onopen = () => { this.attempt = 0; this.window = 1; };
     ws.onmessage = (ev) => {
       if (typeof ev.data === 'string') {
         try {
@@ -190,7 +194,20 @@ export class VideoView {
     this.age.classList.toggle('old', ms > 500);
   }
 
+  /** Two frames of credit over a long round trip, one otherwise (with hysteresis). */
+  adaptWindow() {
+    const rtt = this.rttMs();
+    let want = this.window;
+    if (rtt > 30) want = 2;
+    else if (rtt < 15) want = 1;
+    if (want !== this.window && this.ws && this.ws.readyState === WebSocket.OPEN) {
+      this.ws.send(JSON.stringify({ type: 'window', frames: want }));
+      this.window = want;
+    }
+  }
+
   tick() {
+    this.adaptWindow();
     const now = performance.now();
     const s = this.second;
     if (now - s.at >= 1000) {
@@ -211,6 +228,6 @@ export class VideoView {
     const f = this.figures;
     this.statsEl.textContent = silent
       ? (this.status && this.status.source ? `source: ${this.status.source}` : 'no camera source')
-      : `${f.width}×${f.height} · ${f.fps.toFixed(0)} fps · ${f.kBps.toFixed(0)} kB/s · ${f.skipped} skipped/s`;
+      : `${f.width}×${f.height} · ${f.fps.toFixed(0)} fps · ${f.kBps.toFixed(0)} kB/s · ${f.skipped} skipped/s · credit ${this.window}`;
   }
 }
