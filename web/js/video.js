@@ -165,6 +165,8 @@ export class VideoView {
     if (this.canvas.width !== header.width || this.canvas.height !== header.height) {
       this.canvas.width = header.width;
       this.canvas.height = header.height;
+      // A 16:9 camera is shown 16:9, not stretched to the panel's default 4:3.
+      this.canvas.style.aspectRatio = `${header.width} / ${header.height}`;
     }
     this.ctx.drawImage(bitmap, 0, 0);
     bitmap.close();
