@@ -79,8 +79,10 @@ async fn shows_each_frame(exe: &std::path::Path) -> Result<()> {
         );
         let capture_ms = num(f, "capture_us") / 1000.0;
         let shown_ms = num(f, "shown_ms");
+        // The browser's clock (`performance.timeOrigin + now()`, coarsened)
+        // and the gateway's agree to a millisecond or so: 5 ms of slack.
         ensure!(
-            capture_ms <= num(f, "received_ms") && num(f, "received_ms") <= shown_ms,
+            capture_ms <= num(f, "received_ms") + 5.0 && num(f, "received_ms") <= shown_ms,
             "capture, arrival and display out of order: {f}"
         );
         latencies.push(shown_ms - capture_ms);

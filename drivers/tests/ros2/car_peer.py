@@ -40,7 +40,7 @@ drives = []          # (monotonic t, speed, steer, frame_id)
 estops = []          # (monotonic t, data)
 mark = None          # monotonic t of the last "mark"
 state = {"imu_hz": 0.0, "acc": [0.1, 0.2, 9.81], "scan": False, "wall": 2.0,
-         "camera_hz": 0.0, "jpeg": b"", "frames": 0}
+         "camera_hz": 0.0, "jpeg": [], "frames": 0}
 
 
 def header(frame):
@@ -72,7 +72,7 @@ def camera():
             hz, jpeg = state["camera_hz"], state["jpeg"]
         now = time.monotonic()
         if hz > 0 and now >= nxt:
-            camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(jpeg)))
+            camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=jpeg))
             with lock:
                 state["frames"] += 1
             nxt = max(nxt + 1.0 / hz, now)
@@ -82,11 +82,11 @@ def camera():
 def bad_images():
     # Refused by the gateway, and counted: not JPEG by format, by content, cut short.
     good = state["jpeg"]
-    camera_w.write(CompressedImage_(header=header("camera"), format="png", data=list(good)))
+    camera_w.write(CompressedImage_(header=header("camera"), format="png", data=good))
     time.sleep(0.05)
     camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(b"\x89PNG\r\n\x1a\n" + bytes(64))))
     time.sleep(0.05)
-    camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=list(good[: len(good) // 2])))
+    camera_w.write(CompressedImage_(header=header("camera"), format="jpeg", data=good[: len(good) // 2]))
     time.sleep(0.05)
     return 3
 
@@ -193,7 +193,8 @@ for line in sys.stdin:
             state["camera_hz"] = float(args[0])
             if len(args) > 1:
                 with open(args[1], "rb") as f:
-                    state["jpeg"] = f.read()
+                    # As a list once: converting 16 kB per frame would starve the IMU's thread.
+                    state["jpeg"] = list(f.read())
         answer(ok=True)
     elif op == "frames":
         with lock:
