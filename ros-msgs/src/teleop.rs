@@ -95,6 +95,45 @@ impl Message for MotorDuty {
     }
 }
 
+/// `teleop_msgs/SpeedLimit`: the speed governor's cap toward an obstacle in
+/// the direction of travel (`mode.governor`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SpeedLimit {
+    /// Stamp and frame.
+    pub header: Header,
+    /// An obstacle faces the direction of travel and the limit applies.
+    pub active: bool,
+    /// Largest speed toward it, m/s (+inf when not active).
+    pub limit: f64,
+    /// The sensor that sets it (−1 when not active).
+    pub sensor: i8,
+    /// Its distance, m (+inf when not active).
+    pub distance: f64,
+}
+
+impl Message for SpeedLimit {
+    const NAME: &'static str = "teleop_msgs/msg/SpeedLimit";
+    const BODY: &'static str =
+        "std_msgs/Header header\nbool active\nfloat64 limit\nint8 sensor\nfloat64 distance\n";
+    const DEPS: &'static [(&'static str, &'static str)] = &[HEADER, TIME];
+    fn write(&self, w: &mut CdrWriter) {
+        self.header.write(w);
+        w.bool(self.active);
+        w.f64(self.limit);
+        w.i8(self.sensor);
+        w.f64(self.distance);
+    }
+    fn read(r: &mut CdrReader<'_>) -> Result<Self, CdrError> {
+        Ok(Self {
+            header: Header::read(r)?,
+            active: r.bool()?,
+            limit: r.f64()?,
+            sensor: r.i8()?,
+            distance: r.f64()?,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -119,5 +158,13 @@ mod tests {
         };
         let mut w = CdrWriter::new();
         assert_eq!(MotorDuty::decode(m.encode(&mut w)).unwrap(), m);
+        let m = SpeedLimit {
+            header: Header::default(),
+            active: true,
+            limit: 0.75,
+            sensor: 0,
+            distance: 1.2,
+        };
+        assert_eq!(SpeedLimit::decode(m.encode(&mut w)).unwrap(), m);
     }
 }

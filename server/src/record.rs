@@ -21,7 +21,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use control_core::{Gains, Inputs, Mode, Outputs, State};
-use ros_msgs::teleop::{Grip, MotorDuty};
+use ros_msgs::teleop::{Grip, MotorDuty, SpeedLimit};
 use ros_msgs::{
     AckermannDriveStamped, CdrWriter, CompressedImage, Header, Imu, JointState, Log, Message,
     Range, Time, TwistStamped, WrenchStamped,
@@ -355,6 +355,7 @@ struct Channels {
     wheel: u16,
     log: u16,
     image: u16,
+    speed_limit: u16,
 }
 
 /// The names of the force channels, in [`Channels::forces`] order.
@@ -398,6 +399,7 @@ struct Session {
     last_grip: Option<Option<bool>>,
     last_car_frames: Option<u64>,
     last_state: Option<State>,
+    last_governor_active: Option<bool>,
 }
 
 impl Session {
@@ -444,6 +446,7 @@ impl Session {
             wheel: add::<TwistStamped>(m, sc, "/vehicle/wheel_speed")?,
             log: add::<Log>(m, sc, "/rosout")?,
             image: add::<CompressedImage>(m, sc, IMAGE_TOPIC)?,
+            speed_limit: add::<SpeedLimit>(m, sc, "/vehicle/speed_limit")?,
         };
         let now = Instant::now();
         let mut s = Self {
@@ -465,6 +468,7 @@ impl Session {
             last_grip: None,
             last_car_frames: None,
             last_state: None,
+            last_governor_active: None,
         };
         let unix = unix_ns_now();
         s.mcap.write_metadata(&mcap::records::Metadata {
@@ -607,6 +611,29 @@ impl Session {
         };
         self.put(self.ch.cmd, ns, &cmd)?;
         n += 2;
+        // The governor's limit every tick it applies, and once when it stops applying.
+        let active = out.governor.is_some();
+        if active || self.last_governor_active == Some(true) {
+            let limit = match out.governor {
+                Some(g) => SpeedLimit {
+                    header: header("base_link"),
+                    active: true,
+                    limit: g.limit,
+                    sensor: i8::try_from(g.sensor).unwrap_or(i8::MAX),
+                    distance: g.distance,
+                },
+                None => SpeedLimit {
+                    header: header("base_link"),
+                    active: false,
+                    limit: f64::INFINITY,
+                    sensor: -1,
+                    distance: f64::INFINITY,
+                },
+            };
+            self.put(self.ch.speed_limit, ns, &limit)?;
+            n += 1;
+        }
+        self.last_governor_active = Some(active);
         if self.last_car_frames != Some(k.car_frames) && k.car_frames > 0 {
             self.last_car_frames = Some(k.car_frames);
             let imu = Imu {
@@ -1117,6 +1144,51 @@ mod tests {
             let bytes = std::fs::read(f).unwrap();
             assert!(bytes.ends_with(b"\x89MCAP0\r\n"), "{f:?} not closed");
         }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_governors_limit_is_recorded_while_it_applies_and_once_after() {
+        let dir = std::env::temp_dir().join(format!("rec-governor-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let rec = spawn(ctx(Some(dir.clone()))).unwrap();
+        wait_for("recording", || rec.status.active());
+        let mut tick = Tick {
+            t: 0.0,
+            inputs: Inputs::default(),
+            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
+            wheel_speed: None,
+            car_frames: 0,
+        };
+        let limited = Some(control_core::Governor {
+            limit: 0.5,
+            sensor: 0,
+            distance: 0.9,
+        });
+        // 3 ticks free, 5 limited, 4 free again: 5 active records and one that says it ended.
+        for i in 0..12 {
+            tick.t = f64::from(i) * 0.001;
+            tick.out.governor = if (3..8).contains(&i) { limited } else { None };
+            rec.tap.push(Item::Tick(tick));
+        }
+        wait_for("written", || rec.status.view().messages > 12);
+        rec.status.request(false);
+        wait_for("closed", || !rec.status.view().on);
+        let file = rec.status.view().file.unwrap();
+        let bytes = std::fs::read(&file).unwrap();
+        let limits: Vec<SpeedLimit> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == "/vehicle/speed_limit")
+            .map(|m| SpeedLimit::decode(&m.data).unwrap())
+            .collect();
+        assert_eq!(limits.len(), 6, "{limits:?}");
+        assert!(
+            limits[..5]
+                .iter()
+                .all(|l| l.active && l.limit == 0.5 && l.sensor == 0 && l.distance == 0.9)
+        );
+        assert!(!limits[5].active && limits[5].limit.is_infinite() && limits[5].sensor == -1);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

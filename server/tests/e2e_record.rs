@@ -106,6 +106,7 @@ fn check_contents(r: &Value) {
         "ackermann_msgs/msg/AckermannDriveStamped",
         "rcl_interfaces/msg/Log",
         "sensor_msgs/msg/CompressedImage",
+        "teleop_msgs/msg/SpeedLimit",
     ] {
         assert!(
             r["schemas"].as_array().unwrap().contains(&json!(schema)),
