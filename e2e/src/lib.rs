@@ -3,4 +3,5 @@
 
 pub mod cdp;
 pub mod gateway;
+pub mod mcap;
 pub mod video;

@@ -94,6 +94,9 @@ pub async fn start(
     })
     .context("starting the recorder thread")?;
     devices.video.set_record(recorder.video);
+    if let Some(slot) = &devices.scan_record {
+        let _ = slot.set(recorder.scan);
+    }
 
     let control = ControlLoop {
         controller,

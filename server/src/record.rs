@@ -23,8 +23,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use control_core::{Gains, Inputs, Mode, Outputs, State};
 use ros_msgs::teleop::{Grip, MotorDuty, SpeedLimit};
 use ros_msgs::{
-    AckermannDriveStamped, CdrWriter, CompressedImage, Header, Imu, JointState, Log, Message,
-    Range, Time, TwistStamped, WrenchStamped,
+    AckermannDriveStamped, CdrWriter, CompressedImage, Header, Imu, JointState, LaserScan, Log,
+    Message, Range, Time, TwistStamped, WrenchStamped,
 };
 use serde::Serialize;
 
@@ -252,6 +252,32 @@ impl VideoTap {
     }
 }
 
+/// Lidar scans the writer's scan queue holds before new ones are dropped (and counted).
+const SCAN_QUEUE: usize = 16;
+
+/// The ROS 2 link's end of the recorder: each scan as the car sent it, handed
+/// over without waiting (from the link's thread).
+#[derive(Debug)]
+pub struct ScanTap {
+    tx: SyncSender<(u64, LaserScan)>,
+    status: Arc<Status>,
+}
+
+impl ScanTap {
+    /// Queue `scan` if recording; count it as dropped if the queue is full.
+    pub fn offer(&self, scan: &LaserScan) {
+        if !self.status.active() {
+            return;
+        }
+        match self.tx.try_send((unix_ns_now(), scan.clone())) {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(_)) => {
+                self.status.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
 /// What the writer needs to know besides the ticks.
 #[derive(Clone, Debug)]
 pub struct Context {
@@ -279,6 +305,8 @@ pub struct Recorder {
     pub thread: JoinHandle<()>,
     /// The camera's end.
     pub video: VideoTap,
+    /// The lidar's end (used by the ROS 2 link).
+    pub scan: ScanTap,
 }
 
 /// Start the writer thread; it records at once when `record.dir` is set.
@@ -290,6 +318,7 @@ pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
     };
     let (tx, rx) = sync_channel(ctx.config.queue);
     let (video_tx, video_rx) = sync_channel(VIDEO_QUEUE);
+    let (scan_tx, scan_rx) = sync_channel(SCAN_QUEUE);
     let status = Arc::new(Status::default());
     status
         .want
@@ -297,7 +326,7 @@ pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
     let st = status.clone();
     let thread = std::thread::Builder::new()
         .name("recorder".into())
-        .spawn(move || Writer::new(ctx, rx, video_rx, st).run())?;
+        .spawn(move || Writer::new(ctx, rx, (video_rx, scan_rx), st).run())?;
     Ok(Recorder {
         tap: Tap {
             tx,
@@ -307,9 +336,13 @@ pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
         thread,
         video: VideoTap {
             tx: video_tx,
-            status,
+            status: status.clone(),
             period_ns,
             next_ns: AtomicU64::new(0),
+        },
+        scan: ScanTap {
+            tx: scan_tx,
+            status,
         },
     })
 }
@@ -356,6 +389,7 @@ struct Channels {
     log: u16,
     image: u16,
     speed_limit: u16,
+    scan: u16,
 }
 
 /// The names of the force channels, in [`Channels::forces`] order.
@@ -447,6 +481,7 @@ impl Session {
             log: add::<Log>(m, sc, "/rosout")?,
             image: add::<CompressedImage>(m, sc, IMAGE_TOPIC)?,
             speed_limit: add::<SpeedLimit>(m, sc, "/vehicle/speed_limit")?,
+            scan: add::<LaserScan>(m, sc, "/vehicle/scan")?,
         };
         let now = Instant::now();
         let mut s = Self {
@@ -777,6 +812,7 @@ struct Writer {
     ctx: Context,
     rx: Receiver<Item>,
     video_rx: Receiver<VideoFrame>,
+    scan_rx: Receiver<(u64, LaserScan)>,
     st: Arc<Status>,
     session: Option<Session>,
     flush_every: Duration,
@@ -786,7 +822,7 @@ impl Writer {
     fn new(
         ctx: Context,
         rx: Receiver<Item>,
-        video_rx: Receiver<VideoFrame>,
+        (video_rx, scan_rx): (Receiver<VideoFrame>, Receiver<(u64, LaserScan)>),
         st: Arc<Status>,
     ) -> Self {
         let flush_every = Duration::from_secs_f64(ctx.config.flush_s);
@@ -794,6 +830,7 @@ impl Writer {
             ctx,
             rx,
             video_rx,
+            scan_rx,
             st,
             session: None,
             flush_every,
@@ -809,6 +846,9 @@ impl Writer {
             }
             while let Ok(frame) = self.video_rx.try_recv() {
                 self.write_video(&frame);
+            }
+            while let Ok((at, scan)) = self.scan_rx.try_recv() {
+                self.write_scan(at, &scan);
             }
             self.housekeeping();
         }
@@ -939,6 +979,24 @@ impl Writer {
         match r {
             Ok(n) => {
                 self.st.messages.fetch_add(n, Ordering::Relaxed);
+            }
+            Err(e) => self.fail(&e),
+        }
+    }
+
+    fn write_scan(&mut self, at_ns: u64, scan: &LaserScan) {
+        let Some(s) = &mut self.session else { return };
+        s.seq = s.seq.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: s.ch.scan,
+            sequence: s.seq,
+            log_time: at_ns,
+            publish_time: scan.header.stamp.nanos(),
+        };
+        let bytes = scan.encode(&mut s.cdr);
+        match s.mcap.write_to_known_channel(&header, bytes) {
+            Ok(()) => {
+                self.st.messages.fetch_add(1, Ordering::Relaxed);
             }
             Err(e) => self.fail(&e),
         }

@@ -17,43 +17,7 @@ use serde_json::{Value, json};
 /// The binary cargo built for these tests.
 const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 
-/// The Python with `mcap` and `mcap-ros2-support`, or `None` (outside CI) to skip.
-fn python() -> Option<PathBuf> {
-    let path = std::env::var_os("TELEOP_PYTHON").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/py-venv/bin/python"),
-        PathBuf::from,
-    );
-    let ok = std::process::Command::new(&path)
-        .args(["-c", "import mcap, mcap_ros2"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(path);
-    }
-    let msg = format!(
-        "no Python with mcap and mcap-ros2-support at {} (set TELEOP_PYTHON, or run .ci/run)",
-        path.display()
-    );
-    assert!(std::env::var("CI").as_deref() != Ok("true"), "{msg}");
-    eprintln!("skipping: {msg}");
-    None
-}
-
-/// What `tests/py/read_mcap.py` found in `file`.
-fn read(py: &Path, file: &Path) -> Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/read_mcap.py");
-    let out = std::process::Command::new(py)
-        .arg(script)
-        .arg(file)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "reader failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
+use e2e::mcap::{python, read};
 
 fn fresh_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("e2e-record-{name}-{}", std::process::id()));

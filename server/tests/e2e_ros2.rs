@@ -42,9 +42,23 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
     if outside("the_ros2_car_drives_stops_on_estop_and_faults_when_killed") {
         return;
     }
-    let gw = Gateway::start(
+    let Some(py) = e2e::mcap::python() else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("e2e-ros2-record-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let record = dir.to_str().unwrap().to_string();
+    let mut gw = Gateway::start(
         GATEWAY,
-        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "browser"],
+        &[
+            "--sim",
+            "--sim-vehicle",
+            "ros2",
+            "--sim-human",
+            "browser",
+            "--record",
+            &record,
+        ],
     )
     .await
     .unwrap();
@@ -121,4 +135,40 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
         }
         assert!(std::time::Instant::now() < deadline, "{s}");
     }
+
+    // The recording, read by the MCAP project's reader: the car's lidar scans
+    // as it sent them, and its camera's frames, beside the loop's topics.
+    let status = gw.terminate().await.unwrap();
+    assert!(status.success(), "{status}");
+    let file = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .next()
+        .expect("a recording");
+    let r = e2e::mcap::read(&py, &file);
+    assert_eq!(r["decode_errors"], serde_json::json!([]), "{r}");
+    assert!(
+        r["topics"]["/vehicle/scan"].as_u64().unwrap_or(0) > 0,
+        "{}",
+        r["topics"]
+    );
+    assert!(
+        r["topics"]["/camera/image_raw/compressed"]
+            .as_u64()
+            .unwrap_or(0)
+            > 0,
+        "{}",
+        r["topics"]
+    );
+    let scan = &r["sample"]["scan"];
+    assert!(scan["ranges"].as_u64().unwrap_or(0) >= 100, "{scan}");
+    let (publish, log) = (
+        scan["publish_ns"].as_u64().unwrap(),
+        scan["log_ns"].as_u64().unwrap(),
+    );
+    assert!(
+        publish > 0 && publish <= log,
+        "stamped by the car, logged on arrival: {scan}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -328,9 +328,13 @@ fn endpoints(cfg: &Ros2LinkConfig) -> Result<Endpoints, Ros2Error> {
     })
 }
 
+/// Sees every scan the link takes off DDS (before the session's checks): the recorder's tap.
+pub type ScanObserver = Box<dyn Fn(&LaserScan) + Send + Sync>;
+
 struct Shared {
     session: Mutex<Ros2Session>,
     closing: Closing,
+    scan_observer: Mutex<Option<ScanObserver>>,
 }
 
 /// Handle to the ROS 2 link; every method returns at once, but `shutdown`.
@@ -351,6 +355,7 @@ impl Ros2VehicleLink {
         let shared = Arc::new(Shared {
             session: Mutex::new(Ros2Session::new(session_cfg, Instant::now())),
             closing: Closing::default(),
+            scan_observer: Mutex::new(None),
         });
         let sh = Arc::clone(&shared);
         let (ready_tx, ready_rx) = mpsc::channel();
@@ -401,6 +406,11 @@ impl Ros2VehicleLink {
                 at,
                 age: now.saturating_duration_since(at),
             })
+    }
+
+    /// Hand every scan taken off DDS to `f` too (on the link's thread; it must not block).
+    pub fn observe_scans(&self, f: ScanObserver) {
+        *lock(&self.shared.scan_observer) = Some(f);
     }
 
     /// The newest checked scan while fresh.
@@ -462,7 +472,13 @@ fn run(e: &Endpoints, sh: &Shared) {
             }
             drain(&e.imu, &mut s, |s, m| s.handle_imu(now, m));
             if let Some(sub) = &e.scan {
-                drain(sub, &mut s, |s, m| s.handle_scan(now, m));
+                let observer = lock(&sh.scan_observer);
+                drain(sub, &mut s, |s, m| {
+                    if let Some(f) = observer.as_ref() {
+                        f(m);
+                    }
+                    s.handle_scan(now, m);
+                });
             }
             if let Some(sub) = &e.odom {
                 drain(sub, &mut s, |s, m| s.handle_odom(now, m));

@@ -255,6 +255,9 @@ pub fn connect_with(
     let motors = motors.map(RoboclawMotors::spawn).transpose()?.map(Arc::new);
     let (a, m) = (teensy.clone(), motors.clone());
     type Zero = Box<dyn Fn() + Send + Sync>;
+    // Only the ROS 2 link has a lidar to record.
+    #[cfg_attr(not(feature = "ros2"), allow(unused_mut))]
+    let mut scan_record = None;
     let (vehicle, zero, scan): (Box<dyn VehicleLink>, Zero, Option<ScanSource>) = match car {
         CarHandle::Udp(c) => {
             let z = c.clone();
@@ -267,6 +270,14 @@ pub fn connect_with(
         #[cfg(feature = "ros2")]
         CarHandle::Ros2(c) => {
             let (z, l) = (c.clone(), c.clone());
+            let slot: Arc<std::sync::OnceLock<crate::record::ScanTap>> = Arc::default();
+            let tap = slot.clone();
+            c.observe_scans(Box::new(move |s| {
+                if let Some(t) = tap.get() {
+                    t.offer(s);
+                }
+            }));
+            scan_record = Some(slot);
             let scan: ScanSource = Arc::new(move || {
                 l.scan()
                     .map(|s| crate::devices::decimate(&s.points, crate::devices::SCAN_POINTS))
@@ -296,6 +307,7 @@ pub fn connect_with(
         scan,
         video: crate::video::VideoHub::new(),
         camera: None,
+        scan_record,
     })
 }
 

@@ -163,6 +163,8 @@ pub struct Devices {
     pub video: Arc<crate::video::VideoHub>,
     /// What keeps the camera's source running (its thread stops when this is dropped).
     pub camera: Option<Box<dyn Send>>,
+    /// Where the car's lidar scans go to be recorded, once the recorder runs (the ROS 2 link).
+    pub scan_record: Option<Arc<std::sync::OnceLock<crate::record::ScanTap>>>,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground

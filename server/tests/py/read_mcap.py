@@ -93,6 +93,16 @@ def main(path):
                             "jpeg_hex": data.hex() if len(out["images"]) < 3 else None,
                             "soi_eoi": data[:2] == b"\xff\xd8" and data[-2:] == b"\xff\xd9",
                         })
+                    elif ch.topic == "/vehicle/scan":
+                        out["sample"]["scan"] = {
+                            "ranges": len(msg.ranges),
+                            "angle_min": msg.angle_min,
+                            "angle_increment": msg.angle_increment,
+                            "range_max": msg.range_max,
+                            "frame_id": msg.header.frame_id,
+                            "publish_ns": rec.publish_time,
+                            "log_ns": rec.log_time,
+                        }
                     elif ch.topic == "/rosout":
                         out["logs"].append([msg.level, msg.msg])
         except Exception as e:  # noqa: BLE001 - a torn tail ends the stream
