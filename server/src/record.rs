@@ -1142,13 +1142,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("rec-ok-{}", std::process::id()));
         let rec = spawn(ctx(Some(dir.clone()))).unwrap();
         wait_for("recording", || rec.status.active());
-        let tick = Tick {
-            t: 0.0,
-            inputs: Inputs::default(),
-            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
-            wheel_speed: None,
-            car_frames: 1,
-        };
+        let tick = idle_tick(1);
         // Far more than the queue holds, faster than any disk: some are dropped.
         for _ in 0..20_000 {
             rec.tap.push(Item::Tick(tick));
@@ -1174,13 +1168,7 @@ mod tests {
         c.config.rotate_mb = 0.02;
         let rec = spawn(c).unwrap();
         wait_for("recording", || rec.status.active());
-        let mut tick = Tick {
-            t: 0.0,
-            inputs: Inputs::default(),
-            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
-            wheel_speed: None,
-            car_frames: 0,
-        };
+        let mut tick = idle_tick(0);
         let until = Instant::now() + Duration::from_secs(10);
         while rec.status.view().files < 3 {
             assert!(Instant::now() < until, "{:?}", rec.status.view());
@@ -1211,13 +1199,7 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         let rec = spawn(ctx(Some(dir.clone()))).unwrap();
         wait_for("recording", || rec.status.active());
-        let mut tick = Tick {
-            t: 0.0,
-            inputs: Inputs::default(),
-            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
-            wheel_speed: None,
-            car_frames: 0,
-        };
+        let mut tick = idle_tick(0);
         let limited = Some(control_core::Governor {
             limit: 0.5,
             sensor: 0,
@@ -1248,6 +1230,17 @@ mod tests {
         );
         assert!(!limits[5].active && limits[5].limit.is_infinite() && limits[5].sensor == -1);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A tick of a controller at rest, after `car_frames` frames from the car.
+    fn idle_tick(car_frames: u64) -> Tick {
+        Tick {
+            t: 0.0,
+            inputs: Inputs::default(),
+            out: Controller::new(control_core::Config::default()).step(&Inputs::default(), 0.001),
+            wheel_speed: None,
+            car_frames,
+        }
     }
 
     use control_core::Controller;
