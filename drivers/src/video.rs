@@ -11,6 +11,14 @@
 use std::sync::Arc;
 use thiserror::Error;
 
+/// The wall clock now, ns since the Unix epoch (0 before it): the clock a
+/// frame's capture, arrival and send times are all read from.
+pub fn unix_ns_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// Largest frame accepted by default, bytes (a 1280×960 JPEG at high quality fits).
 pub const DEFAULT_MAX_FRAME_BYTES: usize = 2 * 1024 * 1024;
 

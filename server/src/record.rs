@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use control_core::{Gains, Inputs, Mode, Outputs, State};
 use ros_msgs::teleop::{Grip, MotorDuty, SpeedLimit};
@@ -29,7 +29,7 @@ use ros_msgs::{
 use serde::Serialize;
 
 use crate::config::{RecordConfig, SensorConfig};
-use drivers::video::VideoFrame;
+use drivers::video::{VideoFrame, unix_ns_now};
 
 /// The recording's camera topic (image_transport's name for JPEG frames).
 pub const IMAGE_TOPIC: &str = "/camera/image_raw/compressed";
@@ -750,13 +750,6 @@ impl Session {
             }
         }
     }
-}
-
-/// Unix time now, ns.
-fn unix_ns_now() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 /// Unix time of loop time zero, ns, for a loop whose epoch is `epoch`.

@@ -9,12 +9,12 @@
 
 use super::link::{Delivery, Ros2Error, context, node, qos, subscription};
 use super::msgs::CompressedImage;
-use crate::video::{FrameSink, VideoError, VideoFrame};
+use crate::video::{FrameSink, VideoError, VideoFrame, unix_ns_now};
 use std::net::IpAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 /// How often the thread looks for a new frame (a sample waits at most this long).
 const POLL: Duration = Duration::from_millis(1);
@@ -83,12 +83,6 @@ impl Counters {
 pub struct Ros2Camera {
     counters: Arc<Counters>,
     thread: Option<JoinHandle<()>>,
-}
-
-fn unix_ns_now() -> u64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 impl Ros2Camera {

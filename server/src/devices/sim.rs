@@ -126,7 +126,7 @@ fn direct_camera(
         scene,
         probe.clone(),
         Box::new(move |f| {
-            let now = sim_unix_ns();
+            let now = drivers::video::unix_ns_now();
             sink(VideoFrame::checked(
                 u64::from(f.counter),
                 f.capture_unix_ns,
@@ -143,12 +143,6 @@ fn direct_camera(
         params.width, params.height
     ));
     Ok(Some(feed))
-}
-
-fn sim_unix_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 impl SimRig {

@@ -14,7 +14,7 @@ use crate::scene::Scene;
 use std::io;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 /// Longest single sleep, so [`CameraFeed::stop`] returns promptly at any rate.
 const NAP: Duration = Duration::from_millis(20);
@@ -95,9 +95,7 @@ impl CameraFeed {
                     std::thread::sleep((next - now).min(NAP));
                     continue;
                 }
-                let capture_unix_ns = SystemTime::now()
-                    .duration_since(UNIX_EPOCH)
-                    .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+                let capture_unix_ns = drivers::video::unix_ns_now();
                 let t0 = Instant::now();
                 camera.render(&segments, walls, probe.get().pose, counter);
                 let t1 = Instant::now();
