@@ -36,6 +36,7 @@ use tokio::sync::watch;
 use crate::auth::{origin_allowed, token_matches};
 use crate::error::{ApiError, OpError};
 use crate::state::AppState;
+use crate::ws::text;
 
 /// Frames a viewer may have been sent and not yet acknowledged, unless it asks for more:
 /// one, so each frame sent is the newest when the viewer is ready for it.
@@ -125,7 +126,6 @@ pub struct VideoHub {
     last_refusal: Mutex<Option<String>>,
     source: Mutex<Option<String>>,
     arrivals: Mutex<Rate>,
-    last_at: Mutex<Option<Instant>>,
     viewers: Mutex<BTreeMap<u64, ViewerFigures>>,
     record: OnceLock<crate::record::VideoTap>,
 }
@@ -153,7 +153,6 @@ impl VideoHub {
             last_refusal: Mutex::new(None),
             source: Mutex::new(None),
             arrivals: Mutex::new(Rate::default()),
-            last_at: Mutex::new(None),
             viewers: Mutex::new(BTreeMap::new()),
             record: OnceLock::new(),
         })
@@ -196,7 +195,6 @@ impl VideoHub {
     pub fn publish(&self, frame: VideoFrame) {
         let now = Instant::now();
         lock(&self.arrivals).push(now);
-        *lock(&self.last_at) = Some(now);
         self.bytes_in
             .fetch_add(frame.jpeg.len() as u64, Ordering::Relaxed);
         if let Some(tap) = self.record.get() {
@@ -209,7 +207,10 @@ impl VideoHub {
 
     /// Whether a frame came within [`CAMERA_TIMEOUT`].
     pub fn camera_up(&self) -> bool {
-        lock(&self.last_at).is_some_and(|t| t.elapsed() < CAMERA_TIMEOUT)
+        lock(&self.arrivals)
+            .times
+            .back()
+            .is_some_and(|t| t.elapsed() < CAMERA_TIMEOUT)
     }
 
     /// Frames accepted so far.
@@ -419,17 +420,10 @@ pub async fn upgrade(
 #[serde(tag = "type", rename_all = "snake_case")]
 enum ViewerMsg {
     /// The browser displayed a frame: one more may come.
-    Shown {
-        #[allow(dead_code)]
-        #[serde(default)]
-        seq: Option<u64>,
-    },
+    /// (Its `seq` is the client's bookkeeping; credit is counted, not matched.)
+    Shown,
     /// From now on allow this many frames unacknowledged (1 to [`MAX_WINDOW`]).
     Window { frames: u32 },
-}
-
-fn text(v: &Value) -> Message {
-    Message::Text(Utf8Bytes::from(v.to_string()))
 }
 
 /// Per-viewer counters and their one-second rates.
@@ -491,7 +485,7 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
             }
             read = stream.next() => match read {
                 Some(Ok(Message::Text(t))) => match serde_json::from_str::<ViewerMsg>(t.as_str()) {
-                    Ok(ViewerMsg::Shown { .. }) => {
+                    Ok(ViewerMsg::Shown) => {
                         credit = (credit + 1).min(window);
                         continue;
                     }
@@ -501,11 +495,11 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
                         credit = window.saturating_sub(in_flight);
                         continue;
                     }
-                    Ok(ViewerMsg::Window { frames }) => text(&json!({"type": "error",
+                    Ok(ViewerMsg::Window { frames }) => text(json!({"type": "error",
                         "error": format!("window {frames}: must be within [1, {MAX_WINDOW}] frames")})),
-                    Err(e) => text(&json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),
+                    Err(e) => text(json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),
                 },
-                Some(Ok(Message::Binary(_))) => text(&json!({"type": "error", "error": "binary messages are not understood"})),
+                Some(Ok(Message::Binary(_))) => text(json!({"type": "error", "error": "binary messages are not understood"})),
                 Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
                 Some(Ok(Message::Close(_))) | None => break,
                 Some(Err(e)) => {
@@ -524,7 +518,7 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
                 }
                 let mut s = hub.status(false);
                 s["type"] = json!("status");
-                text(&s)
+                text(s)
             }
         };
         match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {

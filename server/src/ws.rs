@@ -99,7 +99,8 @@ enum LeaseAction {
     Release,
 }
 
-fn text(v: Value) -> Message {
+/// A JSON value as a text message (`/ws` and `/ws/video`).
+pub(crate) fn text(v: Value) -> Message {
     Message::Text(Utf8Bytes::from(v.to_string()))
 }
 
