@@ -22,6 +22,9 @@ pub fn unix_ns_now() -> u64 {
 /// Largest frame accepted by default, bytes (a 1280×960 JPEG at high quality fits).
 pub const DEFAULT_MAX_FRAME_BYTES: usize = 2 * 1024 * 1024;
 
+/// Characters of a refused frame's `format` field quoted in the refusal.
+const FORMAT_SHOWN: usize = 32;
+
 /// One camera frame.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct VideoFrame {
@@ -85,7 +88,14 @@ impl VideoFrame {
         if let Some(f) = format {
             let f = f.to_ascii_lowercase();
             if !(f.contains("jpeg") || f.contains("jpg")) {
-                return Err(VideoError::NotJpeg(format!("format {f:?}")));
+                // The car's string goes into /api/video and every viewer's status: a bounded piece of it.
+                let shown: String = f.chars().take(FORMAT_SHOWN).collect();
+                let more = if f.chars().count() > FORMAT_SHOWN {
+                    "…"
+                } else {
+                    ""
+                };
+                return Err(VideoError::NotJpeg(format!("format {shown:?}{more}")));
             }
         }
         let (width, height) = jpeg_size(jpeg)?;
@@ -178,6 +188,13 @@ mod tests {
         assert!(matches!(big, Err(VideoError::TooBig { limit: 10, .. })));
         let png = VideoFrame::checked(0, 0, 0, Some("png"), &ok, 1 << 20);
         assert!(matches!(png, Err(VideoError::NotJpeg(_))));
+        // A huge format string from the car is quoted only in part.
+        let long = "x".repeat(100_000);
+        let why = VideoFrame::checked(0, 0, 0, Some(&long), &ok, 1 << 20)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(why.len() < 80 && why.ends_with('…'), "{why}");
         assert!(matches!(
             jpeg_size(b"\x89PNG\r\n"),
             Err(VideoError::NotJpeg(_))
