@@ -140,6 +140,25 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Run `test` with the browser's path, one browser test of this process at a
+/// time (two 1 kHz gateways and two browsers overload a 2-core machine);
+/// without a browser it is skipped as [`browser_or_skip`] says. An error
+/// fails the test with its whole chain of causes.
+pub async fn in_browser<F, Fut>(test: F)
+where
+    F: FnOnce(PathBuf) -> Fut,
+    Fut: std::future::Future<Output = Result<()>>,
+{
+    static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    let Some(exe) = browser_or_skip() else {
+        return;
+    };
+    let _one = ONE_AT_A_TIME.lock().await;
+    if let Err(e) = test(exe).await {
+        panic!("{e:#}");
+    }
+}
+
 /// The browser, or `None` (after a loud notice) when it is not installed.
 /// Under `CI=true` a missing browser fails the test.
 pub fn browser_or_skip() -> Option<PathBuf> {

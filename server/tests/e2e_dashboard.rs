@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use e2e::cdp::{Browser, Key, Page, browser_or_skip};
+use e2e::cdp::{Browser, Key, Page, in_browser};
 use e2e::gateway::{Gateway, Setup, WAIT};
 use serde_json::Value;
 
@@ -194,19 +194,9 @@ async fn start_on(addr: std::net::SocketAddr) -> Result<Gateway> {
     Ok(gw)
 }
 
-/// One browser and one gateway at a time: two 1 kHz gateways and two
-/// browsers at once overload a 2-core machine.
-static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_with_operator_token() {
-    let Some(exe) = browser_or_skip() else {
-        return;
-    };
-    let _one = ONE_AT_A_TIME.lock().await;
-    if let Err(e) = run_with_token(&exe).await {
-        panic!("{e:#}");
-    }
+    in_browser(|exe| async move { run_with_token(&exe).await }).await;
 }
 
 /// With `--token`: the page is refused until the token is entered, then its
@@ -279,17 +269,11 @@ async fn run_with_token(exe: &std::path::Path) -> Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_in_headless_chromium() {
-    let Some(exe) = browser_or_skip() else {
-        return;
-    };
-    let _one = ONE_AT_A_TIME.lock().await;
-    let signs = match run(&exe).await {
-        Ok(signs) => signs,
-        Err(e) => panic!("{e:#}"),
-    };
-    if let Err(e) = forward_under_the_other_signs(&exe, &signs).await {
-        panic!("{e:#}");
-    }
+    in_browser(|exe| async move {
+        let signs = run(&exe).await?;
+        forward_under_the_other_signs(&exe, &signs).await
+    })
+    .await;
 }
 
 /// The gateway with the other mapping convention than its default (both

@@ -15,15 +15,12 @@
 #![allow(clippy::unwrap_used)]
 
 use anyhow::{Context, Result, ensure};
-use e2e::cdp::{Browser, browser_or_skip};
+use e2e::cdp::{Browser, in_browser};
 use e2e::gateway::{Gateway, TempConfig, WAIT};
 use serde_json::Value;
 
 /// The binary cargo built for these tests.
 const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
-
-/// One browser and one gateway at a time.
-static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 fn text_of(id: &str) -> String {
     format!("(document.getElementById('{id}') || {{}}).textContent")
@@ -31,13 +28,7 @@ fn text_of(id: &str) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_camera_in_headless_chromium() {
-    let Some(exe) = browser_or_skip() else {
-        return;
-    };
-    let _one = ONE_AT_A_TIME.lock().await;
-    if let Err(e) = shows_each_frame(&exe).await {
-        panic!("{e:#}");
-    }
+    in_browser(|exe| async move { shows_each_frame(&exe).await }).await;
 }
 
 async fn shows_each_frame(exe: &std::path::Path) -> Result<()> {
@@ -143,13 +134,7 @@ async fn shows_each_frame(exe: &std::path::Path) -> Result<()> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_a_camera_the_panel_says_so_and_the_rest_works() {
-    let Some(exe) = browser_or_skip() else {
-        return;
-    };
-    let _one = ONE_AT_A_TIME.lock().await;
-    if let Err(e) = no_camera(&exe).await {
-        panic!("{e:#}");
-    }
+    in_browser(|exe| async move { no_camera(&exe).await }).await;
 }
 
 async fn no_camera(exe: &std::path::Path) -> Result<()> {
