@@ -3,6 +3,7 @@
 //! ROS 2 link (the latter inside a private network namespace).
 #![allow(clippy::unwrap_used)]
 
+mod common;
 #[path = "../../drivers/tests/ros2/support.rs"]
 mod support;
 
@@ -12,7 +13,6 @@ use std::time::{Duration, Instant};
 
 use server::cli::{SimHuman, SimVehicle};
 use server::config::Config;
-use server::state::{HandTarget, Shared};
 
 /// One rig at a time: two simulated rigs (and DDS) on a loaded 2-core machine
 /// would starve each other's links into a false `Fault`.
@@ -36,32 +36,6 @@ async fn wait_for(
     Ok(())
 }
 
-/// Hold the hand at `target`, streamed as the dashboard does, until the task is dropped.
-fn hold(
-    shared: &Arc<Shared>,
-    target: Arc<std::sync::Mutex<[f64; 3]>>,
-) -> tokio::task::JoinHandle<()> {
-    let s = shared.clone();
-    tokio::spawn(async move {
-        let me = server::lease::Holder::Ws(999);
-        loop {
-            let now = *target.lock().unwrap();
-            if s.hand(
-                &me,
-                HandTarget {
-                    target: now,
-                    grip: true,
-                },
-            )
-            .is_err()
-            {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(33)).await;
-        }
-    })
-}
-
 async fn full_throttle_at_the_wall(vehicle: SimVehicle) {
     // The e2e tests' relaxed timing: a loaded machine must not fake a link-down.
     let mut config = Config::default();
@@ -82,7 +56,7 @@ async fn full_throttle_at_the_wall(vehicle: SimVehicle) {
         .unwrap();
     let shared = g.shared.clone();
     let target = Arc::new(std::sync::Mutex::new([0.0; 3]));
-    let _hand = hold(&shared, target.clone());
+    let _hand = common::hold_hand(&shared, target.clone());
     wait_for("driving", Duration::from_secs(20), || {
         shared.snapshot.load().out.state == control_core::State::Driving
     })

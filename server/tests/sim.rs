@@ -2,6 +2,8 @@
 //! simulated car when the operator stops or the gateway shuts down.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -44,25 +46,7 @@ fn last_command(rig: &SimRig) -> Option<VehicleCommand> {
 /// repeating the target as the dashboard streams it (a silent hand lets go).
 async fn drive(shared: &Arc<Shared>) {
     let target = Arc::new(std::sync::Mutex::new([0.0; 3]));
-    let (s, t) = (shared.clone(), target.clone());
-    tokio::spawn(async move {
-        let me = server::lease::Holder::Ws(999);
-        loop {
-            let now = *t.lock().unwrap();
-            if s.hand(
-                &me,
-                HandTarget {
-                    target: now,
-                    grip: true,
-                },
-            )
-            .is_err()
-            {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(33)).await;
-        }
-    });
+    common::hold_hand(shared, target.clone());
     wait_for("driving", || {
         shared.snapshot.load().out.state == control_core::State::Driving
     })

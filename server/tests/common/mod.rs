@@ -81,3 +81,26 @@ pub async fn ws_status(r: tokio_tungstenite::tungstenite::http::Request<()>) -> 
         Err(e) => panic!("{e}"),
     }
 }
+
+/// Stream `target` (gripped) to the simulated hand every 33 ms, as the
+/// dashboard does while it is held (a silent hand lets go), until refused.
+pub fn hold_hand(
+    shared: &server::state::AppState,
+    target: std::sync::Arc<std::sync::Mutex<[f64; 3]>>,
+) -> tokio::task::JoinHandle<()> {
+    let s = shared.clone();
+    tokio::spawn(async move {
+        let me = server::lease::Holder::Ws(999);
+        loop {
+            let now = *target.lock().unwrap();
+            let held = server::state::HandTarget {
+                target: now,
+                grip: true,
+            };
+            if s.hand(&me, held).is_err() {
+                return;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(33)).await;
+        }
+    })
+}
