@@ -8,6 +8,9 @@
 //!     cargo bench -p server --bench record_whatif                 # 10 s per run
 //!     cargo bench -p server --bench record_whatif -- --secs 30
 
+mod common;
+use common::thread_cpu;
+
 use std::io::{Read as _, Write as _};
 use std::net::{SocketAddr, TcpStream};
 use std::time::{Duration, Instant};
@@ -17,31 +20,6 @@ use hdrhistogram::Histogram;
 use server::cli::SimHuman;
 use server::config::Config;
 use server::control::LoopReport;
-
-fn thread_cpu(prefix: &str) -> f64 {
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
-    let mut total = 0.0;
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return f64::NAN;
-    };
-    for t in tasks.flatten() {
-        let Ok(stat) = std::fs::read_to_string(t.path().join("stat")) else {
-            continue;
-        };
-        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
-            continue;
-        };
-        if !stat[open + 1..close].starts_with(prefix) {
-            continue;
-        }
-        let f: Vec<&str> = stat[close + 2..].split(' ').collect();
-        let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-        // utime and stime: fields 14 and 15, i.e. 11 and 12 after the state.
-        total += (ticks(11) + ticks(12)) / hz;
-    }
-    total
-}
 
 /// `POST /api/whatif` with `gains`; the time to the whole answer.
 fn whatif(addr: SocketAddr, gains: &str) -> Result<Duration> {
