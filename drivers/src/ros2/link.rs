@@ -328,7 +328,7 @@ fn endpoints(cfg: &Ros2LinkConfig) -> Result<Endpoints, Ros2Error> {
     })
 }
 
-/// Sees every scan the link takes off DDS (before the session's checks): the recorder's tap.
+/// Sees every scan the session accepted (its frame, sizes and rate checked): the recorder's tap.
 pub type ScanObserver = Box<dyn Fn(&LaserScan) + Send + Sync>;
 
 struct Shared {
@@ -408,7 +408,7 @@ impl Ros2VehicleLink {
             })
     }
 
-    /// Hand every scan taken off DDS to `f` too (on the link's thread; it must not block).
+    /// Hand every accepted scan to `f` too (on the link's thread; it must not block).
     pub fn observe_scans(&self, f: ScanObserver) {
         *lock(&self.shared.scan_observer) = Some(f);
     }
@@ -474,10 +474,12 @@ fn run(e: &Endpoints, sh: &Shared) {
             if let Some(sub) = &e.scan {
                 let observer = lock(&sh.scan_observer);
                 drain(sub, &mut s, |s, m| {
-                    if let Some(f) = observer.as_ref() {
+                    // A refused scan (malformed, foreign, a flood) is not recorded either.
+                    if s.handle_scan(now, m)
+                        && let Some(f) = observer.as_ref()
+                    {
                         f(m);
                     }
-                    s.handle_scan(now, m);
                 });
             }
             if let Some(sub) = &e.odom {

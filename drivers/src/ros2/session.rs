@@ -350,10 +350,12 @@ impl Ros2Session {
         Ok(())
     }
 
-    /// Take in a scan that arrived at `now`.
-    pub fn handle_scan(&mut self, now: Instant, m: &LaserScan) {
+    /// Take in a scan that arrived at `now`; whether it was accepted.
+    pub fn handle_scan(&mut self, now: Instant, m: &LaserScan) -> bool {
         let r = self.accept_scan(now, m);
+        let accepted = r.is_ok();
         self.settle(r);
+        accepted
     }
 
     fn accept_scan(&mut self, now: Instant, m: &LaserScan) -> Result<(), Refusal> {
@@ -743,7 +745,7 @@ mod tests {
         let mut nan = scan(360, 2.0);
         nan.range_max = f32::NAN;
         for m in [&short, &negative, &intens, &nan] {
-            s.handle_scan(t0, m);
+            assert!(!s.handle_scan(t0, m), "a bad scan accepted");
         }
         assert_eq!(s.health(t0).malformed, 4);
         assert!(s.scan(t0).is_none());
