@@ -80,8 +80,9 @@ pub struct Cli {
     #[arg(long, value_name = "FILE")]
     pub sim_scene: Option<PathBuf>,
     /// Delay every datagram to and from the simulated car this long each
-    /// way, ms (0–2000): a slow wifi link to feel in the dashboard. The
-    /// vehicle protocol's 100 ms timers hold up to about 45 ms.
+    /// way, ms (0–2000): a slow wifi link to feel in the dashboard. Long
+    /// delays work too (300 ms measured): a new session gets its
+    /// handshake's round trip on top of the link timeout.
     #[arg(long, value_name = "MS", allow_negative_numbers = true, default_value_t = 0.0, value_parser = delay_ms)]
     pub sim_delay_ms: f64,
     /// Configuration file (see docs/config.md); defaults apply without one.
