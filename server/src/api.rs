@@ -108,7 +108,7 @@ async fn health(State(s): State<AppState>) -> Json<Value> {
         "vehicle_link": up(snap.vehicle.up),
         "loop_hz": hz,
         "state": snap.out.state,
-        "estop": crate::control::estopped(&snap.out),
+        "estop": crate::control::estop_latched(&snap, &s.flags),
     }))
 }
 
@@ -117,7 +117,7 @@ async fn get_state(State(s): State<AppState>, headers: HeaderMap) -> Json<Value>
     let settings = *s.settings.lock().await;
     let snap = s.snapshot.load_full();
     Json(json!({
-        "estop": crate::control::estopped(&snap.out),
+        "estop": crate::control::estop_latched(&snap, &s.flags),
         "state": snap.out.state,
         "reason": snap.out.reason.to_string(),
         "mode": settings.mode,
@@ -306,7 +306,7 @@ async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     let figures = crate::metrics::LinkFigures {
         arm: snap.arm,
         vehicle: snap.vehicle,
-        estop: crate::control::estopped(&snap.out),
+        estop: crate::control::estop_latched(&snap, &s.flags),
         state: snap.out.state as u8,
     };
     drop(snap);

@@ -148,6 +148,8 @@ pub struct Snapshot {
     pub wheel_speed: Option<f64>,
     /// Loop figures.
     pub stats: LoopStats,
+    /// [`LoopFlags::estop_requests`] as this tick read it, before taking the flag.
+    pub estop_requests_seen: u64,
 }
 
 impl Snapshot {
@@ -177,6 +179,7 @@ impl Snapshot {
             },
             wheel_speed: None,
             stats: LoopStats::default(),
+            estop_requests_seen: 0,
         }
     }
 }
@@ -316,6 +319,11 @@ pub struct LoopParams {
 pub struct LoopFlags {
     /// Latch the e-stop at the next tick.
     pub estop: AtomicBool,
+    /// E-stop requests made so far, counted after `estop` is set: a
+    /// snapshot that has seen fewer is older than a request, so the stop is
+    /// reported latched from the moment it is asked for
+    /// ([`Snapshot::estop_requests_seen`]).
+    pub estop_requests: std::sync::atomic::AtomicU64,
     /// End the loop (it then zeroes the outputs).
     pub stop: AtomicBool,
     /// Clear the whole-run figures of the [`LoopReport`] (benchmarks start their window).
@@ -549,6 +557,8 @@ struct Ticker {
     wheel_speed: Option<f64>,
     /// Loop time of the last tick, s (stamps the gain and mode changes it applies).
     t_last: f64,
+    /// See [`Snapshot::estop_requests_seen`].
+    estop_requests_seen: u64,
 }
 
 /// What `read_inputs` found besides the controller's inputs.
@@ -577,6 +587,7 @@ impl Ticker {
             prev_vehicle_up: false,
             wheel_speed: None,
             t_last: 0.0,
+            estop_requests_seen: 0,
         }
     }
 
@@ -668,6 +679,8 @@ impl Ticker {
 
     /// The e-stop flag, the pending reset, the newest samples and link health.
     fn read_inputs(&mut self) -> Read {
+        // The count first: every request it includes has set the flag already.
+        self.estop_requests_seen = self.lp.flags.estop_requests.load(Ordering::Acquire);
         let inputs = &mut self.inputs;
         inputs.estop = self.lp.flags.estop.swap(false, Ordering::AcqRel);
         // A reset meeting an e-stop in the same tick waits for the next one,
@@ -712,7 +725,11 @@ impl Ticker {
     /// The car's command (flagged as an e-stop while latched) and the motor
     /// duties (disabled while stopped or faulted).
     fn write_outputs(&mut self, out: &Outputs) {
-        let stopped = out.state == State::EStopped;
+        // A request made since this tick read its inputs has already sent
+        // zero through the stopper (it counts itself first): never overwrite
+        // that stop with this tick's older decision.
+        let stopped = out.state == State::EStopped
+            || self.lp.flags.estop_requests.load(Ordering::Acquire) > self.estop_requests_seen;
         let motors = !matches!(out.state, State::EStopped | State::Fault);
         self.lp.vehicle.send(out.command, stopped);
         self.lp.arm.send_pwm(out.pwm, motors);
@@ -775,6 +792,7 @@ impl Ticker {
         snap.arm = read.arm;
         snap.vehicle = read.vehicle;
         snap.wheel_speed = self.wheel_speed;
+        snap.estop_requests_seen = self.estop_requests_seen;
         if !self.publisher.publish(snap) {
             self.lp
                 .metrics
@@ -840,6 +858,33 @@ fn tune_thread(params: &LoopParams) {
     }
 }
 
+/// `SCHED_FIFO` priority of the signal thread: it latches the e-stop, so
+/// it runs above everything but the control loop (whose default is 50).
+pub const SIGNAL_PRIORITY: i32 = 45;
+
+/// Switch the calling thread to `SCHED_FIFO` at `priority`; false (and a
+/// debug line) where that is not allowed, and the thread keeps its priority.
+pub fn set_realtime(priority: i32) -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: valid pointer to a local sched_param; acts on the calling thread.
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            tracing::debug!(priority, error = %std::io::Error::from_raw_os_error(rc), "SCHED_FIFO refused");
+        }
+        rc == 0
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = priority;
+        false
+    }
+}
+
 /// Keep the calling thread off the control loop's CPU (when it is pinned),
 /// so that the async side's socket work, and the kernel's network processing
 /// it triggers on its CPU, never delays the loop. For the runtime's threads.
@@ -866,6 +911,13 @@ pub fn avoid_loop_cpu(loop_cpu: Option<usize>) {
 /// What a published [`Outputs`] says about the e-stop.
 pub fn estopped(out: &Outputs) -> bool {
     out.state == State::EStopped
+}
+
+/// Whether the e-stop is latched or requested and about to be: true from
+/// the moment [`LoopFlags::estop_requests`] counts a request the snapshot has
+/// not seen.
+pub fn estop_latched(snap: &Snapshot, flags: &LoopFlags) -> bool {
+    estopped(&snap.out) || flags.estop_requests.load(Ordering::Acquire) > snap.estop_requests_seen
 }
 
 #[cfg(test)]
@@ -1051,6 +1103,36 @@ mod tests {
         fn estop(&self) {
             self.flags.estop.store(true, Ordering::Release);
         }
+    }
+
+    #[test]
+    fn a_requested_estop_is_reported_before_the_loop_latches_it() {
+        let mut rig = Rig::new();
+        let snap = rig.tick();
+        assert!(!estop_latched(&snap, &rig.flags));
+        // What `Shared::estop` does, with no tick in between.
+        rig.flags.estop.store(true, Ordering::Release);
+        rig.flags.estop_requests.fetch_add(1, Ordering::AcqRel);
+        assert!(estop_latched(&rig.ticker.lp.snapshot.load(), &rig.flags));
+        let snap = rig.tick();
+        assert!(estopped(&snap.out));
+        assert_eq!(snap.estop_requests_seen, 1);
+        assert!(estop_latched(&snap, &rig.flags));
+    }
+
+    #[test]
+    fn a_request_made_during_a_tick_is_never_overwritten_by_its_older_command() {
+        let mut rig = Rig::new();
+        let mut out = rig.tick().out;
+        out.state = State::Driving;
+        out.command = VehicleCommand { v: 1.0, steer: 0.1 };
+        rig.ticker.write_outputs(&out);
+        assert_eq!(rig.wire.lock().unwrap().car, Some((out.command, false)));
+        // A request after this tick read its inputs (its stopper has sent zero):
+        rig.flags.estop.store(true, Ordering::Release);
+        rig.flags.estop_requests.fetch_add(1, Ordering::AcqRel);
+        rig.ticker.write_outputs(&out);
+        assert_eq!(rig.wire.lock().unwrap().car.map(|(_, e)| e), Some(true));
     }
 
     #[test]

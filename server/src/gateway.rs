@@ -141,6 +141,13 @@ pub async fn start(
         config,
         token,
     ));
+    // The signal thread's e-stop (weak: it must not keep a stopped gateway alive).
+    let weak = Arc::downgrade(&shared);
+    crate::safety::register_estop(Arc::new(move || {
+        if let Some(s) = weak.upgrade() {
+            s.estop();
+        }
+    }));
     let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
     let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
     let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
@@ -182,6 +189,8 @@ async fn hand_dead_man(shared: AppState) {
 impl Running {
     /// Stop serving, stop the loop (which zeroes the outputs), and return its report.
     pub async fn stop(mut self) -> Option<LoopReport> {
+        // Latch first (a no-op if the signal thread has): zero goes out now.
+        self.shared.estop();
         self.shared
             .flags
             .stop

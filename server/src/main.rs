@@ -10,6 +10,9 @@ use server::gateway::{self, Options};
 
 fn main() {
     let cli = Cli::parse();
+    // Before any other thread: every thread started later inherits the
+    // blocked SIGINT/SIGTERM, so only the signal thread takes them.
+    let signals = server::safety::SignalThread::install();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
@@ -20,13 +23,20 @@ fn main() {
         // Colour codes only for a person at a terminal, not in log files.
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    if let Err(e) = run(cli) {
+    let signals = match signals {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("teleop-gateway: cannot take SIGINT/SIGTERM: {e}");
+            std::process::exit(2);
+        }
+    };
+    if let Err(e) = run(cli, signals) {
         eprintln!("teleop-gateway: {e:#}");
         std::process::exit(2);
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+fn run(cli: Cli, signals: server::safety::SignalThread) -> anyhow::Result<()> {
     if cli.list_ports {
         return list_ports();
     }
@@ -81,9 +91,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             listener,
         )
         .await?;
-        // Handlers first: a SIGTERM right after the address is printed must
-        // still stop the gateway cleanly, not kill it with the default action.
-        let signals = Signals::install();
+        // The signal thread has taken SIGINT/SIGTERM since the start: a
+        // SIGTERM right after the address is printed still stops the gateway
+        // cleanly, e-stop first.
         let mut out = std::io::stdout().lock();
         writeln!(out, "listening on http://{}", running.addr)?;
         out.flush()?;
@@ -94,36 +104,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         running.stop().await;
         Ok(())
     })
-}
-
-/// SIGINT and SIGTERM, listened for from the moment they are installed.
-struct Signals(Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>);
-
-impl Signals {
-    fn install() -> Self {
-        use tokio::signal::unix::{SignalKind, signal};
-        match (
-            signal(SignalKind::interrupt()),
-            signal(SignalKind::terminate()),
-        ) {
-            (Ok(int), Ok(term)) => Self(Some((int, term))),
-            _ => Self(None),
-        }
-    }
-
-    async fn wait(self) {
-        match self.0 {
-            Some((mut int, mut term)) => {
-                tokio::select! {
-                    _ = int.recv() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            None => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
 }
 
 fn list_ports() -> anyhow::Result<()> {

@@ -4,6 +4,11 @@
 //! its next tick), calls the registered [`Stopper`] to send zero to the car
 //! and the arm from the panicking thread itself, and ends the process: a
 //! panic is a bug, and a gateway in an unknown state must not keep driving.
+//!
+//! SIGINT and SIGTERM are taken by a thread of their own ([`SignalThread`]),
+//! blocked in `sigwait` at real-time priority where allowed: it latches the
+//! e-stop the moment the signal comes, before the runtime hears of it, so no
+//! command but zero leaves after the signal.
 
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,6 +17,7 @@ use crate::devices::Stopper;
 
 static HALT: AtomicBool = AtomicBool::new(false);
 static STOPPER: OnceLock<Stopper> = OnceLock::new();
+static ESTOP: OnceLock<Stopper> = OnceLock::new();
 
 /// Whether the process is going down after a panic.
 pub fn halted() -> bool {
@@ -21,6 +27,20 @@ pub fn halted() -> bool {
 /// Register the zeroing path used by the panic hook (first call wins).
 pub fn register_stopper(stopper: Stopper) {
     let _ = STOPPER.set(stopper);
+}
+
+/// Register the gateway's e-stop (latch, then zero through the stopper), for
+/// the signal thread (first call wins).
+pub fn register_estop(estop: Stopper) {
+    let _ = ESTOP.set(estop);
+}
+
+/// Latch the e-stop if a gateway runs, else send zero through the stopper.
+pub fn estop_now() {
+    match ESTOP.get() {
+        Some(estop) => estop(),
+        None => zero_now(),
+    }
 }
 
 /// Send zero through the registered stopper, if any.
@@ -43,4 +63,53 @@ pub fn install_panic_hook() {
         eprintln!("teleop-gateway: panic; the car and the arm were commanded to zero; exiting");
         std::process::exit(101);
     }));
+}
+
+/// SIGINT and SIGTERM, taken by a thread of their own (see the module doc).
+pub struct SignalThread {
+    got: tokio::sync::watch::Receiver<bool>,
+}
+
+impl SignalThread {
+    /// Block SIGINT and SIGTERM in this thread, so in every thread started
+    /// after it, and start the thread that waits for them. Call it first in
+    /// `main`, before any other thread exists.
+    pub fn install() -> std::io::Result<Self> {
+        // SAFETY: plain libc calls on a local sigset_t, initialised by sigemptyset.
+        let set = unsafe {
+            let mut set: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut set);
+            libc::sigaddset(&mut set, libc::SIGINT);
+            libc::sigaddset(&mut set, libc::SIGTERM);
+            let rc = libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            if rc != 0 {
+                return Err(std::io::Error::from_raw_os_error(rc));
+            }
+            set
+        };
+        let (tx, got) = tokio::sync::watch::channel(false);
+        std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(move || {
+                // Above the link threads and below the loop (see docs/safety.md).
+                crate::control::set_realtime(crate::control::SIGNAL_PRIORITY);
+                loop {
+                    let mut sig: libc::c_int = 0;
+                    // SAFETY: sigwait reads the set and writes the signal number into `sig`.
+                    let rc = unsafe { libc::sigwait(&set, &mut sig) };
+                    if rc != 0 {
+                        continue;
+                    }
+                    // Latch first, then anything else.
+                    estop_now();
+                    let _ = tx.send(true);
+                }
+            })?;
+        Ok(Self { got })
+    }
+
+    /// Wait for the first SIGINT or SIGTERM (already latched when this returns).
+    pub async fn wait(mut self) {
+        let _ = self.got.wait_for(|g| *g).await;
+    }
 }

@@ -279,9 +279,14 @@ impl Shared {
         self.lease_event(change);
     }
 
-    /// Latch the e-stop: zero goes out now, and the loop latches it at its next tick.
+    /// Latch the e-stop: zero goes out now, and the loop latches it at its
+    /// next tick; from now on it is reported latched ([`crate::control::estop_latched`]).
     pub fn estop(&self) {
         self.flags.estop.store(true, Ordering::Release);
+        // After the flag: a tick that counts this request also takes the
+        // flag. Before the stopper: a tick that writes after the stopper
+        // sees the count and sends the stop too, never its older command.
+        self.flags.estop_requests.fetch_add(1, Ordering::AcqRel);
         (self.stopper)();
     }
 

@@ -164,6 +164,8 @@ impl Drop for TestCar {
 struct Bench {
     key: Key,
     car: TestCar,
+    /// The arm emulator's hand (at home until a test moves it).
+    hand: sim::human::ExternalHand,
     gw: Gateway,
     _firmware: Firmware,
     dir: std::path::PathBuf,
@@ -183,11 +185,13 @@ async fn bench(name: &str, extra: &str) -> Bench {
     Key::write_new(&key_file).unwrap();
     let key = Key::load(&key_file).unwrap();
     let defaults = server::config::Config::default();
+    let hand = sim::human::ExternalHand::default();
+    hand.set([0.0; 3], true);
     let arm = sim::simulation::HeldArm::new(
         sim::arm::ArmParams::default(),
         sim::human::Human {
             params: sim::human::HandParams::default(),
-            script: sim::human::Script::Idle,
+            script: sim::human::Script::External(hand.clone()),
             q_home: defaults.arm.q_home,
         },
     );
@@ -212,6 +216,7 @@ async fn bench(name: &str, extra: &str) -> Bench {
     let b = Bench {
         key,
         car,
+        hand,
         gw,
         _firmware: firmware,
         dir,
@@ -418,6 +423,67 @@ async fn forged_and_replayed_telemetry_is_counted_and_never_keeps_the_link_up() 
     assert!(s["telemetry"]["obstacle_warning"].is_null(), "{s}");
     let t = b.gw.get("/api/health").await.unwrap();
     assert_eq!(t["vehicle_link"], "down", "{t}");
+}
+
+/// Push the handle forward until the car is applying a speed over 0.2 m/s.
+async fn drive_forward(b: &Bench) {
+    b.hand.set([0.0, 0.0, 0.4], true);
+    let end = Instant::now() + WAIT;
+    while b
+        .car
+        .applied()
+        .last()
+        .is_none_or(|c| c.effective().v.abs() < 0.2)
+    {
+        assert!(
+            Instant::now() < end,
+            "the car never got speed: {:?}\n{}",
+            b.car.applied().last(),
+            b.gw.log()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_latches_first_no_command_but_zero_follows_the_first_estop() {
+    let mut b = bench("sigterm-latch", "command_rate_hz = 1000.0").await;
+    drive_forward(&b).await;
+    let n = b.car.applied().len();
+    let status = b.gw.terminate().await.unwrap();
+    assert!(status.success(), "{status:?}");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let applied = b.car.applied();
+    let after = &applied[n..];
+    let first = after
+        .iter()
+        .position(|c| c.flags & CMD_ESTOP != 0)
+        .expect("no e-stop after SIGTERM");
+    assert!(
+        after[first..].iter().all(
+            |c| c.flags & CMD_ESTOP != 0 && c.effective() == control_core::VehicleCommand::ZERO
+        ),
+        "a command but zero after the first e-stop: {:?}",
+        &after[first..]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_reports_the_estop_latched_from_the_moment_it_is_requested() {
+    let b = bench("health-estop", "").await;
+    for i in 0..20 {
+        let (code, _) = b.gw.request("POST", "/api/estop", &[], None).await.unwrap();
+        assert_eq!(code, 200);
+        let h = b.gw.get("/api/health").await.unwrap();
+        assert_eq!(h["estop"], true, "round {i}: {h}");
+        let (code, v) =
+            b.gw.request("POST", "/api/estop/reset", &[], None)
+                .await
+                .unwrap();
+        assert_eq!(code, 200, "round {i}: {v}");
+        let h = b.gw.get("/api/health").await.unwrap();
+        assert_eq!(h["estop"], false, "round {i}: {h}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

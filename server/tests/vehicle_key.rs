@@ -124,3 +124,63 @@ fn insecure_bench_mode_starts_with_a_warning() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("not authenticated"), "{err}");
 }
+
+/// Start the real binary on `cfg` and wait at most 10 s for it to end.
+fn refused_within_seconds(cfg: &std::path::Path) -> String {
+    let mut child = Command::new(BIN)
+        .args(["--bind", "127.0.0.1:0", "--config"])
+        .arg(cfg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert_eq!(status.code(), Some(2), "{status:?}");
+            break;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("start-up hung on {}", cfg.display());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    err
+}
+
+#[test]
+fn a_fifo_as_the_key_file_is_refused_without_hanging() {
+    let fifo = dir().join("fifo.key");
+    let _ = std::fs::remove_file(&fifo);
+    let made = Command::new("mkfifo")
+        .arg("-m")
+        .arg("600")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let cfg = config(
+        "fifokey.toml",
+        &format!("key_file = {:?}", fifo.display().to_string()),
+    );
+    let err = refused_within_seconds(&cfg);
+    assert!(err.contains("not a regular file"), "{err}");
+}
+
+#[test]
+fn a_constant_key_is_refused() {
+    for (name, byte) in [("zero.key", "00"), ("ones.key", "ff"), ("sevens.key", "77")] {
+        let key = dir().join(name);
+        std::fs::write(&key, format!("{}\n", byte.repeat(32))).unwrap();
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let cfg = config(
+            &format!("{name}.toml"),
+            &format!("key_file = {:?}", key.display().to_string()),
+        );
+        let err = refused_within_seconds(&cfg);
+        assert!(err.contains("anyone can guess it"), "{name}: {err}");
+    }
+}

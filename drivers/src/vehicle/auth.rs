@@ -84,6 +84,14 @@ pub enum KeyError {
         /// The file.
         path: String,
     },
+    /// A key anyone could guess: every byte the same (the all-zero key among them).
+    #[error(
+        "{path}: every byte of this key is the same, so anyone can guess it; write a real one with `teleop-gateway keygen`"
+    )]
+    Weak {
+        /// The file.
+        path: String,
+    },
 }
 
 impl Key {
@@ -126,7 +134,8 @@ impl Key {
     /// Parse a key file's text (64 hex digits, surrounding whitespace ignored).
     pub fn parse(text: &str) -> Option<[u8; KEY_LEN]> {
         let t = text.trim();
-        if t.len() != 2 * KEY_LEN || !t.is_ascii() {
+        // Hex digits only: from_str_radix alone would take a leading '+'.
+        if t.len() != 2 * KEY_LEN || !t.bytes().all(|b| b.is_ascii_hexdigit()) {
             return None;
         }
         let mut b = [0u8; KEY_LEN];
@@ -136,16 +145,24 @@ impl Key {
         Some(b)
     }
 
-    /// Read a key file, refusing one that group or others may read or write.
+    /// Read a key file, refusing one that group or others may read or
+    /// write, anything but a regular file (without blocking on a FIFO or a
+    /// device), and a constant key.
     pub fn load(path: &std::path::Path) -> Result<Self, KeyError> {
         use std::io::Read as _;
-        use std::os::unix::fs::PermissionsExt as _;
+        use std::os::unix::fs::{OpenOptionsExt as _, PermissionsExt as _};
         let name = path.display().to_string();
         let io = |source| KeyError::Io {
             path: name.clone(),
             source,
         };
-        let file = std::fs::File::open(path).map_err(io)?;
+        // O_NONBLOCK: opening a FIFO for reading would otherwise wait for a
+        // writer forever; the type is checked on the open descriptor.
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(path)
+            .map_err(io)?;
         let meta = file.metadata().map_err(io)?;
         if !meta.is_file() {
             return Err(KeyError::NotAFile { path: name });
@@ -159,9 +176,11 @@ impl Key {
         file.take(256)
             .read_to_string(&mut text)
             .map_err(|_| KeyError::Format { path: name.clone() })?;
-        Self::parse(&text)
-            .map(|b| Self::from_bytes(&b))
-            .ok_or(KeyError::Format { path: name })
+        let bytes = Self::parse(&text).ok_or(KeyError::Format { path: name.clone() })?;
+        if bytes.iter().all(|&b| b == bytes[0]) {
+            return Err(KeyError::Weak { path: name });
+        }
+        Ok(Self::from_bytes(&bytes))
     }
 
     /// Write a fresh key to `path` with mode 0600; an existing file is never overwritten.
@@ -281,7 +300,14 @@ mod tests {
     fn key_file_text_round_trips_and_garbage_is_refused() {
         let (b, _) = Key::generate().unwrap();
         assert_eq!(Key::parse(&Key::to_file_text(&b)), Some(b));
-        for bad in ["", "zz", &"0".repeat(63), &"g".repeat(64), &"é".repeat(32)] {
+        for bad in [
+            "",
+            "zz",
+            &"0".repeat(63),
+            &"g".repeat(64),
+            &"é".repeat(32),
+            &"+a".repeat(32),
+        ] {
             assert_eq!(Key::parse(bad), None, "{bad}");
         }
     }
