@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 
 use axum::extract::{FromRequestParts, Request, State};
 use axum::http::request::Parts;
-use axum::http::{HeaderMap, Method, header};
+use axum::http::{HeaderMap, HeaderValue, Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
@@ -185,7 +185,8 @@ fn is_api(path: &str) -> bool {
 ///    `Content-Type` is not `application/json` → 415 (an HTML form can send
 ///    neither a JSON content type nor, cross-origin, an allowed `Origin`).
 pub async fn guard(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    match check(&state, &req) {
+    let csp = content_security_policy(&state, req.headers());
+    let mut response = match check(&state, &req) {
         Ok(()) => next.run(req).await,
         Err(e) => {
             state
@@ -194,7 +195,39 @@ pub async fn guard(State(state): State<AppState>, req: Request, next: Next) -> R
                 .fetch_add(1, Ordering::Relaxed);
             e.into_response()
         }
-    }
+    };
+    let h = response.headers_mut();
+    // No page of the gateway may be framed: a foreign page could lay it
+    // invisibly over a decoy and turn a click into a reset (clickjacking).
+    h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    h.insert(header::CONTENT_SECURITY_POLICY, csp);
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    response
+}
+
+/// The dashboard loads only its own files and talks only to its own
+/// WebSockets; nothing may frame it. The WebSocket source is the request's
+/// `Host` when the allow-list admits it (any other request is refused
+/// anyway), else only `'self'`.
+fn content_security_policy(state: &AppState, headers: &HeaderMap) -> HeaderValue {
+    const BASE: &str = "default-src 'self'; frame-ancestors 'none'; base-uri 'none'; \
+                        form-action 'self'; object-src 'none'; connect-src 'self'";
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .filter(|h| state.hosts.allows(h) && h.bytes().all(|b| b.is_ascii_graphic()));
+    let text = match host {
+        Some(h) => format!("{BASE} ws://{h} wss://{h}"),
+        None => BASE.to_string(),
+    };
+    HeaderValue::from_str(&text).unwrap_or_else(|_| HeaderValue::from_static(BASE))
 }
 
 fn check(state: &AppState, req: &Request) -> Result<(), ApiError> {

@@ -695,3 +695,109 @@ async fn run(exe: &std::path::Path) -> Result<Value> {
     );
     Ok(default_signs)
 }
+
+/// A foreign origin's page: the dashboard at `target` in an iframe laid
+/// nearly invisibly over the whole window, above a decoy button.
+async fn serve_decoy(
+    target: std::net::SocketAddr,
+) -> Result<(std::net::SocketAddr, tokio::task::JoinHandle<()>)> {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    let body = format!(
+        "<!doctype html><meta charset=utf-8><title>win a prize</title>\
+         <style>body{{margin:0}}button{{position:absolute;left:0;top:0;width:1400px;height:1000px}}\
+         iframe{{position:absolute;left:0;top:0;width:1400px;height:1000px;border:0;opacity:0.01;z-index:2}}</style>\
+         <button>Click anywhere to win</button><iframe src=\"http://{target}/\"></iframe>"
+    );
+    let task = tokio::spawn(async move {
+        while let Ok((mut tcp, _)) = listener.accept().await {
+            let body = body.clone();
+            tokio::spawn(async move {
+                let mut buf = [0u8; 4096];
+                let _ = tcp.read(&mut buf).await;
+                let head = format!(
+                    "HTTP/1.1 200 OK\r\nContent-Type: text/html; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+                    body.len()
+                );
+                let _ = tcp.write_all(head.as_bytes()).await;
+                let _ = tcp.write_all(body.as_bytes()).await;
+            });
+        }
+    });
+    Ok((addr, task))
+}
+
+/// Press and release the left button at `(x, y)`.
+async fn click_at(page: &Page, x: f64, y: f64) -> Result<()> {
+    mouse(page, "mousePressed", x, y).await?;
+    mouse(page, "mouseReleased", x, y).await
+}
+
+async fn estop_latched(gw: &Gateway) -> Result<bool> {
+    gw.get("/api/state").await?["estop"]
+        .as_bool()
+        .context("no estop in /api/state")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_foreign_page_that_frames_the_dashboard_cannot_click_its_reset() {
+    in_browser(|exe| async move {
+        let gw = Gateway::start(GATEWAY, &["--sim"]).await?;
+        let addr = gw.addr();
+        let browser = Browser::launch(&exe).await?;
+        // Where the Reset button is on the dashboard at this window size.
+        let own = browser.new_page().await?;
+        own.set_viewport(1400, 1000, 1.0).await?;
+        own.navigate(&format!("http://{addr}/")).await?;
+        own.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
+            .await?;
+        let rect = own
+            .eval(
+                "(() => { const r = document.getElementById('reset').getBoundingClientRect(); \
+                 return [r.left + r.width / 2, r.top + r.height / 2]; })()",
+            )
+            .await?;
+        let (x, y) = (
+            rect[0].as_f64().context("reset x")?,
+            rect[1].as_f64().context("reset y")?,
+        );
+        let (decoy, _server) = serve_decoy(addr).await?;
+        let (code, _) = gw.request("POST", "/api/estop", &[], None).await?;
+        anyhow::ensure!(code == 200, "estop answered {code}");
+        wait_api(&gw, "/api/state", "the e-stop latched", |s| {
+            s["estop"] == true
+        })
+        .await?;
+
+        let framing = browser.new_page().await?;
+        framing.set_viewport(1400, 1000, 1.0).await?;
+        framing.navigate(&format!("http://{decoy}/")).await?;
+        // Time for a framed dashboard to load and connect, were it allowed to.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        for _ in 0..3 {
+            click_at(&framing, x, y).await?;
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        anyhow::ensure!(
+            estop_latched(&gw).await?,
+            "a click on the foreign page released the e-stop"
+        );
+        let tree = framing
+            .call("Page.getFrameTree", serde_json::json!({}))
+            .await?;
+        println!("frames on the foreign page: {tree}");
+
+        // The same click on the gateway's own page is a reset: the click
+        // above landed where the button would have been.
+        own.call("Page.bringToFront", serde_json::json!({})).await?;
+        click_at(&own, x, y).await?;
+        wait_api(&gw, "/api/state", "the real page's reset", |s| {
+            s["estop"] == false
+        })
+        .await?;
+        Ok(())
+    })
+    .await;
+}

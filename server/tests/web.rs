@@ -512,3 +512,50 @@ async fn slow_heads_and_idle_keep_alives_are_closed_and_the_cap_holds() {
     drop(held);
     stop.send(true).unwrap();
 }
+
+#[tokio::test]
+async fn every_answer_forbids_framing_and_limits_what_the_page_may_load() {
+    let g = gateway().await;
+    let app = server::api::app(g.shared.clone());
+    let bound = g.addr.to_string();
+    let host = ("host", bound.as_str());
+    for (method, uri, headers) in [
+        ("GET", "/", vec![host]),
+        ("GET", "/js/main.js", vec![host]),
+        ("GET", "/api/state", vec![host]),
+        ("GET", "/api/nonexistent", vec![host]),
+        ("GET", "/ws", vec![host]),
+        ("POST", "/api/estop/reset", vec![host, EVIL, JSON]),
+        ("GET", "/", vec![("host", "evil.example")]),
+    ] {
+        let r = app
+            .clone()
+            .oneshot(req(method, uri, &headers, ""))
+            .await
+            .unwrap();
+        let h = r.headers();
+        let what = format!("{method} {uri} {headers:?} → {}", r.status());
+        assert_eq!(h["x-frame-options"], "DENY", "{what}");
+        let csp = h["content-security-policy"].to_str().unwrap();
+        for part in [
+            "frame-ancestors 'none'",
+            "default-src 'self'",
+            "connect-src 'self'",
+        ] {
+            assert!(csp.contains(part), "{what}: {csp}");
+        }
+        assert!(!csp.contains("evil"), "{what}: {csp}");
+        assert_eq!(h["x-content-type-options"], "nosniff", "{what}");
+    }
+    let r = app
+        .clone()
+        .oneshot(req("GET", "/", &[host], ""))
+        .await
+        .unwrap();
+    let csp = r.headers()["content-security-policy"].to_str().unwrap();
+    assert!(
+        csp.ends_with(&format!("connect-src 'self' ws://{bound} wss://{bound}")),
+        "{csp}"
+    );
+    g.stop().await;
+}
