@@ -29,6 +29,7 @@ pub mod crc;
 pub mod health;
 pub mod roboclaw;
 pub mod ros2;
+pub mod rt;
 pub mod serial;
 mod slot;
 pub mod vehicle;

@@ -109,6 +109,7 @@ async fn health(State(s): State<AppState>) -> Json<Value> {
         "loop_hz": hz,
         "state": snap.out.state,
         "estop": crate::control::estop_latched(&snap, &s.flags),
+        "estop_udp": s.estop_udp.get().map(|a| a.to_string()),
     }))
 }
 

@@ -3,6 +3,7 @@
 
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
 
 use axum::extract::{FromRequestParts, Request, State};
 use axum::http::request::Parts;
@@ -14,24 +15,160 @@ use crate::error::{ApiError, BODY_LIMIT};
 use crate::lease::Holder;
 use crate::state::AppState;
 
-/// Whether `headers` carry the operator token (always true without one).
-pub fn token_ok(state: &AppState, headers: &HeaderMap) -> bool {
+/// The client's address, put on every request by [`crate::http::serve`]
+/// (absent in `oneshot` tests: those share one bucket of the throttle).
+#[derive(Clone, Copy, Debug)]
+pub struct Peer(pub IpAddr);
+
+/// The client's address of a request, if the server put it there.
+pub fn peer_of(extensions: &axum::http::Extensions) -> Option<IpAddr> {
+    extensions.get::<Peer>().map(|p| p.0)
+}
+
+/// Why a token was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TokenRefusal {
+    /// Missing or wrong: 401.
+    Wrong,
+    /// This address guessed wrong too often lately; not even looked at: 429.
+    Throttled(Duration),
+}
+
+impl From<TokenRefusal> for ApiError {
+    fn from(r: TokenRefusal) -> Self {
+        match r {
+            TokenRefusal::Wrong => ApiError::Unauthorized,
+            TokenRefusal::Throttled(wait) => ApiError::TooManyAttempts(wait),
+        }
+    }
+}
+
+/// Check `given` against the operator token for a client at `peer`, under
+/// the per-address throttle (always fine without a token). A missing token
+/// is refused but is not a guess; a wrong one is counted.
+pub fn verify_token(
+    state: &AppState,
+    peer: Option<IpAddr>,
+    given: Option<&str>,
+) -> Result<(), TokenRefusal> {
     let Some(token) = &state.token else {
-        return true;
+        return Ok(());
     };
+    let Some(given) = given else {
+        return Err(TokenRefusal::Wrong);
+    };
+    let now = Instant::now();
+    if let Some(wait) = state.auth_throttle.blocked(peer, now) {
+        state.metrics.auth_throttled.fetch_add(1, Ordering::Relaxed);
+        return Err(TokenRefusal::Throttled(wait));
+    }
+    if constant_time_eq(given.as_bytes(), token.as_bytes()) {
+        state.auth_throttle.succeeded(peer);
+        Ok(())
+    } else {
+        state.metrics.auth_failures.fetch_add(1, Ordering::Relaxed);
+        state.auth_throttle.failed(peer, now);
+        Err(TokenRefusal::Wrong)
+    }
+}
+
+/// The `Authorization: Bearer` token of `headers`, if any.
+fn bearer(headers: &HeaderMap) -> Option<&str> {
     headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "))
-        .is_some_and(|given| constant_time_eq(given.trim().as_bytes(), token.as_bytes()))
+        .map(str::trim)
 }
 
-/// Whether `given` is the operator token (always true without one).
-pub fn token_matches(state: &AppState, given: &str) -> bool {
-    state
-        .token
-        .as_ref()
-        .is_none_or(|t| constant_time_eq(t.as_bytes(), given.as_bytes()))
+/// Wrong-token guesses per client address, with a growing wait between
+/// them: after the n-th wrong token in a row an address may try again only
+/// [`THROTTLE_BASE`]·2ⁿ⁻¹ later (at most [`THROTTLE_MAX`]), and its tries
+/// meanwhile are answered 429 unread. A right token clears its record.
+/// IPv6 clients are grouped by /64, which one host can fill alone. At most
+/// [`THROTTLE_SLOTS`] addresses are remembered (the stalest forgotten first),
+/// so the table cannot grow with the number of attackers.
+#[derive(Debug, Default)]
+pub struct AuthThrottle {
+    by_source: std::sync::Mutex<std::collections::HashMap<IpAddr, Guesses>>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Guesses {
+    wrong: u32,
+    last: Instant,
+    until: Instant,
+}
+
+/// The wait after the first wrong token.
+pub const THROTTLE_BASE: Duration = Duration::from_millis(100);
+/// The longest wait.
+pub const THROTTLE_MAX: Duration = Duration::from_secs(60);
+/// A record older than this is forgotten: the count starts again.
+const THROTTLE_FORGET: Duration = Duration::from_secs(600);
+/// Addresses remembered at most.
+pub const THROTTLE_SLOTS: usize = 4096;
+
+/// The address a client is counted under: IPv4 as is (an IPv4-mapped IPv6
+/// address as its IPv4), IPv6 by its /64.
+pub fn source_key(peer: Option<IpAddr>) -> IpAddr {
+    match peer {
+        None => IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED),
+        Some(IpAddr::V6(v6)) => match v6.to_ipv4_mapped() {
+            Some(v4) => IpAddr::V4(v4),
+            None => {
+                let s = v6.segments();
+                IpAddr::V6(std::net::Ipv6Addr::new(s[0], s[1], s[2], s[3], 0, 0, 0, 0))
+            }
+        },
+        Some(v4) => v4,
+    }
+}
+
+impl AuthThrottle {
+    fn table(&self) -> std::sync::MutexGuard<'_, std::collections::HashMap<IpAddr, Guesses>> {
+        self.by_source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// How long `peer` must still wait, if it must.
+    pub fn blocked(&self, peer: Option<IpAddr>, now: Instant) -> Option<Duration> {
+        let t = self.table();
+        let g = t.get(&source_key(peer))?;
+        (g.until > now).then(|| g.until - now)
+    }
+
+    /// Count a wrong token from `peer` at `now`.
+    pub fn failed(&self, peer: Option<IpAddr>, now: Instant) {
+        let key = source_key(peer);
+        let mut t = self.table();
+        if !t.contains_key(&key) && t.len() >= THROTTLE_SLOTS {
+            t.retain(|_, g| now.saturating_duration_since(g.last) < THROTTLE_FORGET);
+            if t.len() >= THROTTLE_SLOTS
+                && let Some(stalest) = t.iter().min_by_key(|(_, g)| g.last).map(|(k, _)| *k)
+            {
+                t.remove(&stalest);
+            }
+        }
+        let g = t.entry(key).or_insert(Guesses {
+            wrong: 0,
+            last: now,
+            until: now,
+        });
+        if now.saturating_duration_since(g.last) >= THROTTLE_FORGET {
+            g.wrong = 0;
+        }
+        g.wrong = g.wrong.saturating_add(1);
+        g.last = now;
+        let wait = THROTTLE_BASE
+            .saturating_mul(1u32 << (g.wrong - 1).min(20))
+            .min(THROTTLE_MAX);
+        g.until = now + wait;
+    }
+
+    /// A right token from `peer`: its record goes.
+    pub fn succeeded(&self, peer: Option<IpAddr>) {
+        self.table().remove(&source_key(peer));
+    }
 }
 
 /// Compare without leaking where the first difference is.
@@ -76,12 +213,14 @@ impl FromRequestParts<AppState> for Operator {
         parts: &mut Parts,
         state: &AppState,
     ) -> Result<Self, Self::Rejection> {
-        if !token_ok(state, &parts.headers) {
+        if let Err(refused) =
+            verify_token(state, peer_of(&parts.extensions), bearer(&parts.headers))
+        {
             state
                 .metrics
                 .http_client_errors
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            return Err(ApiError::Unauthorized);
+            return Err(refused.into());
         }
         Ok(Operator(rest_holder(&parts.headers)))
     }

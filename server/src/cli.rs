@@ -114,4 +114,6 @@ pub enum Tool {
         /// Where to write it.
         file: PathBuf,
     },
+    /// Print a fresh random operator token (for `--token`, `TELEOP_TOKEN` or `server.token`).
+    Token,
 }

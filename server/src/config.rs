@@ -164,6 +164,9 @@ pub struct ServerConfig {
     pub ws_buffer_frames: usize,
     /// How long an operator lease lasts without a command, s.
     pub lease_timeout_s: f64,
+    /// A UDP address whose datagrams starting with `ESTOP` latch the
+    /// e-stop (none by default); see `server::estop`.
+    pub estop_udp: Option<SocketAddr>,
 }
 
 impl Default for ServerConfig {
@@ -176,6 +179,7 @@ impl Default for ServerConfig {
             telemetry_hz: 50.0,
             ws_buffer_frames: 8,
             lease_timeout_s: 10.0,
+            estop_udp: None,
         }
     }
 }

@@ -858,31 +858,17 @@ fn tune_thread(params: &LoopParams) {
     }
 }
 
-/// `SCHED_FIFO` priority of the signal thread: it latches the e-stop, so
-/// it runs above everything but the control loop (whose default is 50).
-pub const SIGNAL_PRIORITY: i32 = 45;
+/// `SCHED_FIFO` priority of the threads that carry a stop to the car: the
+/// signal thread, the `server.estop_udp` thread and the vehicle link's
+/// thread. Above everything but the control loop (whose default is 50), so
+/// ordinary load never stands between a stop and the car.
+pub const ESTOP_PRIORITY: i32 = 45;
+/// The signal thread's priority.
+pub const SIGNAL_PRIORITY: i32 = ESTOP_PRIORITY;
 
-/// Switch the calling thread to `SCHED_FIFO` at `priority`; false (and a
-/// debug line) where that is not allowed, and the thread keeps its priority.
+/// Switch the calling thread to `SCHED_FIFO` at `priority` (false where refused).
 pub fn set_realtime(priority: i32) -> bool {
-    #[cfg(target_os = "linux")]
-    {
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
-        // SAFETY: valid pointer to a local sched_param; acts on the calling thread.
-        let rc =
-            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-        if rc != 0 {
-            tracing::debug!(priority, error = %std::io::Error::from_raw_os_error(rc), "SCHED_FIFO refused");
-        }
-        rc == 0
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        let _ = priority;
-        false
-    }
+    drivers::rt::set_fifo(priority)
 }
 
 /// Keep the calling thread off the control loop's CPU (when it is pinned),

@@ -87,6 +87,8 @@ pub enum ApiError {
     NotFound(String),
     /// 405.
     MethodNotAllowed,
+    /// 429: too many wrong tokens from this address; try again after this long.
+    TooManyAttempts(std::time::Duration),
     /// An operation refused.
     Op(OpError),
 }
@@ -128,15 +130,32 @@ impl ApiError {
                 StatusCode::METHOD_NOT_ALLOWED,
                 json!({"error": "method not allowed on this path"}),
             ),
+            ApiError::TooManyAttempts(wait) => (
+                StatusCode::TOO_MANY_REQUESTS,
+                json!({"error": format!(
+                    "too many wrong operator tokens from this address; try again in {} s",
+                    retry_after_s(*wait)
+                )}),
+            ),
             ApiError::Op(e) => op_error(e),
         }
     }
 }
 
+/// Whole seconds for `Retry-After`, rounded up (at least 1).
+pub fn retry_after_s(wait: std::time::Duration) -> u64 {
+    wait.as_secs() + u64::from(wait.subsec_nanos() > 0).max(u64::from(wait.is_zero()))
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let (status, body) = self.parts();
-        (status, Json(body)).into_response()
+        let mut r = (status, Json(body)).into_response();
+        if let ApiError::TooManyAttempts(wait) = self {
+            r.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, retry_after_s(wait).into());
+        }
+        r
     }
 }
 

@@ -48,13 +48,32 @@ pub struct Running {
 
 /// Refuse a non-loopback bind without a token.
 pub fn check_bind(bind: &SocketAddr, token: Option<&str>) -> anyhow::Result<()> {
-    if !bind.ip().is_loopback() && token.is_none_or(str::is_empty) {
-        anyhow::bail!(
-            "refusing to listen on {bind} without an operator token: anyone on the network could drive the car. \
-             Set --token (or TELEOP_TOKEN, or server.token), or bind to 127.0.0.1"
-        );
+    if bind.ip().is_loopback() {
+        return Ok(());
     }
-    Ok(())
+    match token.filter(|t| !t.is_empty()) {
+        None => anyhow::bail!(
+            "refusing to listen on {bind} without an operator token: anyone on the network could drive the car. \
+             Set --token (or TELEOP_TOKEN, or server.token; `teleop-gateway token` prints a fresh one), or bind to 127.0.0.1"
+        ),
+        Some(t) if t.chars().count() < MIN_TOKEN_CHARS => anyhow::bail!(
+            "refusing to listen on {bind} with a {}-character operator token: on a network it must have at least \
+             {MIN_TOKEN_CHARS} characters (`teleop-gateway token` prints a fresh random one)",
+            t.chars().count()
+        ),
+        Some(_) => Ok(()),
+    }
+}
+
+/// The shortest operator token accepted on a non-loopback bind: a short
+/// one is found by guessing even at the throttled rate.
+pub const MIN_TOKEN_CHARS: usize = 16;
+
+/// A fresh operator token: 32 random bytes as 64 hex digits (256 bits).
+pub fn fresh_token() -> anyhow::Result<String> {
+    let mut b = [0u8; 32];
+    getrandom::fill(&mut b).map_err(|e| anyhow::anyhow!("no randomness from the OS: {e}"))?;
+    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
 }
 
 /// Start the loop on `devices` and serve the API on `listener`.
@@ -148,6 +167,12 @@ pub async fn start(
             s.estop();
         }
     }));
+    if let Some(at) = config.server.estop_udp {
+        let bound = crate::estop::spawn(at, Arc::downgrade(&shared))
+            .with_context(|| format!("cannot listen for e-stop datagrams on {at}"))?;
+        let _ = shared.estop_udp.set(bound);
+        tracing::info!(addr = %bound, "e-stop datagrams (ESTOP) latch the e-stop");
+    }
     let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
     let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
     let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);

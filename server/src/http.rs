@@ -11,25 +11,32 @@
 //!   the body within it or answers 408. Bodies declared over the limit, or of
 //!   unknown length, are refused with 413 before a byte is read
 //!   ([`crate::auth::guard`]).
-//! - **Connection cap** ([`Limits::max_connections`]): at most this many
-//!   HTTP connections are served at once; one more is accepted and closed at
-//!   once (counted), so the process never runs out of file descriptors. The
-//!   cap stays [`FD_HEADROOM`] below the descriptor limit, which
+//! - **Connection caps** ([`Limits::max_connections`] in all,
+//!   [`Limits::max_per_source`] from one address): at either cap the
+//!   newcomer is served and the connection that has gone longest without
+//!   completing a request (of that source, or of all) is closed (counted as
+//!   evicted). Refusing the newcomer instead would let idle connections,
+//!   replenished as they time out, keep a fresh e-stop out; evicting the
+//!   stalest means a request that is answered in time always is. The cap
+//!   stays [`FD_HEADROOM`] below the descriptor limit, which
 //!   [`raise_nofile_limit`] lifts to the hard limit at start.
 //! - WebSockets, once upgraded, leave the HTTP cap and count against
 //!   their own, [`Limits::max_ws_clients`] (503 beyond it); both caps
 //!   share the descriptors left after the headroom.
 
-use std::sync::Arc;
-use std::sync::atomic::Ordering;
-use std::time::Duration;
+use std::collections::HashMap;
+use std::net::IpAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use axum::Router;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
-use tokio::sync::{Semaphore, watch};
+use tokio::sync::{Notify, watch};
 
+use crate::auth::Peer;
 use crate::metrics::Metrics;
 
 /// How long a request body may take to arrive.
@@ -46,6 +53,8 @@ pub struct Limits {
     pub header_timeout: Duration,
     /// HTTP connections served at once.
     pub max_connections: usize,
+    /// HTTP connections served at once from one source address (IPv6: one /64).
+    pub max_per_source: usize,
     /// Upgraded WebSocket clients served at once.
     pub max_ws_clients: usize,
 }
@@ -55,6 +64,7 @@ impl Default for Limits {
         Self {
             header_timeout: Duration::from_secs(10),
             max_connections: 4096,
+            max_per_source: 256,
             max_ws_clients: 1024,
         }
     }
@@ -119,6 +129,88 @@ pub fn raise_nofile_limit() -> Option<u64> {
     None
 }
 
+/// One connection being served, as the cap sees it.
+struct Conn {
+    source: IpAddr,
+    /// When it last completed a request (its accept time before the first),
+    /// ns since the registry's epoch.
+    progress: Arc<AtomicU64>,
+    evict: Arc<Notify>,
+}
+
+/// The connections being served, by id, and how many each source has.
+struct Registry {
+    epoch: Instant,
+    next_id: u64,
+    live: HashMap<u64, Conn>,
+    per_source: HashMap<IpAddr, usize>,
+}
+
+impl Registry {
+    fn now_ns(&self) -> u64 {
+        u64::try_from(self.epoch.elapsed().as_nanos()).unwrap_or(u64::MAX)
+    }
+
+    /// The id of the connection longest without completing a request,
+    /// among those of `source` (or all).
+    fn stalest(&self, source: Option<IpAddr>) -> Option<u64> {
+        self.live
+            .iter()
+            .filter(|(_, c)| source.is_none_or(|s| c.source == s))
+            .min_by_key(|(_, c)| c.progress.load(Ordering::Relaxed))
+            .map(|(id, _)| *id)
+    }
+
+    fn remove(&mut self, id: u64) -> Option<Conn> {
+        let c = self.live.remove(&id)?;
+        if let Some(n) = self.per_source.get_mut(&c.source) {
+            *n -= 1;
+            if *n == 0 {
+                self.per_source.remove(&c.source);
+            }
+        }
+        Some(c)
+    }
+
+    /// Make room for a newcomer from `source`: at the per-source cap one of
+    /// its own goes, at the global cap the stalest of all; then admit it.
+    fn admit(
+        &mut self,
+        source: IpAddr,
+        limits: &Limits,
+    ) -> (u64, Arc<AtomicU64>, Arc<Notify>, u64) {
+        let mut evicted = 0;
+        if self.per_source.get(&source).copied().unwrap_or(0) >= limits.max_per_source
+            && let Some(id) = self.stalest(Some(source))
+            && let Some(c) = self.remove(id)
+        {
+            c.evict.notify_one();
+            evicted += 1;
+        }
+        if self.live.len() >= limits.max_connections
+            && let Some(id) = self.stalest(None)
+            && let Some(c) = self.remove(id)
+        {
+            c.evict.notify_one();
+            evicted += 1;
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        let progress = Arc::new(AtomicU64::new(self.now_ns()));
+        let evict = Arc::new(Notify::new());
+        self.live.insert(
+            id,
+            Conn {
+                source,
+                progress: progress.clone(),
+                evict: evict.clone(),
+            },
+        );
+        *self.per_source.entry(source).or_insert(0) += 1;
+        (id, progress, evict, evicted)
+    }
+}
+
 /// Serve `app` on `listener` until `shutdown` turns true, then let the
 /// connections finish their requests and return.
 pub async fn serve(
@@ -128,7 +220,14 @@ pub async fn serve(
     metrics: Arc<Metrics>,
     mut shutdown: watch::Receiver<bool>,
 ) {
-    let slots = Arc::new(Semaphore::new(limits.max_connections));
+    let registry = Arc::new(Mutex::new(Registry {
+        epoch: Instant::now(),
+        next_id: 0,
+        live: HashMap::new(),
+        per_source: HashMap::new(),
+    }));
+    // Every connection task holds a clone: the count of the running ones.
+    let running = Arc::new(());
     let mut http = hyper::server::conn::http1::Builder::new();
     http.timer(TokioTimer::new())
         .header_read_timeout(limits.header_timeout)
@@ -138,8 +237,8 @@ pub async fn serve(
             _ = shutdown.wait_for(|stop| *stop) => break,
             accepted = listener.accept() => accepted,
         };
-        let tcp = match accepted {
-            Ok((tcp, _peer)) => tcp,
+        let (tcp, peer) = match accepted {
+            Ok(a) => a,
             Err(e) => {
                 // EMFILE and friends: wait for descriptors to free up
                 // instead of spinning on a listener that stays readable.
@@ -148,45 +247,68 @@ pub async fn serve(
                 continue;
             }
         };
-        let Ok(slot) = slots.clone().try_acquire_owned() else {
+        let source = crate::auth::source_key(Some(peer.ip()));
+        let (id, progress, evict, evicted) = lock(&registry).admit(source, &limits);
+        if evicted > 0 {
             metrics
-                .http_connections_refused
-                .fetch_add(1, Ordering::Relaxed);
-            drop(tcp);
-            continue;
-        };
+                .http_connections_evicted
+                .fetch_add(evicted, Ordering::Relaxed);
+        }
         // Small frames, sent now: never wait for Nagle.
         if let Err(e) = tcp.set_nodelay(true) {
             tracing::debug!(error = %e, "TCP_NODELAY refused");
         }
+        let ip = peer.ip();
+        let (done, epoch) = (progress.clone(), lock(&registry).epoch);
+        let service = tower::ServiceBuilder::new()
+            .map_request(move |mut req: hyper::Request<hyper::body::Incoming>| {
+                req.extensions_mut().insert(Peer(ip));
+                req
+            })
+            .map_response(move |res: axum::response::Response| {
+                // A request answered: this connection is not the stalest.
+                let ns = u64::try_from(epoch.elapsed().as_nanos()).unwrap_or(u64::MAX);
+                done.store(ns, Ordering::Relaxed);
+                res
+            })
+            .service(app.clone());
         let conn = http
-            .serve_connection(TokioIo::new(tcp), TowerToHyperService::new(app.clone()))
+            .serve_connection(TokioIo::new(tcp), TowerToHyperService::new(service))
             .with_upgrades();
         let mut stop = shutdown.clone();
+        let (registry, running) = (registry.clone(), running.clone());
         tokio::spawn(async move {
-            let _slot = slot;
+            let _running = running;
             tokio::pin!(conn);
             let done = tokio::select! {
-                r = conn.as_mut() => Some(r),
+                r = conn.as_mut() => Some(Some(r)),
                 _ = stop.wait_for(|s| *s) => None,
+                // Evicted to make room: closed now, mid-request or not.
+                () = evict.notified() => Some(None),
             };
             drop(stop);
             let result = match done {
-                Some(r) => r,
+                Some(Some(r)) => Some(r),
+                Some(None) => None,
                 None => {
                     conn.as_mut().graceful_shutdown();
-                    conn.await
+                    Some(conn.await)
                 }
             };
-            if let Err(e) = result {
+            lock(&registry).remove(id);
+            if let Some(Err(e)) = result {
                 tracing::debug!(error = %e, "HTTP connection ended");
             }
         });
     }
-    // Every slot back: every connection has finished.
-    let _ = slots
-        .acquire_many(u32::try_from(limits.max_connections).unwrap_or(u32::MAX))
-        .await;
+    // Every connection has finished when only this clone is left.
+    while Arc::strong_count(&running) > 1 {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 #[cfg(test)]

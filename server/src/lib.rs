@@ -12,7 +12,8 @@
 //!   [`telemetry`]: the frames and events; [`http`]: the accept loop, its
 //!   timeouts and connection cap.
 //! - [`lease`]: one operator at a time; [`patch`]: partial gain/mode updates.
-//! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic.
+//! - [`metrics`]: counters and the Prometheus text; [`safety`]: zero on panic
+//!   and the signal thread; [`estop`]: the e-stop over UDP (`server.estop_udp`).
 //! - [`record`]: the MCAP session recorder's thread and the loop's tap into it.
 //! - [`video`]: the camera's newest frame, `/ws/video` and `/api/video`.
 //! - [`whatif`]: predictions of candidate gains on the simulator (`POST /api/whatif`).
@@ -25,6 +26,7 @@ pub mod config;
 pub mod control;
 pub mod devices;
 pub mod error;
+pub mod estop;
 pub mod gateway;
 pub mod http;
 pub mod lease;

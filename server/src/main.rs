@@ -48,6 +48,10 @@ fn run(cli: Cli, signals: server::safety::SignalThread) -> anyhow::Result<()> {
         );
         return Ok(());
     }
+    if let Some(server::cli::Tool::Token) = &cli.command {
+        println!("{}", gateway::fresh_token()?);
+        return Ok(());
+    }
     let mut config = match &cli.config {
         Some(path) => Config::load(path)?,
         None => Config::default(),

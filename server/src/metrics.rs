@@ -146,8 +146,16 @@ pub struct Metrics {
     pub telemetry_frames: AtomicU64,
     /// HTTP requests refused with 4xx.
     pub http_client_errors: AtomicU64,
-    /// Connections closed at once because the connection cap was reached.
-    pub http_connections_refused: AtomicU64,
+    /// Connections closed to make room for a newcomer at a cap (the one longest without a request).
+    pub http_connections_evicted: AtomicU64,
+    /// Wrong operator tokens presented (REST and WebSocket).
+    pub auth_failures: AtomicU64,
+    /// Token checks answered 429 unread, the address being in its backoff.
+    pub auth_throttled: AtomicU64,
+    /// `server.estop_udp` datagrams that latched the e-stop.
+    pub estop_udp_latched: AtomicU64,
+    /// `server.estop_udp` datagrams ignored (not `ESTOP`).
+    pub estop_udp_ignored: AtomicU64,
 }
 
 /// Link and state figures read from the newest snapshot for `/metrics`.
@@ -215,9 +223,29 @@ impl Metrics {
                 &self.http_client_errors,
             ),
             (
-                "teleop_http_connections_refused_total",
-                "Connections closed at once because the connection cap was reached.",
-                &self.http_connections_refused,
+                "teleop_http_connections_evicted_total",
+                "Connections closed at a cap to make room, the one longest without a request first.",
+                &self.http_connections_evicted,
+            ),
+            (
+                "teleop_auth_failures_total",
+                "Wrong operator tokens presented, REST and WebSocket.",
+                &self.auth_failures,
+            ),
+            (
+                "teleop_auth_throttled_total",
+                "Token checks refused with 429 while the address waits out its backoff.",
+                &self.auth_throttled,
+            ),
+            (
+                "teleop_estop_udp_latched_total",
+                "E-stop datagrams (server.estop_udp) that latched the e-stop.",
+                &self.estop_udp_latched,
+            ),
+            (
+                "teleop_estop_udp_ignored_total",
+                "Datagrams on server.estop_udp that were not an e-stop.",
+                &self.estop_udp_ignored,
             ),
         ];
         for (name, help, v) in counters {

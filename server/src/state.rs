@@ -101,6 +101,10 @@ pub struct Shared {
     pub lease: Lease,
     /// Operator token, if any.
     pub token: Option<String>,
+    /// Wrong-token backoff per client address.
+    pub auth_throttle: crate::auth::AuthThrottle,
+    /// Where `server.estop_udp` listens, once bound.
+    pub estop_udp: std::sync::OnceLock<std::net::SocketAddr>,
     /// Extra origins allowed to command and open `/ws`.
     pub allowed_origins: Vec<String>,
     /// The `Host` names answered.
@@ -193,6 +197,8 @@ impl Shared {
             metrics: parts.metrics,
             lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
             token,
+            auth_throttle: crate::auth::AuthThrottle::default(),
+            estop_udp: std::sync::OnceLock::new(),
             allowed_origins: config.server.allowed_origins.clone(),
             hosts: crate::auth::HostAllowList::new(parts.listen, &config.server.allowed_hosts),
             max_ws_clients: parts.limits.max_ws_clients as u64,

@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use tokio::sync::watch;
 
-use crate::auth::{origin_allowed, token_matches};
+use crate::auth::{Peer, origin_allowed, verify_token};
 use crate::error::{ApiError, OpError};
 use crate::state::AppState;
 use crate::ws::text;
@@ -385,6 +385,7 @@ pub struct VideoQuery {
 /// (viewing, like telemetry, needs no token; a wrong one is refused).
 pub async fn upgrade(
     State(state): State<AppState>,
+    peer: Option<axum::Extension<Peer>>,
     headers: HeaderMap,
     Query(q): Query<VideoQuery>,
     ws: WebSocketUpgrade,
@@ -393,9 +394,9 @@ pub async fn upgrade(
         return ApiError::Forbidden(why).into_response();
     }
     if let (Some(_), Some(given)) = (&state.token, &q.token)
-        && !token_matches(&state, given)
+        && let Err(refused) = verify_token(&state, peer.map(|p| p.0.0), Some(given))
     {
-        return ApiError::Unauthorized.into_response();
+        return ApiError::from(refused).into_response();
     }
     let window = q.window.unwrap_or(DEFAULT_WINDOW);
     if !(1..=MAX_WINDOW).contains(&window) {

@@ -18,7 +18,7 @@ use serde::Deserialize;
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
 
-use crate::auth::{origin_allowed, token_matches};
+use crate::auth::{Peer, TokenRefusal, origin_allowed, verify_token};
 use crate::error::{ApiError, OpError};
 use crate::lease::Holder;
 use crate::state::{AppState, HandTarget, Outgoing};
@@ -54,10 +54,12 @@ pub struct WsQuery {
 /// The upgrade: Origin checked, optional `?token=`.
 pub async fn upgrade(
     State(state): State<AppState>,
+    peer: Option<axum::Extension<Peer>>,
     headers: HeaderMap,
     Query(q): Query<WsQuery>,
     ws: WebSocketUpgrade,
 ) -> Response {
+    let peer = peer.map(|p| p.0.0);
     if let Err(why) = origin_allowed(&state, &headers) {
         return ApiError::Forbidden(why).into_response();
     }
@@ -68,15 +70,18 @@ pub async fn upgrade(
         ))
         .into_response();
     }
+    // No token: read-only until an `auth` message; a wrong one is refused.
     let authed = match (&state.token, &q.token) {
         (None, _) => true,
-        (Some(_), Some(given)) if token_matches(&state, given) => true,
-        (Some(_), Some(_)) => return ApiError::Unauthorized.into_response(),
         (Some(_), None) => false,
+        (Some(_), Some(given)) => match verify_token(&state, peer, Some(given)) {
+            Ok(()) => true,
+            Err(refused) => return ApiError::from(refused).into_response(),
+        },
     };
     ws.max_message_size(MESSAGE_LIMIT)
         .max_frame_size(MESSAGE_LIMIT)
-        .on_upgrade(move |socket| client(socket, state, authed))
+        .on_upgrade(move |socket| client(socket, state, authed, peer))
 }
 
 #[derive(Deserialize)]
@@ -118,6 +123,8 @@ struct Session {
     state: AppState,
     me: Holder,
     authed: bool,
+    /// The client's address, for the wrong-token backoff.
+    peer: Option<std::net::IpAddr>,
 }
 
 impl Session {
@@ -135,12 +142,18 @@ impl Session {
             }
         };
         if let ClientMsg::Auth { token } = &msg {
-            return match token_matches(&self.state, token) {
-                false => (
+            return match verify_token(&self.state, self.peer, Some(token)) {
+                Err(TokenRefusal::Wrong) => (
                     Some(json!({"type": "error", "of": "auth", "error": "wrong operator token"})),
                     true,
                 ),
-                true => {
+                Err(TokenRefusal::Throttled(wait)) => (
+                    Some(json!({"type": "error", "of": "auth",
+                        "error": "too many wrong operator tokens from this address",
+                        "retry_after_s": crate::error::retry_after_s(wait)})),
+                    true,
+                ),
+                Ok(()) => {
                     self.authed = true;
                     (Some(json!({"type": "ack", "of": "auth"})), false)
                 }
@@ -213,7 +226,7 @@ impl Session {
     }
 }
 
-async fn client(socket: WebSocket, state: AppState, authed: bool) {
+async fn client(socket: WebSocket, state: AppState, authed: bool, peer: Option<std::net::IpAddr>) {
     let id = state.next_client_id();
     let me = Holder::Ws(id);
     let metrics = state.metrics.clone();
@@ -279,6 +292,7 @@ async fn client(socket: WebSocket, state: AppState, authed: bool) {
             state: state.clone(),
             me: me.clone(),
             authed,
+            peer,
         };
         while let Some(read) = stream.next().await {
             let msg = match read {

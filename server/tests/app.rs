@@ -145,9 +145,16 @@ async fn token_guards_every_change_except_estop() {
         let (status, v) = call(&g, req(method, uri, body)).await;
         assert_eq!(status, StatusCode::UNAUTHORIZED, "{method} {uri}: {v}");
         assert!(v["error"].is_string());
+        // A wrong token is refused; after the first, this address waits out its backoff.
         let wrong = with(req(method, uri, body), "authorization", "Bearer nope");
-        assert_eq!(call(&g, wrong).await.0, StatusCode::UNAUTHORIZED);
+        let status = call(&g, wrong).await.0;
+        assert!(
+            [StatusCode::UNAUTHORIZED, StatusCode::TOO_MANY_REQUESTS].contains(&status),
+            "{method} {uri}: {status}"
+        );
     }
+    // One wrong guess so far: the next try may come 100 ms later.
+    tokio::time::sleep(std::time::Duration::from_millis(150)).await;
     // Auth comes before parsing: garbage without a token is still 401.
     assert_eq!(
         call(&g, req("PUT", "/api/gains", "{")).await.0,
@@ -295,7 +302,14 @@ fn non_loopback_bind_needs_a_token() {
         .to_string();
     assert!(e.contains("token"), "{e}");
     assert!(server::gateway::check_bind(&any, Some("")).is_err());
-    assert!(server::gateway::check_bind(&any, Some("t")).is_ok());
+    let e = server::gateway::check_bind(&any, Some("a"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("at least 16 characters"), "{e}");
+    assert!(server::gateway::check_bind(&any, Some(&"t".repeat(15))).is_err());
+    assert!(server::gateway::check_bind(&any, Some(&"t".repeat(16))).is_ok());
+    // On loopback anyone on the host is the operator anyway: any token will do.
+    assert!(server::gateway::check_bind(&"127.0.0.1:0".parse().unwrap(), Some("a")).is_ok());
     assert!(server::gateway::check_bind(&"127.0.0.1:0".parse().unwrap(), None).is_ok());
     assert!(server::gateway::check_bind(&"[::1]:0".parse().unwrap(), None).is_ok());
 }

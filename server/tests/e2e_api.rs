@@ -405,6 +405,8 @@ async fn auth_rules_with_a_token() {
             .0,
         401
     );
+    // One wrong guess so far: this address may try again 100 ms later.
+    tokio::time::sleep(Duration::from_millis(150)).await;
     let (status, v) = gw
         .request("PUT", "/api/gains", &bearer, body)
         .await
@@ -464,6 +466,8 @@ async fn auth_rules_with_a_token() {
         gw.ws("?token=nope").await.is_err(),
         "a wrong token must not upgrade"
     );
+    // The second wrong guess in a row: 200 ms before the next is judged.
+    tokio::time::sleep(Duration::from_millis(250)).await;
     let mut bad = gw.ws("").await.unwrap();
     bad.send(&json!({"type": "auth", "token": "nope"}))
         .await
@@ -507,6 +511,124 @@ async fn a_non_loopback_bind_without_a_token_refuses_to_start() {
     assert!(out.stdout.is_empty(), "it must not claim to listen");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("token"), "{err}");
+}
+
+#[tokio::test]
+async fn a_short_token_on_a_network_bind_is_refused_and_token_prints_a_long_one() {
+    let out = tokio::process::Command::new(GATEWAY)
+        .args(["--sim", "--bind", "0.0.0.0:0", "--token", "a"])
+        .output()
+        .await
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(out.stdout.is_empty(), "it must not claim to listen");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("at least 16 characters"), "{err}");
+    let mut seen = std::collections::HashSet::new();
+    for _ in 0..2 {
+        let out = tokio::process::Command::new(GATEWAY)
+            .arg("token")
+            .output()
+            .await
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+        let t = String::from_utf8(out.stdout).unwrap().trim().to_string();
+        assert!(
+            t.len() >= 32 && t.chars().all(|c| c.is_ascii_hexdigit()),
+            "{t}"
+        );
+        assert!(seen.insert(t), "the same token twice");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wrong_tokens_are_throttled_per_address_on_rest_and_websocket() {
+    let token = "correct-horse-battery-staple";
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle", "--token", token])
+        .await
+        .unwrap();
+    let json = ("Content-Type", "application/json");
+    let guess = |n: usize| format!("Bearer guess-{n:04}");
+    // A burst of guesses: the first is judged (401), the rest wait (429 with Retry-After).
+    let mut codes = Vec::new();
+    let mut retry_after = None;
+    for n in 0..20 {
+        let auth = guess(n);
+        let (code, body) = gw
+            .request(
+                "PUT",
+                "/api/mode",
+                &[json, ("Authorization", &auth)],
+                Some(r#"{"drive":"full"}"#),
+            )
+            .await
+            .unwrap();
+        if code == 429 {
+            assert!(
+                body["error"].as_str().unwrap().contains("too many"),
+                "{body}"
+            );
+            retry_after = Some(());
+        }
+        codes.push(code);
+    }
+    assert_eq!(codes[0], 401, "{codes:?}");
+    let judged = codes.iter().filter(|&&c| c == 401).count();
+    assert!(judged <= 2, "{judged} of 20 guesses judged: {codes:?}");
+    assert!(retry_after.is_some(), "{codes:?}");
+    // The raw answer carries Retry-After.
+    let mut s = tokio::net::TcpStream::connect(gw.addr()).await.unwrap();
+    let req = format!(
+        "PUT /api/mode HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\n\
+         Authorization: Bearer nope\r\nContent-Length: 2\r\nConnection: close\r\n\r\n{{}}",
+        gw.addr()
+    );
+    tokio::io::AsyncWriteExt::write_all(&mut s, req.as_bytes())
+        .await
+        .unwrap();
+    let mut head = String::new();
+    tokio::io::AsyncReadExt::read_to_string(&mut s, &mut head)
+        .await
+        .unwrap();
+    assert!(head.starts_with("HTTP/1.1 429"), "{head}");
+    assert!(
+        head.to_ascii_lowercase().contains("retry-after: "),
+        "{head}"
+    );
+    // The WebSocket: `?token=` and the auth message are throttled alike.
+    let err = Ws::connect(gw.addr(), "?token=guess", &[]).await;
+    assert!(err.is_err(), "a wrong token opened /ws while throttled");
+    // Even the right token waits out the backoff: the guesser learns nothing.
+    let right = format!("Bearer {token}");
+    let (code, _) = gw
+        .request(
+            "PUT",
+            "/api/mode",
+            &[json, ("Authorization", &right)],
+            Some(r#"{"drive":"full"}"#),
+        )
+        .await
+        .unwrap();
+    assert_eq!(code, 429);
+    // The e-stop is never throttled.
+    let (code, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(code, 200);
+    let (_, metrics) = gw.request("GET", "/metrics", &[], None).await.unwrap();
+    let m = metrics.as_str().unwrap();
+    assert!(metric(m, "teleop_auth_failures_total") >= 1.0, "{m}");
+    assert!(metric(m, "teleop_auth_throttled_total") >= 18.0, "{m}");
+    // Once the wait is over the right token works and clears the record.
+    tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+    let (code, v) = gw
+        .request(
+            "PUT",
+            "/api/mode",
+            &[json, ("Authorization", &right)],
+            Some(r#"{"drive":"full"}"#),
+        )
+        .await
+        .unwrap();
+    assert_eq!(code, 200, "{v}");
 }
 
 /// Open `/ws` and never read a byte, with a tiny receive buffer.
@@ -706,4 +828,159 @@ async fn sim_scene_picks_the_world_and_a_bad_one_refuses_to_start() {
     assert!(out.stdout.is_empty());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--sim-scene"), "{err}");
+}
+
+/// Raise this process's descriptor limit to its hard limit (the test holds thousands of sockets).
+fn raise_nofile() -> u64 {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit on a local struct; this process only.
+    unsafe {
+        libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim);
+        lim.rlim_cur = lim.rlim_max;
+        libc::setrlimit(libc::RLIMIT_NOFILE, &lim);
+    }
+    lim.rlim_cur
+}
+
+/// A TCP connection to `to` from the loopback address `from`.
+async fn connect_from(
+    from: std::net::Ipv4Addr,
+    to: SocketAddr,
+) -> std::io::Result<tokio::net::TcpStream> {
+    let s = tokio::net::TcpSocket::new_v4()?;
+    s.bind(SocketAddr::from((from, 0)))?;
+    s.connect(to).await
+}
+
+/// `POST /api/estop` on a fresh connection from `from`; its status, within `WAIT`.
+async fn estop_from(from: std::net::Ipv4Addr, to: SocketAddr) -> Option<u16> {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let attempt = async {
+        let mut s = connect_from(from, to).await.ok()?;
+        let req = format!(
+            "POST /api/estop HTTP/1.1\r\nHost: {to}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+        );
+        s.write_all(req.as_bytes()).await.ok()?;
+        let mut head = [0u8; 12];
+        s.read_exact(&mut head).await.ok()?;
+        std::str::from_utf8(&head[9..12]).ok()?.parse().ok()
+    };
+    tokio::time::timeout(WAIT, attempt).await.ok().flatten()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_connections_over_every_cap_never_keep_a_fresh_estop_out() {
+    use std::net::Ipv4Addr;
+    let nofile = raise_nofile();
+    // 18 attacking addresses of 260 idle connections each: over the
+    // per-address cap (256) for each, over the global one (4096) in all.
+    let (sources, per_source) = (18u8, 260usize);
+    if nofile < 5000 {
+        eprintln!("RLIMIT_NOFILE {nofile}: too few descriptors for this test here; skipped");
+        return;
+    }
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle"])
+        .await
+        .unwrap();
+    let addr = gw.addr();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut attackers = Vec::new();
+    for i in 0..sources {
+        let from = Ipv4Addr::new(127, 0, 1, i + 1);
+        let stop = stop.clone();
+        // Each keeps its connections open and replaces every one the gateway closes.
+        attackers.push(tokio::spawn(async move {
+            let mut held = Vec::with_capacity(per_source);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                held.retain(|s: &tokio::net::TcpStream| {
+                    let mut b = [0u8; 1];
+                    !matches!(s.try_read(&mut b), Ok(0))
+                });
+                while held.len() < per_source {
+                    match connect_from(from, addr).await {
+                        Ok(s) => held.push(s),
+                        Err(_) => break,
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }));
+    }
+    // Let the flood reach every cap (4,680 connections: slow on a busy machine).
+    let deadline = Instant::now() + 6 * WAIT;
+    loop {
+        let (_, m) = gw.request("GET", "/metrics", &[], None).await.unwrap();
+        if metric(m.as_str().unwrap(), "teleop_http_connections_evicted_total") >= 100.0 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the flood never reached a cap: {m}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Fresh e-stops from an attacking address and from one of its own: every one answered.
+    let mut answered = 0;
+    for n in 0..20 {
+        let from = if n % 2 == 0 {
+            Ipv4Addr::new(127, 0, 1, 1)
+        } else {
+            Ipv4Addr::new(127, 0, 2, 1)
+        };
+        assert_eq!(
+            estop_from(from, addr).await,
+            Some(200),
+            "e-stop {n} from {from} not answered"
+        );
+        answered += 1;
+    }
+    assert_eq!(answered, 20);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for a in attackers {
+        let _ = a.await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_datagram_latches_and_nothing_sent_there_releases_it() {
+    let cfg = e2e::gateway::TempConfig::write("[server]\nestop_udp = \"127.0.0.1:0\"\n").unwrap();
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-human", "idle", "--config", &cfg.path()],
+    )
+    .await
+    .unwrap();
+    let health = gw.get("/api/health").await.unwrap();
+    let at: SocketAddr = health["estop_udp"]
+        .as_str()
+        .expect("no estop_udp in /api/health")
+        .parse()
+        .unwrap();
+    assert_eq!(health["estop"], false, "{health}");
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(WAIT)).unwrap();
+    // Noise changes nothing.
+    for junk in [&b"hello"[..], b"", b"RESET", b"estop"] {
+        sock.send_to(junk, at).unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(gw.get("/api/health").await.unwrap()["estop"], false);
+    sock.send_to(b"ESTOP\n", at).unwrap();
+    let mut buf = [0u8; 16];
+    let (n, _) = sock.recv_from(&mut buf).unwrap();
+    assert_eq!(&buf[..n], b"OK\n");
+    assert_eq!(gw.get("/api/health").await.unwrap()["estop"], true);
+    // Nothing on the datagram port can release it; only a reset can.
+    for word in [&b"RESET"[..], b"ESTOP RESET", b"{\"type\":\"reset\"}"] {
+        sock.send_to(word, at).unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(gw.get("/api/state").await.unwrap()["estop"], true);
+    let (_, m) = gw.request("GET", "/metrics", &[], None).await.unwrap();
+    let m = m.as_str().unwrap();
+    assert!(metric(m, "teleop_estop_udp_latched_total") >= 2.0, "{m}");
+    assert!(metric(m, "teleop_estop_udp_ignored_total") >= 4.0, "{m}");
 }

@@ -474,7 +474,7 @@ async fn until_closed(s: &mut TcpStream) -> String {
 }
 
 #[tokio::test]
-async fn slow_heads_and_idle_keep_alives_are_closed_and_the_cap_holds() {
+async fn slow_heads_and_idle_keep_alives_are_closed_and_the_cap_evicts_the_stalest() {
     let limits = server::http::Limits {
         header_timeout: Duration::from_millis(300),
         max_connections: 4,
@@ -497,18 +497,36 @@ async fn slow_heads_and_idle_keep_alives_are_closed_and_the_cap_holds() {
     let mut silent = TcpStream::connect(addr).await.unwrap();
     until_closed(&mut trickle).await;
     until_closed(&mut silent).await;
-    // The cap: four held, the fifth closed at once (and counted).
+    // The cap: four held; a fifth is served and the one of the four that
+    // has gone longest without a request is closed (counted).
     let mut held = Vec::new();
     for _ in 0..4 {
         held.push(TcpStream::connect(addr).await.unwrap());
+        // Accepted in this order, so the first is the stalest.
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    // Let the accept loop take the four before the fifth arrives.
-    let deadline = std::time::Instant::now() + WAIT;
     let mut fifth = TcpStream::connect(addr).await.unwrap();
+    fifth
+        .write_all(
+            format!("GET / HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
+        )
+        .await
+        .unwrap();
     let got = until_closed(&mut fifth).await;
-    assert!(got.is_empty(), "{got}");
-    assert!(std::time::Instant::now() < deadline);
-    assert_eq!(metrics.http_connections_refused.load(Ordering::Relaxed), 1);
+    assert!(got.starts_with("HTTP/1.1 200"), "{got}");
+    let first = until_closed(&mut held[0]).await;
+    assert!(first.is_empty(), "{first}");
+    assert_eq!(metrics.http_connections_evicted.load(Ordering::Relaxed), 1);
+    // The other three were not touched.
+    for s in &mut held[1..] {
+        let mut b = [0u8; 1];
+        assert!(
+            tokio::time::timeout(Duration::from_millis(50), s.read(&mut b))
+                .await
+                .is_err(),
+            "a connection newer than the stalest was closed"
+        );
+    }
     drop(held);
     stop.send(true).unwrap();
 }

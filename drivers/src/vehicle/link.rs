@@ -43,6 +43,8 @@ pub struct VehicleLinkConfig {
     pub key: Key,
     /// The session's timing and link id.
     pub session: SessionConfig,
+    /// `SCHED_FIFO` priority of the link's thread (`None`: normal).
+    pub priority: Option<i32>,
 }
 
 impl VehicleLinkConfig {
@@ -58,6 +60,7 @@ impl VehicleLinkConfig {
             bind,
             key,
             session: SessionConfig::default(),
+            priority: None,
         }
     }
 }
@@ -65,6 +68,10 @@ impl VehicleLinkConfig {
 struct Shared {
     session: Mutex<GatewaySession>,
     closing: Closing,
+    /// The link's socket, for an e-stop sent from the caller's own thread.
+    socket: UdpSocket,
+    /// That e-stop's datagram (allocated once).
+    stop_buf: Mutex<Vec<u8>>,
 }
 
 /// Handle to the vehicle link; every method returns at once, but `shutdown`.
@@ -93,11 +100,19 @@ impl VehicleLink {
         let shared = Arc::new(Shared {
             session: Mutex::new(session),
             closing: Closing::default(),
+            socket: socket.try_clone()?,
+            stop_buf: Mutex::new(Vec::with_capacity(MAX_PACKET)),
         });
         let sh = Arc::clone(&shared);
+        let priority = config.priority;
         let thread = thread::Builder::new()
             .name("vehicle-link".into())
-            .spawn(move || run(&socket, &sh, insecure))?;
+            .spawn(move || {
+                if let Some(p) = priority {
+                    crate::rt::set_fifo(p);
+                }
+                run(&socket, &sh, insecure)
+            })?;
         Ok(Self {
             shared,
             local,
@@ -113,9 +128,26 @@ impl VehicleLink {
     /// Set the command to send (resent at the command rate until replaced or stale).
     /// Non-finite values become `HOLD`; an e-stop becomes zero with `ESTOP`, sent at once.
     pub fn send(&self, cmd: VehicleCommand, estop: bool) {
-        lock(&self.shared.session).set_command(Instant::now(), cmd, estop);
-        if estop && let Some(t) = lock(&self.thread).as_ref() {
-            // Do not wait for the next command period: send the stop now.
+        let mut buf = lock(&self.shared.stop_buf);
+        let to = {
+            let mut s = lock(&self.shared.session);
+            let now = Instant::now();
+            if !s.set_command(now, cmd, estop) {
+                return;
+            }
+            // A new stop leaves from this thread, now: it waits neither for
+            // the next command period nor for the link's thread to be
+            // scheduled (the send is made after the session's lock).
+            s.poll_transmit(now, &mut buf)
+        };
+        if let Some(to) = to
+            && self.shared.socket.send_to(&buf, to).is_err()
+        {
+            lock(&self.shared.session).counters_mut().send_errors += 1;
+        }
+        drop(buf);
+        if let Some(t) = lock(&self.thread).as_ref() {
+            // Whatever else is due (a handshake, a resend) goes now too.
             t.thread().unpark();
         }
     }

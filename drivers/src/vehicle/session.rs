@@ -202,14 +202,17 @@ impl GatewaySession {
     }
 
     /// The command the car should follow from now on (resent until replaced or stale).
-    /// A new e-stop goes out at the next `poll_transmit`, not at the next command period.
-    pub fn set_command(&mut self, now: Instant, cmd: VehicleCommand, estop: bool) {
+    /// A new e-stop goes out at the next `poll_transmit`, not at the next
+    /// command period; true when this call made one due.
+    pub fn set_command(&mut self, now: Instant, cmd: VehicleCommand, estop: bool) -> bool {
         let c = car_command(cmd, estop);
         let was_estop = self.wanted.is_some_and(|(w, _)| w.flags & CMD_ESTOP != 0);
-        if estop && !was_estop {
+        let new_stop = estop && !was_estop;
+        if new_stop {
             self.estop_due = true;
         }
         self.wanted = Some((c, now));
+        new_stop
     }
 
     /// The newest telemetry and when it arrived (`None` before the first).

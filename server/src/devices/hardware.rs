@@ -337,6 +337,12 @@ pub fn vehicle_config(config: &Config, car: std::net::SocketAddr, key: Key) -> V
     c.session.command_rate_hz = v.command_rate_hz;
     c.session.heartbeat_rate_hz = v.heartbeat_rate_hz;
     c.session.silence_timeout = Duration::from_millis(v.link_timeout_ms);
+    // The link's thread carries stops to the car: real-time when the loop is.
+    c.priority = config.control.realtime.then_some(
+        crate::control::ESTOP_PRIORITY
+            .min(config.control.realtime_priority - 1)
+            .max(1),
+    );
     c
 }
 

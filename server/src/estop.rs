@@ -1,0 +1,53 @@
+//! The e-stop that holds no connection state: `server.estop_udp`.
+//!
+//! A datagram whose payload starts with `ESTOP` latches the e-stop (anyone
+//! may stop, as over REST); nothing sent here can release it. The socket is
+//! served by a thread of its own at real-time priority
+//! ([`crate::control::ESTOP_PRIORITY`]), so neither a flood of TCP
+//! connections nor a busy machine stands between the datagram and the car.
+//! Each accepted datagram is answered `OK\n` (shorter than the request, so
+//! the port amplifies nothing); anything else is counted and ignored.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Weak;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use crate::state::Shared;
+
+/// What a datagram must start with to stop the car.
+pub const ESTOP_WORD: &[u8] = b"ESTOP";
+
+/// Bind `addr` and serve it until the gateway is gone or stopping; the bound address.
+pub fn spawn(addr: SocketAddr, shared: Weak<Shared>) -> std::io::Result<SocketAddr> {
+    let sock = UdpSocket::bind(addr)?;
+    let local = sock.local_addr()?;
+    // Woken now and then to notice that the gateway has stopped.
+    sock.set_read_timeout(Some(Duration::from_millis(200)))?;
+    std::thread::Builder::new()
+        .name("estop-udp".into())
+        .spawn(move || {
+            crate::control::set_realtime(crate::control::ESTOP_PRIORITY);
+            serve(&sock, &shared);
+        })?;
+    Ok(local)
+}
+
+fn serve(sock: &UdpSocket, shared: &Weak<Shared>) {
+    let mut buf = [0u8; 64];
+    loop {
+        let got = sock.recv_from(&mut buf);
+        let Some(s) = shared.upgrade() else { return };
+        if s.flags.stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let Ok((n, from)) = got else { continue };
+        if buf[..n].starts_with(ESTOP_WORD) {
+            s.estop();
+            s.metrics.estop_udp_latched.fetch_add(1, Ordering::Relaxed);
+            let _ = sock.send_to(b"OK\n", from);
+        } else {
+            s.metrics.estop_udp_ignored.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
