@@ -127,8 +127,40 @@ pub struct VideoHub {
     source: Mutex<Option<String>>,
     arrivals: Mutex<Rate>,
     viewers: Mutex<BTreeMap<u64, ViewerFigures>>,
+    /// The viewer slots taken, oldest first (ids grow).
+    slots: Mutex<BTreeMap<u64, Slot>>,
+    /// Viewers closed to make room for one with the operator token.
+    evicted: AtomicU64,
+    /// Viewers closed for acknowledging nothing for [`ACK_TIMEOUT`].
+    ack_timeouts: AtomicU64,
     record: OnceLock<crate::record::VideoTap>,
 }
+
+/// One viewer's place, as the cap sees it.
+struct Slot {
+    /// Came with the operator token: never evicted for another.
+    operator: bool,
+    /// Told when the slot is taken away.
+    evict: Arc<tokio::sync::Notify>,
+}
+
+/// A viewer's place among [`crate::state::Shared::max_video_viewers`];
+/// given back when dropped (also when an upgrade never completes).
+pub struct ViewerSlot {
+    hub: Arc<VideoHub>,
+    id: u64,
+    evict: Arc<tokio::sync::Notify>,
+}
+
+impl Drop for ViewerSlot {
+    fn drop(&mut self) {
+        lock(&self.hub.slots).remove(&self.id);
+    }
+}
+
+/// A viewer with frames outstanding that acknowledges none for this long is
+/// closed: a viewer that neither reads nor answers holds no slot for ever.
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(5);
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
@@ -154,6 +186,9 @@ impl VideoHub {
             source: Mutex::new(None),
             arrivals: Mutex::new(Rate::default()),
             viewers: Mutex::new(BTreeMap::new()),
+            slots: Mutex::new(BTreeMap::new()),
+            evicted: AtomicU64::new(0),
+            ack_timeouts: AtomicU64::new(0),
             record: OnceLock::new(),
         })
     }
@@ -273,6 +308,18 @@ impl VideoHub {
                 self.refused.load(Ordering::Relaxed) as f64,
             ),
             (
+                "teleop_video_viewers_evicted_total",
+                "Viewers without the token closed to make room for one with it.",
+                "counter",
+                self.evicted.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "teleop_video_viewers_ack_timeouts_total",
+                "Viewers closed for acknowledging no frame for 5 s.",
+                "counter",
+                self.ack_timeouts.load(Ordering::Relaxed) as f64,
+            ),
+            (
                 "teleop_video_received_bytes_total",
                 "JPEG bytes accepted from the camera.",
                 "counter",
@@ -309,8 +356,35 @@ impl VideoHub {
         }
     }
 
-    fn viewers(&self) -> usize {
-        lock(&self.viewers).len()
+    /// Take a viewer slot of at most `max`: at the cap, a viewer with the
+    /// operator token takes the oldest slot of a viewer without it (closed
+    /// at once); anyone else is refused (`None`), as is the operator when
+    /// every slot holds one.
+    pub fn admit(self: &Arc<Self>, id: u64, operator: bool, max: usize) -> Option<ViewerSlot> {
+        let mut slots = lock(&self.slots);
+        if slots.len() >= max {
+            if !operator {
+                return None;
+            }
+            let oldest = slots.iter().find(|(_, s)| !s.operator).map(|(id, _)| *id)?;
+            if let Some(s) = slots.remove(&oldest) {
+                s.evict.notify_one();
+                self.evicted.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        let evict = Arc::new(tokio::sync::Notify::new());
+        slots.insert(
+            id,
+            Slot {
+                operator,
+                evict: evict.clone(),
+            },
+        );
+        Some(ViewerSlot {
+            hub: self.clone(),
+            id,
+            evict,
+        })
     }
 }
 
@@ -406,15 +480,19 @@ pub async fn upgrade(
         )
             .into_response();
     }
-    if state.video.viewers() >= state.max_video_viewers {
+    // With the operator token a viewer always gets a slot (the oldest
+    // token-less viewer makes room); without one, at the cap it is refused.
+    let operator = state.token.is_some() && q.token.is_some();
+    let id = state.next_client_id();
+    let Some(slot) = state.video.admit(id, operator, state.max_video_viewers) else {
         return ApiError::Op(OpError::Unavailable(
             "too many video viewers; try again later",
         ))
         .into_response();
-    }
+    };
     ws.max_message_size(MESSAGE_LIMIT)
         .max_frame_size(MESSAGE_LIMIT)
-        .on_upgrade(move |socket| viewer(socket, state, window))
+        .on_upgrade(move |socket| viewer(socket, state, window, slot))
 }
 
 #[derive(Deserialize)]
@@ -443,8 +521,8 @@ impl Tally {
     }
 }
 
-async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
-    let id = state.next_client_id();
+async fn viewer(socket: WebSocket, state: AppState, mut window: u32, slot: ViewerSlot) {
+    let id = slot.id;
     let hub = state.video.clone();
     lock(&hub.viewers).insert(id, ViewerFigures::default());
     tracing::debug!(viewer = id, "video viewer connected");
@@ -453,6 +531,8 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
     // The frame already there goes out at once.
     newest.mark_changed();
     let mut credit = window;
+    // Since when the oldest frame in flight has waited for its "shown".
+    let mut unacked_since: Option<Instant> = None;
     let mut last_seq: Option<u64> = None;
     let mut tally = Tally::default();
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
@@ -474,6 +554,7 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
                 let skipped = last_seq.map_or(0, |s| p.seq.saturating_sub(s + 1));
                 last_seq = Some(p.seq);
                 credit -= 1;
+                unacked_since.get_or_insert_with(Instant::now);
                 let bytes = encode(&p, u32::try_from(skipped).unwrap_or(u32::MAX), unix_us_now());
                 let f = &mut tally.figures;
                 f.frames += 1;
@@ -488,6 +569,7 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
                 Some(Ok(Message::Text(t))) => match serde_json::from_str::<ViewerMsg>(t.as_str()) {
                     Ok(ViewerMsg::Shown) => {
                         credit = (credit + 1).min(window);
+                        unacked_since = (credit < window).then(Instant::now);
                         continue;
                     }
                     Ok(ViewerMsg::Window { frames }) if (1..=MAX_WINDOW).contains(&frames) => {
@@ -512,7 +594,24 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
                     break;
                 }
             },
+            () = slot.evict.notified() => {
+                tracing::info!(viewer = id, "video viewer closed to make room for the operator's");
+                let _ = sink.send(Message::Close(Some(CloseFrame {
+                    code: 1008,
+                    reason: Utf8Bytes::from_static("slot taken by a viewer with the operator token"),
+                }))).await;
+                break;
+            }
             _ = every_second.tick() => {
+                if unacked_since.is_some_and(|t| t.elapsed() >= ACK_TIMEOUT) {
+                    tracing::info!(viewer = id, "video viewer acknowledged no frame for {ACK_TIMEOUT:?}; closed");
+                    hub.ack_timeouts.fetch_add(1, Ordering::Relaxed);
+                    let _ = tokio::time::timeout(Duration::from_millis(100), sink.send(Message::Close(Some(CloseFrame {
+                        code: 1008,
+                        reason: Utf8Bytes::from_static("no frame acknowledged for 5 s"),
+                    })))).await;
+                    break;
+                }
                 tally.second();
                 if let Some(f) = lock(&hub.viewers).get_mut(&id) {
                     *f = tally.figures.clone();
@@ -535,6 +634,7 @@ async fn viewer(socket: WebSocket, state: AppState, mut window: u32) {
         }
     }
     lock(&hub.viewers).remove(&id);
+    drop(slot);
     tracing::debug!(viewer = id, "video viewer gone");
 }
 

@@ -168,3 +168,83 @@ async fn no_camera(exe: &std::path::Path) -> Result<()> {
     );
     Ok(())
 }
+
+/// A `/ws/video` viewer that upgrades and then never reads nor acknowledges
+/// (a tiny receive buffer, so what the gateway sends piles up at once).
+fn silent_viewer(addr: std::net::SocketAddr) -> std::net::TcpStream {
+    use std::io::{Read as _, Write as _};
+    let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    sock.connect(&addr.into()).unwrap();
+    let mut s: std::net::TcpStream = sock.into();
+    write!(
+        s,
+        "GET /ws/video HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+    )
+    .unwrap();
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 101", "{}", String::from_utf8_lossy(&head));
+    s
+}
+
+fn video_metric(m: &str, name: &str) -> f64 {
+    m.lines()
+        .find_map(|l| l.strip_prefix(name).and_then(|r| r.strip_prefix(' ')))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn viewers_that_never_acknowledge_cannot_keep_the_operator_from_the_camera() {
+    let token = "correct-horse-battery-staple";
+    let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle", "--token", token])
+        .await
+        .unwrap();
+    let addr = gw.addr();
+    // Every slot (8) taken by a viewer without the token that never reads.
+    let silent: Vec<_> = (0..8).map(|_| silent_viewer(addr)).collect();
+    let deadline = std::time::Instant::now() + WAIT;
+    while gw.get("/api/video").await.unwrap()["viewers"]
+        .as_array()
+        .map_or(0, Vec::len)
+        < 8
+    {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the eight never connected"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    // Another without the token: come back later.
+    let refused = e2e::video::Viewer::connect(addr, "").await;
+    assert!(refused.is_err(), "a ninth token-less viewer got a slot");
+    // The operator: a slot at once, the oldest token-less viewer makes room.
+    let mut op = e2e::video::Viewer::connect(addr, &format!("?token={token}"))
+        .await
+        .expect("the operator's viewer was refused");
+    let frame = op.next_frame(WAIT).await.unwrap();
+    assert!(frame.is_some(), "the operator's viewer got no frame");
+    // The silent ones acknowledged nothing: closed within 5 s (and a little).
+    let deadline = std::time::Instant::now() + 3 * WAIT;
+    loop {
+        let (_, m) = gw.request("GET", "/metrics", &[], None).await.unwrap();
+        let m = m.as_str().unwrap().to_string();
+        let (evicted, timed_out) = (
+            video_metric(&m, "teleop_video_viewers_evicted_total"),
+            video_metric(&m, "teleop_video_viewers_ack_timeouts_total"),
+        );
+        if evicted >= 1.0 && timed_out >= 7.0 {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "evicted {evicted}, timed out {timed_out}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
+    // With the slots free again, a token-less viewer is welcome.
+    assert!(e2e::video::Viewer::connect(addr, "").await.is_ok());
+    drop(silent);
+}

@@ -426,6 +426,8 @@ async fn the_upgrade_follows_the_rules_of_ws() {
     ] {
         assert_eq!(code(bad, own_host.clone(), None).await, 400, "{bad}");
     }
+    // One wrong token: this address may try again 100 ms later.
+    tokio::time::sleep(Duration::from_millis(150)).await;
     let own_page = format!("http://{addr}");
     assert_eq!(
         ws_status(ws_request(
