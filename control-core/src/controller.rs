@@ -177,6 +177,8 @@ pub struct Inputs {
     pub vehicle_link_up: bool,
     /// A fault of the arm's motor controllers (Roboclaws), if any.
     pub arm_motor_fault: Option<crate::supervisor::ArmMotorFault>,
+    /// Another writer on a topic of the car's (the ROS 2 link), if any.
+    pub vehicle_intrusion: Option<crate::supervisor::VehicleIntrusion>,
     /// The vehicle link's measured round trip, s (`None`: not measured yet).
     pub vehicle_rtt_s: Option<f64>,
     /// Latch the e-stop this tick.
@@ -201,6 +203,7 @@ impl Default for Inputs {
             arm_link_up: true,
             vehicle_link_up: true,
             arm_motor_fault: None,
+            vehicle_intrusion: None,
             vehicle_rtt_s: None,
             estop: false,
             reset: false,
@@ -365,6 +368,7 @@ impl Controller {
             sensor_missing: (inputs.vehicle_link_up && inputs.n_ranges < n)
                 .then_some(inputs.n_ranges),
             arm_motor_fault: inputs.arm_motor_fault,
+            vehicle_intrusion: inputs.vehicle_intrusion,
             drive: self.mode.drive,
             grip_mode: self.mode.grip,
             grip: inputs.grip,

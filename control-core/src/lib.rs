@@ -32,4 +32,7 @@ pub use controller::{
 };
 pub use gains::{Drive, Feedback, GainError, Gains, GripMode, Mapping, Mode, ObstacleLaw};
 pub use mapping::{MappingSigns, VehicleCommand};
-pub use supervisor::{ArmMotorFault, Input, MotorFault, Reason, ResetRefusal, State};
+pub use supervisor::{
+    ArmMotorFault, Input, MotorFault, Reason, ResetRefusal, State, VehicleIntrusion, VehicleTopic,
+    WriterGuid,
+};

@@ -125,6 +125,81 @@ impl std::fmt::Display for ArmMotorFault {
     }
 }
 
+/// A DDS writer's GUID: its participant's 12-byte prefix, then its 4-byte entity id.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct WriterGuid(pub [u8; 16]);
+
+impl std::fmt::Display for WriterGuid {
+    /// `prefix.entity` in hex, e.g. `0110a4e2b7c95d3f01000000.00001503`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for b in &self.0[..12] {
+            write!(f, "{b:02x}")?;
+        }
+        f.write_str(".")?;
+        for b in &self.0[12..] {
+            write!(f, "{b:02x}")?;
+        }
+        Ok(())
+    }
+}
+
+impl Serialize for WriterGuid {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+/// A topic of the ROS 2 vehicle link.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleTopic {
+    /// The IMU.
+    Imu,
+    /// The lidar's scans.
+    Scan,
+    /// Odometry.
+    Odom,
+    /// Range topic N.
+    Range(u8),
+    /// The drive commands the gateway publishes.
+    Drive,
+    /// The e-stop the gateway publishes.
+    Estop,
+}
+
+impl std::fmt::Display for VehicleTopic {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            VehicleTopic::Imu => f.write_str("IMU"),
+            VehicleTopic::Scan => f.write_str("scan"),
+            VehicleTopic::Odom => f.write_str("odometry"),
+            VehicleTopic::Range(i) => write!(f, "range {i}"),
+            VehicleTopic::Drive => f.write_str("drive"),
+            VehicleTopic::Estop => f.write_str("e-stop"),
+        }
+    }
+}
+
+/// Another writer on a topic of the car's that only the car (or, for the
+/// drive and e-stop topics, only the gateway) may write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct VehicleIntrusion {
+    /// Which topic.
+    pub topic: VehicleTopic,
+    /// The intruding writer.
+    pub writer: WriterGuid,
+}
+
+impl std::fmt::Display for VehicleIntrusion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "another writer on the car's {} topic: {}",
+            self.topic, self.writer
+        )
+    }
+}
+
 /// Why the supervisor is in its state.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -170,6 +245,11 @@ pub enum Reason {
         /// Which controller, and what.
         fault: ArmMotorFault,
     },
+    /// Someone else writes on a topic of the car's (the ROS 2 link).
+    VehicleIntrusion {
+        /// Which topic, and who.
+        intrusion: VehicleIntrusion,
+    },
     /// The e-stop was reset.
     ResetAccepted,
 }
@@ -194,6 +274,7 @@ impl std::fmt::Display for Reason {
                 write!(f, "range sensor {sensor} not reported by the car")
             }
             Reason::ArmMotorFault { fault } => write!(f, "arm motor fault: {fault}"),
+            Reason::VehicleIntrusion { intrusion } => write!(f, "{intrusion}"),
             Reason::ResetAccepted => write!(f, "e-stop reset"),
         }
     }
@@ -231,6 +312,11 @@ pub enum ResetRefusal {
         /// Which, and what.
         fault: ArmMotorFault,
     },
+    /// Someone else writes on a topic of the car's.
+    VehicleIntrusion {
+        /// Which topic, and who.
+        intrusion: VehicleIntrusion,
+    },
     /// An e-stop was requested in the same tick.
     EStopRequested,
 }
@@ -252,6 +338,7 @@ impl std::fmt::Display for ResetRefusal {
                 write!(f, "range sensor {sensor} is not reported by the car")
             }
             ResetRefusal::ArmMotorFault { fault } => write!(f, "an arm motor fault: {fault}"),
+            ResetRefusal::VehicleIntrusion { intrusion } => write!(f, "{intrusion}"),
             ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
         }
     }
@@ -276,6 +363,8 @@ pub struct Observation {
     pub sensor_missing: Option<usize>,
     /// A fault of the arm's motor controllers, if any.
     pub arm_motor_fault: Option<ArmMotorFault>,
+    /// Another writer on a topic of the car's, if any.
+    pub vehicle_intrusion: Option<VehicleIntrusion>,
     /// The drive mode.
     pub drive: Drive,
     /// The grip mode.
@@ -334,6 +423,8 @@ impl Supervisor {
             Some(ResetRefusal::SensorMissing { sensor })
         } else if let Some(fault) = o.arm_motor_fault {
             Some(ResetRefusal::ArmMotorFault { fault })
+        } else if let Some(intrusion) = o.vehicle_intrusion {
+            Some(ResetRefusal::VehicleIntrusion { intrusion })
         } else if !o.arm_link_up {
             Some(ResetRefusal::ArmLinkDown)
         } else if !o.vehicle_link_up {
@@ -397,6 +488,9 @@ impl Supervisor {
         }
         if let Some(fault) = o.arm_motor_fault {
             return (State::Fault, Reason::ArmMotorFault { fault });
+        }
+        if let Some(intrusion) = o.vehicle_intrusion {
+            return (State::Fault, Reason::VehicleIntrusion { intrusion });
         }
         if !o.arm_link_up {
             return (State::Fault, Reason::ArmLinkDown);

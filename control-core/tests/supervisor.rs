@@ -17,6 +17,7 @@ fn ok() -> Observation {
         arm_implausible: None,
         sensor_missing: None,
         arm_motor_fault: None,
+        vehicle_intrusion: None,
         drive: Drive::Full,
         grip_mode: GripMode::Sensor,
         grip: Some(true),
@@ -501,4 +502,36 @@ fn an_arm_motor_controller_fault_is_a_named_fault_and_refuses_reset() {
         ..ok()
     });
     assert_eq!(d.state, State::Disarmed);
+}
+
+#[test]
+fn another_writer_on_a_car_topic_is_a_named_fault_that_refuses_reset() {
+    use control_core::{VehicleIntrusion, VehicleTopic, WriterGuid};
+    let intrusion = VehicleIntrusion {
+        topic: VehicleTopic::Scan,
+        writer: WriterGuid([0xab; 16]),
+    };
+    let mut s = supervisor_in(State::Driving);
+    let d = s.step(&Observation {
+        vehicle_intrusion: Some(intrusion),
+        ..ok()
+    });
+    assert_eq!(d.state, State::Fault);
+    assert_eq!(d.reason, Reason::VehicleIntrusion { intrusion });
+    assert_eq!(
+        d.reason.to_string(),
+        "another writer on the car's scan topic: abababababababababababab.abababab"
+    );
+    // Latched and the intruder still there: the reset is refused, naming it.
+    let mut s = supervisor_in(State::EStopped);
+    let d = s.step(&Observation {
+        reset: true,
+        vehicle_intrusion: Some(intrusion),
+        ..ok()
+    });
+    assert_eq!(
+        d.reset,
+        Some(Err(ResetRefusal::VehicleIntrusion { intrusion }))
+    );
+    assert_eq!(d.state, State::EStopped);
 }

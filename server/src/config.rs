@@ -608,6 +608,14 @@ pub struct Ros2Config {
     pub qos: Ros2Qos,
     /// `sensor_msgs/CompressedImage` (JPEG) in, from the car's camera; `""` for none.
     pub camera_topic: String,
+    /// The car's DDS participant, as the 24 hex digits of its GUID prefix:
+    /// only its writers are accepted ("" : each topic accepts the first
+    /// writer it hears, and another one while it is live is a Fault).
+    pub car_participant: String,
+    /// Topics (of those above) on which more than one writer is expected:
+    /// every writer is accepted, each under a rate limit of its own, and none
+    /// is a Fault. Empty by default: a second writer anywhere is a Fault.
+    pub shared_topics: Vec<String>,
 }
 
 impl Default for Ros2Config {
@@ -634,7 +642,53 @@ impl Default for Ros2Config {
             other_max_hz: 200.0,
             qos: Ros2Qos::default(),
             camera_topic: "/camera/image_raw/compressed".into(),
+            car_participant: String::new(),
+            shared_topics: Vec::new(),
         }
+    }
+}
+
+impl Ros2Config {
+    /// [`Self::car_participant`] as bytes (`None` when empty or not 24 hex digits).
+    pub fn car_participant_prefix(&self) -> Option<[u8; 12]> {
+        let t = self.car_participant.trim();
+        if t.len() != 24 || !t.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return None;
+        }
+        let mut out = [0u8; 12];
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = u8::from_str_radix(&t[2 * i..2 * i + 2], 16).ok()?;
+        }
+        Some(out)
+    }
+
+    /// The link's topics of [`Self::shared_topics`].
+    pub fn shared(&self) -> Vec<control_core::VehicleTopic> {
+        use control_core::VehicleTopic as T;
+        let mut out = Vec::new();
+        for t in &self.shared_topics {
+            if *t == self.imu_topic {
+                out.push(T::Imu);
+            }
+            if *t == self.scan_topic {
+                out.push(T::Scan);
+            }
+            if *t == self.odom_topic {
+                out.push(T::Odom);
+            }
+            if *t == self.drive_topic {
+                out.push(T::Drive);
+            }
+            if *t == self.estop_topic {
+                out.push(T::Estop);
+            }
+            for (i, r) in self.range_topics.iter().enumerate() {
+                if t == r {
+                    out.push(T::Range(u8::try_from(i).unwrap_or(u8::MAX)));
+                }
+            }
+        }
+        out
     }
 }
 
@@ -1090,6 +1144,28 @@ impl Config {
                 "vehicle.ros2.sensor_timeout_ms",
                 "must be within [1, 10000]",
             ));
+        }
+        if !r.car_participant.is_empty() && r.car_participant_prefix().is_none() {
+            return Err(bad(
+                "vehicle.ros2.car_participant",
+                "the 24 hex digits of the car participant's GUID prefix, or empty",
+            ));
+        }
+        let ours = [
+            &r.drive_topic,
+            &r.estop_topic,
+            &r.imu_topic,
+            &r.scan_topic,
+            &r.odom_topic,
+            &r.camera_topic,
+        ];
+        for (i, t) in r.shared_topics.iter().enumerate() {
+            if t.is_empty() || !(ours.contains(&t) || r.range_topics.contains(t)) {
+                return Err(bad(
+                    &format!("vehicle.ros2.shared_topics[{i}]"),
+                    format!("{t:?} is not one of the link's topics"),
+                ));
+            }
         }
         check_range("vehicle.ros2.imu_max_hz", r.imu_max_hz, 1.0, 100_000.0)?;
         check_range("vehicle.ros2.scan_max_hz", r.scan_max_hz, 1.0, 10_000.0)?;

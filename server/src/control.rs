@@ -699,6 +699,7 @@ impl Ticker {
         let arm = self.lp.arm.health();
         inputs.arm_link_up = arm.up;
         inputs.arm_motor_fault = self.lp.arm.motor_fault();
+        inputs.vehicle_intrusion = self.lp.vehicle.intrusion();
         if let Some(c) = self.lp.vehicle.latest() {
             inputs.acc = c.acc;
             inputs.gyro = c.gyro;

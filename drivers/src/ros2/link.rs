@@ -19,7 +19,7 @@ use super::msgs::{AckermannDriveStamped, Bool, Imu, LaserScan, Odometry, Range, 
 use super::session::{Outgoing, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
 use crate::health::{LinkHealth, Received};
 use crate::slot::{Closing, lock};
-use control_core::VehicleCommand;
+use control_core::{VehicleCommand, VehicleIntrusion, WriterGuid};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions};
@@ -250,6 +250,10 @@ pub fn stamp_now() -> Time {
 struct Endpoints {
     // The node and context live as long as the thread: dropping them leaves the graph.
     _node: Node,
+    /// For discovery: who else writes the drive and e-stop topics.
+    ctx: Context,
+    /// Those topics' DDS names (`rt/drive`, …).
+    command_topics: [String; 2],
     drive: Publisher<AckermannDriveStamped>,
     estop: Publisher<Bool>,
     imu: Subscription<Imu>,
@@ -319,6 +323,8 @@ fn endpoints(cfg: &Ros2LinkConfig) -> Result<Endpoints, Ros2Error> {
         .collect::<Result<_, _>>()?;
     Ok(Endpoints {
         _node: node,
+        ctx: ctx.clone(),
+        command_topics: [dds_name(&t.drive), dds_name(&t.estop)],
         drive,
         estop,
         imu,
@@ -423,6 +429,11 @@ impl Ros2VehicleLink {
         lock(&self.shared.session).health(Instant::now())
     }
 
+    /// Another writer on a topic of the car's lately, if any.
+    pub fn intrusion(&self) -> Option<VehicleIntrusion> {
+        lock(&self.shared.session).intrusion(Instant::now())
+    }
+
     /// The last drive put on the wire: `(speed, steering_angle)`.
     pub fn last_sent(&self) -> Option<(f32, f32)> {
         lock(&self.shared.session)
@@ -442,16 +453,49 @@ impl Drop for Ros2VehicleLink {
     }
 }
 
+/// How often discovery is read for other writers on the drive and e-stop topics.
+const DISCOVERY_EVERY: Duration = Duration::from_millis(200);
+
+/// The DDS topic name of the ROS 2 topic `name` (`/drive` → `rt/drive`).
+fn dds_name(name: &str) -> String {
+    format!("rt/{}", name.trim_start_matches('/'))
+}
+
+/// Writers in discovery on each of `topics` that are not of this participant.
+fn foreign_writers(ctx: &Context, topics: &[String; 2]) -> [Vec<WriterGuid>; 2] {
+    use ros2_client::dds::rustdds::RTPSEntity as _;
+    let dp = ctx.domain_participant();
+    let own = dp.guid().to_bytes();
+    let mut out = [Vec::new(), Vec::new()];
+    for w in dp.discovered_writers() {
+        let guid = w.writer_proxy.remote_writer_guid.to_bytes();
+        if guid[..12] == own[..12] {
+            continue;
+        }
+        for (i, t) in topics.iter().enumerate() {
+            if w.publication_topic_data.topic_name == *t {
+                out[i].push(WriterGuid(guid));
+            }
+        }
+    }
+    out
+}
+
+/// The writer a sample came from: its publication GUID.
+pub fn writer_of(info: &ros2_client::MessageInfo) -> WriterGuid {
+    WriterGuid(info.publisher_gid().to_bytes16())
+}
+
 /// Take up to [`TAKE_PER_PASS`] messages from `sub`, handing each to `f`;
 /// undecodable ones are counted as malformed.
 fn drain<M: 'static + serde::de::DeserializeOwned>(
     sub: &Subscription<M>,
     s: &mut Ros2Session,
-    mut f: impl FnMut(&mut Ros2Session, &M),
+    mut f: impl FnMut(&mut Ros2Session, WriterGuid, &M),
 ) {
     for _ in 0..TAKE_PER_PASS {
         match sub.take() {
-            Ok(Some((m, _info))) => f(s, &m),
+            Ok(Some((m, info))) => f(s, writer_of(&info), &m),
             Ok(None) => break,
             Err(e) => {
                 tracing::debug!(error = %e, "ros2 take");
@@ -462,20 +506,29 @@ fn drain<M: 'static + serde::de::DeserializeOwned>(
 }
 
 fn run(e: &Endpoints, sh: &Shared) {
+    let mut next_discovery = Instant::now();
     loop {
         let now = Instant::now();
         let stopping = sh.closing.requested();
+        // Read without the session lock: discovery's own lock may be busy.
+        let command_writers = (now >= next_discovery).then(|| {
+            next_discovery = now + DISCOVERY_EVERY;
+            foreign_writers(&e.ctx, &e.command_topics)
+        });
         let (out, wake, closed) = {
             let mut s = lock(&sh.session);
+            if let Some([drive, estop]) = &command_writers {
+                s.handle_command_writers(now, drive, estop);
+            }
             if stopping {
                 s.close(now);
             }
-            drain(&e.imu, &mut s, |s, m| s.handle_imu(now, m));
+            drain(&e.imu, &mut s, |s, w, m| s.handle_imu(now, w, m));
             if let Some(sub) = &e.scan {
                 let observer = lock(&sh.scan_observer);
-                drain(sub, &mut s, |s, m| {
+                drain(sub, &mut s, |s, w, m| {
                     // A refused scan (malformed, foreign, a flood) is not recorded either.
-                    if s.handle_scan(now, m)
+                    if s.handle_scan(now, w, m)
                         && let Some(f) = observer.as_ref()
                     {
                         f(m);
@@ -483,10 +536,10 @@ fn run(e: &Endpoints, sh: &Shared) {
                 });
             }
             if let Some(sub) = &e.odom {
-                drain(sub, &mut s, |s, m| s.handle_odom(now, m));
+                drain(sub, &mut s, |s, w, m| s.handle_odom(now, w, m));
             }
             for (i, sub) in e.ranges.iter().enumerate() {
-                drain(sub, &mut s, |s, m| s.handle_range(now, i, m));
+                drain(sub, &mut s, |s, w, m| s.handle_range(now, i, w, m));
             }
             let out: Vec<Outgoing> = std::iter::from_fn(|| s.poll_transmit(now)).collect();
             (out, s.poll_timeout(now), s.is_closed())

@@ -22,8 +22,8 @@ use super::msgs::{
 };
 use crate::health::{HealthTracker, LinkHealth};
 use crate::vehicle::{MAX_ACCEL, MAX_GYRO, MAX_SPEED};
-use control_core::VehicleCommand;
 use control_core::params::MAX_SENSORS;
+use control_core::{VehicleCommand, VehicleIntrusion, VehicleTopic, WriterGuid};
 use std::time::{Duration, Instant};
 
 /// How many zero drive messages [`Ros2Session::close`] sends.
@@ -84,6 +84,12 @@ pub struct Ros2SessionConfig {
     /// What the accelerometer reads at rest, m/s² (`vehicle.accel_at_rest`):
     /// a still IMU whose gravity is far from its norm is refused.
     pub accel_at_rest: [f64; 3],
+    /// Only writers of this participant (its 12-byte GUID prefix) are
+    /// accepted, when set; otherwise each topic accepts the first writer it hears.
+    pub car_participant: Option<[u8; 12]>,
+    /// Topics on which other writers are allowed: every writer accepted,
+    /// each rate-limited on its own, none a Fault.
+    pub shared_topics: Vec<VehicleTopic>,
 }
 
 impl Default for Ros2SessionConfig {
@@ -114,6 +120,8 @@ impl Default for Ros2SessionConfig {
             scan_max_hz: 50.0,
             other_max_hz: 200.0,
             accel_at_rest: [0.0, 0.0, control_core::params::G],
+            car_participant: None,
+            shared_topics: Vec::new(),
         }
     }
 }
@@ -199,6 +207,104 @@ impl RateLimit {
     }
 }
 
+/// An intruder is reported this long after its last sample or sighting.
+pub const INTRUDER_HOLD: Duration = Duration::from_secs(2);
+/// Most writers a shared topic keeps rate limits for.
+const MAX_SHARED_WRITERS: usize = 8;
+/// While the e-stop is latched, `Bool(true)` is repeated this often, so no
+/// forged `Bool(false)` stands for longer.
+pub const ESTOP_REPEAT_LATCHED: Duration = Duration::from_millis(50);
+/// While it is not, the state is repeated this often.
+pub const ESTOP_REPEAT_CLEAR: Duration = Duration::from_millis(500);
+
+/// Who may write a topic the gateway reads: one writer (pinned to the car's
+/// participant when configured, else the first heard), rate-limited; a
+/// sample from anyone else while it is live is refused and makes an
+/// intruder. A writer silent for `takeover_after` may be replaced (a
+/// restarted car node has a new GUID). On a shared topic every writer is
+/// accepted with a limit of its own.
+#[derive(Clone, Debug)]
+struct WriterGate {
+    topic: VehicleTopic,
+    max_hz: f64,
+    accepted: Option<(WriterGuid, Instant)>,
+    rate: RateLimit,
+    intruder: Option<(WriterGuid, Instant)>,
+    shared: Option<Vec<(WriterGuid, RateLimit)>>,
+}
+
+impl WriterGate {
+    fn new(topic: VehicleTopic, max_hz: f64, shared: bool) -> Self {
+        Self {
+            topic,
+            max_hz,
+            accepted: None,
+            rate: RateLimit::new(max_hz),
+            intruder: None,
+            shared: shared.then(Vec::new),
+        }
+    }
+
+    fn admit(
+        &mut self,
+        now: Instant,
+        writer: WriterGuid,
+        pin: Option<[u8; 12]>,
+        takeover_after: Duration,
+    ) -> Result<(), Refusal> {
+        if pin.is_some_and(|p| writer.0[..12] != p) {
+            self.intruder = Some((writer, now));
+            return Err(Refusal::Foreign);
+        }
+        if let Some(writers) = &mut self.shared {
+            let i = match writers.iter().position(|(w, _)| *w == writer) {
+                Some(i) => i,
+                None if writers.len() < MAX_SHARED_WRITERS => {
+                    writers.push((writer, RateLimit::new(self.max_hz)));
+                    writers.len() - 1
+                }
+                None => return Err(Refusal::Flooded),
+            };
+            return if writers[i].1.admit(now) {
+                Ok(())
+            } else {
+                Err(Refusal::Flooded)
+            };
+        }
+        match self.accepted {
+            Some((w, _)) if w == writer => {}
+            Some((w, last)) if now.saturating_duration_since(last) < takeover_after => {
+                let _ = w;
+                self.intruder = Some((writer, now));
+                return Err(Refusal::Foreign);
+            }
+            previous => {
+                if let Some((old, _)) = previous {
+                    tracing::warn!(topic = %self.topic, %old, new = %writer, "the car's writer changed (the old one fell silent)");
+                } else {
+                    tracing::info!(topic = %self.topic, %writer, "accepted the car's writer");
+                }
+                self.rate = RateLimit::new(self.max_hz);
+            }
+        }
+        self.accepted = Some((writer, now));
+        if self.rate.admit(now) {
+            Ok(())
+        } else {
+            Err(Refusal::Flooded)
+        }
+    }
+
+    fn intrusion(&self, now: Instant) -> Option<VehicleIntrusion> {
+        self.intruder
+            .filter(|(_, at)| now.saturating_duration_since(*at) < INTRUDER_HOLD)
+            .map(|(writer, _)| VehicleIntrusion {
+                topic: self.topic,
+                writer,
+            })
+    }
+}
+
 /// Accelerometer and gyro of one IMU message.
 type ImuValues = ([f64; 3], [f64; 3]);
 
@@ -213,10 +319,14 @@ pub struct Ros2Session {
     ranges: Vec<Option<(f64, Instant)>>,
     scan: Option<(Scan, Instant)>,
     odom: Option<(f64, Instant)>,
-    imu_rate: RateLimit,
-    scan_rate: RateLimit,
-    odom_rate: RateLimit,
-    range_rates: Vec<RateLimit>,
+    imu_gate: WriterGate,
+    scan_gate: WriterGate,
+    odom_gate: WriterGate,
+    range_gates: Vec<WriterGate>,
+    /// Writers other than the gateway seen in discovery on its drive and
+    /// e-stop topics, and when.
+    command_intruder: Option<(VehicleIntrusion, Instant)>,
+    next_estop_repeat: Instant,
     wanted: Option<(VehicleCommand, bool, Instant)>,
     next_drive: Instant,
     estop_due: bool,
@@ -268,6 +378,19 @@ impl Ros2Session {
         let mut tracker = HealthTracker::new(cfg.silence_timeout);
         // DDS has no connection: the link is "connected" once its entities exist.
         tracker.set_connected(true);
+        let gate =
+            |t: VehicleTopic, hz: f64| WriterGate::new(t, hz, cfg.shared_topics.contains(&t));
+        let imu_gate = gate(VehicleTopic::Imu, cfg.imu_max_hz);
+        let scan_gate = gate(VehicleTopic::Scan, cfg.scan_max_hz);
+        let odom_gate = gate(VehicleTopic::Odom, cfg.other_max_hz);
+        let range_gates = (0..n_range_topics)
+            .map(|i| {
+                gate(
+                    VehicleTopic::Range(u8::try_from(i).unwrap_or(u8::MAX)),
+                    cfg.other_max_hz,
+                )
+            })
+            .collect();
         Self {
             command_period: Duration::from_secs_f64(1.0 / cfg.command_rate_hz.clamp(0.1, 10_000.0)),
             tracker,
@@ -275,10 +398,12 @@ impl Ros2Session {
             ranges: vec![None; n_range_topics],
             scan: None,
             odom: None,
-            imu_rate: RateLimit::new(cfg.imu_max_hz),
-            scan_rate: RateLimit::new(cfg.scan_max_hz),
-            odom_rate: RateLimit::new(cfg.other_max_hz),
-            range_rates: vec![RateLimit::new(cfg.other_max_hz); n_range_topics],
+            imu_gate,
+            scan_gate,
+            odom_gate,
+            range_gates,
+            command_intruder: None,
+            next_estop_repeat: now,
             cfg,
             wanted: None,
             next_drive: now,
@@ -293,6 +418,47 @@ impl Ros2Session {
     /// The configuration it runs with.
     pub fn config(&self) -> &Ros2SessionConfig {
         &self.cfg
+    }
+
+    /// How long a topic's writer must be silent before another may take its place.
+    fn takeover_after(&self) -> Duration {
+        self.cfg.silence_timeout.max(self.cfg.sensor_timeout)
+    }
+
+    /// Another writer on a topic of the car's lately, if any: the first of
+    /// the read topics, then the drive and e-stop topics.
+    pub fn intrusion(&self, now: Instant) -> Option<VehicleIntrusion> {
+        std::iter::once(&self.imu_gate)
+            .chain(std::iter::once(&self.scan_gate))
+            .chain(std::iter::once(&self.odom_gate))
+            .chain(self.range_gates.iter())
+            .find_map(|g| g.intrusion(now))
+            .or_else(|| {
+                self.command_intruder
+                    .filter(|(_, at)| now.saturating_duration_since(*at) < INTRUDER_HOLD)
+                    .map(|(i, _)| i)
+            })
+    }
+
+    /// What discovery shows at `now` of the writers on the drive and e-stop
+    /// topics besides the gateway's own: any one is an intruder (unless the
+    /// topic is shared), reported while it stays and [`INTRUDER_HOLD`] after.
+    pub fn handle_command_writers(
+        &mut self,
+        now: Instant,
+        drive: &[WriterGuid],
+        estop: &[WriterGuid],
+    ) {
+        let found = [(VehicleTopic::Drive, drive), (VehicleTopic::Estop, estop)]
+            .into_iter()
+            .filter(|(t, _)| !self.cfg.shared_topics.contains(t))
+            .find_map(|(topic, ws)| ws.first().map(|&writer| VehicleIntrusion { topic, writer }));
+        if let Some(i) = found {
+            if self.command_intruder.is_none_or(|(was, _)| was != i) {
+                tracing::warn!(topic = %i.topic, writer = %i.writer, "another writer on a command topic of the car's");
+            }
+            self.command_intruder = Some((i, now));
+        }
     }
 
     fn count(&mut self, r: Refusal) {
@@ -311,13 +477,15 @@ impl Ros2Session {
         }
     }
 
-    /// Take in an IMU message that arrived at `now`.
-    pub fn handle_imu(&mut self, now: Instant, m: &Imu) {
-        let r = self.accept_imu(now, m);
+    /// Take in an IMU message from `writer` that arrived at `now`.
+    pub fn handle_imu(&mut self, now: Instant, writer: WriterGuid, m: &Imu) {
+        let r = self.accept_imu(now, writer, m);
         self.settle(r);
     }
 
-    fn accept_imu(&mut self, now: Instant, m: &Imu) -> Result<(), Refusal> {
+    fn accept_imu(&mut self, now: Instant, writer: WriterGuid, m: &Imu) -> Result<(), Refusal> {
+        let (pin, takeover) = (self.cfg.car_participant, self.takeover_after());
+        self.imu_gate.admit(now, writer, pin, takeover)?;
         if !frame_ok(&self.cfg.imu_frame_id, &m.header.frame_id) {
             return Err(Refusal::Foreign);
         }
@@ -342,23 +510,27 @@ impl Ros2Session {
             }
             return Err(Refusal::Implausible);
         }
-        if !self.imu_rate.admit(now) {
-            return Err(Refusal::Flooded);
-        }
         self.imu = Some(((acc, gyro), now));
         self.tracker.on_frame(now);
         Ok(())
     }
 
-    /// Take in a scan that arrived at `now`; whether it was accepted.
-    pub fn handle_scan(&mut self, now: Instant, m: &LaserScan) -> bool {
-        let r = self.accept_scan(now, m);
+    /// Take in a scan from `writer` that arrived at `now`; whether it was accepted.
+    pub fn handle_scan(&mut self, now: Instant, writer: WriterGuid, m: &LaserScan) -> bool {
+        let r = self.accept_scan(now, writer, m);
         let accepted = r.is_ok();
         self.settle(r);
         accepted
     }
 
-    fn accept_scan(&mut self, now: Instant, m: &LaserScan) -> Result<(), Refusal> {
+    fn accept_scan(
+        &mut self,
+        now: Instant,
+        writer: WriterGuid,
+        m: &LaserScan,
+    ) -> Result<(), Refusal> {
+        let (pin, takeover) = (self.cfg.car_participant, self.takeover_after());
+        self.scan_gate.admit(now, writer, pin, takeover)?;
         if !frame_ok(&self.cfg.scan_frame_id, &m.header.frame_id) {
             return Err(Refusal::Foreign);
         }
@@ -386,9 +558,6 @@ impl Ros2Session {
         if (expected - n as f64).abs() > 1.5 {
             return Err(Refusal::Malformed);
         }
-        if !self.scan_rate.admit(now) {
-            return Err(Refusal::Flooded);
-        }
         // NaN and ±inf are "no return" (REP 117), as is anything out of limits.
         let points = m
             .ranges
@@ -407,13 +576,20 @@ impl Ros2Session {
         Ok(())
     }
 
-    /// Take in an odometry message that arrived at `now`.
-    pub fn handle_odom(&mut self, now: Instant, m: &Odometry) {
-        let r = self.accept_odom(now, m);
+    /// Take in an odometry message from `writer` that arrived at `now`.
+    pub fn handle_odom(&mut self, now: Instant, writer: WriterGuid, m: &Odometry) {
+        let r = self.accept_odom(now, writer, m);
         self.settle(r);
     }
 
-    fn accept_odom(&mut self, now: Instant, m: &Odometry) -> Result<(), Refusal> {
+    fn accept_odom(
+        &mut self,
+        now: Instant,
+        writer: WriterGuid,
+        m: &Odometry,
+    ) -> Result<(), Refusal> {
+        let (pin, takeover) = (self.cfg.car_participant, self.takeover_after());
+        self.odom_gate.admit(now, writer, pin, takeover)?;
         if !frame_ok(&self.cfg.odom_child_frame_id, &m.child_frame_id) {
             return Err(Refusal::Foreign);
         }
@@ -421,20 +597,28 @@ impl Ros2Session {
         if !v.is_finite() || v.abs() > MAX_WHEEL_SPEED {
             return Err(Refusal::Implausible);
         }
-        if !self.odom_rate.admit(now) {
-            return Err(Refusal::Flooded);
-        }
         self.odom = Some((v, now));
         Ok(())
     }
 
-    /// Take in a message of range topic `i` that arrived at `now`.
-    pub fn handle_range(&mut self, now: Instant, i: usize, m: &Range) {
-        let r = self.accept_range(now, i, m);
+    /// Take in a message from `writer` of range topic `i` that arrived at `now`.
+    pub fn handle_range(&mut self, now: Instant, i: usize, writer: WriterGuid, m: &Range) {
+        let r = self.accept_range(now, i, writer, m);
         self.settle(r);
     }
 
-    fn accept_range(&mut self, now: Instant, i: usize, m: &Range) -> Result<(), Refusal> {
+    fn accept_range(
+        &mut self,
+        now: Instant,
+        i: usize,
+        writer: WriterGuid,
+        m: &Range,
+    ) -> Result<(), Refusal> {
+        let (pin, takeover) = (self.cfg.car_participant, self.takeover_after());
+        self.range_gates
+            .get_mut(i)
+            .ok_or(Refusal::Foreign)?
+            .admit(now, writer, pin, takeover)?;
         let want = self.cfg.range_frame_ids.get(i).ok_or(Refusal::Foreign)?;
         if !frame_ok(want, &m.header.frame_id) {
             return Err(Refusal::Foreign);
@@ -450,9 +634,6 @@ impl Ros2Session {
             r if r < 0.0 => return Err(Refusal::Implausible),
             r => f64::from(r.min(m.max_range)),
         };
-        if !self.range_rates[i].admit(now) {
-            return Err(Refusal::Flooded);
-        }
         self.ranges[i] = Some((d, now));
         Ok(())
     }
@@ -585,6 +766,7 @@ impl Ros2Session {
             let e = self.estopped();
             if self.estop_sent != Some(e) {
                 self.estop_sent = Some(e);
+                self.next_estop_repeat = now + Self::estop_repeat(e);
                 // An e-stop drives zero now, not at the next period.
                 if e {
                     self.next_drive = now;
@@ -592,6 +774,15 @@ impl Ros2Session {
                 return Some(Outgoing::Estop(Bool { data: e }));
             }
             self.estop_due = false;
+        }
+        // Said again and again: anyone on the domain can publish a
+        // Bool(false), and it must not stand for long.
+        let done = matches!(self.closing, Some((0, _)));
+        if now >= self.next_estop_repeat && self.estop_sent.is_some() && !done {
+            let e = self.estopped();
+            self.estop_sent = Some(e);
+            self.next_estop_repeat = now + Self::estop_repeat(e);
+            return Some(Outgoing::Estop(Bool { data: e }));
         }
         if let Some((left, at)) = self.closing {
             if left == 0 || now < at {
@@ -616,6 +807,14 @@ impl Ros2Session {
         Some(self.drive_msg(d))
     }
 
+    fn estop_repeat(latched: bool) -> Duration {
+        if latched {
+            ESTOP_REPEAT_LATCHED
+        } else {
+            ESTOP_REPEAT_CLEAR
+        }
+    }
+
     /// When `poll_transmit` has something next (`None` once closed).
     pub fn poll_timeout(&self, now: Instant) -> Option<Instant> {
         if self.estop_due {
@@ -623,8 +822,8 @@ impl Ros2Session {
         }
         match self.closing {
             Some((0, _)) => None,
-            Some((_, at)) => Some(at),
-            None => Some(self.next_drive),
+            Some((_, at)) => Some(at.min(self.next_estop_repeat)),
+            None => Some(self.next_drive.min(self.next_estop_repeat)),
         }
     }
 }
@@ -633,6 +832,11 @@ impl Ros2Session {
 mod tests {
     use super::super::msgs::{Twist, TwistWithCovariance, Vector3};
     use super::*;
+
+    /// The car's writer (one GUID for every topic: the tests do not tell them apart).
+    const CAR: WriterGuid = WriterGuid([1; 16]);
+    /// Someone else on the domain.
+    const OTHER: WriterGuid = WriterGuid([9; 16]);
 
     fn imu(acc: [f64; 3]) -> Imu {
         Imu {
@@ -663,11 +867,149 @@ mod tests {
     }
 
     #[test]
+    fn a_second_writer_is_refused_named_and_cannot_flood_the_car_out() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        let ms = Duration::from_millis;
+        // The car's scan: a wall 1 m ahead.
+        assert!(s.handle_scan(t0, CAR, &scan(360, 1.0)));
+        assert_eq!(s.intrusion(t0), None);
+        // Another participant floods "clear road" at 10 kHz for 1 s, the car
+        // keeping its 10 Hz: every foreign scan refused, every one of the car's taken.
+        let mut car_taken = 0;
+        for i in 1..=10_000u64 {
+            let t = t0 + Duration::from_micros(100 * i);
+            assert!(!s.handle_scan(t, OTHER, &scan(360, f32::INFINITY)));
+            if i % 1000 == 0 {
+                car_taken += u32::from(s.handle_scan(t, CAR, &scan(360, 1.0)));
+            }
+        }
+        assert_eq!(car_taken, 10, "the flood pushed the car's scans out");
+        let t1 = t0 + ms(1000);
+        s.handle_imu(t1, CAR, &imu([0.0, 0.0, 9.81]));
+        let (r, _) = s.latest(t1).expect("reading");
+        assert!(
+            (r.ranges[0] - 1.0).abs() < 1e-6,
+            "front reads {}",
+            r.ranges[0]
+        );
+        assert_eq!(s.health(t1).foreign, 10_000);
+        assert_eq!(
+            s.intrusion(t1),
+            Some(VehicleIntrusion {
+                topic: VehicleTopic::Scan,
+                writer: OTHER
+            })
+        );
+        // Reported while it lasts, and for INTRUDER_HOLD after.
+        assert!(s.intrusion(t1 + INTRUDER_HOLD - ms(1)).is_some());
+        assert_eq!(s.intrusion(t1 + INTRUDER_HOLD), None);
+    }
+
+    #[test]
+    fn a_restarted_car_node_may_take_over_once_the_old_writer_is_silent() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        let ms = Duration::from_millis;
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 9.81]));
+        // While the old one is live a new one is an intruder ...
+        s.handle_imu(t0 + ms(10), OTHER, &imu([0.0, 0.0, 9.81]));
+        assert!(s.intrusion(t0 + ms(10)).is_some());
+        // ... once it has been silent past the link timeout, the new node is the car.
+        let t1 = t0 + ms(400);
+        s.handle_imu(t1, OTHER, &imu([0.0, 0.0, 9.81]));
+        assert!(s.health(t1).up);
+        s.handle_imu(t1 + ms(1), CAR, &imu([0.0, 0.0, 9.81]));
+        assert_eq!(
+            s.intrusion(t1 + ms(1)).map(|i| i.writer),
+            Some(CAR),
+            "the old node is now the intruder"
+        );
+    }
+
+    #[test]
+    fn a_pinned_car_participant_admits_nobody_else_and_shared_topics_admit_all() {
+        let t0 = Instant::now();
+        let cfg = Ros2SessionConfig {
+            car_participant: Some([1; 12]),
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        // Even first, a writer of another participant is refused.
+        s.handle_imu(t0, OTHER, &imu([0.0, 0.0, 9.81]));
+        assert!(!s.health(t0).up);
+        assert_eq!(s.intrusion(t0).map(|i| i.writer), Some(OTHER));
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 9.81]));
+        assert!(s.health(t0).up);
+
+        let cfg = Ros2SessionConfig {
+            shared_topics: vec![VehicleTopic::Scan],
+            scan_max_hz: 10.0,
+            ..Ros2SessionConfig::default()
+        };
+        let mut s = Ros2Session::new(cfg, t0);
+        // Each writer has a bucket of its own: one flooding takes nothing from the other.
+        let mut taken = [0, 0];
+        for i in 0..100u64 {
+            let t = t0 + Duration::from_millis(i);
+            taken[0] += u32::from(s.handle_scan(t, OTHER, &scan(360, 1.0)));
+            if i % 50 == 0 {
+                taken[1] += u32::from(s.handle_scan(t, CAR, &scan(360, 1.0)));
+            }
+        }
+        assert_eq!(taken[1], 2, "{taken:?}");
+        assert!(taken[0] <= 3, "{taken:?}");
+        assert_eq!(s.intrusion(t0 + Duration::from_millis(100)), None);
+    }
+
+    #[test]
+    fn another_writer_on_the_drive_or_estop_topic_is_an_intruder() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        s.handle_command_writers(t0, &[], &[]);
+        assert_eq!(s.intrusion(t0), None);
+        s.handle_command_writers(t0, &[], &[OTHER]);
+        assert_eq!(
+            s.intrusion(t0),
+            Some(VehicleIntrusion {
+                topic: VehicleTopic::Estop,
+                writer: OTHER
+            })
+        );
+        s.handle_command_writers(t0 + INTRUDER_HOLD, &[], &[]);
+        assert_eq!(s.intrusion(t0 + INTRUDER_HOLD), None);
+    }
+
+    #[test]
+    fn the_estop_state_is_repeated_fast_while_latched_and_slowly_while_clear() {
+        let t0 = Instant::now();
+        let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+        let count = |s: &mut Ros2Session, from: Instant, secs: u64, want: bool| {
+            let mut n = 0;
+            for i in 0..secs * 1000 {
+                let t = from + Duration::from_millis(i);
+                s.set_command(t, VehicleCommand::ZERO, want);
+                for o in std::iter::from_fn(|| s.poll_transmit(t)) {
+                    if let Outgoing::Estop(b) = o {
+                        assert_eq!(b.data, want);
+                        n += 1;
+                    }
+                }
+            }
+            n
+        };
+        let clear = count(&mut s, t0, 2, false);
+        assert!((2..=20).contains(&clear), "{clear} in 2 s clear");
+        let latched = count(&mut s, t0 + Duration::from_secs(2), 2, true);
+        assert!(latched >= 20 * 2 - 1, "{latched} in 2 s latched");
+    }
+
+    #[test]
     fn imu_keeps_the_link_up_until_it_goes_silent() {
         let t0 = Instant::now();
         let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
         assert!(!s.health(t0).up);
-        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 9.81]));
         assert!(s.health(t0).up);
         let (r, _) = s.latest(t0).expect("reading");
         assert_eq!(r.acc, [0.0, 0.0, 9.81]);
@@ -691,12 +1033,12 @@ mod tests {
         let mut foreign = good.clone();
         foreign.header.frame_id = "camera".into();
         for m in [&nan, &absurd, &foreign] {
-            s.handle_imu(t0, m);
+            s.handle_imu(t0, CAR, m);
         }
         let h = s.health(t0);
         assert_eq!((h.implausible, h.foreign, h.frames), (2, 1, 0));
         assert!(s.latest(t0).is_none(), "nothing refused is acted on");
-        s.handle_imu(t0, &good);
+        s.handle_imu(t0, CAR, &good);
         assert_eq!(s.health(t0).frames, 1);
     }
 
@@ -704,14 +1046,14 @@ mod tests {
     fn an_imu_publishing_g_is_not_taken_as_m_s2() {
         let t0 = Instant::now();
         let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
-        s.handle_imu(t0, &imu([0.0, 0.0, 1.0]));
-        s.handle_imu(t0, &imu([0.01, -0.02, 0.98]));
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 1.0]));
+        s.handle_imu(t0, CAR, &imu([0.01, -0.02, 0.98]));
         let h = s.health(t0);
         assert_eq!((h.implausible, h.frames, h.up), (2, 0, false));
         // Turning hard is not "at rest": only a still IMU is checked.
         let mut turning = imu([0.0, 0.0, 1.0]);
         turning.angular_velocity.z = 1.0;
-        s.handle_imu(t0, &turning);
+        s.handle_imu(t0, CAR, &turning);
         assert_eq!(s.health(t0).frames, 1);
     }
 
@@ -725,7 +1067,7 @@ mod tests {
         let mut s = Ros2Session::new(cfg, t0);
         // One second at 1 kHz: ten times the limit.
         for i in 0..1000 {
-            s.handle_imu(t0 + Duration::from_millis(i), &imu([0.0, 0.0, 9.81]));
+            s.handle_imu(t0 + Duration::from_millis(i), CAR, &imu([0.0, 0.0, 9.81]));
         }
         let h = s.health(t0 + Duration::from_millis(1000));
         assert!((100..=112).contains(&h.frames), "{h:?}");
@@ -745,11 +1087,11 @@ mod tests {
         let mut nan = scan(360, 2.0);
         nan.range_max = f32::NAN;
         for m in [&short, &negative, &intens, &nan] {
-            assert!(!s.handle_scan(t0, m), "a bad scan accepted");
+            assert!(!s.handle_scan(t0, CAR, m), "a bad scan accepted");
         }
         assert_eq!(s.health(t0).malformed, 4);
         assert!(s.scan(t0).is_none());
-        s.handle_scan(t0, &scan(360, 2.0));
+        s.handle_scan(t0, CAR, &scan(360, 2.0));
         assert_eq!(s.scan(t0).map(|s| s.points.len()), Some(360));
     }
 
@@ -761,7 +1103,7 @@ mod tests {
             ..Ros2SessionConfig::default()
         };
         let mut s = Ros2Session::new(cfg, t0);
-        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 9.81]));
         let mut m = scan(360, 5.0);
         // A wall 0.8 m ahead, seen by the beams around bearing 0 (index 180).
         for r in &mut m.ranges[175..186] {
@@ -769,10 +1111,11 @@ mod tests {
         }
         // Something at 0.3 m at 40° left: outside the front sector (±15°).
         m.ranges[220] = 0.3;
-        s.handle_scan(t0, &m);
+        s.handle_scan(t0, CAR, &m);
         s.handle_range(
             t0,
             0,
+            CAR,
             &Range {
                 min_range: 0.02,
                 max_range: 4.0,
@@ -789,7 +1132,7 @@ mod tests {
         assert!((r.ranges[1] - 5.0).abs() < 1e-6);
         // The lidar goes silent; the sonar alone is still fresh for sensor 0.
         let later = t0 + Duration::from_millis(301);
-        s.handle_imu(later, &imu([0.0, 0.0, 9.81]));
+        s.handle_imu(later, CAR, &imu([0.0, 0.0, 9.81]));
         let (r, _) = s.latest(later).expect("reading");
         assert_eq!(r.n_ranges, 0, "sonar 0 stale too: nothing is clear");
     }
@@ -802,7 +1145,7 @@ mod tests {
             ..Ros2SessionConfig::default()
         };
         let mut s = Ros2Session::new(cfg, t0);
-        s.handle_imu(t0, &imu([0.0, 0.0, 9.81]));
+        s.handle_imu(t0, CAR, &imu([0.0, 0.0, 9.81]));
         let odom = Odometry {
             twist: TwistWithCovariance {
                 twist: Twist {
@@ -816,7 +1159,7 @@ mod tests {
             },
             ..Odometry::default()
         };
-        s.handle_odom(t0, &odom);
+        s.handle_odom(t0, CAR, &odom);
         assert_eq!(s.latest(t0).and_then(|(r, _)| r.wheel_speed), Some(0.7));
         let later = t0 + Duration::from_millis(301);
         assert_eq!(s.latest(later).and_then(|(r, _)| r.wheel_speed), None);

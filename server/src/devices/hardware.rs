@@ -169,6 +169,9 @@ impl VehicleLink for Ros2Car {
     fn send(&mut self, cmd: VehicleCommand, estop: bool) {
         self.0.send(cmd, estop);
     }
+    fn intrusion(&mut self) -> Option<control_core::VehicleIntrusion> {
+        self.0.intrusion()
+    }
 }
 
 /// The ROS 2 adapter's settings from `[vehicle]` and `[vehicle.ros2]`.
@@ -231,6 +234,8 @@ pub fn ros2_config(config: &Config) -> drivers::ros2::link::Ros2LinkConfig {
             scan_max_hz: r.scan_max_hz,
             other_max_hz: r.other_max_hz,
             accel_at_rest: v.accel_at_rest,
+            car_participant: r.car_participant_prefix(),
+            shared_topics: r.shared(),
         },
     }
 }

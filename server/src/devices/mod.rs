@@ -122,6 +122,10 @@ pub trait VehicleLink: Send {
     fn health(&mut self) -> LinkHealth;
     /// Hand over the command, flagged as an e-stop when latched; never blocks.
     fn send(&mut self, cmd: VehicleCommand, estop: bool);
+    /// Another writer on a topic of the car's (the ROS 2 link); `None` on links that cannot have one.
+    fn intrusion(&mut self) -> Option<control_core::VehicleIntrusion> {
+        None
+    }
 }
 
 /// Sends the zero command to the car and zero duty to the arm from any thread
