@@ -43,6 +43,8 @@ pub struct LinkHealth {
     pub implausible: u64,
     /// Messages beyond a topic's rate limit (a flood).
     pub flooded: u64,
+    /// Samples whose own timestamp does not advance past the last accepted one (the arm).
+    pub clock: u64,
     /// Frames the peer sent that never arrived (gaps in the sequence numbers).
     pub lost: u64,
     /// Time since the last valid frame, `None` before the first.
@@ -55,6 +57,8 @@ pub struct LinkHealth {
     pub send_errors: u64,
     /// The peer answered the handshake with another protocol version.
     pub version_mismatch: bool,
+    /// The peer's clock has stopped advancing: its samples are being refused (the arm).
+    pub clock_stalled: bool,
     /// The network's round trip, where the link measures one (the vehicle link).
     pub rtt: Option<Duration>,
 }
@@ -72,6 +76,7 @@ impl LinkHealth {
             + self.unauthenticated
             + self.implausible
             + self.flooded
+            + self.clock
     }
 }
 

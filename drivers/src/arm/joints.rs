@@ -2,7 +2,8 @@
 //!
 //! ```text
 //!  q_i  = offset_i + counts_i · 2π / (counts_per_rev_i · gear_i)
-//!  q̇_i  = low-pass( (q_i[k] − q_i[k−1]) / (t[k] − t[k−1]) )   t from the firmware clock
+//!  q̇_i  = low-pass( (q_i[k] − q_i[k−1]) / (t[k] − t[k−1]) )   t from the firmware clock;
+//!         a t that does not advance gives no rate (the session refuses such samples)
 //!  grip = raw ≥ held_above → held, raw ≤ released_below → released, else unchanged;
 //!         None when the firmware reports the sensor absent (or a raw value > 1023)
 //! ```
@@ -108,14 +109,23 @@ impl JointDecoder {
     }
 
     /// Decode the next sample.
+    ///
+    /// A sample whose time does not advance past the previous one's (the
+    /// same `time_us`, or an earlier one) gives no rate: the old rate and the
+    /// old reference are kept. [`super::session::ArmSession`] refuses such
+    /// samples before they get here; this keeps other callers safe too.
     pub fn update(&mut self, s: &Sample) -> JointState {
         let q = self.angles(s.counts);
+        let mut advanced = self.last.is_none();
         match self.last {
             None => self.qd = [0.0; 3],
             Some((t_prev, q_prev)) => {
-                // Wrapping difference: the µs clock wraps every ~71 min.
-                let dt = f64::from(s.time_us.wrapping_sub(t_prev)) * 1e-6;
-                if dt > 0.0 {
+                // Wrapping difference: the µs clock wraps every ~71 min; more
+                // than half the u32 range ahead is a time that went back.
+                let ahead = s.time_us.wrapping_sub(t_prev);
+                if ahead != 0 && ahead < 1 << 31 {
+                    advanced = true;
+                    let dt = f64::from(ahead) * 1e-6;
                     self.time += dt;
                     let raw: [f64; 3] = std::array::from_fn(|i| (q[i] - q_prev[i]) / dt);
                     if dt > self.config.max_gap {
@@ -131,8 +141,7 @@ impl JointDecoder {
                 }
             }
         }
-        // A repeated timestamp (dt = 0) keeps the old rate and the old reference.
-        if self.last.is_none_or(|(t, _)| t != s.time_us) {
+        if advanced {
             self.last = Some((s.time_us, q));
         }
         JointState {
@@ -208,6 +217,22 @@ mod tests {
         d.update(&sample(1000, [0; 3], 0, 0));
         let s = d.update(&sample(1000, [5, 5, 5], 0, 0));
         assert!(s.qd.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_time_that_does_not_advance_gives_no_rate_and_keeps_the_reference() {
+        let mut d = JointDecoder::new(JointConfig::default());
+        d.update(&sample(10_000, [0; 3], 0, 0));
+        let before = d.update(&sample(11_000, [0, 0, 10], 0, 0));
+        // The same time, then one 5 ms earlier: the rate stays, time does not move.
+        for t in [11_000, 6_000] {
+            let s = d.update(&sample(t, [0, 0, 5000], 0, 0));
+            assert_eq!((s.qd, s.time), (before.qd, before.time), "{t}");
+        }
+        // The next honest sample is measured from the last one that advanced.
+        let s = d.update(&sample(12_000, [0, 0, 20], 0, 0));
+        assert!((s.time - 0.002).abs() < 1e-12);
+        assert!(s.qd[2] > before.qd[2] && s.qd[2] < 10.0, "{s:?}");
     }
 
     #[test]

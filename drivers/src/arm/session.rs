@@ -5,8 +5,11 @@
 //!  Closed ──────────────────► Greeting ─────────────────────────────► Up
 //!    ▲                       Hello every          │   ▲                │ Sample: seq filter (16 bit),
 //!    │ port_closed()         hello_interval       │   │ HelloAck       │ gaps → lost, old → stale,
-//!    └────────────────────── (any state) ◄────────┘   └────────────────┤ joints decoded → latest
-//!                                        other version: stay Greeting  │ set_command → one Command
+//!    └────────────────────── (any state) ◄────────┘   └────────────────┤ time_us not past the last
+//!                                        other version: stay Greeting  │ accepted one → clock (refused;
+//!                                                                      │ 3 in a row: clock stalled),
+//!                                                                      │ joints decoded → latest
+//!                                                                      │ set_command → one Command
 //!                                                                      │ no Sample for silence_timeout:
 //!                                                                      ▼ down, Hello again
 //!  close(now): one disabling Command; done when a Sample echoes its seq, or after LAST_WORDS_TIMEOUT
@@ -30,6 +33,31 @@ use std::time::{Duration, Instant};
 
 /// How long [`ArmSession::close`] waits for the firmware to echo the disabling command.
 pub const LAST_WORDS_TIMEOUT: Duration = Duration::from_millis(50);
+
+/// Samples refused in a row for their time (`time_us` not past the last
+/// accepted one) that make the arm's clock *stalled*.
+///
+/// A firmware ticking on absolute 1 ms deadlines never repeats a time, so
+/// one refusal is already a fault of its clock; it only costs the loop one
+/// sample (the last good one stays the latest). Three (3 ms at 1 kHz) bound
+/// how long the loop runs on an ageing reading before it is told, well inside
+/// the 50 ms after which the link would be down anyway.
+pub const CLOCK_STALL_SAMPLES: u32 = 3;
+
+/// Time added to the gateway's own receive interval when bounding a joint's
+/// step between two accepted samples (see [`ArmReading::step_rate`]).
+///
+/// Samples that crossed the line in one burst arrive together (receive
+/// interval ≈ 0) though each was taken a period after the one before; what
+/// a burst can hide is the samples lost inside it. Ten periods at 1 kHz:
+/// at the fastest plausible joint speed (50 rad/s) a step of 0.5 rad, which a
+/// real arm reaches only if ten samples in a row are lost while it turns at
+/// its motors' no-load speed, and a hand (≈ 15 rad/s) never.
+pub const STEP_SLACK: Duration = Duration::from_millis(10);
+
+/// How long a joint's step rate is held in the readings that follow it, so
+/// the 1 kHz loop, which reads only the newest reading, cannot miss it.
+pub const STEP_HOLD: Duration = Duration::from_millis(20);
 
 /// The session's timing and decoding parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -60,6 +88,19 @@ pub struct ArmReading {
     pub sample: Sample,
     /// Joint angles, rates and grip decoded from it (and its predecessors).
     pub joints: JointState,
+    /// The slowest speed of each joint, rad/s, that can explain its step from
+    /// the previous accepted sample, by the gateway's own clock:
+    ///
+    /// ```text
+    ///  step_rate_i = |q_i[k] − q_i[k−1]| / (t_rx[k] − t_rx[k−1] + STEP_SLACK)
+    /// ```
+    ///
+    /// held for [`STEP_HOLD`] (the largest since then is reported). Unlike
+    /// `joints.qd` it does not read the firmware's `time_us`, so no clock the
+    /// firmware reports (stalled, stepped back, leaping ahead) can shrink it;
+    /// over the arm's fastest joint speed the reading is a jump no arm makes.
+    /// Zero for the first sample of a session.
+    pub step_rate: [f64; 3],
 }
 
 /// Where [`ArmSession::close`] has got to.
@@ -103,7 +144,79 @@ enum Closing {
     Done(CloseStatus),
 }
 
-/// The gateway's arm session: handshake, sequence filter, joint decoding, Hello retries, commands, last words.
+/// Does the firmware's clock advance? `time_us` wraps (every ~71.6 min), so
+/// it is compared like a sequence number: up to half the `u32` space ahead
+/// of the last accepted time is newer; the same time, or anything else, is not.
+#[derive(Clone, Copy, Debug, Default)]
+struct ClockCheck {
+    /// `time_us` of this session's last accepted sample.
+    last: Option<u32>,
+    /// Samples refused in a row.
+    run: u32,
+    /// The last refusal of a run of at least [`CLOCK_STALL_SAMPLES`].
+    stalled_at: Option<Instant>,
+}
+
+impl ClockCheck {
+    /// Whether a sample stamped `t`, received at `now`, may be accepted; a refusal is remembered.
+    fn admit(&mut self, now: Instant, t: u32) -> bool {
+        let Some(prev) = self.last else {
+            // First of a session: nothing to compare with. A stall seen before
+            // the handshake is not cleared by it, only by a time that advances.
+            self.last = Some(t);
+            return true;
+        };
+        let ahead = t.wrapping_sub(prev);
+        if ahead != 0 && ahead < 1 << 31 {
+            self.last = Some(t);
+            self.run = 0;
+            self.stalled_at = None;
+            true
+        } else {
+            self.run = self.run.saturating_add(1);
+            if self.run >= CLOCK_STALL_SAMPLES {
+                self.stalled_at = Some(now);
+            }
+            false
+        }
+    }
+
+    /// Stalled: a run of refusals, the last of them within `within` of `now`
+    /// (once samples stop coming at all, that is the link's silence instead).
+    fn stalled(&self, now: Instant, within: Duration) -> bool {
+        self.stalled_at
+            .is_some_and(|t| now.saturating_duration_since(t) <= within)
+    }
+}
+
+/// The joints' step between accepted samples over the gateway's receive
+/// clock, peak-held per joint (see [`ArmReading::step_rate`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct StepCheck {
+    prev: Option<(Instant, [f64; 3])>,
+    held: [(f64, Option<Instant>); 3],
+}
+
+impl StepCheck {
+    fn update(&mut self, now: Instant, q: [f64; 3]) -> [f64; 3] {
+        if let Some((t, q_prev)) = self.prev {
+            let span = (now.saturating_duration_since(t) + STEP_SLACK).as_secs_f64();
+            for ((held, at), (q, q_prev)) in self.held.iter_mut().zip(q.iter().zip(q_prev)) {
+                let rate = (q - q_prev).abs() / span;
+                let expired = at.is_none_or(|at| now.saturating_duration_since(at) >= STEP_HOLD);
+                // A NaN (a non-finite angle) replaces what was held: it is no lower bound.
+                if expired || rate > *held || rate.is_nan() {
+                    *held = rate;
+                    *at = Some(now);
+                }
+            }
+        }
+        self.prev = Some((now, q));
+        self.held.map(|(rate, _)| rate)
+    }
+}
+
+/// The gateway's arm session: handshake, sequence filter, clock check, joint decoding, Hello retries, commands, last words.
 #[derive(Clone, Debug)]
 pub struct ArmSession {
     config: ArmSessionConfig,
@@ -111,6 +224,8 @@ pub struct ArmSession {
     seen: DecoderStats,
     joints: JointDecoder,
     rx_seq: SeqFilter,
+    clock: ClockCheck,
+    steps: StepCheck,
     tracker: HealthTracker,
     latest: Option<(ArmReading, Instant)>,
     firmware: Option<HelloAck>,
@@ -133,6 +248,8 @@ impl ArmSession {
             seen: DecoderStats::default(),
             joints: JointDecoder::new(config.joints),
             rx_seq: SeqFilter::default(),
+            clock: ClockCheck::default(),
+            steps: StepCheck::default(),
             tracker: HealthTracker::new(config.silence_timeout),
             latest: None,
             firmware: None,
@@ -151,6 +268,8 @@ impl ArmSession {
         self.session_ok = false;
         self.tracker.set_connected(false);
         self.decoder.reset();
+        // Another port may be another device: nothing of the old clock holds.
+        self.clock = ClockCheck::default();
         self.pending = None;
         self.next_hello = Some(now);
     }
@@ -160,6 +279,7 @@ impl ArmSession {
         self.open = false;
         self.session_ok = false;
         self.tracker.set_connected(false);
+        self.clock = ClockCheck::default();
         self.pending = None;
         self.next_hello = None;
         if let Closing::Pending { .. } = self.closing {
@@ -193,13 +313,29 @@ impl ArmSession {
                 self.tracker.set_connected(ok);
                 self.rx_seq.reset();
                 self.joints.reset();
+                self.clock.last = None;
+                self.steps = StepCheck::default();
             }
             Message::Sample(s) if self.session_ok => {
                 match self.rx_seq.check_bits(u32::from(s.seq), 16) {
                     SeqVerdict::Accept { lost } => {
                         self.tracker.counters_mut().lost += u64::from(lost);
+                        if !self.clock.admit(now, s.time_us) {
+                            // Its time says nothing of when it was taken, so no rate
+                            // can come of it: the last good sample stays the latest.
+                            self.tracker.counters_mut().clock += 1;
+                            return;
+                        }
                         let joints = self.joints.update(&s);
-                        self.latest = Some((ArmReading { sample: s, joints }, now));
+                        let step_rate = self.steps.update(now, joints.q);
+                        self.latest = Some((
+                            ArmReading {
+                                sample: s,
+                                joints,
+                                step_rate,
+                            },
+                            now,
+                        ));
                         self.tracker.on_frame(now);
                         if let Closing::Pending { seq: Some(q), .. } = self.closing
                             && s.cmd_seq == q
@@ -374,7 +510,9 @@ impl ArmSession {
 
     /// Health snapshot at `now`.
     pub fn health(&mut self, now: Instant) -> LinkHealth {
-        self.tracker.snapshot(now)
+        let mut h = self.tracker.snapshot(now);
+        h.clock_stalled = self.clock.stalled(now, self.config.silence_timeout);
+        h
     }
 
     /// What the firmware said in its last HelloAck.
@@ -432,6 +570,22 @@ mod tests {
             status: STATUS_ENABLED,
             cmd_seq,
         }))
+    }
+
+    fn sample_at(seq: u16, time_us: u32, counts: [i32; 3]) -> Vec<u8> {
+        wire(Message::Sample(Sample {
+            seq,
+            time_us,
+            counts,
+            grip: 800,
+            status: STATUS_ENABLED,
+            cmd_seq: 0,
+        }))
+    }
+
+    /// Encoder counts of joint 2 (gear 11.2) for `rad`.
+    fn counts_of(rad: f64) -> i32 {
+        (rad * 4096.0 * 11.2 / std::f64::consts::TAU).round() as i32
     }
 
     fn up(t0: Instant) -> ArmSession {
@@ -581,5 +735,177 @@ mod tests {
             transmit(&mut s, t0 + MS).is_empty(),
             "the old command is stale"
         );
+    }
+    #[test]
+    fn an_advancing_clock_is_accepted_across_the_u32_wrap() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        // A new session whose clock reads just before the wrap, and wraps.
+        s.handle_bytes(t0, &ack(PROTOCOL_VERSION));
+        let start = u32::MAX - 2500;
+        for k in 0..6u16 {
+            let t = t0 + u32::from(k + 1) * MS;
+            s.handle_bytes(
+                t,
+                &sample_at(k + 1, start.wrapping_add(u32::from(k) * 1000), [0; 3]),
+            );
+        }
+        let now = t0 + 6 * MS;
+        let h = s.health(now);
+        assert_eq!((h.frames, h.clock, h.dropped()), (7, 0, 0), "{h:?}");
+        assert!(h.up && !h.clock_stalled, "{h:?}");
+        let r = s.latest(now).unwrap().value;
+        assert_eq!(r.sample.seq, 6);
+        assert_eq!(r.sample.time_us, 2499, "past the wrap");
+        assert_eq!(r.step_rate, [0.0; 3]);
+    }
+
+    #[test]
+    fn a_repeated_time_is_refused_and_three_in_a_row_stall_the_clock() {
+        let t0 = Instant::now();
+        let mut s = up(t0); // sample 1 at 1000 µs
+        s.handle_bytes(t0 + MS, &sample_at(2, 2000, [0; 3]));
+        // The clock stops at 2000 µs; meanwhile joint 2 reads a 1 rad jump.
+        let jumped = [0, 0, counts_of(1.0)];
+        for k in 0..2u16 {
+            s.handle_bytes(t0 + u32::from(k + 2) * MS, &sample_at(k + 3, 2000, jumped));
+        }
+        let h = s.health(t0 + 3 * MS);
+        assert_eq!((h.frames, h.clock), (2, 2), "{h:?}");
+        assert!(!h.clock_stalled, "two refusals are not yet a stall: {h:?}");
+        s.handle_bytes(t0 + 4 * MS, &sample_at(5, 2000, jumped));
+        let h = s.health(t0 + 4 * MS);
+        assert!(h.clock_stalled && h.clock == 3 && h.dropped() == 3, "{h:?}");
+        // Refused samples never became the latest: the reading is the last good one.
+        let r = s.latest(t0 + 4 * MS).unwrap();
+        assert_eq!((r.value.sample.seq, r.value.joints.q), (2, [0.0; 3]));
+        assert_eq!(r.age, 3 * MS);
+        assert_eq!(h.lost, 0, "refused, not lost");
+        // Still stalled while refusals keep coming, for as long as they come.
+        for k in 0..40u16 {
+            s.handle_bytes(t0 + u32::from(k + 5) * MS, &sample_at(k + 6, 2000, jumped));
+        }
+        assert!(s.health(t0 + 44 * MS).clock_stalled);
+        // The clock advances again: accepted, and the stall is over.
+        s.handle_bytes(t0 + 45 * MS, &sample_at(46, 45_000, [0; 3]));
+        let h = s.health(t0 + 45 * MS);
+        assert!(!h.clock_stalled && h.up, "{h:?}");
+        assert_eq!((h.frames, h.clock), (3, 43), "{h:?}");
+        assert_eq!(s.latest(t0 + 45 * MS).unwrap().value.sample.seq, 46);
+    }
+
+    #[test]
+    fn a_time_that_steps_back_is_refused_until_it_passes_the_last_accepted_one() {
+        let t0 = Instant::now();
+        let mut s = up(t0); // 1000 µs
+        s.handle_bytes(t0 + MS, &sample_at(2, 2000, [0; 3]));
+        // The clock is set back 10 ms (it wraps below zero) and runs on from there.
+        let back = 2000u32.wrapping_sub(10_000);
+        for k in 1..=10u16 {
+            let at = back.wrapping_add(u32::from(k) * 1000);
+            s.handle_bytes(t0 + u32::from(k + 1) * MS, &sample_at(k + 2, at, [0; 3]));
+        }
+        let h = s.health(t0 + 11 * MS);
+        // None of the ten is past 2000 µs (the tenth equals it): all refused.
+        assert_eq!((h.frames, h.clock), (2, 10), "{h:?}");
+        assert!(h.clock_stalled, "{h:?}");
+        assert_eq!(s.latest(t0 + 11 * MS).unwrap().value.sample.seq, 2);
+        s.handle_bytes(t0 + 12 * MS, &sample_at(13, 3000, [0; 3]));
+        let h = s.health(t0 + 12 * MS);
+        assert_eq!(
+            (h.frames, h.clock, h.clock_stalled),
+            (3, 10, false),
+            "{h:?}"
+        );
+    }
+
+    #[test]
+    fn a_stall_outlives_a_new_handshake_until_the_clock_is_seen_to_advance() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        for k in 0..3u16 {
+            s.handle_bytes(t0 + MS, &sample_at(k + 2, 1000, [0; 3]));
+        }
+        assert!(s.health(t0 + MS).clock_stalled);
+        // The link goes down, the gateway says Hello, the firmware answers.
+        s.handle_bytes(t0 + 2 * MS, &ack(PROTOCOL_VERSION));
+        s.handle_bytes(t0 + 2 * MS, &sample_at(1, 1000, [0; 3]));
+        assert!(
+            s.health(t0 + 2 * MS).clock_stalled,
+            "a first sample proves nothing of the clock"
+        );
+        s.handle_bytes(t0 + 3 * MS, &sample_at(2, 1000, [0; 3]));
+        assert_eq!(s.health(t0 + 3 * MS).clock, 4);
+        s.handle_bytes(t0 + 4 * MS, &sample_at(3, 2000, [0; 3]));
+        assert!(!s.health(t0 + 4 * MS).clock_stalled);
+        // Samples that stop altogether are the link's silence, not a stall.
+        for k in 0..3u16 {
+            s.handle_bytes(t0 + 5 * MS, &sample_at(k + 4, 2000, [0; 3]));
+        }
+        assert!(s.health(t0 + 55 * MS).clock_stalled);
+        let h = s.health(t0 + 56 * MS);
+        assert!(!h.clock_stalled && !h.up, "{h:?}");
+        // A new port starts clean.
+        s.port_opened(t0 + 57 * MS);
+        assert!(!s.health(t0 + 57 * MS).clock_stalled);
+    }
+
+    #[test]
+    fn the_step_rate_reads_the_gateways_clock_whatever_time_us_says() {
+        let t0 = Instant::now();
+        let mut s = up(t0);
+        let rate = |s: &ArmSession, at| s.latest(at).unwrap().value.step_rate;
+        // Honest motion: 0.01 rad per 1 ms sample is 10 rad/s, bounded below by 0.01 / 11 ms.
+        for k in 1..=5u16 {
+            let at = t0 + u32::from(k) * MS;
+            let q = counts_of(0.01 * f64::from(k));
+            s.handle_bytes(at, &sample_at(k + 1, 1000 + 1000 * u32::from(k), [0, 0, q]));
+        }
+        let r = rate(&s, t0 + 5 * MS);
+        assert!((r[2] - 0.01 / 0.011).abs() < 0.02, "{r:?}");
+        // A 1 rad jump whose time_us claims a whole second went by: the firmware's
+        // rate is small (1 rad/s), the step rate is not (1 rad / 11 ms).
+        s.handle_bytes(
+            t0 + 6 * MS,
+            &sample_at(7, 1_006_000, [0, 0, counts_of(1.05)]),
+        );
+        let reading = s.latest(t0 + 6 * MS).unwrap().value;
+        assert!(reading.joints.qd[2].abs() < 2.0, "{:?}", reading.joints);
+        assert!(
+            (reading.step_rate[2] - 1.0 / 0.011).abs() < 0.1,
+            "{reading:?}"
+        );
+        // Held for 20 ms of receive time through samples that do not move…
+        for k in 7..=25u16 {
+            let at = t0 + u32::from(k) * MS;
+            s.handle_bytes(
+                at,
+                &sample_at(
+                    k + 1,
+                    1_000_000 + 1000 * u32::from(k),
+                    [0, 0, counts_of(1.05)],
+                ),
+            );
+        }
+        assert!(rate(&s, t0 + 25 * MS)[2] > 90.0);
+        s.handle_bytes(
+            t0 + 26 * MS,
+            &sample_at(27, 1_026_000, [0, 0, counts_of(1.05)]),
+        );
+        assert_eq!(rate(&s, t0 + 26 * MS), [0.0; 3], "then it is gone");
+        // Bursts: samples read together, each a period's motion, stay low.
+        for k in 0..10u16 {
+            let q = counts_of(1.05 + 0.02 * f64::from(k + 1));
+            s.handle_bytes(
+                t0 + 27 * MS,
+                &sample_at(k + 28, 1_027_000 + 1000 * u32::from(k), [0, 0, q]),
+            );
+        }
+        let r = rate(&s, t0 + 27 * MS);
+        assert!(r[2] < 2.1 && r[2] > 1.9, "0.02 rad / 10 ms: {r:?}");
+        // A new session starts with no step.
+        s.handle_bytes(t0 + 30 * MS, &ack(PROTOCOL_VERSION));
+        s.handle_bytes(t0 + 30 * MS, &sample_at(1, 5, [0; 3]));
+        assert_eq!(rate(&s, t0 + 30 * MS), [0.0; 3]);
     }
 }
