@@ -161,6 +161,12 @@ pub struct Inputs {
     pub q: [f64; 3],
     /// Joint rates `q̇`, rad/s.
     pub qd: [f64; 3],
+    /// The slowest joint speeds, rad/s, that explain the arm's newest step by
+    /// the gateway's own clock (`drivers::arm::session::ArmReading::step_rate`);
+    /// checked against `max_joint_speed` like `qd` (zero: nothing to check).
+    pub step_rate: [f64; 3],
+    /// The arm's samples are refused for a time that does not advance (several in a row).
+    pub arm_clock_stalled: bool,
     /// Grip sensor: held, released, or `None` when its signal is lost.
     pub grip: Option<bool>,
     /// Accelerometer, body frame, specific force (gravity included), m/s².
@@ -193,6 +199,8 @@ impl Default for Inputs {
         Self {
             q: [0.0; 3],
             qd: [0.0; 3],
+            step_rate: [0.0; 3],
+            arm_clock_stalled: false,
             grip: Some(true),
             acc: [0.0, 0.0, G],
             gyro: [0.0; 3],
@@ -347,10 +355,15 @@ impl Controller {
         let qd = Vector3::from(inputs.qd);
         let q_home = Vector3::from(cfg.q_home);
         let q_ok = inputs.q.iter().all(|v| v.is_finite());
-        // A stale reading is the link's fault, reported as such; a NaN is named first.
-        let arm_implausible = (inputs.arm_link_up && non_finite.is_none())
-            .then(|| cfg.arm_limits.check(&inputs.q, &inputs.qd))
-            .flatten();
+        // A stale reading is the link's (or the stalled clock's) fault, reported
+        // as such; a NaN is named first.
+        let arm_implausible =
+            (inputs.arm_link_up && !inputs.arm_clock_stalled && non_finite.is_none())
+                .then(|| {
+                    cfg.arm_limits
+                        .check(&inputs.q, &inputs.qd, &inputs.step_rate)
+                })
+                .flatten();
         let at_home =
             q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
 
@@ -360,6 +373,7 @@ impl Controller {
             arm_link_up: inputs.arm_link_up,
             vehicle_link_up: inputs.vehicle_link_up,
             non_finite,
+            arm_clock_stalled: inputs.arm_clock_stalled,
             arm_implausible,
             // Missing data on a down link is the link's fault, reported as such.
             sensor_missing: (inputs.vehicle_link_up && inputs.n_ranges < n)

@@ -1,8 +1,10 @@
-//! Is the arm's reading a pose the arm can be in? Joint ranges and joint speeds, checked every tick.
+//! Is the arm's reading a pose the arm can be in? Joint ranges, joint speeds and per-sample steps, checked every tick.
 //!
 //! ```text
 //!  out of range:  q_i < lo_i  or  q_i > hi_i     (joint_limits_rad)
 //!  too fast:      |q̇_i| > max_joint_speed        (q̇: the driver's rate, Δq over the firmware's Δt)
+//!  jumped:        step_rate_i > max_joint_speed  (|Δq_i| per accepted sample over the gateway's
+//!                                                 receive interval + 10 ms, whatever time_us says)
 //! ```
 //!
 //! The speed test reads the rate the arm driver measures between samples
@@ -11,6 +13,18 @@
 //! bursts, and a jump shows up in that rate anyway (a step of Δ in one 1 ms
 //! sample raises the filtered rate by about 0.24·Δ/1 ms, so any jump over
 //! ≈ 0.21 rad trips the default 50 rad/s).
+//!
+//! That rate is only as honest as the firmware's clock: a jump stamped with
+//! a time a second later reads as 1 rad/s. So the step test bounds each
+//! joint's change per accepted sample by the gateway's own clock
+//! (`drivers::arm::session::ArmReading::step_rate`): no arm moves further
+//! between two samples than `max_joint_speed × (receive interval + 10 ms)`,
+//! i.e. 0.5 rad for samples that arrive together, the 10 ms standing for the
+//! samples a burst may have lost. (Samples whose time does not advance at
+//! all are refused by the driver before this; several in a row are the
+//! supervisor's `ArmClockStalled`.) Both rates matter beyond this check: `q̇`
+//! is the `K_f·q̇` of the feed-forward (eq 8) and the handle velocity `J·q̇`
+//! (eq 23) of the home spring's damping.
 //!
 //! A valid-CRC sample can still carry an impossible value (a firmware bug,
 //! an encoder glitch, a count overflow): `counts = 2³¹−1` decodes to
@@ -31,6 +45,9 @@ pub enum Implausible {
     OutOfRange,
     /// The joint moved (or reports a rate) faster than the arm can.
     TooFast,
+    /// The joint moved further between two samples than the arm can in the
+    /// time the gateway saw pass, whatever the firmware's clock says.
+    Jumped,
 }
 
 impl std::fmt::Display for Implausible {
@@ -38,6 +55,7 @@ impl std::fmt::Display for Implausible {
         match self {
             Implausible::OutOfRange => write!(f, "angle outside the arm's range"),
             Implausible::TooFast => write!(f, "faster than the arm can move"),
+            Implausible::Jumped => write!(f, "moved further between two samples than the arm can"),
         }
     }
 }
@@ -94,14 +112,25 @@ impl ArmLimits {
         })
     }
 
-    /// Check one finite reading: the first failing joint, range before speed.
-    pub fn check(&self, q: &[f64; 3], qd: &[f64; 3]) -> Option<(u8, Implausible)> {
+    /// Check one finite reading: the first failing joint, range before speed before step.
+    ///
+    /// `step_rate` is the slowest speed that explains each joint's latest step
+    /// by the gateway's clock (`ArmReading::step_rate`); zeros skip the test.
+    pub fn check(
+        &self,
+        q: &[f64; 3],
+        qd: &[f64; 3],
+        step_rate: &[f64; 3],
+    ) -> Option<(u8, Implausible)> {
         if let Some(i) = self.out_of_range(q) {
             return Some((i, Implausible::OutOfRange));
         }
-        (0..3u8)
-            .find(|&i| qd[usize::from(i)].abs() > self.max_joint_speed)
-            .map(|i| (i, Implausible::TooFast))
+        let over = |v: &[f64; 3], why| {
+            (0..3u8)
+                .find(|&i| v[usize::from(i)].abs() > self.max_joint_speed)
+                .map(|i| (i, why))
+        };
+        over(qd, Implausible::TooFast).or_else(|| over(step_rate, Implausible::Jumped))
     }
 }
 
@@ -136,22 +165,53 @@ mod tests {
     #[test]
     fn a_hand_speed_passes_and_a_faster_rate_or_a_wild_angle_fails() {
         let l = ArmLimits::default();
-        assert_eq!(l.check(&[0.3, -0.5, 1.0], &[15.0, -15.0, 15.0]), None);
         assert_eq!(
-            l.check(&[0.0; 3], &[0.0, 0.0, -60.0]),
+            l.check(&[0.3, -0.5, 1.0], &[15.0, -15.0, 15.0], &[15.0; 3]),
+            None
+        );
+        assert_eq!(
+            l.check(&[0.0; 3], &[0.0, 0.0, -60.0], &[0.0; 3]),
             Some((2, Implausible::TooFast))
         );
         assert_eq!(
-            l.check(&[0.0, 0.0, 294_125.0], &[0.0, 80.0, 0.0]),
+            l.check(&[0.0, 0.0, 294_125.0], &[0.0, 80.0, 0.0], &[0.0; 3]),
             Some((2, Implausible::OutOfRange)),
             "range is named first"
         );
         // Exactly at a limit is still a reachable pose.
         let [lo, hi] = l.joint_limits_rad[1];
-        assert_eq!(l.check(&[0.0, lo, 0.0], &[0.0, 50.0, 0.0]), None);
         assert_eq!(
-            l.check(&[0.0, hi + 1e-9, 0.0], &[0.0; 3]),
+            l.check(&[0.0, lo, 0.0], &[0.0, 50.0, 0.0], &[0.0, 50.0, 0.0]),
+            None
+        );
+        assert_eq!(
+            l.check(&[0.0, hi + 1e-9, 0.0], &[0.0; 3], &[0.0; 3]),
             Some((1, Implausible::OutOfRange))
+        );
+    }
+
+    #[test]
+    fn a_step_no_arm_makes_is_a_jump_whatever_the_firmwares_rate_says() {
+        let l = ArmLimits::default();
+        // 1 rad in one sample stamped a second later: q̇ 1 rad/s, step rate 1 rad / 11 ms.
+        assert_eq!(
+            l.check(&[0.0, 0.0, 1.0], &[0.0, 0.0, 1.0], &[0.0, 0.0, 1.0 / 0.011]),
+            Some((2, Implausible::Jumped))
+        );
+        // A honest clock sees it too, and names the speed first.
+        assert_eq!(
+            l.check(
+                &[0.0, 0.0, 1.0],
+                &[0.0, 0.0, 240.0],
+                &[0.0, 0.0, 1.0 / 0.011]
+            ),
+            Some((2, Implausible::TooFast))
+        );
+        // A fast hand (15 rad/s) in bursts of samples stays far below.
+        assert_eq!(l.check(&[0.0; 3], &[15.0; 3], &[0.015 / 0.010; 3]), None);
+        assert_eq!(
+            Implausible::Jumped.to_string(),
+            "moved further between two samples than the arm can"
         );
     }
 }

@@ -11,7 +11,8 @@
 //!
 //! Priorities, highest first: an e-stop request latches `EStopped`; while
 //! latched only an accepted reset leaves it (to `Disarmed`). A non-finite input,
-//! an implausible arm reading, a motor controller's fault or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
+//! a stalled arm clock, an implausible arm reading, a motor controller's fault
+//! or a link down is `Fault`. Drive disabled is `Disarmed`. A released handle
 //! (grip off, or its signal lost) is `Homing` if it was driving, else
 //! `Disarmed`. `Driving` is entered only with the handle inside the home dead
 //! band, like an RC transmitter refusing to arm off-centre, and is kept while
@@ -34,7 +35,7 @@ pub enum State {
     Homing,
     /// Emergency stop, latched until an accepted reset.
     EStopped,
-    /// A link is down, an input is not finite, or the arm's reading is implausible.
+    /// A link is down, an input is not finite, the arm's clock is stalled, or its reading is implausible.
     Fault,
 }
 
@@ -153,6 +154,9 @@ pub enum Reason {
         /// Which one.
         input: Input,
     },
+    /// The arm's samples keep coming with a time that does not advance (or
+    /// goes back): they are refused, the reading is stale.
+    ArmClockStalled,
     /// The arm reported a joint angle or speed the arm cannot have.
     ArmImplausible {
         /// Which joint (0…2).
@@ -187,6 +191,10 @@ impl std::fmt::Display for Reason {
             Reason::ArmLinkDown => write!(f, "arm link down"),
             Reason::VehicleLinkDown => write!(f, "vehicle link down"),
             Reason::NonFinite { input } => write!(f, "non-finite input: {input}"),
+            Reason::ArmClockStalled => write!(
+                f,
+                "arm clock stalled: its samples' time does not advance, they are refused"
+            ),
             Reason::ArmImplausible { joint, check } => {
                 write!(f, "implausible arm reading: joint {joint} {check}")
             }
@@ -214,6 +222,8 @@ pub enum ResetRefusal {
         /// Which one.
         input: Input,
     },
+    /// The arm's clock is stalled.
+    ArmClockStalled,
     /// The arm's reading is implausible.
     ArmImplausible {
         /// Which joint (0…2).
@@ -245,6 +255,10 @@ impl std::fmt::Display for ResetRefusal {
             ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
             ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
             ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+            ResetRefusal::ArmClockStalled => write!(
+                f,
+                "the arm's clock is stalled: its samples' time does not advance"
+            ),
             ResetRefusal::ArmImplausible { joint, check } => {
                 write!(f, "the arm's reading is implausible: joint {joint} {check}")
             }
@@ -270,6 +284,8 @@ pub struct Observation {
     pub vehicle_link_up: bool,
     /// The first non-finite input, if any.
     pub non_finite: Option<Input>,
+    /// The arm's samples are refused for a time that does not advance.
+    pub arm_clock_stalled: bool,
     /// The first arm joint whose reading is implausible, and why.
     pub arm_implausible: Option<(u8, Implausible)>,
     /// The first configured range sensor the car did not report, if any.
@@ -328,6 +344,8 @@ impl Supervisor {
             Some(ResetRefusal::EStopRequested)
         } else if let Some(input) = o.non_finite {
             Some(ResetRefusal::NonFinite { input })
+        } else if o.arm_clock_stalled {
+            Some(ResetRefusal::ArmClockStalled)
         } else if let Some((joint, check)) = o.arm_implausible {
             Some(ResetRefusal::ArmImplausible { joint, check })
         } else if let Some(sensor) = o.sensor_missing {
@@ -388,6 +406,10 @@ impl Supervisor {
         }
         if let Some(input) = o.non_finite {
             return (State::Fault, Reason::NonFinite { input });
+        }
+        if o.arm_clock_stalled {
+            // Named before the link: a stall refuses samples, so the link goes silent too.
+            return (State::Fault, Reason::ArmClockStalled);
         }
         if let Some((joint, check)) = o.arm_implausible {
             return (State::Fault, Reason::ArmImplausible { joint, check });

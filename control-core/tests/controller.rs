@@ -296,10 +296,12 @@ fn an_implausible_arm_reading_faults_names_the_joint_and_commands_zero() {
     let wild = f64::from(i32::MAX) * std::f64::consts::TAU / (4096.0 * 11.2);
     assert!((wild - 294_125.0).abs() < 1.0, "{wild}");
     type Tamper = fn(&mut Inputs, f64);
-    let cases: [(Tamper, u8, Implausible); 3] = [
+    let cases: [(Tamper, u8, Implausible); 4] = [
         (|i, w| i.q[2] = w, 2, Implausible::OutOfRange),
         (|i, _| i.q[0] = -2.0, 0, Implausible::OutOfRange),
         (|i, _| i.qd[1] = 80.0, 1, Implausible::TooFast),
+        // 1 rad in one sample, 1 ms apart by the gateway's clock, whatever time_us said.
+        (|i, _| i.step_rate[2] = 1.0 / 0.011, 2, Implausible::Jumped),
     ];
     for (tamper, joint, check) in cases {
         let mut c = armed();
@@ -357,6 +359,85 @@ fn an_implausible_arm_reading_faults_names_the_joint_and_commands_zero() {
         Reason::ArmImplausible {
             joint: 2,
             check: Implausible::OutOfRange
+        }
+    );
+}
+
+#[test]
+fn a_stalled_arm_clock_faults_commands_zero_and_refuses_reset_while_it_lasts() {
+    use control_core::plausibility::Implausible;
+    let mut c = armed();
+    let driving = run(&mut c, &pushed(0.4), 500);
+    assert!(driving.command.v > 0.0);
+    // The driver refuses the stalled samples; the reading it keeps is the last good one.
+    let stalled = Inputs {
+        arm_clock_stalled: true,
+        ..pushed(0.4)
+    };
+    let out = run(&mut c, &stalled, 100);
+    assert_eq!(
+        (out.state, out.reason),
+        (State::Fault, Reason::ArmClockStalled)
+    );
+    assert_all_zero(&out, "stalled arm clock");
+    // Named before the link its refusals silence, and before a check of its stale reading.
+    let out = c.step(
+        &Inputs {
+            arm_link_up: false,
+            step_rate: [0.0, 0.0, 500.0],
+            ..stalled
+        },
+        DT,
+    );
+    assert_eq!(out.reason, Reason::ArmClockStalled);
+    c.step(
+        &Inputs {
+            estop: true,
+            ..stalled
+        },
+        DT,
+    );
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            q: [0.0; 3],
+            ..stalled
+        },
+        DT,
+    );
+    assert_eq!(out.reset, Some(Err(ResetRefusal::ArmClockStalled)));
+    assert_eq!(out.state, State::EStopped);
+    let out = c.step(
+        &Inputs {
+            reset: true,
+            ..Inputs::default()
+        },
+        DT,
+    );
+    assert_eq!(out.reset, Some(Ok(())));
+    // Without the e-stop: the clock advances again with the handle pushed, so
+    // the car waits for it at home.
+    let mut c = armed();
+    run(&mut c, &stalled, 10);
+    let out = run(&mut c, &pushed(0.4), 10);
+    assert_eq!(
+        (out.state, out.command),
+        (State::Disarmed, VehicleCommand::ZERO)
+    );
+    assert_eq!(run(&mut c, &Inputs::default(), 1).state, State::Driving);
+    // And the jump check works on the fresh reading again.
+    let out = c.step(
+        &Inputs {
+            step_rate: [0.0, 0.0, 91.0],
+            ..Inputs::default()
+        },
+        DT,
+    );
+    assert_eq!(
+        out.reason,
+        Reason::ArmImplausible {
+            joint: 2,
+            check: Implausible::Jumped
         }
     );
 }

@@ -14,6 +14,7 @@ fn ok() -> Observation {
         arm_link_up: true,
         vehicle_link_up: true,
         non_finite: None,
+        arm_clock_stalled: false,
         arm_implausible: None,
         sensor_missing: None,
         arm_motor_fault: None,
@@ -319,6 +320,40 @@ fn table() -> Vec<Row> {
             },
         ));
     }
+    for from in [Disarmed, Driving, Homing, Fault] {
+        rows.push(row(
+            "stalled arm clock → fault",
+            from,
+            Observation {
+                arm_clock_stalled: true,
+                ..ok()
+            },
+            Fault,
+            Reason::ArmClockStalled,
+        ));
+    }
+    rows.push(row(
+        "a stalled clock is named before the silent link and the stale reading",
+        Driving,
+        Observation {
+            arm_clock_stalled: true,
+            arm_link_up: false,
+            arm_implausible: Some((2, Implausible::Jumped)),
+            ..ok()
+        },
+        Fault,
+        Reason::ArmClockStalled,
+    ));
+    rows.push(row(
+        "a stalled clock does not release a latched e-stop",
+        EStopped,
+        Observation {
+            arm_clock_stalled: true,
+            ..ok()
+        },
+        EStopped,
+        Reason::EStop,
+    ));
     rows.push(row(
         "a NaN is named before an implausible reading",
         Driving,
@@ -373,6 +408,14 @@ fn table() -> Vec<Row> {
             ResetRefusal::NonFinite {
                 input: Input::Gyro(2),
             },
+        ),
+        (
+            "reset refused, arm clock stalled",
+            Observation {
+                arm_clock_stalled: true,
+                ..ok()
+            },
+            ResetRefusal::ArmClockStalled,
         ),
         (
             "reset refused on an implausible arm reading",
@@ -501,4 +544,36 @@ fn an_arm_motor_controller_fault_is_a_named_fault_and_refuses_reset() {
         ..ok()
     });
     assert_eq!(d.state, State::Disarmed);
+}
+
+#[test]
+fn a_stalled_arm_clock_is_a_named_fault_refuses_reset_and_drives_again_only_from_home() {
+    let stalled = Observation {
+        arm_clock_stalled: true,
+        ..ok()
+    };
+    let mut s = supervisor_in(State::Driving);
+    let d = s.step(&stalled);
+    assert_eq!((d.state, d.reason), (State::Fault, Reason::ArmClockStalled));
+    assert_eq!(
+        d.reason.to_string(),
+        "arm clock stalled: its samples' time does not advance, they are refused"
+    );
+    let mut e = supervisor_in(State::EStopped);
+    let d = e.step(&Observation {
+        reset: true,
+        ..stalled
+    });
+    assert_eq!(d.reset, Some(Err(ResetRefusal::ArmClockStalled)));
+    assert_eq!(d.state, State::EStopped);
+    // The clock advances again with the handle away from home: disarmed until it is home.
+    let d = s.step(&Observation {
+        at_home: false,
+        ..ok()
+    });
+    assert_eq!(
+        (d.state, d.reason),
+        (State::Disarmed, Reason::WaitingForHome)
+    );
+    assert_eq!(s.step(&ok()).state, State::Driving);
 }
