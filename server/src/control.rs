@@ -694,10 +694,12 @@ impl Ticker {
         if let Some(a) = self.lp.arm.latest() {
             inputs.q = a.q;
             inputs.qd = a.qd;
+            inputs.step_rate = a.step_rate;
             inputs.grip = a.grip;
         }
         let arm = self.lp.arm.health();
         inputs.arm_link_up = arm.up;
+        inputs.arm_clock_stalled = arm.clock_stalled;
         inputs.arm_motor_fault = self.lp.arm.motor_fault();
         if let Some(c) = self.lp.vehicle.latest() {
             inputs.acc = c.acc;
@@ -997,6 +999,7 @@ mod tests {
             Some(ArmSample {
                 q: control_core::Config::default().q_home,
                 qd: [0.0; 3],
+                step_rate: [0.0; 3],
                 grip: Some(false),
             })
         }

@@ -57,6 +57,8 @@ drop_reasons! {
     Implausible = "implausible",
     /// Beyond a topic's rate limit: a flood (the ROS 2 link).
     Flooded = "flooded",
+    /// Stamped with a time that does not advance past the last accepted sample's (the arm).
+    Clock = "clock",
 }
 
 /// How many [`DropReason`]s there are.
@@ -384,15 +386,18 @@ mod tests {
         let mut figures = LinkFigures::default();
         figures.arm.rx_dropped.set(DropReason::Crc, 7);
         figures.arm.rx_dropped.set(DropReason::Stale, 2);
+        figures.arm.rx_dropped.set(DropReason::Clock, 4);
         figures.vehicle.rx_dropped.set(DropReason::Foreign, 3);
         figures.vehicle.send_errors = 5;
         figures.vehicle.up = true;
-        assert_eq!(figures.arm.rx_dropped.total(), 9);
+        assert_eq!(figures.arm.rx_dropped.total(), 13);
         let out = Metrics::default().render(&figures);
         for line in [
             "teleop_link_rx_dropped_total{link=\"arm\",reason=\"crc\"} 7",
             "teleop_link_rx_dropped_total{link=\"arm\",reason=\"stale\"} 2",
             "teleop_link_rx_dropped_total{link=\"arm\",reason=\"framing\"} 0",
+            "teleop_link_rx_dropped_total{link=\"arm\",reason=\"clock\"} 4",
+            "teleop_link_rx_dropped_total{link=\"vehicle\",reason=\"clock\"} 0",
             "teleop_link_rx_dropped_total{link=\"vehicle\",reason=\"foreign\"} 3",
             "teleop_link_send_errors_total{link=\"vehicle\"} 5",
             "teleop_link_send_errors_total{link=\"arm\"} 0",

@@ -34,6 +34,7 @@ pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
         (DropReason::Unauthenticated, h.unauthenticated),
         (DropReason::Implausible, h.implausible),
         (DropReason::Flooded, h.flooded),
+        (DropReason::Clock, h.clock),
     ] {
         rx_dropped.set(reason, n);
     }
@@ -45,6 +46,7 @@ pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
         send_errors: h.send_errors,
         age_s: h.last_frame_age.map_or(f64::INFINITY, |a| a.as_secs_f64()),
         rtt_s: h.rtt.map(|d| d.as_secs_f64()),
+        clock_stalled: h.clock_stalled,
         motors: None,
     }
 }
@@ -57,6 +59,7 @@ impl ArmLink for SerialArm {
         self.0.latest().map(|r| ArmSample {
             q: r.value.joints.q,
             qd: r.value.joints.qd,
+            step_rate: r.value.step_rate,
             grip: r.value.joints.grip,
         })
     }

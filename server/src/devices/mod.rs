@@ -31,6 +31,9 @@ pub struct ArmSample {
     pub q: [f64; 3],
     /// Joint rates, rad/s.
     pub qd: [f64; 3],
+    /// The slowest joint speeds, rad/s, that explain the newest step by the
+    /// gateway's own clock (`drivers::arm::session::ArmReading::step_rate`).
+    pub step_rate: [f64; 3],
     /// Grip: held, released, or `None` when the sensor's signal is lost.
     pub grip: Option<bool>,
 }
@@ -80,6 +83,8 @@ pub struct LinkHealth {
     pub age_s: f64,
     /// The network's round trip, s, where the link measures one (`None` before the first).
     pub rtt_s: Option<f64>,
+    /// The arm's samples are being refused for a time that does not advance.
+    pub clock_stalled: bool,
     /// The arm's motor controllers, when Roboclaws drive its motors.
     pub motors: Option<MotorFigures>,
 }
