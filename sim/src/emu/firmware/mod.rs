@@ -27,7 +27,8 @@
 pub mod session;
 
 pub use session::{
-    FIRMWARE_BUILD, FirmwareSession, FirmwareStats, FirmwareTiming, MAX_CATCHUP, SimBoard,
+    ClockFault, FIRMWARE_BUILD, FirmwareSession, FirmwareStats, FirmwareTiming, MAX_CATCHUP,
+    SampleFault, SimBoard,
 };
 
 use super::{Worker, lock};
@@ -79,6 +80,7 @@ struct Shared {
     stats: Mutex<FirmwareStats>,
     corrupt: AtomicU32,
     inject: Mutex<Vec<u8>>,
+    sample_fault: Mutex<SampleFault>,
 }
 
 /// A running emulated firmware; stops when dropped.
@@ -98,6 +100,7 @@ impl Firmware {
             stats: Mutex::new(FirmwareStats::default()),
             corrupt: AtomicU32::new(0),
             inject: Mutex::new(Vec::new()),
+            sample_fault: Mutex::new(SampleFault::NONE),
         });
         let mut fw = Self {
             shared: Arc::clone(&shared),
@@ -161,6 +164,13 @@ impl Firmware {
         self.shared.corrupt.fetch_add(n, Ordering::SeqCst);
     }
 
+    /// From the next tick on, send samples with this clock and counts fault
+    /// (their CRC valid: a broken timer or encoder, not line noise);
+    /// [`SampleFault::NONE`] ends it.
+    pub fn set_sample_fault(&self, fault: SampleFault) {
+        *lock(&self.shared.sample_fault) = fault;
+    }
+
     /// Write these raw bytes onto the line before the next sample (line noise).
     pub fn inject(&self, bytes: &[u8]) {
         lock(&self.shared.inject).extend_from_slice(bytes);
@@ -215,6 +225,7 @@ fn run(plant: impl ArmPlant, cfg: &FirmwareConfig, sh: &Shared, stop: &AtomicBoo
         if n > 0 {
             fw.corrupt_next(n);
         }
+        fw.set_sample_fault(*lock(&sh.sample_fault));
         let mut port = lock(&sh.port);
         let mut line = PtyLine {
             port: &mut port,

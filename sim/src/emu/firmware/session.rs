@@ -5,7 +5,9 @@
 //!      board.drive(now, duty, enable) ──► SimBoard: plant.step(duty, 1 ms) per elapsed period
 //!      board.counts() / board.read()  ◄── plant.encoder_counts() / plant.grip_raw()
 //!  FirmwareSession<P>                       that, plus the emulator's fault injection
-//!                                           (corrupt_next: damage samples' contents)
+//!                                           (corrupt_next: damage samples' contents;
+//!                                           set_sample_fault: a wrong time_us or encoder
+//!                                           counts under a valid CRC)
 //! ```
 //!
 //! Nothing here decides anything the firmware decides: the rules live in
@@ -15,8 +17,47 @@
 
 use crate::plant::ArmPlant;
 use arm_firmware::{Encoders, Firmware, Grip, Motors, Serial, Stats, Timing, Transmit};
-use drivers::arm::{HelloAck, MAX_WIRE_FRAME, Message, duty_from_wire};
+use drivers::arm::{HelloAck, MAX_WIRE_FRAME, Message, duty_from_wire, encode_to_slice};
 use drivers::cobs;
+
+/// What the `time_us` of the emulated firmware's samples says: a test
+/// bench's broken Teensy timer.
+///
+/// The firmware itself keeps ticking on its 1 ms deadlines; only the time
+/// written into each sample is wrong, as when the timer the samples are
+/// stamped from stops counting or is reloaded. Clearing the fault
+/// ([`ClockFault::None`]) makes samples carry the firmware's clock again (a
+/// stalled timer's register resuming at the time that has passed).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ClockFault {
+    /// Samples carry the firmware's clock.
+    #[default]
+    None,
+    /// Every sample repeats the time of the last sample sent before the fault began.
+    Stalled,
+    /// Samples run this many µs behind the firmware's clock (wrapping): a clock stepped back.
+    Behind(u32),
+    /// Samples run this many µs ahead of the firmware's clock: a clock that leapt.
+    Ahead(u32),
+}
+
+/// Wrong contents under a valid CRC, for the samples the emulated firmware
+/// sends from now on (a firmware bug, a glitching timer or encoder).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SampleFault {
+    /// What `time_us` says.
+    pub clock: ClockFault,
+    /// Added (wrapping) to each sample's encoder counts: a jump the arm never made.
+    pub counts_offset: [i32; 3],
+}
+
+impl SampleFault {
+    /// No fault: samples as the firmware made them.
+    pub const NONE: Self = Self {
+        clock: ClockFault::None,
+        counts_offset: [0; 3],
+    };
+}
 
 /// Most 1 ms sub-steps the plant is advanced by after a stall.
 pub const MAX_CATCHUP: u32 = 20;
@@ -58,10 +99,12 @@ pub struct FirmwareStats {
     pub cmd_seq: u16,
     /// Samples whose contents were damaged on purpose ([`FirmwareSession::corrupt_next`]).
     pub corrupted: u64,
+    /// Samples sent with a [`SampleFault`] applied.
+    pub faulted: u64,
 }
 
 impl FirmwareStats {
-    fn from_firmware(s: Stats, corrupted: u64) -> Self {
+    fn from_firmware(s: Stats, t: &Tamper) -> Self {
         Self {
             ticks: s.ticks,
             missed_ticks: s.missed_ticks,
@@ -76,7 +119,8 @@ impl FirmwareStats {
             enabled: s.enabled,
             duty: s.duty.map(duty_from_wire),
             cmd_seq: s.cmd_seq,
-            corrupted,
+            corrupted: t.corrupted,
+            faulted: t.faulted,
         }
     }
 }
@@ -136,8 +180,72 @@ impl<P: ArmPlant> Grip for SimBoard<P> {
 #[derive(Debug)]
 pub struct FirmwareSession<P> {
     fw: Firmware<SimBoard<P>>,
+    tamper: Tamper,
+}
+
+/// The emulator's fault injection on the samples on their way to the line.
+#[derive(Clone, Copy, Debug, Default)]
+struct Tamper {
+    /// Samples still to damage (bad CRC).
     corrupt: u32,
     corrupted: u64,
+    fault: SampleFault,
+    /// The time a [`ClockFault::Stalled`] repeats.
+    frozen: Option<u32>,
+    /// The time of the last sample sent, as sent.
+    last_time: Option<u32>,
+    faulted: u64,
+}
+
+impl Tamper {
+    /// `frame` (a whole wire frame) as the bench sends it, into `out`, when it
+    /// is a Sample this changes; the framing and the length survive.
+    fn apply(&mut self, frame: &[u8], out: &mut [u8; MAX_WIRE_FRAME]) -> Option<usize> {
+        let mut raw = [0u8; MAX_WIRE_FRAME];
+        let n = cobs::decode(frame.strip_suffix(&[0])?, &mut raw).ok()?;
+        let Ok(Message::Sample(mut sample)) = drivers::arm::parse(&raw[..n]) else {
+            return None;
+        };
+        let fault = self.fault != SampleFault::NONE;
+        if !fault && self.corrupt == 0 {
+            self.last_time = Some(sample.time_us);
+            return None;
+        }
+        if fault {
+            let before = self.last_time.unwrap_or(sample.time_us);
+            sample.time_us = match self.fault.clock {
+                ClockFault::None => sample.time_us,
+                ClockFault::Stalled => *self.frozen.get_or_insert(before),
+                ClockFault::Behind(us) => sample.time_us.wrapping_sub(us),
+                ClockFault::Ahead(us) => sample.time_us.wrapping_add(us),
+            };
+            for (c, o) in sample.counts.iter_mut().zip(self.fault.counts_offset) {
+                *c = c.wrapping_add(o);
+            }
+            self.faulted += 1;
+        }
+        self.last_time = Some(sample.time_us);
+        // A valid frame again (a Sample's encoded length does not depend on its bytes).
+        let mut len = encode_to_slice(&Message::Sample(sample), out);
+        if self.corrupt > 0 {
+            let mut bad = [0u8; MAX_WIRE_FRAME];
+            if let Some(n) = damage_sample(&out[..len], &mut bad) {
+                self.corrupt -= 1;
+                self.corrupted += 1;
+                out[..n].copy_from_slice(&bad[..n]);
+                len = n;
+            }
+        }
+        Some(len)
+    }
+
+    fn set_fault(&mut self, f: SampleFault) {
+        if !(f.clock == ClockFault::Stalled && self.fault.clock == ClockFault::Stalled) {
+            // A new stall freezes at the time last sent; an unchanged one keeps its time.
+            self.frozen = None;
+        }
+        self.fault = f;
+    }
 }
 
 impl<P: ArmPlant> FirmwareSession<P> {
@@ -146,8 +254,7 @@ impl<P: ArmPlant> FirmwareSession<P> {
         let period_us = 1_000_000 / u64::from(timing.rate_hz.max(1));
         Self {
             fw: Firmware::new(SimBoard::new(plant, period_us, now_us), timing, now_us),
-            corrupt: 0,
-            corrupted: 0,
+            tamper: Tamper::default(),
         }
     }
 
@@ -183,12 +290,10 @@ impl<P: ArmPlant> FirmwareSession<P> {
         buf: &mut [u8; MAX_WIRE_FRAME],
     ) -> Option<Transmit> {
         let mut t = self.fw.poll_transmit(now_us, buf)?;
-        if t.sample && self.corrupt > 0 {
-            let mut bad = [0u8; MAX_WIRE_FRAME];
-            if let Some(n) = damage_sample(&buf[..t.len], &mut bad) {
-                self.corrupt -= 1;
-                self.corrupted += 1;
-                buf[..n].copy_from_slice(&bad[..n]);
+        if t.sample {
+            let mut out = [0u8; MAX_WIRE_FRAME];
+            if let Some(n) = self.tamper.apply(&buf[..t.len], &mut out) {
+                buf[..n].copy_from_slice(&out[..n]);
                 t.len = n;
             }
         }
@@ -202,22 +307,33 @@ impl<P: ArmPlant> FirmwareSession<P> {
 
     /// One pass of the firmware's main loop on a real line (`arm_firmware::Firmware::poll`).
     pub fn poll(&mut self, clock: &mut impl arm_firmware::Clock, serial: &mut impl Serial) {
-        let mut line = Corrupting {
+        let mut line = Tampering {
             inner: serial,
-            corrupt: &mut self.corrupt,
-            corrupted: &mut self.corrupted,
+            tamper: &mut self.tamper,
         };
         self.fw.poll(clock, &mut line);
     }
 
     /// Damage the contents (not the framing) of the next `n` samples, so the gateway sees CRC errors.
     pub fn corrupt_next(&mut self, n: u32) {
-        self.corrupt = self.corrupt.saturating_add(n);
+        self.tamper.corrupt = self.tamper.corrupt.saturating_add(n);
+    }
+
+    /// From the next sample on, send samples with this clock and counts fault
+    /// (their CRC valid); [`SampleFault::NONE`] ends it. Setting the same
+    /// stall again keeps its frozen time.
+    pub fn set_sample_fault(&mut self, fault: SampleFault) {
+        self.tamper.set_fault(fault);
+    }
+
+    /// The fault the samples are sent with now.
+    pub fn sample_fault(&self) -> SampleFault {
+        self.tamper.fault
     }
 
     /// Counters and state now.
     pub fn stats(&self) -> FirmwareStats {
-        FirmwareStats::from_firmware(self.fw.stats(), self.corrupted)
+        FirmwareStats::from_firmware(self.fw.stats(), &self.tamper)
     }
 
     /// The firmware's own counters (with `disconnects`).
@@ -248,28 +364,23 @@ fn damage_sample(frame: &[u8], out: &mut [u8; MAX_WIRE_FRAME]) -> Option<usize> 
     cobs::encode_to_slice(&raw[..n], out).ok()
 }
 
-/// A line that damages the next samples written through it.
-struct Corrupting<'a, S> {
+/// A line that applies the bench's faults to the samples written through it.
+struct Tampering<'a, S> {
     inner: &'a mut S,
-    corrupt: &'a mut u32,
-    corrupted: &'a mut u64,
+    tamper: &'a mut Tamper,
 }
 
-impl<S: Serial> Serial for Corrupting<'_, S> {
+impl<S: Serial> Serial for Tampering<'_, S> {
     fn read(&mut self, buf: &mut [u8]) -> usize {
         self.inner.read(buf)
     }
 
     fn write(&mut self, bytes: &[u8], max_wait_us: u32) -> usize {
-        if *self.corrupt > 0 {
-            let mut bad = [0u8; MAX_WIRE_FRAME];
-            if let Some(n) = damage_sample(bytes, &mut bad) {
-                *self.corrupt -= 1;
-                *self.corrupted += 1;
-                // Same length: a COBS frame this short is one byte longer than its data, whatever the bytes.
-                let sent = self.inner.write(&bad[..n], max_wait_us);
-                return sent.min(bytes.len());
-            }
+        let mut out = [0u8; MAX_WIRE_FRAME];
+        if let Some(n) = self.tamper.apply(bytes, &mut out) {
+            // Same length: a COBS frame this short is one byte longer than its data, whatever the bytes.
+            let sent = self.inner.write(&out[..n], max_wait_us);
+            return sent.min(bytes.len());
         }
         self.inner.write(bytes, max_wait_us)
     }
