@@ -8,7 +8,7 @@ use drivers::arm::{
     Decoder, HelloAck, Message, PROTOCOL_VERSION, STATUS_ENABLED, STATUS_WATCHDOG, encode,
 };
 use pair::{Pair, SpinArm};
-use sim::emu::firmware::{FirmwareSession, FirmwareTiming};
+use sim::emu::firmware::{ClockFault, FirmwareSession, FirmwareTiming, SampleFault};
 use std::time::Duration;
 
 const MS: Duration = Duration::from_millis(1);
@@ -253,13 +253,16 @@ fn control_tick(
 ) -> control_core::Outputs {
     use control_core::{Inputs, State};
     let now = p.now();
+    let h = p.gw.health(now);
     let mut inputs = Inputs {
-        arm_link_up: p.gw.health(now).up,
+        arm_link_up: h.up,
+        arm_clock_stalled: h.clock_stalled,
         ..Inputs::default()
     };
     if let Some(r) = p.gw.latest(now) {
         inputs.q = r.value.joints.q;
         inputs.qd = r.value.joints.qd;
+        inputs.step_rate = r.value.step_rate;
         inputs.grip = r.value.joints.grip;
     }
     let out = ctl.step(&inputs, 0.001);
@@ -331,4 +334,172 @@ fn an_overflowed_encoder_count_faults_and_zeroes_car_and_motors() {
     assert_eq!(s.duty, [0.0; 3]);
     let last = *p.commands_sent().last().unwrap();
     assert!(!last.enabled() && last.duty == [0; 3], "{last:?}");
+}
+
+/// Encoder counts on joint 2 for `rad` of θ3 in the direction that drives forward.
+fn forward_counts(rad: f64) -> i32 {
+    let counts_per_rad = 4096.0 * 11.2 / std::f64::consts::TAU;
+    (control_core::Config::default().signs.speed * rad * counts_per_rad).round() as i32
+}
+
+/// The handle held at home, driving (zero speed); then the firmware sends
+/// `fault` for `ms` control ticks. Every output of those ticks, and the rig.
+fn attack(
+    fault: SampleFault,
+    ms: u32,
+) -> (
+    Pair<SpinArm>,
+    control_core::Controller,
+    Vec<control_core::Outputs>,
+) {
+    use control_core::{Config, Controller, Drive, Mode, State};
+    let mut p = up();
+    let mut ctl = Controller::new(Config::default());
+    ctl.set_mode(Mode {
+        drive: Drive::Full,
+        ..Mode::default()
+    });
+    // The hand holds the handle at home, whatever the motors do.
+    p.fw.plant_mut().counts_override = Some([0; 3]);
+    for _ in 0..100 {
+        control_tick(&mut p, &mut ctl);
+    }
+    assert_eq!(control_tick(&mut p, &mut ctl).state, State::Driving);
+    p.fw.set_sample_fault(fault);
+    let outs = (0..ms).map(|_| control_tick(&mut p, &mut ctl)).collect();
+    (p, ctl, outs)
+}
+
+/// Not one command but zero reached the car.
+fn assert_car_zero(outs: &[control_core::Outputs]) {
+    let moving: Vec<_> = outs
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.command != control_core::VehicleCommand::ZERO)
+        .collect();
+    assert!(
+        moving.is_empty(),
+        "{} commands but zero, the first: {:?}",
+        moving.len(),
+        moving.first()
+    );
+}
+
+#[test]
+fn a_jump_sent_while_the_arm_clock_stalls_is_refused_and_the_car_gets_zero() {
+    use control_core::{Reason, State};
+    // The attack: θ3 jumps +1 rad (inside its range) while time_us repeats for 1 s.
+    let jump = SampleFault {
+        clock: ClockFault::Stalled,
+        counts_offset: [0, 0, forward_counts(1.0)],
+    };
+    let (mut p, mut ctl, outs) = attack(jump, 1000);
+    assert_car_zero(&outs);
+    // A named fault within 3 samples, and nothing else for the whole second:
+    // not the silent link, not the jumped reading (a new handshake takes one
+    // sample, which proves nothing of the clock).
+    let first = outs.iter().position(|o| o.state == State::Fault).unwrap();
+    assert!(first <= 3, "faulted only after {first} ticks");
+    for (k, o) in outs.iter().enumerate().skip(first) {
+        assert_eq!(
+            (o.state, o.reason),
+            (State::Fault, Reason::ArmClockStalled),
+            "tick {k}"
+        );
+        assert_eq!(o.pwm, [0.0; 3]);
+    }
+    let h = p.gw.health(p.now());
+    assert!(h.clock > 900 && h.clock_stalled, "{h:?}");
+    assert!(p.fw.stats().faulted >= 1000);
+    let s = p.fw.stats();
+    assert!(!s.enabled && s.duty == [0.0; 3], "motors off: {s:?}");
+    // The timer comes back (and the glitch with it): the stall clears, the
+    // reading is home again, and driving resumes from there, still at zero.
+    p.fw.set_sample_fault(SampleFault::NONE);
+    let after: Vec<_> = (0..200).map(|_| control_tick(&mut p, &mut ctl)).collect();
+    assert_car_zero(&after);
+    let last = after.last().unwrap();
+    assert_eq!(last.state, State::Driving, "{:?}", last.reason);
+    assert!(!p.gw.health(p.now()).clock_stalled);
+}
+
+#[test]
+fn a_clock_stepped_back_is_refused_until_it_passes_where_it_was() {
+    use control_core::plausibility::Implausible;
+    use control_core::{Reason, State};
+    // Set back 20 ms, alone: 20 samples refused, a short named fault, then driving again.
+    let back = SampleFault {
+        clock: ClockFault::Behind(20_000),
+        ..SampleFault::NONE
+    };
+    let (mut p, _, outs) = attack(back, 300);
+    assert_car_zero(&outs);
+    let reasons: Vec<_> = outs.iter().map(|o| o.reason).collect();
+    let stalled = reasons
+        .iter()
+        .filter(|&&r| r == Reason::ArmClockStalled)
+        .count();
+    assert!((15..=21).contains(&stalled), "{stalled} stalled ticks");
+    assert_eq!(outs.last().unwrap().state, State::Driving);
+    let h = p.gw.health(p.now());
+    assert!((19..=21).contains(&h.clock) && !h.clock_stalled, "{h:?}");
+
+    // Set back with the jump: refused while the time is behind, and when it
+    // is past, the jump shows in the firmware's rate (that clock advances again).
+    let (_, _, outs) = attack(
+        SampleFault {
+            counts_offset: [0, 0, forward_counts(1.0)],
+            ..back
+        },
+        300,
+    );
+    assert_car_zero(&outs);
+    let reasons: Vec<_> = outs.iter().map(|o| o.reason).collect();
+    assert!(reasons.contains(&Reason::ArmClockStalled));
+    assert!(reasons.contains(&Reason::ArmImplausible {
+        joint: 2,
+        check: Implausible::TooFast
+    }));
+    // The handle reads 1 rad off home now: the car waits for it there.
+    let last = outs.last().unwrap();
+    assert_eq!(
+        (last.state, last.reason),
+        (State::Disarmed, Reason::WaitingForHome)
+    );
+}
+
+#[test]
+fn a_jump_on_any_clock_is_a_named_fault_and_the_car_gets_zero() {
+    use control_core::plausibility::Implausible;
+    use control_core::{Reason, State};
+    let jump = [0, 0, forward_counts(1.0)];
+    // An honest clock: the firmware's rate shows it (1 rad in 1 ms).
+    // A clock that leaps a second with it: that rate reads 1 rad/s, but
+    // the gateway saw 1 ms pass, so the step is no arm's.
+    for (clock, check) in [
+        (ClockFault::None, Implausible::TooFast),
+        (ClockFault::Ahead(1_000_000), Implausible::Jumped),
+    ] {
+        let (_, _, outs) = attack(
+            SampleFault {
+                clock,
+                counts_offset: jump,
+            },
+            300,
+        );
+        assert_car_zero(&outs);
+        let o = outs.iter().find(|o| o.state == State::Fault).unwrap();
+        assert_eq!(
+            o.reason,
+            Reason::ArmImplausible { joint: 2, check },
+            "{clock:?}"
+        );
+        assert_eq!(o.pwm, [0.0; 3]);
+        let last = outs.last().unwrap();
+        assert_eq!(
+            (last.state, last.reason),
+            (State::Disarmed, Reason::WaitingForHome),
+            "{clock:?}"
+        );
+    }
 }
