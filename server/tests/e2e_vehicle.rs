@@ -3,7 +3,8 @@
 //! on a pty, and its car played by this test with the car's own session
 //! (`drivers::vehicle::car::CarSession`) on a real UDP socket, so the test
 //! can freeze telemetry, restart the car, record and replay its traffic,
-//! and attack it, the way the faults and attacks were found.
+//! and attack it, or break the arm firmware's clock, the way the faults and
+//! attacks were found.
 #![allow(clippy::unwrap_used)]
 
 use std::net::{SocketAddr, UdpSocket};
@@ -17,7 +18,7 @@ use drivers::vehicle::session::{GatewaySession, SessionConfig};
 use drivers::vehicle::{Body, CMD_ESTOP, CarCommand, Header, Packet, Telemetry, encode};
 use e2e::gateway::{Gateway, WAIT};
 use serde_json::Value;
-use sim::emu::firmware::{Firmware, FirmwareConfig};
+use sim::emu::firmware::{ClockFault, Firmware, FirmwareConfig, SampleFault};
 
 const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
 
@@ -167,7 +168,7 @@ struct Bench {
     /// The arm emulator's hand (at home until a test moves it).
     hand: sim::human::ExternalHand,
     gw: Gateway,
-    _firmware: Firmware,
+    firmware: Firmware,
     dir: std::path::PathBuf,
 }
 
@@ -218,7 +219,7 @@ async fn bench(name: &str, extra: &str) -> Bench {
         car,
         hand,
         gw,
-        _firmware: firmware,
+        firmware,
         dir,
     };
     wait_state(&b, "Driving").await;
@@ -534,4 +535,131 @@ async fn a_car_that_stops_reporting_its_sensors_faults_and_the_round_trip_is_pub
     assert_eq!(last.effective(), control_core::VehicleCommand::ZERO);
     b.car.ranges.store(4, Ordering::SeqCst);
     wait_state(&b, "Driving").await;
+}
+
+/// The Fault a stalled arm clock is named by, as `/api/state` and the events say it.
+const CLOCK_STALLED: &str =
+    "arm clock stalled: its samples' time does not advance, they are refused";
+
+/// Encoder counts of θ3 for `rad` the way that drives forward (the default drive and signs).
+fn theta3_counts(rad: f64) -> i32 {
+    let p = control_core::params::Phantom15::cavusoglu();
+    let speed = control_core::Config::default().signs.speed;
+    (speed * rad * f64::from(p.counts_per_rev) * p.gear[2] / std::f64::consts::TAU).round() as i32
+}
+
+/// The next state event into `want` on `ws`.
+async fn state_event(ws: &mut e2e::gateway::Ws, want: &str) -> Value {
+    loop {
+        let e = ws.event("state").await.unwrap();
+        if e["state"] == want {
+            return e;
+        }
+    }
+}
+
+async fn arm_dropped(b: &Bench, reason: &str) -> f64 {
+    let (_, text) = b.gw.request("GET", "/metrics", &[], None).await.unwrap();
+    let name = format!("teleop_link_rx_dropped_total{{link=\"arm\",reason=\"{reason}\"}} ");
+    text.as_str()
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix(&name))
+        .and_then(|v| v.parse().ok())
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_jump_sent_while_the_arm_clock_stalls_is_a_named_fault_and_the_car_gets_zero() {
+    let b = bench("arm-clock", "").await;
+    let mut ws = b.gw.ws("").await.unwrap();
+    let n = b.car.applied().len();
+    // The attack as it was found: θ3 jumps +1 rad (inside its range) with the
+    // handle at home, while the firmware's time_us repeats for 1 s.
+    let start = Instant::now();
+    b.firmware.set_sample_fault(SampleFault {
+        clock: ClockFault::Stalled,
+        counts_offset: [0, 0, theta3_counts(1.0)],
+    });
+    let e = state_event(&mut ws, "Fault").await;
+    assert_eq!(e["reason"], CLOCK_STALLED, "{e}");
+    let faulted = b.car.applied().len();
+    assert!(
+        start.elapsed() < Duration::from_millis(200),
+        "{:?}",
+        start.elapsed()
+    );
+    while start.elapsed() < Duration::from_secs(1) {
+        let s = state(&b).await;
+        assert_eq!(
+            (&s["state"], &s["reason"]),
+            (&"Fault".into(), &CLOCK_STALLED.into()),
+            "{s}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // A reset is refused while it lasts.
+    let (code, _) = b.gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(code, 200);
+    let (code, v) =
+        b.gw.request("POST", "/api/estop/reset", &[], None)
+            .await
+            .unwrap();
+    assert_eq!(code, 409, "{v}");
+    assert!(
+        v["error"].as_str().unwrap().contains("clock is stalled"),
+        "{v}"
+    );
+    assert!(arm_dropped(&b, "clock").await > 500.0);
+    let stalled = b.car.applied().len();
+
+    // The timer comes back (and the glitch with it): the reset is accepted at
+    // home and the car is driven again from there.
+    b.firmware.set_sample_fault(SampleFault::NONE);
+    let end = Instant::now() + WAIT;
+    loop {
+        let (code, v) =
+            b.gw.request("POST", "/api/estop/reset", &[], None)
+                .await
+                .unwrap();
+        if code == 200 {
+            break;
+        }
+        assert!(Instant::now() < end, "reset never accepted: {v}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    wait_state(&b, "Driving").await;
+
+    let applied = b.car.applied();
+    let fast = applied[n..]
+        .iter()
+        .filter(|c| c.effective().v.abs() > 0.5)
+        .count();
+    assert_eq!(fast, 0, "commands over 0.5 m/s");
+    // From the fault on (less what was already in flight), zero only.
+    assert!(
+        applied[faulted + 3..stalled]
+            .iter()
+            .all(|c| c.effective() == control_core::VehicleCommand::ZERO),
+        "{:?}",
+        &applied[faulted + 3..stalled]
+    );
+    assert!(
+        stalled - faulted > 10,
+        "the car heard from the gateway meanwhile"
+    );
+
+    // Stepped back half a second: refused until a new handshake starts the
+    // clock's history again, a named fault meanwhile, then driving by itself.
+    let n = b.car.applied().len();
+    b.firmware.set_sample_fault(SampleFault {
+        clock: ClockFault::Behind(500_000),
+        ..SampleFault::NONE
+    });
+    let e = state_event(&mut ws, "Fault").await;
+    assert_eq!(e["reason"], CLOCK_STALLED, "{e}");
+    state_event(&mut ws, "Driving").await;
+    let applied = b.car.applied();
+    assert!(applied[n..].iter().all(|c| c.effective().v.abs() <= 0.5));
+    b.firmware.set_sample_fault(SampleFault::NONE);
 }
