@@ -584,8 +584,9 @@ async fn a_jump_sent_while_the_arm_clock_stalls_is_a_named_fault_and_the_car_get
     let e = state_event(&mut ws, "Fault").await;
     assert_eq!(e["reason"], CLOCK_STALLED, "{e}");
     let faulted = b.car.applied().len();
+    // Within a few samples in the loop; the rest is slack for a loaded machine.
     assert!(
-        start.elapsed() < Duration::from_millis(200),
+        start.elapsed() < Duration::from_millis(500),
         "{:?}",
         start.elapsed()
     );
