@@ -160,6 +160,10 @@ pub const ARM_S: f64 = 0.2;
 /// Then moves to the input's first offset over this long, s.
 pub const APPROACH_S: f64 = 0.3;
 
+/// How often [`Trial::run_unless`] asks whether to stop, in steps: 100 ms
+/// of simulated time at 1 kHz, well under a millisecond of CPU.
+pub const STOP_CHECK_STEPS: u64 = 100;
+
 /// A hand input played through the simulator with given gains, then a release.
 #[derive(Clone, Debug)]
 pub struct Trial {
@@ -228,6 +232,13 @@ impl Trial {
     /// Run it: arm at home ([`ARM_S`]), move to the first offset
     /// ([`APPROACH_S`]), play the input, let go, run `after_s` more.
     pub fn run(&self) -> Result<Outcome, SimError> {
+        self.run_unless(|| false)
+    }
+
+    /// [`run`](Self::run), asking `stop` before the first step and every
+    /// [`STOP_CHECK_STEPS`] steps after it: once it says true, the run ends
+    /// with [`SimError::Stopped`] (a prediction nobody waits for any more).
+    pub fn run_unless(&self, mut stop: impl FnMut() -> bool) -> Result<Outcome, SimError> {
         let first = *self.input.first().ok_or(SimError::NoInput)?;
         let t0 = first.t;
         let hand = ExternalHand::default();
@@ -261,7 +272,10 @@ impl Trial {
         let mut open: Option<(usize, f64)> = None;
         let mut last_grip = true;
         let n = (end / sim.dt()).round().max(0.0) as u64;
-        for _ in 0..n {
+        for step in 0..n {
+            if step % STOP_CHECK_STEPS == 0 && stop() {
+                return Err(SimError::Stopped);
+            }
             let t = sim.time();
             let (offset, grip) = if t < ARM_S {
                 ([0.0; 3], true)
@@ -379,5 +393,22 @@ mod tests {
         .run()
         .unwrap();
         assert_ne!(stiff.released, soft.released);
+    }
+
+    #[test]
+    fn a_trial_asked_to_stop_stops_within_a_check() {
+        let t = trial(Gains::default(), 0.1);
+        assert!(matches!(t.run_unless(|| true), Err(SimError::Stopped)));
+        // Asked every STOP_CHECK_STEPS steps, from the first: the third
+        // question comes after 2 × STOP_CHECK_STEPS steps and stops it.
+        let mut asked = 0;
+        let r = t.run_unless(|| {
+            asked += 1;
+            asked == 3
+        });
+        assert!(matches!(r, Err(SimError::Stopped)), "{r:?}");
+        assert_eq!(asked, 3);
+        // Never asked to stop: the same outcome as `run`.
+        assert_eq!(t.run_unless(|| false).unwrap(), t.run().unwrap());
     }
 }

@@ -198,7 +198,7 @@ impl Default for SimConfig {
     }
 }
 
-/// Why a simulation could not be built.
+/// Why a simulation could not be built (or a trial was stopped).
 #[derive(Debug)]
 pub enum SimError {
     /// A gain is out of its safe range.
@@ -215,6 +215,8 @@ pub enum SimError {
     BadDelay(LinkDelay),
     /// The RC throttle's script must be finite, its stop after its start.
     BadThrottle(RcThrottle),
+    /// The caller stopped the run before its end (`letgo::Trial::run_unless`).
+    Stopped,
 }
 
 impl std::fmt::Display for SimError {
@@ -243,6 +245,7 @@ impl std::fmt::Display for SimError {
                 d.delay_s, d.jitter_s
             ),
             SimError::BadThrottle(r) => write!(f, "bad RC throttle script: {r:?}"),
+            SimError::Stopped => write!(f, "stopped before the end"),
         }
     }
 }
