@@ -4,7 +4,7 @@
 //! both sides.
 
 use axum::Json;
-use axum::http::StatusCode;
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use control_core::{GainError, ResetRefusal};
 use serde_json::{Value, json};
@@ -25,6 +25,13 @@ pub enum OpError {
     Refused(ResetRefusal),
     /// The loop did not answer (busy queue or stopped).
     Unavailable(&'static str),
+    /// A shared worker is busy: 503 with `Retry-After`.
+    Busy {
+        /// What is busy.
+        why: &'static str,
+        /// When to try again, s.
+        retry_after_s: u64,
+    },
     /// Not offered in this run mode.
     NotHere(&'static str),
     /// Not offered by this build (a feature left out).
@@ -45,6 +52,10 @@ pub fn op_error(e: &OpError) -> (StatusCode, Value) {
             json!({"error": format!("reset refused: {why}"), "reason": why}),
         ),
         OpError::Unavailable(why) => (StatusCode::SERVICE_UNAVAILABLE, json!({"error": why})),
+        OpError::Busy { why, retry_after_s } => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            json!({"error": why, "retry_after_s": retry_after_s}),
+        ),
         OpError::NotHere(why) => (StatusCode::NOT_FOUND, json!({"error": why})),
         OpError::NotImplemented(why) => (StatusCode::NOT_IMPLEMENTED, json!({"error": why})),
     }
@@ -131,12 +142,26 @@ impl ApiError {
             ApiError::Op(e) => op_error(e),
         }
     }
+
+    /// The `Retry-After` to send with it, s.
+    pub fn retry_after_s(&self) -> Option<u64> {
+        match self {
+            ApiError::Op(OpError::Busy { retry_after_s, .. }) => Some(*retry_after_s),
+            _ => None,
+        }
+    }
 }
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let (status, body) = self.parts();
-        (status, Json(body)).into_response()
+        let mut response = (status, Json(body)).into_response();
+        if let Some(s) = self.retry_after_s() {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(s));
+        }
+        response
     }
 }
 
@@ -161,5 +186,21 @@ mod tests {
         assert_eq!(body["field"], "kp");
         assert_eq!(body["errors"][1]["reason"], "not a number");
         assert_eq!(body["error"], "kp: too big; kd: not a number");
+    }
+
+    #[test]
+    fn a_busy_worker_is_503_with_retry_after() {
+        let e = ApiError::Op(OpError::Busy {
+            why: "busy",
+            retry_after_s: 1,
+        });
+        let r = e.into_response();
+        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(
+            r.headers()
+                .get(header::RETRY_AFTER)
+                .and_then(|v| v.to_str().ok()),
+            Some("1")
+        );
     }
 }
