@@ -189,7 +189,8 @@ async fn drop_lease(State(s): State<AppState>, Operator(who): Operator) -> Json<
 }
 
 /// Predict candidate gains (`{"gains": {...partial...}}`): the operator's
-/// token (it costs CPU), no lease (it changes nothing).
+/// token (it costs CPU), no lease (it changes nothing); 503 with
+/// `Retry-After` when the worker's queue is full.
 async fn post_whatif(
     State(s): State<AppState>,
     Operator(_): Operator,
@@ -312,6 +313,7 @@ async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     drop(snap);
     let mut text = s.metrics.render(&figures);
     s.video.render_metrics(&mut text);
+    s.whatif.render_metrics(&mut text);
     (
         [(
             header::CONTENT_TYPE,

@@ -211,7 +211,10 @@ impl Shared {
             epoch: parts.epoch,
             rates: Mutex::new(Rates::default()),
             record: parts.record,
-            whatif: crate::whatif::WhatIf::new(config.arm.force_limit),
+            whatif: crate::whatif::WhatIf::new(
+                config.arm.force_limit,
+                usize::try_from(config.control.cpu).ok(),
+            ),
             video: parts.video,
             max_video_viewers: config.video.max_viewers,
             hand_watch: Mutex::new(HandWatch::default()),
@@ -473,14 +476,8 @@ impl Shared {
         let settings = *self.settings.lock().await;
         let candidate =
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
-        // Wait for the worker before copying 10 s of history: waiting
-        // requests then hold a connection each, not a copy of the history.
-        let _permit = self
-            .whatif
-            .permit
-            .acquire()
-            .await
-            .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
+        // The live state as the request is accepted: the worker thread
+        // touches nothing the loop or the telemetry task lock.
         let snap = self.snapshot.load_full();
         let pose = self.sim.as_ref().map(|s| s.truth().0);
         let req = crate::whatif::Request {
@@ -494,9 +491,18 @@ impl Shared {
             scene: self.sim.as_ref().map(|s| s.scene().clone()),
         };
         drop(snap);
-        let answer = crate::whatif::run_in_background(req)
+        // Awaiting the receiver is what keeps the prediction alive: if the
+        // client hangs up, this future and the receiver are dropped and the
+        // worker drops or stops the job.
+        let answer = self
+            .whatif
+            .submit(req)
+            .map_err(|crate::whatif::Full| OpError::Busy {
+                why: "the what-if worker is busy: try again shortly",
+                retry_after_s: crate::whatif::RETRY_AFTER_S,
+            })?
             .await
-            .ok_or(OpError::Unavailable("the prediction failed"))?;
+            .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
         let mut v = answer.map_err(|r| match r {
             crate::whatif::Refusal::NoSimulator => OpError::NotImplemented(
                 "what-if needs the simulator: this gateway was built without the `sim` feature",
@@ -505,6 +511,7 @@ impl Shared {
                 field: "gains".into(),
                 reason: why,
             }]),
+            crate::whatif::Refusal::Stopped => OpError::Unavailable("the prediction was stopped"),
         })?;
         if let Some(obj) = v.as_object_mut() {
             obj.insert("gains".into(), self.gains_json(&candidate));

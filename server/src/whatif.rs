@@ -7,8 +7,14 @@
 //! gains and with the current ones, and lets go: once with the handle held
 //! where it is now ("let go now"), once with the operator's actual input of
 //! the last 10 s, sampled here at the telemetry rate. Nothing live changes.
-//! Predictions run on a thread of their own at nice 10, one at a time,
-//! never on the loop.
+//!
+//! Predictions run on one long-lived worker thread (started with the first
+//! request), at the lowest priority there is (`SCHED_IDLE`, else nice 19)
+//! and off `control.cpu`, one at a time; at most [`QUEUE`] wait beside the
+//! one running, and one more is refused ([`Full`]: 503 with `Retry-After`).
+//! A request whose client has hung up is dropped before it starts and a
+//! running one is stopped within a trial's [`sim::letgo::STOP_CHECK_STEPS`]:
+//! nobody can make the gateway compute for clients that are gone.
 //!
 //! The world: in `--sim` the scene with the car at its true pose; on
 //! hardware, a wall across each range sensor's axis at the distance it last
@@ -16,12 +22,21 @@
 //! feature has no simulator: the endpoint answers 501.
 
 use std::collections::VecDeque;
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
 
 use control_core::{Gains, Mode};
 use serde::Serialize;
+use tokio::sync::oneshot;
 
 use crate::control::Snapshot;
+
+/// Predictions that may wait beside the one running; one more is refused.
+pub const QUEUE: usize = 2;
+/// What a refused request is told to wait before it tries again, s.
+pub const RETRY_AFTER_S: u64 = 1;
+/// The worker thread's name.
+pub const WORKER_THREAD: &str = "whatif";
 
 /// How much of the operator's input is kept, s.
 pub const HISTORY_S: f64 = 10.0;
@@ -64,19 +79,233 @@ pub struct Live {
 #[derive(Debug)]
 pub struct WhatIf {
     history: Mutex<VecDeque<Seen>>,
-    /// One prediction at a time: they share two cores with the loop.
-    pub permit: tokio::sync::Semaphore,
     /// Force clamp of the arm, N.
     pub force_limit: f64,
+    /// The control loop's CPU (`control.cpu`), which the worker keeps off.
+    loop_cpu: Option<usize>,
+    queue: Arc<Queue>,
+    /// Whether the worker thread started (once, at the first request).
+    worker: OnceLock<bool>,
+}
+
+/// A prediction refused because [`QUEUE`] already wait: try again in
+/// [`RETRY_AFTER_S`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Full;
+
+/// What the worker's counters say (`/metrics`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Requests queued.
+    pub accepted: u64,
+    /// Requests refused: the queue was full.
+    pub refused: u64,
+    /// Predictions the worker began.
+    pub started: u64,
+    /// Predictions answered.
+    pub completed: u64,
+    /// Requests whose client was gone: dropped before they started, or stopped mid-run.
+    pub cancelled: u64,
+}
+
+/// One prediction waiting for the worker.
+struct Job {
+    req: Request,
+    /// Where the answer goes, and the request's cancellation token: the
+    /// handler awaits the receiver, so when the client hangs up hyper drops
+    /// the handler's future, the receiver with it, and `is_closed()` turns
+    /// true. No drop guard to forget, and no answer computed for nobody.
+    reply: oneshot::Sender<Result<serde_json::Value, Refusal>>,
+}
+
+#[derive(Default)]
+struct Jobs {
+    waiting: VecDeque<Job>,
+    /// The [`WhatIf`] is gone: the worker leaves.
+    closed: bool,
+}
+
+/// Between the handlers and the worker. The lock is held for a few
+/// instructions at a time, never during a prediction: an idle-priority
+/// worker preempted while holding it cannot stall a runtime thread long.
+#[derive(Default)]
+struct Queue {
+    jobs: Mutex<Jobs>,
+    ready: Condvar,
+    accepted: AtomicU64,
+    refused: AtomicU64,
+    started: AtomicU64,
+    completed: AtomicU64,
+    cancelled: AtomicU64,
+}
+
+impl std::fmt::Debug for Queue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Queue").finish_non_exhaustive()
+    }
+}
+
+impl Queue {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Jobs> {
+        self.jobs.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The next job, blocking; `None` once closed.
+    fn next(&self) -> Option<Job> {
+        let mut jobs = self.lock();
+        loop {
+            if jobs.closed {
+                return None;
+            }
+            if let Some(job) = jobs.waiting.pop_front() {
+                return Some(job);
+            }
+            jobs = self.ready.wait(jobs).unwrap_or_else(|p| p.into_inner());
+        }
+    }
+
+    /// Queue `job` unless [`QUEUE`] already wait.
+    fn push(&self, job: Job) -> Result<(), Full> {
+        let mut jobs = self.lock();
+        // Requests whose clients have gone keep no place in the queue.
+        let before = jobs.waiting.len();
+        jobs.waiting.retain(|j| !j.reply.is_closed());
+        let gone = (before - jobs.waiting.len()) as u64;
+        self.cancelled.fetch_add(gone, Relaxed);
+        if jobs.waiting.len() >= QUEUE {
+            drop(jobs);
+            self.refused.fetch_add(1, Relaxed);
+            return Err(Full);
+        }
+        jobs.waiting.push_back(job);
+        drop(jobs);
+        self.accepted.fetch_add(1, Relaxed);
+        self.ready.notify_one();
+        Ok(())
+    }
+
+    /// Run jobs until closed.
+    fn work(&self) {
+        while let Some(job) = self.next() {
+            if job.reply.is_closed() {
+                self.cancelled.fetch_add(1, Relaxed);
+                continue;
+            }
+            self.started.fetch_add(1, Relaxed);
+            match predict(&job.req, || job.reply.is_closed()) {
+                Err(Refusal::Stopped) => {
+                    self.cancelled.fetch_add(1, Relaxed);
+                }
+                answer => {
+                    self.completed.fetch_add(1, Relaxed);
+                    let _ = job.reply.send(answer);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for WhatIf {
+    fn drop(&mut self) {
+        // Let the worker go (an in-process gateway stopped: tests, benches).
+        self.queue.lock().closed = true;
+        self.queue.ready.notify_all();
+    }
 }
 
 impl WhatIf {
-    /// Empty history.
-    pub fn new(force_limit: f64) -> Self {
+    /// Empty history, no worker yet; the worker will keep off `loop_cpu`.
+    pub fn new(force_limit: f64, loop_cpu: Option<usize>) -> Self {
         Self {
             history: Mutex::new(VecDeque::with_capacity(HISTORY_CAP)),
-            permit: tokio::sync::Semaphore::new(1),
             force_limit,
+            loop_cpu,
+            queue: Arc::default(),
+            worker: OnceLock::new(),
+        }
+    }
+
+    /// Queue `req` for the worker; the answer arrives on the receiver, which
+    /// is also its cancellation token (drop it and the prediction is dropped
+    /// or stopped). `Err(Full)` when [`QUEUE`] already wait; a receiver that
+    /// is closed at once when the worker thread could not start.
+    pub fn submit(
+        &self,
+        req: Request,
+    ) -> Result<oneshot::Receiver<Result<serde_json::Value, Refusal>>, Full> {
+        let (reply, rx) = oneshot::channel();
+        if !*self.worker.get_or_init(|| self.spawn_worker()) {
+            return Ok(rx);
+        }
+        self.queue.push(Job { req, reply })?;
+        Ok(rx)
+    }
+
+    /// Start the one worker thread; false if it could not start.
+    fn spawn_worker(&self) -> bool {
+        let queue = self.queue.clone();
+        let loop_cpu = self.loop_cpu;
+        let spawned = std::thread::Builder::new()
+            .name(WORKER_THREAD.into())
+            .spawn(move || {
+                lowest_priority(loop_cpu);
+                queue.work();
+            });
+        match spawned {
+            Ok(_) => true,
+            Err(e) => {
+                tracing::error!(error = %e, "cannot start the what-if worker thread");
+                false
+            }
+        }
+    }
+
+    /// The worker's counters.
+    pub fn counts(&self) -> Counts {
+        let q = &self.queue;
+        Counts {
+            accepted: q.accepted.load(Relaxed),
+            refused: q.refused.load(Relaxed),
+            started: q.started.load(Relaxed),
+            completed: q.completed.load(Relaxed),
+            cancelled: q.cancelled.load(Relaxed),
+        }
+    }
+
+    /// Append the worker's counters to a `/metrics` text.
+    pub fn render_metrics(&self, out: &mut String) {
+        use std::fmt::Write as _;
+        let c = self.counts();
+        for (name, help, v) in [
+            (
+                "teleop_whatif_accepted_total",
+                "What-if requests queued for the worker.",
+                c.accepted,
+            ),
+            (
+                "teleop_whatif_refused_total",
+                "What-if requests refused with 503: the queue was full.",
+                c.refused,
+            ),
+            (
+                "teleop_whatif_started_total",
+                "What-if predictions the worker began.",
+                c.started,
+            ),
+            (
+                "teleop_whatif_completed_total",
+                "What-if predictions answered.",
+                c.completed,
+            ),
+            (
+                "teleop_whatif_cancelled_total",
+                "What-if requests whose client hung up: dropped before they started or stopped mid-run.",
+                c.cancelled,
+            ),
+        ] {
+            let _ = writeln!(out, "# HELP {name} {help}");
+            let _ = writeln!(out, "# TYPE {name} counter");
+            let _ = writeln!(out, "{name} {v}");
         }
     }
 
@@ -184,37 +413,54 @@ pub enum Refusal {
     NoSimulator,
     /// The simulator refused the set-up (the message says why).
     Sim(String),
+    /// Stopped before its end: nobody waits for it any more.
+    Stopped,
 }
 
-/// Run [`predict`] on a thread of its own at a lower priority (nice 10), so
-/// that on a busy machine the scheduler prefers the loop and the drivers;
-/// `None` if the thread could not start or died.
-pub async fn run_in_background(req: Request) -> Option<Result<serde_json::Value, Refusal>> {
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    std::thread::Builder::new()
-        .name("whatif".into())
-        .spawn(move || {
-            #[cfg(target_os = "linux")]
-            // SAFETY: setpriority on this thread's own id changes only its niceness.
-            unsafe {
-                let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-                libc::setpriority(libc::PRIO_PROCESS, tid, 10);
-            }
-            let _ = tx.send(predict(&req));
-        })
-        .ok()?;
-    rx.await.ok()
+/// Put the calling thread (the worker) below everything else: off the
+/// control loop's CPU and `SCHED_IDLE`, which runs only when no other thread
+/// wants the CPU (nice 19 where `SCHED_IDLE` is refused). A prediction then
+/// never delays the loop, the drivers, or the HTTP side serving an e-stop.
+fn lowest_priority(loop_cpu: Option<usize>) {
+    crate::control::avoid_loop_cpu(loop_cpu);
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: valid pointer to a local sched_param; acts on the calling thread.
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_IDLE, &param) };
+        if rc == 0 {
+            tracing::debug!("what-if worker runs SCHED_IDLE");
+            return;
+        }
+        // SAFETY: setpriority on this thread's own id changes only its niceness.
+        let nice = unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            libc::setpriority(libc::PRIO_PROCESS, tid, 19)
+        };
+        tracing::warn!(
+            error = %std::io::Error::from_raw_os_error(rc),
+            nice_set = nice == 0,
+            "SCHED_IDLE refused; the what-if worker runs at nice 19"
+        );
+    }
 }
 
 #[cfg(not(feature = "sim"))]
 /// Without the simulator there is nothing to predict with.
-pub fn predict(_: &Request) -> Result<serde_json::Value, Refusal> {
+pub fn predict(_: &Request, _stop: impl FnMut() -> bool) -> Result<serde_json::Value, Refusal> {
     Err(Refusal::NoSimulator)
 }
 
 #[cfg(feature = "sim")]
-/// Run the four trials (candidate and current, let go now and last 10 s); the answer's JSON.
-pub fn predict(req: &Request) -> Result<serde_json::Value, Refusal> {
+/// Run the four trials (candidate and current, let go now and last 10 s);
+/// the answer's JSON. `stop` is asked before each trial and every
+/// [`sim::letgo::STOP_CHECK_STEPS`] steps inside it; once it says true the
+/// prediction ends with [`Refusal::Stopped`].
+pub fn predict(
+    req: &Request,
+    mut stop: impl FnMut() -> bool,
+) -> Result<serde_json::Value, Refusal> {
     use sim::letgo::{HandInput, Trial};
     use sim::scene::Scene;
 
@@ -255,7 +501,7 @@ pub fn predict(req: &Request) -> Result<serde_json::Value, Refusal> {
             .collect(),
         None => now.clone(),
     };
-    let trial = |gains: Gains, input: &[HandInput]| -> Result<Figures, Refusal> {
+    let mut trial = |gains: Gains, input: &[HandInput]| -> Result<Figures, Refusal> {
         let o = Trial {
             gains,
             mode: req.mode,
@@ -268,8 +514,11 @@ pub fn predict(req: &Request) -> Result<serde_json::Value, Refusal> {
             settle_margin: 1.0,
             near_m: 0.5,
         }
-        .run()
-        .map_err(|e| Refusal::Sim(e.to_string()))?;
+        .run_unless(&mut stop)
+        .map_err(|e| match e {
+            sim::simulation::SimError::Stopped => Refusal::Stopped,
+            e => Refusal::Sim(e.to_string()),
+        })?;
         let r = o.released;
         Ok(Figures {
             stop_distance_m: r.stop_distance_m,
@@ -338,20 +587,19 @@ fn walls_seen(live: &Live) -> sim::scene::Scene {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
     use super::*;
 
-    #[cfg(not(feature = "sim"))]
-    #[test]
-    fn without_the_simulator_there_is_no_prediction() {
-        let req = Request {
+    fn request() -> Request {
+        Request {
             candidate: Gains::default(),
             current: Gains::default(),
             mode: Mode::default(),
             signs: control_core::Config::default().signs,
             force_limit: 8.5,
             live: Live {
-                offset: [0.0; 3],
-                grip: false,
+                offset: [0.0, 0.0, 0.1],
+                grip: true,
                 speed_mps: 0.0,
                 steer_rad: 0.0,
                 nearest_obstacle_m: None,
@@ -360,15 +608,90 @@ mod tests {
             },
             history: Vec::new(),
             scene: None,
-        };
-        assert_eq!(predict(&req), Err(Refusal::NoSimulator));
+        }
+    }
+
+    type Rx = oneshot::Receiver<Result<serde_json::Value, Refusal>>;
+
+    fn job() -> (Job, Rx) {
+        let (reply, rx) = oneshot::channel();
+        (
+            Job {
+                req: request(),
+                reply,
+            },
+            rx,
+        )
+    }
+
+    #[cfg(not(feature = "sim"))]
+    #[test]
+    fn without_the_simulator_there_is_no_prediction() {
+        assert_eq!(predict(&request(), || false), Err(Refusal::NoSimulator));
+    }
+
+    #[cfg(feature = "sim")]
+    #[test]
+    fn a_prediction_asked_to_stop_stops() {
+        assert_eq!(predict(&request(), || true), Err(Refusal::Stopped));
+        // Inside the second trial: asked before it and every 100 steps.
+        let mut asked = 0;
+        let r = predict(&request(), || {
+            asked += 1;
+            asked > 200
+        });
+        assert_eq!(r, Err(Refusal::Stopped));
+        assert!(predict(&request(), || false).is_ok());
+    }
+
+    #[test]
+    fn the_queue_holds_two_and_gone_clients_hold_no_place() {
+        let q = Queue::default();
+        let (a, _rx_a) = job();
+        let (b, rx_b) = job();
+        let (c, _rx_c) = job();
+        q.push(a).unwrap();
+        q.push(b).unwrap();
+        assert_eq!(q.push(c), Err(Full));
+        // B's client hangs up: its place is free for the next.
+        drop(rx_b);
+        let (d, _rx_d) = job();
+        q.push(d).unwrap();
+        assert_eq!(q.refused.load(Relaxed), 1);
+        assert_eq!(q.cancelled.load(Relaxed), 1);
+        assert_eq!(q.accepted.load(Relaxed), 3);
+    }
+
+    #[test]
+    fn the_worker_skips_a_job_whose_client_is_gone_and_answers_the_next() {
+        let q = Arc::new(Queue::default());
+        let (gone, rx_gone) = job();
+        drop(rx_gone);
+        q.push(gone).unwrap();
+        let (live, rx_live) = job();
+        q.push(live).unwrap();
+        let worker = std::thread::spawn({
+            let q = q.clone();
+            move || q.work()
+        });
+        let answer = rx_live.blocking_recv().unwrap();
+        #[cfg(feature = "sim")]
+        assert!(answer.is_ok(), "{answer:?}");
+        #[cfg(not(feature = "sim"))]
+        assert_eq!(answer, Err(Refusal::NoSimulator));
+        q.lock().closed = true;
+        q.ready.notify_all();
+        worker.join().unwrap();
+        assert_eq!(q.cancelled.load(Relaxed), 1);
+        assert_eq!(q.started.load(Relaxed), 1);
+        assert_eq!(q.completed.load(Relaxed), 1);
     }
 
     #[test]
     fn the_history_keeps_ten_seconds() {
         let ctl = control_core::Controller::new(control_core::Config::default());
         let mut snap = Snapshot::initial(&ctl);
-        let w = WhatIf::new(8.5);
+        let w = WhatIf::new(8.5, None);
         for i in 0..1500 {
             snap.t = f64::from(i) * 0.02;
             w.observe(&snap, [0.0; 3]);
