@@ -476,6 +476,11 @@ impl Shared {
         let settings = *self.settings.lock().await;
         let candidate =
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
+        let busy = |crate::whatif::Full| OpError::Busy {
+            why: "the what-if worker is busy: try again shortly",
+            retry_after_s: crate::whatif::RETRY_AFTER_S,
+        };
+        self.whatif.room().map_err(busy)?;
         // The live state as the request is accepted: the worker thread
         // touches nothing the loop or the telemetry task lock.
         let snap = self.snapshot.load_full();
@@ -497,10 +502,7 @@ impl Shared {
         let answer = self
             .whatif
             .submit(req)
-            .map_err(|crate::whatif::Full| OpError::Busy {
-                why: "the what-if worker is busy: try again shortly",
-                retry_after_s: crate::whatif::RETRY_AFTER_S,
-            })?
+            .map_err(busy)?
             .await
             .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
         let mut v = answer.map_err(|r| match r {

@@ -164,15 +164,31 @@ impl Queue {
         }
     }
 
-    /// Queue `job` unless [`QUEUE`] already wait.
-    fn push(&self, job: Job) -> Result<(), Full> {
-        let mut jobs = self.lock();
-        // Requests whose clients have gone keep no place in the queue.
+    /// Drop the waiting jobs whose clients have gone (they keep no place
+    /// in the queue); whether [`QUEUE`] still wait.
+    fn purge(&self, jobs: &mut Jobs) -> bool {
         let before = jobs.waiting.len();
         jobs.waiting.retain(|j| !j.reply.is_closed());
         let gone = (before - jobs.waiting.len()) as u64;
         self.cancelled.fetch_add(gone, Relaxed);
-        if jobs.waiting.len() >= QUEUE {
+        jobs.waiting.len() >= QUEUE
+    }
+
+    /// Whether a request now would be refused (counting it if so).
+    fn refuses(&self) -> bool {
+        let mut jobs = self.lock();
+        let full = self.purge(&mut jobs);
+        drop(jobs);
+        if full {
+            self.refused.fetch_add(1, Relaxed);
+        }
+        full
+    }
+
+    /// Queue `job` unless [`QUEUE`] already wait.
+    fn push(&self, job: Job) -> Result<(), Full> {
+        let mut jobs = self.lock();
+        if self.purge(&mut jobs) {
             drop(jobs);
             self.refused.fetch_add(1, Relaxed);
             return Err(Full);
@@ -222,6 +238,17 @@ impl WhatIf {
             loop_cpu,
             queue: Arc::default(),
             worker: OnceLock::new(),
+        }
+    }
+
+    /// `Err(Full)` if a request now would be refused: checked before the
+    /// handler copies the live state and 10 s of history, so a flood of
+    /// refused requests costs the HTTP side next to nothing.
+    pub fn room(&self) -> Result<(), Full> {
+        if self.queue.refuses() {
+            Err(Full)
+        } else {
+            Ok(())
         }
     }
 
@@ -465,6 +492,9 @@ pub fn predict(
     use sim::scene::Scene;
 
     let started = std::time::Instant::now();
+    if stop() {
+        return Err(Refusal::Stopped);
+    }
     let scene = match &req.scene {
         Some(v) => {
             let mut s =
@@ -657,7 +687,8 @@ mod tests {
         drop(rx_b);
         let (d, _rx_d) = job();
         q.push(d).unwrap();
-        assert_eq!(q.refused.load(Relaxed), 1);
+        assert!(q.refuses());
+        assert_eq!(q.refused.load(Relaxed), 2);
         assert_eq!(q.cancelled.load(Relaxed), 1);
         assert_eq!(q.accepted.load(Relaxed), 3);
     }
