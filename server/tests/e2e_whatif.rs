@@ -299,12 +299,14 @@ async fn a_full_whatif_queue_is_503_with_retry_after() {
     let addr = g.addr();
     tokio::time::sleep(Duration::from_millis(500)).await;
     // Twelve clients at once, all waiting for their answers: one runs, two
-    // wait, the rest are told to come back.
+    // wait, the rest are told to come back. (Two at least are answered: the
+    // idle-priority worker may not have taken the first yet when the third
+    // arrives, and then the first is still one of the two waiting.)
     let answers = futures_util::future::join_all((0..12).map(|_| whatif_raw(addr))).await;
     let ok = answers.iter().filter(|a| a.0 == 200).count();
     let busy: Vec<_> = answers.iter().filter(|a| a.0 == 503).collect();
     assert_eq!(ok + busy.len(), 12, "{answers:?}");
-    assert!(ok >= 3, "{answers:?}");
+    assert!(ok >= 2, "{answers:?}");
     assert!(!busy.is_empty(), "{answers:?}");
     for (_, head, body) in busy {
         assert!(head.contains("\r\nretry-after: 1\r\n"), "{head}");
