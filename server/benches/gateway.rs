@@ -1,12 +1,17 @@
 //! Gateway benchmarks: loop lateness (beside an empty loop with the same
 //! pacing), telemetry fan-out CPU, the camera's cost to the loop (off, and
-//! 640×480 at 30 fps to 5 viewers), and e-stop latency to the wire.
+//! 640×480 at 30 fps to 5 viewers), and e-stop latency to the wire; the
+//! loop and the e-stop again with 20 clients that post `/api/whatif` and
+//! hang up, over and over (issue 19 F), and with the same clients posting
+//! a body the endpoint refuses at once (422): the same connections, no
+//! prediction, so what the predictions add is the difference.
 //!
 //! ```text
 //! cargo bench -p server --bench gateway              # 10 s per loop run
 //! cargo bench -p server --bench gateway -- --secs 60 # the issue's 60 s runs
-//! cargo bench -p server --bench gateway -- --clients 50 --estops 300
+//! cargo bench -p server --bench gateway -- --clients 50 --estops 300 --whatif-clients 20
 //! cargo bench -p server --bench gateway -- --realtime   # both loops SCHED_FIFO (needs root)
+//! cargo bench -p server --bench gateway -- --whatif-only # only the what-if clients' runs
 //! ```
 //!
 //! Everything runs in this process on the simulator through the real
@@ -38,6 +43,8 @@ struct Args {
     secs: f64,
     clients: usize,
     estops: usize,
+    whatif_clients: usize,
+    whatif_only: bool,
 }
 
 fn args() -> Args {
@@ -47,6 +54,8 @@ fn args() -> Args {
         secs: 10.0,
         clients: 50,
         estops: 200,
+        whatif_clients: 20,
+        whatif_only: false,
     };
     let argv: Vec<String> = std::env::args().collect();
     let mut i = 1;
@@ -56,9 +65,15 @@ fn args() -> Args {
             ("--secs", Some(v)) => a.secs = v.max(1.0),
             ("--clients", Some(v)) => a.clients = v as usize,
             ("--estops", Some(v)) => a.estops = (v as usize).max(10),
+            ("--whatif-clients", Some(v)) => a.whatif_clients = (v as usize).max(1),
             ("--cpu", Some(v)) => a.cpu = v as i32,
             ("--realtime", _) => {
                 a.realtime = true;
+                i += 1;
+                continue;
+            }
+            ("--whatif-only", _) => {
+                a.whatif_only = true;
                 i += 1;
                 continue;
             }
@@ -157,6 +172,7 @@ fn start(
 
 struct LoopRun {
     report: LoopReport,
+    whatif: Option<Flood>,
     beside: LoopReport,
     io_cpu: f64,
     loop_cpu: f64,
@@ -197,22 +213,109 @@ async fn video_viewer(
     }
 }
 
+/// What the abandoning what-if clients of a run did, and what it cost.
+struct Flood {
+    /// Requests written (and hung up on).
+    posted: u64,
+    /// The worker's counters over the run.
+    counts: server::whatif::Counts,
+    /// CPU of the `whatif` worker thread, s.
+    cpu_s: f64,
+}
+
+/// The runtime of a run's clients: one thread, off the loop's CPU.
+fn client_runtime() -> Result<tokio::runtime::Runtime> {
+    let loop_cpu = usize::try_from(CPU.load(Ordering::Relaxed)).ok();
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("bench-client")
+        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
+        .enable_all()
+        .build()?)
+}
+
+/// The what-if clients of a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Hangups {
+    /// None.
+    Off,
+    /// `n` clients post a prediction and hang up.
+    Whatif(usize),
+    /// `n` clients post a body refused at once (422) and hang up: the same
+    /// connections and parsing without a prediction.
+    Refused(usize),
+}
+
+impl Hangups {
+    fn label(self) -> String {
+        match self {
+            Hangups::Off => "no what-if clients".into(),
+            Hangups::Whatif(n) => format!("{n} clients posting /api/whatif and hanging up"),
+            Hangups::Refused(n) => {
+                format!("{n} clients posting a refused (422) /api/whatif and hanging up")
+            }
+        }
+    }
+}
+
+/// The clients `h` says on `rt`: each posts `/api/whatif` and hangs up at
+/// once, then again 5 ms later, until `stop`; `None` for none, else what
+/// they posted, counted.
+fn abandon_whatifs(
+    rt: &tokio::runtime::Runtime,
+    addr: SocketAddr,
+    h: Hangups,
+    stop: &Arc<AtomicBool>,
+) -> Option<Arc<AtomicU64>> {
+    use tokio::io::AsyncWriteExt as _;
+    let (n, body) = match h {
+        Hangups::Off => return None,
+        Hangups::Whatif(n) => (n, r#"{"gains": {"kd": 0.5}}"#),
+        Hangups::Refused(n) => (n, r#"{"gains": {"kd": "x"}}"#),
+    };
+    let posted = Arc::new(AtomicU64::new(0));
+    let req = format!(
+        "POST /api/whatif HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\
+         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    for _ in 0..n {
+        let (posted, stop, req) = (posted.clone(), stop.clone(), req.clone());
+        rt.spawn(async move {
+            while !stop.load(Ordering::Relaxed) {
+                if let Ok(mut s) = tokio::net::TcpStream::connect(addr).await
+                    && s.write_all(req.as_bytes()).await.is_ok()
+                {
+                    posted.fetch_add(1, Ordering::Relaxed);
+                }
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        });
+    }
+    Some(posted)
+}
+
+fn counts_since(a: server::whatif::Counts, b: server::whatif::Counts) -> server::whatif::Counts {
+    server::whatif::Counts {
+        accepted: a.accepted - b.accepted,
+        refused: a.refused - b.refused,
+        started: a.started - b.started,
+        completed: a.completed - b.completed,
+        cancelled: a.cancelled - b.cancelled,
+    }
+}
+
 fn gateway_loop(
     rt: &tokio::runtime::Runtime,
     secs: f64,
     clients: usize,
     video: Video,
     viewers: usize,
+    whatif: Hangups,
 ) -> Result<LoopRun> {
     let (g, _rig) = start(rt, SimHuman::Script, Ok, video)?;
     let addr = g.addr;
-    let loop_cpu = usize::try_from(CPU.load(Ordering::Relaxed)).ok();
-    let client_rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name("bench-client")
-        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
-        .enable_all()
-        .build()?;
+    let client_rt = client_runtime()?;
     let frames = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     for _ in 0..clients {
@@ -242,8 +345,14 @@ fn gateway_loop(
             stop.clone(),
         ));
     }
+    let posted = abandon_whatifs(&client_rt, addr, whatif, &stop);
     // Let the links come up and the clients connect.
     std::thread::sleep(Duration::from_millis(500));
+    let (posted0, counts0, whatif0) = (
+        posted.as_ref().map_or(0, |p| p.load(Ordering::Relaxed)),
+        g.shared.whatif.counts(),
+        thread_cpu("whatif"),
+    );
     let frames0 = frames.load(Ordering::Relaxed);
     let (vf0, vb0) = (
         video_frames.load(Ordering::Relaxed),
@@ -277,6 +386,11 @@ fn gateway_loop(
     let built = m.telemetry_frames.load(Ordering::Relaxed) - built0;
     let sent = m.ws_frames_sent.load(Ordering::Relaxed) - sent0;
     let dropped = m.ws_frames_dropped.load(Ordering::Relaxed) - dropped0;
+    let whatif = posted.map(|p| Flood {
+        posted: p.load(Ordering::Relaxed) - posted0,
+        counts: counts_since(g.shared.whatif.counts(), counts0),
+        cpu_s: thread_cpu("whatif") - whatif0,
+    });
     let beside = beside
         .join()
         .map_err(|_| anyhow::anyhow!("empty loop panicked"))?;
@@ -285,6 +399,7 @@ fn gateway_loop(
     client_rt.shutdown_timeout(Duration::from_secs(1));
     Ok(LoopRun {
         report,
+        whatif,
         beside,
         io_cpu: io1 - io0,
         loop_cpu: loop1 - loop0,
@@ -400,7 +515,23 @@ fn wait_until(what: &str, mut cond: impl FnMut() -> bool) -> Result<()> {
     Ok(())
 }
 
-fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u64>, f64)> {
+/// What the e-stop run measured.
+struct Estops {
+    /// HTTP request written → e-stop command on the vehicle socket, ns.
+    latency: Histogram<u64>,
+    /// Commands per second reaching the simulated car.
+    command_rate: f64,
+    /// Ticks the loop missed over the stops.
+    missed: u64,
+    /// Ticks it ran over them.
+    ticks: u64,
+    /// The abandoning what-if clients, if any.
+    whatif: Option<Flood>,
+}
+
+/// `n` e-stops, each from released and flowing, with the what-if clients
+/// `whatif` says posting and hanging up the whole time.
+fn estop_latency(rt: &tokio::runtime::Runtime, n: usize, whatif: Hangups) -> Result<Estops> {
     let tap_cell: Arc<Mutex<Option<Arc<Tap>>>> = Arc::default();
     let cell = tap_cell.clone();
     let (g, rig) = start(
@@ -429,6 +560,19 @@ fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u6
     std::thread::sleep(Duration::from_secs(1));
     let rate = (commands() - c0) as f64 / t0.elapsed().as_secs_f64();
     eprintln!("commands reaching the car: {rate:.0} per second (configured 1000)");
+    let client_rt = client_runtime()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let posted = abandon_whatifs(&client_rt, addr, whatif, &stop);
+    // The clients connected and posting before the first stop.
+    std::thread::sleep(Duration::from_millis(300));
+    let m = &g.shared.metrics;
+    let (posted0, counts0, whatif0, missed0, ticks0) = (
+        posted.as_ref().map_or(0, |p| p.load(Ordering::Relaxed)),
+        g.shared.whatif.counts(),
+        thread_cpu("whatif"),
+        m.missed.load(Ordering::Relaxed),
+        m.ticks.load(Ordering::Relaxed),
+    );
     let mut h = histogram();
     for _ in 0..n {
         // Released and flowing: plain (non-e-stop) commands on the wire again.
@@ -463,9 +607,26 @@ fn estop_latency(rt: &tokio::runtime::Runtime, n: usize) -> Result<(Histogram<u6
         let _ = s.read_to_end(&mut sink);
         std::thread::sleep(Duration::from_millis(3));
     }
+    let (missed, ticks) = (
+        m.missed.load(Ordering::Relaxed) - missed0,
+        m.ticks.load(Ordering::Relaxed) - ticks0,
+    );
+    let whatif = posted.map(|p| Flood {
+        posted: p.load(Ordering::Relaxed) - posted0,
+        counts: counts_since(g.shared.whatif.counts(), counts0),
+        cpu_s: thread_cpu("whatif") - whatif0,
+    });
+    stop.store(true, Ordering::Relaxed);
+    client_rt.shutdown_timeout(Duration::from_secs(1));
     rt.block_on(g.stop());
     t.stop.store(true, Ordering::Relaxed);
-    Ok((h, rate))
+    Ok(Estops {
+        latency: h,
+        command_rate: rate,
+        missed,
+        ticks,
+        whatif,
+    })
 }
 
 fn us(h: &Histogram<u64>, q: f64) -> f64 {
@@ -483,25 +644,40 @@ fn main() -> Result<()> {
         .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
         .enable_all()
         .build()?;
+    if a.whatif_only {
+        eprintln!("gateway, no clients, camera off, {} s ...", a.secs);
+        let idle = gateway_loop(&rt, a.secs, 0, None, 0, Hangups::Off)?;
+        eprintln!("e-stop latency, {} stops ...", a.estops);
+        let off = estop_latency(&rt, a.estops, Hangups::Off)?;
+        return hangups(&rt, &a, &idle, &off);
+    }
     eprintln!("empty loop, {} s ...", a.secs);
     let empty = empty_loop(a.secs)
         .join()
         .map_err(|_| anyhow::anyhow!("empty loop panicked"))?;
     eprintln!("gateway, no clients, camera off, {} s ...", a.secs);
-    let idle = gateway_loop(&rt, a.secs, 0, None, 0)?;
+    let idle = gateway_loop(&rt, a.secs, 0, None, 0, Hangups::Off)?;
     eprintln!(
         "gateway, {} clients, camera off, {} s ...",
         a.clients, a.secs
     );
-    let busy = gateway_loop(&rt, a.secs, a.clients, None, 0)?;
+    let busy = gateway_loop(&rt, a.secs, a.clients, None, 0, Hangups::Off)?;
     const VIEWERS: usize = 5;
     eprintln!(
         "gateway, camera 640x480 @ 30 fps, {VIEWERS} video viewers, {} s ...",
         a.secs
     );
-    let video = gateway_loop(&rt, a.secs, 0, Some(("640x480", 30.0)), VIEWERS)?;
+    let video = gateway_loop(
+        &rt,
+        a.secs,
+        0,
+        Some(("640x480", 30.0)),
+        VIEWERS,
+        Hangups::Off,
+    )?;
     eprintln!("e-stop latency, {} stops ...", a.estops);
-    let (estop, command_rate) = estop_latency(&rt, a.estops)?;
+    let off = estop_latency(&rt, a.estops, Hangups::Off)?;
+    let (estop, command_rate) = (&off.latency, off.command_rate);
 
     println!(
         "Loop lateness at 1 kHz, µs ({} s each, {}):\n",
@@ -583,5 +759,95 @@ fn main() -> Result<()> {
     println!(
         "commands reaching the simulated car: {command_rate:.0} per second (vehicle.command_rate_hz = 1000)"
     );
+    hangups(&rt, &a, &idle, &off)
+}
+
+/// The loop and the e-stop with what-if clients that post and hang up
+/// (and with the same clients refused at once), beside `idle` and `off`,
+/// the runs without them; printed as two tables.
+fn hangups(rt: &tokio::runtime::Runtime, a: &Args, idle: &LoopRun, off: &Estops) -> Result<()> {
+    let (flooded, refused) = (
+        Hangups::Whatif(a.whatif_clients),
+        Hangups::Refused(a.whatif_clients),
+    );
+    let mut floods = Vec::new();
+    for h in [flooded, refused] {
+        eprintln!("gateway, {}, {} s ...", h.label(), a.secs);
+        floods.push((h, gateway_loop(rt, a.secs, 0, None, 0, h)?));
+    }
+    let mut stops = Vec::new();
+    for h in [flooded, refused] {
+        eprintln!("e-stop latency, {} stops, {} ...", a.estops, h.label());
+        stops.push((h, estop_latency(rt, a.estops, h)?));
+    }
+    println!(
+        "\nWhat-if clients that hang up: loop lateness at 1 kHz, µs ({} s each, {}):\n",
+        a.secs,
+        if a.realtime {
+            "SCHED_FIFO 50"
+        } else {
+            "normal scheduling"
+        }
+    );
+    println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("{}", idle.report.lateness_row("gateway --sim, no clients"));
+    println!("{}", idle.beside.lateness_row("  empty loop beside it"));
+    for (h, run) in &floods {
+        println!(
+            "{}",
+            run.report
+                .lateness_row(&format!("gateway --sim, {}", h.label()))
+        );
+        println!("{}", run.beside.lateness_row("  empty loop beside it"));
+    }
+    println!(
+        "\nE-stop, HTTP request written → e-stop command on the vehicle socket, µs; \
+         the loop's missed ticks over the stops:\n"
+    );
+    println!("| run | stops | p50 | p99 | max | missed | ticks |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for (h, e) in std::iter::once((Hangups::Off, off)).chain(stops.iter().map(|(h, e)| (*h, e))) {
+        let l = &e.latency;
+        println!(
+            "| {} | {} | {:.0} | {:.0} | {:.0} | {} | {} |",
+            h.label(),
+            l.len(),
+            us(l, 0.5),
+            us(l, 0.99),
+            l.max() as f64 / 1e3,
+            e.missed,
+            e.ticks
+        );
+    }
+    println!();
+    let runs = floods
+        .iter()
+        .map(|(h, r)| (format!("{}, loop run", h.label()), &r.whatif, r.wall))
+        .chain(
+            stops
+                .iter()
+                .map(|(h, e)| (format!("{}, e-stop run", h.label()), &e.whatif, f64::NAN)),
+        );
+    for (what, f, wall) in runs {
+        let Some(f) = f else { continue };
+        let c = f.counts;
+        println!(
+            "what-if, {what}: {} posted and hung up on, {} queued, {} refused (503), {} started, \
+             {} answered, {} cancelled; the worker used {:.3} s of CPU{}",
+            f.posted,
+            c.accepted,
+            c.refused,
+            c.started,
+            c.completed,
+            c.cancelled,
+            f.cpu_s,
+            if wall.is_finite() {
+                format!(" ({:.1} % of one core)", 100.0 * f.cpu_s / wall)
+            } else {
+                String::new()
+            }
+        );
+    }
     Ok(())
 }
