@@ -752,8 +752,8 @@ fn main() -> Result<()> {
         "\nE-stop, HTTP request written → e-stop command on the vehicle socket ({} stops): \
          p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
         estop.len(),
-        us(&estop, 0.5),
-        us(&estop, 0.99),
+        us(estop, 0.5),
+        us(estop, 0.99),
         estop.max() as f64 / 1e3
     );
     println!(
