@@ -121,6 +121,10 @@ pub struct Ros2LinkConfig {
     pub qos: TopicQos,
     /// The session's rules.
     pub session: Ros2SessionConfig,
+    /// `SCHED_FIFO` priority of the link's thread (`None`: normal). Set
+    /// after the DDS entities exist, so DDS's own threads keep normal
+    /// priority: a flood of DDS traffic must not run above the HTTP side.
+    pub priority: Option<i32>,
 }
 
 impl Default for Ros2LinkConfig {
@@ -133,6 +137,7 @@ impl Default for Ros2LinkConfig {
             topics: Topics::default(),
             qos: TopicQos::default(),
             session: Ros2SessionConfig::default(),
+            priority: None,
         }
     }
 }
@@ -371,6 +376,9 @@ impl Ros2VehicleLink {
                 .name("ros2-link".into())
                 .spawn(move || match endpoints(&config) {
                     Ok(e) => {
+                        if let Some(p) = config.priority {
+                            crate::rt::set_fifo(p);
+                        }
                         let _ = ready_tx.send(Ok(()));
                         run(&e, &sh);
                     }

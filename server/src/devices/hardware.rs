@@ -240,6 +240,7 @@ pub fn ros2_config(config: &Config) -> drivers::ros2::link::Ros2LinkConfig {
             car_participant: r.car_participant_prefix(),
             shared_topics: r.shared(),
         },
+        priority: link_priority(config),
     }
 }
 
@@ -345,13 +346,18 @@ pub fn vehicle_config(config: &Config, car: std::net::SocketAddr, key: Key) -> V
     c.session.command_rate_hz = v.command_rate_hz;
     c.session.heartbeat_rate_hz = v.heartbeat_rate_hz;
     c.session.silence_timeout = Duration::from_millis(v.link_timeout_ms);
-    // The link's thread carries stops to the car: real-time when the loop is.
-    c.priority = config.control.realtime.then_some(
+    c.priority = link_priority(config);
+    c
+}
+
+/// The vehicle link's thread carries stops to the car: real-time when the
+/// loop is, at [`crate::control::ESTOP_PRIORITY`] (below the loop's).
+pub fn link_priority(config: &Config) -> Option<i32> {
+    config.control.realtime.then_some(
         crate::control::ESTOP_PRIORITY
             .min(config.control.realtime_priority - 1)
             .max(1),
-    );
-    c
+    )
 }
 
 /// The vehicle link's key as configured: `vehicle.key_file`, or the insecure
