@@ -62,6 +62,9 @@ pub enum VideoError {
     /// The message carrying it did not decode.
     #[error("malformed message: {0}")]
     Malformed(String),
+    /// From a publisher other than the camera's.
+    #[error("from another publisher than the camera's: {0}")]
+    OtherPublisher(String),
 }
 
 /// Where a source hands its frames, and its refusals (to be counted).

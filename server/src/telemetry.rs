@@ -124,6 +124,8 @@ pub struct Frame {
     estop: bool,
     state: State,
     reason: String,
+    /// Another writer on a topic of the car's (the ROS 2 link), named.
+    intrusion: Option<String>,
     mode: control_core::Mode,
     links: Links,
     r#loop: LoopView,
@@ -218,6 +220,7 @@ impl Frame {
             estop: out.state == State::EStopped,
             state: out.state,
             reason: out.reason.to_string(),
+            intrusion: snap.inputs.vehicle_intrusion.map(|i| i.to_string()),
             mode: snap.mode,
             links: Links {
                 arm: LinkView::new(&snap.arm, rates.arm),

@@ -133,8 +133,13 @@ pub struct VideoHub {
     evicted: AtomicU64,
     /// Viewers closed for acknowledging nothing for [`ACK_TIMEOUT`].
     ack_timeouts: AtomicU64,
+    /// Whose frames are shown and who else publishes (a ROS 2 camera).
+    publishers: OnceLock<PublisherProbe>,
     record: OnceLock<crate::record::VideoTap>,
 }
+
+/// The camera's publisher and another one seen on its topic, as text (a DDS writer GUID).
+pub type PublisherProbe = Box<dyn Fn() -> (Option<String>, Option<String>) + Send + Sync>;
 
 /// One viewer's place, as the cap sees it.
 struct Slot {
@@ -189,6 +194,7 @@ impl VideoHub {
             slots: Mutex::new(BTreeMap::new()),
             evicted: AtomicU64::new(0),
             ack_timeouts: AtomicU64::new(0),
+            publishers: OnceLock::new(),
             record: OnceLock::new(),
         })
     }
@@ -196,6 +202,12 @@ impl VideoHub {
     /// Name the source (`"sim 320x240 @ 15 fps"`, `"ros2 /camera/…"`), shown on `/api/video`.
     pub fn set_source(&self, name: impl Into<String>) {
         *lock(&self.source) = Some(name.into());
+    }
+
+    /// Say whose frames these are (once, at start): shown on `/api/video`
+    /// and the camera panel, with a warning when another publisher shows up.
+    pub fn set_publishers(&self, probe: PublisherProbe) {
+        let _ = self.publishers.set(probe);
     }
 
     /// Also hand frames to the recorder (once, at start).
@@ -277,6 +289,9 @@ impl VideoHub {
             "age_ms": age_ms.map(round2),
             "record_hz": self.record.get().map(crate::record::VideoTap::rate_hz),
         });
+        let (publisher, other) = self.publishers.get().map(|p| p()).unwrap_or_default();
+        v["publisher"] = json!(publisher);
+        v["other_publisher"] = json!(other);
         if with_viewers {
             let viewers: Vec<Value> = lock(&self.viewers)
                 .iter()

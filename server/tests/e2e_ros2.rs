@@ -172,3 +172,218 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The attacker's JPEG: the simulator's own picture with counter 4242
+/// frozen in (a viewer can tell it from the live camera's frames).
+fn frozen_jpeg() -> std::path::PathBuf {
+    let scene = sim::scene::Scene::indoor();
+    let mut cam = sim::camera::Camera::new(sim::camera::CameraParams::default()).unwrap();
+    let jpeg = cam
+        .capture(&scene.segments(), scene.walls.len(), scene.start, 4242)
+        .unwrap()
+        .to_vec();
+    let file = std::env::temp_dir().join(format!("ros2-frozen-{}.jpg", std::process::id()));
+    std::fs::write(&file, jpeg).unwrap();
+    file
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops() {
+    if outside("a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops") {
+        return;
+    }
+    let Some(py) = support::python() else {
+        return;
+    };
+    let gw = Gateway::start(
+        GATEWAY,
+        &[
+            "--sim",
+            "--sim-vehicle",
+            "ros2",
+            "--sim-scene",
+            "obstacle",
+            "--sim-human",
+            "browser",
+        ],
+    )
+    .await
+    .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    ws.until("the ROS 2 vehicle link up", |f| {
+        f["links"]["vehicle"]["up"] == true
+    })
+    .await
+    .unwrap();
+    // Full throttle toward the wall.
+    arm_and_push(&mut ws, 0.6).await;
+    ws.until("the simulated car moving", |f| num(&f["true_speed"]) > 0.3)
+        .await
+        .unwrap();
+    ws.until("the wall within 2.5 m", |f| num(&f["ranges"][0]) < 2.5)
+        .await
+        .unwrap();
+    // Another participant floods "clear road" on the scan and the four sonars.
+    let mut attacker = support::Peer::start_script(&py, "attacker.py");
+    let sonars = server::devices::sim::SIM_SONAR_TOPICS.join(" ");
+    attacker.say(&format!("blind 500 4 {sonars}"));
+    let f = ws
+        .until("a Fault naming the intruder", |f| {
+            f["state"] == "Fault" && f["intrusion"].is_string()
+        })
+        .await
+        .unwrap();
+    let why = f["intrusion"].as_str().unwrap();
+    assert!(why.starts_with("another writer on the car's"), "{why}");
+    assert!(f["reason"].as_str().unwrap().contains(why), "{f}");
+    // Commanded zero, and the car comes to rest while the flood goes on.
+    ws.until("the car at rest under the flood", |f| {
+        num(&f["v"]) == 0.0 && num(&f["true_speed"]).abs() < 0.05
+    })
+    .await
+    .unwrap();
+    // The car's own data was never pushed out: its link stays up, the wall still seen.
+    let f = ws.next_of("telemetry").await.unwrap();
+    assert_eq!(f["links"]["vehicle"]["up"], true, "{f}");
+    // (The attacker's "clear road" would read the sonar's 4 m maximum.)
+    let front = num(&f["ranges"][0]);
+    assert!(front < 2.5, "the front sensor reads {front} m: blinded");
+    assert_eq!(
+        attacker.read()["sent"].as_u64().map(|n| n > 1000),
+        Some(true)
+    );
+    let (_, m) = gw.request("GET", "/metrics", &[], None).await.unwrap();
+    let foreign = m
+        .as_str()
+        .unwrap()
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("teleop_link_rx_dropped_total{link=\"vehicle\",reason=\"foreign\"} ")
+        })
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap();
+    assert!(foreign > 1000.0, "{foreign} refused as foreign");
+    // An event names it too.
+    let mut named = false;
+    for _ in 0..8 {
+        let e = ws.event("state").await.unwrap();
+        if e["state"] == "Fault" && e.to_string().contains("another writer") {
+            named = true;
+            break;
+        }
+    }
+    assert!(named, "no state event named the intruder");
+    attacker.kill();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named() {
+    if outside("a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named") {
+        return;
+    }
+    let Some(py) = support::python() else {
+        return;
+    };
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "browser"],
+    )
+    .await
+    .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    ws.until("the ROS 2 vehicle link up", |f| {
+        f["links"]["vehicle"]["up"] == true
+    })
+    .await
+    .unwrap();
+    let (status, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(status, 200);
+    let mut attacker = support::Peer::start_script(&py, "attacker.py");
+    // While latched, Bool(true) at 10 Hz or more: no gap over 100 ms.
+    let w = attacker.ask("watch 2");
+    assert!(w["true"].as_u64().unwrap_or(0) >= 20, "{w}");
+    assert_eq!(w["false"], 0, "{w}");
+    assert!(w["max_gap_ms"].as_f64().unwrap_or(f64::MAX) <= 100.0, "{w}");
+    // One forged release, then the attacker's own drives: the next true within 100 ms.
+    let r = attacker.ask("release 2.0 1.0");
+    let after = r["true_after_ms"]
+        .as_f64()
+        .expect("no Bool(true) after the forged release");
+    assert!(after <= 100.0, "the forged release stood {after} ms");
+    // The attacker's writers on /drive and /teleop/estop are seen in discovery and named.
+    let f = ws
+        .until("the intruder named", |f| f["intrusion"].is_string())
+        .await
+        .unwrap();
+    let why = f["intrusion"].as_str().unwrap();
+    assert!(why.contains("drive") || why.contains("e-stop"), "{why}");
+    assert_eq!(f["estop"], true, "{f}");
+    // The car stayed (nearly) still: it obeyed the forged release for at most 100 ms.
+    let speed = num(&f["true_speed"]).abs();
+    assert!(speed < 0.3, "the e-stopped car moves at {speed} m/s");
+    attacker.kill();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_from_a_second_camera_publisher_are_refused_and_the_operator_is_told() {
+    if outside("frames_from_a_second_camera_publisher_are_refused_and_the_operator_is_told") {
+        return;
+    }
+    let Some(py) = support::python() else {
+        return;
+    };
+    let frozen = frozen_jpeg();
+    let gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "idle"],
+    )
+    .await
+    .unwrap();
+    let mut viewer = e2e::video::Viewer::connect(gw.addr(), "").await.unwrap();
+    let first = viewer
+        .next_frame(e2e::gateway::WAIT)
+        .await
+        .unwrap()
+        .expect("the car's camera first");
+    let (h, _) = server::video::decode_header(&first).expect("a video header");
+    viewer.shown(h.seq).await.unwrap();
+    let v = gw.get("/api/video").await.unwrap();
+    let car = v["publisher"].as_str().expect("whose frames").to_string();
+    let mut attacker = support::Peer::start_script(&py, "attacker.py");
+    attacker.say(&format!("camera 200 4 {}", frozen.display()));
+    // The operator sees the car's frames only: none of them the frozen one.
+    let mut counters = Vec::new();
+    while counters.len() < 15 {
+        let frame = viewer
+            .next_frame(e2e::gateway::WAIT)
+            .await
+            .unwrap()
+            .expect("a frame");
+        let (h, jpeg) = server::video::decode_header(&frame).expect("a video header");
+        if let Some(c) = e2e::video::counter_in(jpeg) {
+            counters.push(c);
+        }
+        viewer.shown(h.seq).await.unwrap();
+    }
+    assert!(
+        !counters.contains(&4242),
+        "the frozen picture was shown: {counters:?}"
+    );
+    let v = gw.get("/api/video").await.unwrap();
+    assert_eq!(v["publisher"], car.as_str(), "{v}");
+    let other = v["other_publisher"]
+        .as_str()
+        .expect("the second publisher named");
+    assert_ne!(other, car);
+    assert!(v["refused"].as_u64().unwrap_or(0) > 100, "{v}");
+    assert!(
+        v["last_refusal"]
+            .as_str()
+            .unwrap_or("")
+            .contains("another publisher"),
+        "{v}"
+    );
+    attacker.read();
+    attacker.kill();
+    let _ = std::fs::remove_file(frozen);
+}

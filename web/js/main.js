@@ -312,6 +312,10 @@ function renderStatus() {
   $('record-detail').textContent = rec.warning || '';
   $('banner-record').hidden = !rec.warning;
 
+  // another writer on the car's topics (ROS 2)
+  $('banner-intrusion').hidden = !f.intrusion;
+  $('intrusion-detail').textContent = f.intrusion || '';
+
   // e-stop
   $('banner-estop').hidden = !f.estop;
   $('estop').classList.toggle('latched', !!f.estop);

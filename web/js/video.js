@@ -227,9 +227,20 @@ export class VideoView {
     if (silent && Number.isFinite(this.lastCaptureMs)) {
       this.showAge(performance.timeOrigin + now - this.lastCaptureMs);
     }
+    const st = this.status || {};
+    const warn = document.getElementById('video-publisher');
+    if (warn) {
+      // Whose frames these are; another publisher on the topic is someone
+      // else's picture (a frozen or forged one), refused but worth knowing.
+      warn.hidden = !st.other_publisher;
+      warn.textContent = st.other_publisher
+        ? `⚠ another publisher on the camera topic: ${st.other_publisher} (its frames are refused; shown: ${st.publisher || 'none'})`
+        : '';
+    }
     const f = this.figures;
+    const from = st.publisher ? ` · from ${st.publisher}` : '';
     this.statsEl.textContent = silent
       ? (this.status && this.status.source ? `source: ${this.status.source}` : 'no camera source')
-      : `${f.width}×${f.height} · ${f.fps.toFixed(0)} fps · ${f.kBps.toFixed(0)} kB/s · ${f.skipped} skipped/s · credit ${this.window}`;
+      : `${f.width}×${f.height} · ${f.fps.toFixed(0)} fps · ${f.kBps.toFixed(0)} kB/s · ${f.skipped} skipped/s · credit ${this.window}${from}`;
   }
 }

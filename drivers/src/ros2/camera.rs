@@ -14,7 +14,9 @@ use std::net::IpAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+use control_core::WriterGuid;
 
 /// How often the thread looks for a new frame (a sample waits at most this long).
 const POLL: Duration = Duration::from_millis(1);
@@ -34,6 +36,10 @@ pub struct Ros2CameraConfig {
     pub delivery: Delivery,
     /// Larger frames are refused, bytes.
     pub max_frame_bytes: usize,
+    /// Only this participant's (GUID prefix) frames are accepted, when set.
+    pub car_participant: Option<[u8; 12]>,
+    /// Any publisher's frames are accepted (the topic is shared on purpose).
+    pub shared: bool,
 }
 
 impl Default for Ros2CameraConfig {
@@ -46,6 +52,61 @@ impl Default for Ros2CameraConfig {
             topic: "/camera/image_raw/compressed".into(),
             delivery: Delivery::BestEffort,
             max_frame_bytes: crate::video::DEFAULT_MAX_FRAME_BYTES,
+            car_participant: None,
+            shared: false,
+        }
+    }
+}
+
+/// A publisher silent this long may be replaced by another (a restarted camera node).
+pub const CAMERA_TAKEOVER: Duration = Duration::from_secs(2);
+
+/// Whose frames the camera shows, and who else publishes on its topic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CameraPublishers {
+    /// The publisher whose frames are shown.
+    pub accepted: Option<WriterGuid>,
+    /// Another publisher seen within [`super::session::INTRUDER_HOLD`], its frames refused.
+    pub other: Option<WriterGuid>,
+}
+
+/// The one-publisher rule of the camera topic (see `super::session`'s gates).
+#[derive(Debug, Default)]
+struct PublisherGate {
+    accepted: Option<(WriterGuid, Instant)>,
+    other: Option<(WriterGuid, Instant)>,
+}
+
+impl PublisherGate {
+    fn admit(&mut self, now: Instant, w: WriterGuid, cfg: &Ros2CameraConfig) -> bool {
+        if cfg.car_participant.is_some_and(|p| w.0[..12] != p) {
+            self.other = Some((w, now));
+            return false;
+        }
+        match self.accepted {
+            _ if cfg.shared => {}
+            Some((a, _)) if a == w => {}
+            Some((_, last)) if now.saturating_duration_since(last) < CAMERA_TAKEOVER => {
+                self.other = Some((w, now));
+                return false;
+            }
+            _ => {
+                tracing::info!(publisher = %w, topic = %cfg.topic, "camera frames from this publisher")
+            }
+        }
+        self.accepted = Some((w, now));
+        true
+    }
+
+    fn view(&self, now: Instant) -> CameraPublishers {
+        CameraPublishers {
+            accepted: self.accepted.map(|(w, _)| w),
+            other: self
+                .other
+                .filter(|(_, at)| {
+                    now.saturating_duration_since(*at) < super::session::INTRUDER_HOLD
+                })
+                .map(|(w, _)| w),
         }
     }
 }
@@ -70,6 +131,7 @@ struct Counters {
     refused: AtomicU64,
     last_refusal: Mutex<Option<String>>,
     stop: AtomicBool,
+    publishers: Mutex<PublisherGate>,
 }
 
 impl Counters {
@@ -121,8 +183,18 @@ impl Ros2Camera {
                     // Everything that arrived since the last pass; only the newest goes on.
                     loop {
                         match sub.take() {
-                            Ok(Some((m, _))) => {
-                                if newest.replace(m).is_some() {
+                            Ok(Some((m, info))) => {
+                                let w = super::link::writer_of(&info);
+                                let admitted = crate::slot::lock(&c.publishers).admit(
+                                    Instant::now(),
+                                    w,
+                                    &config,
+                                );
+                                if !admitted {
+                                    let e = VideoError::OtherPublisher(w.to_string());
+                                    c.refuse(e.to_string());
+                                    sink(Err(e));
+                                } else if newest.replace(m).is_some() {
                                     c.superseded.fetch_add(1, Ordering::Relaxed);
                                 }
                             }
@@ -176,6 +248,17 @@ impl Ros2Camera {
                 "the ros2-camera thread died while starting".into(),
             )),
         }
+    }
+
+    /// Whose frames are shown, and who else publishes (see [`CameraPublishers`]).
+    pub fn publishers(&self) -> CameraPublishers {
+        crate::slot::lock(&self.counters.publishers).view(Instant::now())
+    }
+
+    /// A probe of [`Self::publishers`] that outlives no one: it reads the counters it shares.
+    pub fn publishers_probe(&self) -> impl Fn() -> CameraPublishers + Send + Sync + 'static {
+        let c = Arc::clone(&self.counters);
+        move || crate::slot::lock(&c.publishers).view(Instant::now())
     }
 
     /// The counters so far.

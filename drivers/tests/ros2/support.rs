@@ -8,7 +8,14 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 /// The directory of the Python peer scripts.
 pub fn peer_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/ros2")
+    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let own = here.join("tests/ros2");
+    // Included from another crate's tests (the server's e2e): the drivers' folder.
+    if own.is_dir() {
+        own
+    } else {
+        here.join("../drivers/tests/ros2")
+    }
 }
 
 /// The interpreter with `cyclonedds`: `$TELEOP_PYTHON`, else the venv `.ci/run`
@@ -97,9 +104,15 @@ pub struct Peer {
 impl Peer {
     /// Start it and wait for `ready`.
     pub fn start(python: &std::path::Path) -> Self {
+        Self::start_script(python, "car_peer.py")
+    }
+
+    /// Start `script` (of [`peer_dir`]) and wait for `ready`: `attacker.py`
+    /// is a third participant on the domain.
+    pub fn start_script(python: &std::path::Path, script: &str) -> Self {
         let mut child = Command::new(python)
             .arg("-u")
-            .arg(peer_dir().join("car_peer.py"))
+            .arg(peer_dir().join(script))
             .current_dir(peer_dir())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

@@ -420,11 +420,21 @@ pub fn attach_ros2_camera(config: &Config, devices: &mut Devices) -> anyhow::Res
                 crate::config::Ros2Delivery::Reliable => drivers::ros2::link::Delivery::Reliable,
             },
             max_frame_bytes: config.video.max_frame_kb * 1024,
+            car_participant: r.car_participant_prefix(),
+            shared: r.shared_topics.contains(&r.camera_topic),
         },
         devices.video.sink(),
     )
     .map_err(|e| anyhow::anyhow!("subscribing to the camera ({}): {e}", r.camera_topic))?;
     devices.video.set_source(format!("ros2 {}", r.camera_topic));
+    let probe = camera.publishers_probe();
+    devices.video.set_publishers(Box::new(move || {
+        let p = probe();
+        (
+            p.accepted.map(|w| w.to_string()),
+            p.other.map(|w| w.to_string()),
+        )
+    }));
     devices.camera = Some(Box::new(camera));
     Ok(())
 }
