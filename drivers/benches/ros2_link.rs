@@ -86,6 +86,8 @@ fn ros2_run(python: &std::path::Path, rate_hz: f64, secs: f64, estops: usize) {
     peer.ask("imu 100 0.0 0.0 9.81");
     let mut cfg = Ros2LinkConfig {
         interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+        // As the gateway runs it with the loop real-time (effective as root).
+        priority: Some(45),
         ..Ros2LinkConfig::default()
     };
     cfg.session.command_rate_hz = rate_hz;
@@ -155,6 +157,7 @@ fn udp_run(estops: usize) {
     let mut cfg = VehicleLinkConfig::new(endpoint.local_addr(), key);
     cfg.bind = SocketAddr::from(([127, 0, 0, 1], 0));
     cfg.session.command_rate_hz = 100.0;
+    cfg.priority = Some(45);
     let link = Arc::new(VehicleLink::spawn(cfg).expect("udp link"));
     let (estop, stop) = (
         Arc::new(AtomicBool::new(false)),

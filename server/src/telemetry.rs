@@ -324,6 +324,15 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
             break;
         }
         while let Ok(e) = events.try_recv() {
+            if let LoopEvent::State {
+                state: State::Fault,
+                reason,
+                ..
+            } = e
+            {
+                // In the log too: a slow client may miss the event, the journal does not.
+                tracing::warn!("Fault: {reason}");
+            }
             if let Some((kind, detail, extra)) = loop_event_json(&e) {
                 shared.event(&kind, &detail, extra);
             }

@@ -547,22 +547,26 @@ async fn wrong_tokens_are_throttled_per_address_on_rest_and_websocket() {
     let gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle", "--token", token])
         .await
         .unwrap();
-    let json = ("Content-Type", "application/json");
+    // PUT /api/mode with this Authorization: status and body.
+    let put_mode = async |auth: &str| {
+        gw.request(
+            "PUT",
+            "/api/mode",
+            &[
+                ("Content-Type", "application/json"),
+                ("Authorization", auth),
+            ],
+            Some(r#"{"drive":"full"}"#),
+        )
+        .await
+        .unwrap()
+    };
     let guess = |n: usize| format!("Bearer guess-{n:04}");
     // A burst of guesses: the first is judged (401), the rest wait (429 with Retry-After).
     let mut codes = Vec::new();
     let mut retry_after = None;
     for n in 0..20 {
-        let auth = guess(n);
-        let (code, body) = gw
-            .request(
-                "PUT",
-                "/api/mode",
-                &[json, ("Authorization", &auth)],
-                Some(r#"{"drive":"full"}"#),
-            )
-            .await
-            .unwrap();
+        let (code, body) = put_mode(&guess(n)).await;
         if code == 429 {
             assert!(
                 body["error"].as_str().unwrap().contains("too many"),
@@ -600,16 +604,7 @@ async fn wrong_tokens_are_throttled_per_address_on_rest_and_websocket() {
     assert!(err.is_err(), "a wrong token opened /ws while throttled");
     // Even the right token waits out the backoff: the guesser learns nothing.
     let right = format!("Bearer {token}");
-    let (code, _) = gw
-        .request(
-            "PUT",
-            "/api/mode",
-            &[json, ("Authorization", &right)],
-            Some(r#"{"drive":"full"}"#),
-        )
-        .await
-        .unwrap();
-    assert_eq!(code, 429);
+    assert_eq!(put_mode(&right).await.0, 429);
     // The e-stop is never throttled.
     let (code, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
     assert_eq!(code, 200);
@@ -619,15 +614,7 @@ async fn wrong_tokens_are_throttled_per_address_on_rest_and_websocket() {
     assert!(metric(m, "teleop_auth_throttled_total") >= 18.0, "{m}");
     // Once the wait is over the right token works and clears the record.
     tokio::time::sleep(std::time::Duration::from_secs(3)).await;
-    let (code, v) = gw
-        .request(
-            "PUT",
-            "/api/mode",
-            &[json, ("Authorization", &right)],
-            Some(r#"{"drive":"full"}"#),
-        )
-        .await
-        .unwrap();
+    let (code, v) = put_mode(&right).await;
     assert_eq!(code, 200, "{v}");
 }
 

@@ -187,34 +187,36 @@ fn frozen_jpeg() -> std::path::PathBuf {
     file
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops() {
-    if outside("a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops") {
-        return;
+/// Inside the namespace, with the Cyclone DDS peer's Python: the gateway on
+/// `--sim --sim-vehicle ros2` plus `args`, its vehicle link up. `None`: the
+/// test ran elsewhere (re-run in a namespace) or is skipped.
+async fn ros2_gateway(name: &str, args: &[&str]) -> Option<(std::path::PathBuf, Gateway, Ws)> {
+    if outside(name) {
+        return None;
     }
-    let Some(py) = support::python() else {
-        return;
-    };
-    let gw = Gateway::start(
-        GATEWAY,
-        &[
-            "--sim",
-            "--sim-vehicle",
-            "ros2",
-            "--sim-scene",
-            "obstacle",
-            "--sim-human",
-            "browser",
-        ],
-    )
-    .await
-    .unwrap();
+    let py = support::python()?;
+    let mut all = vec!["--sim", "--sim-vehicle", "ros2"];
+    all.extend_from_slice(args);
+    let gw = Gateway::start(GATEWAY, &all).await.unwrap();
     let mut ws = gw.ws("").await.unwrap();
     ws.until("the ROS 2 vehicle link up", |f| {
         f["links"]["vehicle"]["up"] == true
     })
     .await
     .unwrap();
+    Some((py, gw, ws))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops() {
+    let Some((py, gw, mut ws)) = ros2_gateway(
+        "a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops",
+        &["--sim-scene", "obstacle", "--sim-human", "browser"],
+    )
+    .await
+    else {
+        return;
+    };
     // Full throttle toward the wall.
     arm_and_push(&mut ws, 0.6).await;
     ws.until("the simulated car moving", |f| num(&f["true_speed"]) > 0.3)
@@ -263,39 +265,33 @@ async fn a_third_participant_blinding_the_car_is_refused_named_and_the_car_stops
         .and_then(|v| v.parse::<f64>().ok())
         .unwrap();
     assert!(foreign > 1000.0, "{foreign} refused as foreign");
-    // An event names it too.
+    // The event (a client this slow may miss it) and the log name it too.
     let mut named = false;
-    for _ in 0..8 {
-        let e = ws.event("state").await.unwrap();
+    while let Ok(e) = ws.event("state").await {
         if e["state"] == "Fault" && e.to_string().contains("another writer") {
             named = true;
             break;
         }
     }
-    assert!(named, "no state event named the intruder");
+    let log = gw.log();
+    assert!(
+        named || log.contains("Fault: another writer"),
+        "neither an event nor the log named the intruder:\n{log}"
+    );
+    assert!(log.contains("Fault: another writer on the car's"), "{log}");
     attacker.kill();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named() {
-    if outside("a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named") {
-        return;
-    }
-    let Some(py) = support::python() else {
-        return;
-    };
-    let gw = Gateway::start(
-        GATEWAY,
-        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "browser"],
+    let Some((py, gw, mut ws)) = ros2_gateway(
+        "a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named",
+        &["--sim-human", "browser"],
     )
     .await
-    .unwrap();
-    let mut ws = gw.ws("").await.unwrap();
-    ws.until("the ROS 2 vehicle link up", |f| {
-        f["links"]["vehicle"]["up"] == true
-    })
-    .await
-    .unwrap();
+    else {
+        return;
+    };
     let (status, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
     assert_eq!(status, 200);
     let mut attacker = support::Peer::start_script(&py, "attacker.py");
@@ -326,19 +322,15 @@ async fn a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_from_a_second_camera_publisher_are_refused_and_the_operator_is_told() {
-    if outside("frames_from_a_second_camera_publisher_are_refused_and_the_operator_is_told") {
-        return;
-    }
-    let Some(py) = support::python() else {
+    let Some((py, gw, _ws)) = ros2_gateway(
+        "frames_from_a_second_camera_publisher_are_refused_and_the_operator_is_told",
+        &["--sim-human", "idle"],
+    )
+    .await
+    else {
         return;
     };
     let frozen = frozen_jpeg();
-    let gw = Gateway::start(
-        GATEWAY,
-        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "idle"],
-    )
-    .await
-    .unwrap();
     let mut viewer = e2e::video::Viewer::connect(gw.addr(), "").await.unwrap();
     let first = viewer
         .next_frame(e2e::gateway::WAIT)

@@ -243,8 +243,13 @@ async fn wait_state(b: &Bench, want: &str) -> Value {
 }
 
 async fn dropped(b: &Bench, reason: &str) -> f64 {
+    link_dropped(b, "vehicle", reason).await
+}
+
+/// `teleop_link_rx_dropped_total` of `link` for `reason`.
+async fn link_dropped(b: &Bench, link: &str, reason: &str) -> f64 {
     let (_, text) = b.gw.request("GET", "/metrics", &[], None).await.unwrap();
-    let name = format!("teleop_link_rx_dropped_total{{link=\"vehicle\",reason=\"{reason}\"}} ");
+    let name = format!("teleop_link_rx_dropped_total{{link=\"{link}\",reason=\"{reason}\"}} ");
     text.as_str()
         .unwrap()
         .lines()
@@ -559,14 +564,7 @@ async fn state_event(ws: &mut e2e::gateway::Ws, want: &str) -> Value {
 }
 
 async fn arm_dropped(b: &Bench, reason: &str) -> f64 {
-    let (_, text) = b.gw.request("GET", "/metrics", &[], None).await.unwrap();
-    let name = format!("teleop_link_rx_dropped_total{{link=\"arm\",reason=\"{reason}\"}} ");
-    text.as_str()
-        .unwrap()
-        .lines()
-        .find_map(|l| l.strip_prefix(&name))
-        .and_then(|v| v.parse().ok())
-        .unwrap()
+    link_dropped(b, "arm", reason).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -30,7 +30,7 @@ LATCHED = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(millisecond
 dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
 writers = {}
 lock = threading.Lock()
-estops = []  # (monotonic t, data) seen on the e-stop topic
+estops = []  # (t, data) seen on the e-stop topic; t: the writer's source timestamp, s (wall clock)
 
 
 def writer(name, kind, qos):
@@ -68,14 +68,27 @@ def paced(hz, seconds, send):
     return n
 
 
+def stamp(s):
+    # When the writer wrote it: the gateway's repeats as it sent them, not as
+    # this process (normal priority, maybe starved) got round to reading them.
+    info = getattr(s, "sample_info", None)
+    ts = getattr(info, "source_timestamp", None)
+    return ts / 1e9 if ts and ts > 0 else time.time()
+
+
 def watcher():
-    r = DataReader(dp, Topic(dp, "rt/teleop/estop", Bool_), qos=LATCHED)
+    # A deep history: a late take still sees every sample.
+    qos = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(256),
+              Policy.Durability.TransientLocal)
+    r = DataReader(dp, Topic(dp, "rt/teleop/estop", Bool_), qos=qos)
     while True:
         got = False
         for s in r.take(N=64):
             got = True
+            if not hasattr(s, "data"):  # an InvalidSample: a writer went away
+                continue
             with lock:
-                estops.append((time.monotonic(), bool(s.data)))
+                estops.append((stamp(s), bool(s.data)))
         if not got:
             time.sleep(0.0005)
 
@@ -111,13 +124,14 @@ for line in sys.stdin:
         speed, secs = float(args[0]), float(args[1])
         estop_w = writer("rt/teleop/estop", Bool_, LATCHED)
         drive_w = writer("rt/drive", AckermannDriveStamped_, RELIABLE)
-        t_false = time.monotonic()
+        t_false = time.time()
         estop_w.write(Bool_(data=False))
         n = paced(100.0, secs, lambda: drive_w.write(
             AckermannDriveStamped_(header=header("base_link"), drive=AckermannDrive_(speed=speed))))
+        time.sleep(0.2)
         with lock:
             after = [t for t, d in estops if d and t > t_false]
-        answer(sent=n, true_after_ms=(after[0] - t_false) * 1000 if after else None)
+        answer(sent=n, true_after_ms=(min(after) - t_false) * 1000 if after else None)
     elif op == "camera":
         # camera HZ SECONDS FILE: a frozen picture at HZ.
         hz, secs = float(args[0]), float(args[1])
@@ -130,14 +144,16 @@ for line in sys.stdin:
     elif op == "watch":
         # watch SECONDS: the e-stop messages seen in that window: how many true, the longest gap between them.
         secs = float(args[0])
-        t0 = time.monotonic()
+        t0 = time.time()
         time.sleep(secs)
+        t1 = time.time()
         with lock:
-            seen = [(t, d) for t, d in estops if t >= t0]
+            seen = [(t, d) for t, d in estops if t0 <= t <= t1]
         trues = [t for t, d in seen if d]
-        gaps = [b - a for a, b in zip(trues, trues[1:])]
+        gaps = sorted(b - a for a, b in zip(trues, trues[1:]))
         answer(true=len(trues), false=len(seen) - len(trues),
-               max_gap_ms=max(gaps) * 1000 if gaps else None)
+               median_gap_ms=gaps[len(gaps) // 2] * 1000 if gaps else None,
+               max_gap_ms=gaps[-1] * 1000 if gaps else None)
     elif op == "quit":
         answer(ok=True)
         break

@@ -111,10 +111,15 @@ def reader():
         got = False
         for s in drive_r.take(N=64):
             got = True
+            # A writer going away arrives as an InvalidSample (dispose/unregister): no data.
+            if not hasattr(s, "drive"):
+                continue
             with lock:
                 drives.append((time.monotonic(), s.drive.speed, s.drive.steering_angle, s.header.frame_id))
         for s in estop_r.take(N=16):
             got = True
+            if not hasattr(s, "data"):
+                continue
             with lock:
                 estops.append((time.monotonic(), s.data))
         if not got:
