@@ -1,0 +1,934 @@
+//! The e-stop's tail (issue 24): from a stop asked for to the first
+//! `ESTOP`-flagged command a car process receives, on loopback, with the
+//! machine busy.
+//!
+//! ```text
+//! cargo bench -p server --bench estop_tail                       # 500 stops per path and N
+//! cargo bench -p server --bench estop_tail -- --stops 100 --busy 0,4
+//! cargo bench -p server --bench estop_tail -- --io-priority 0    # the runtime at normal priority
+//! ```
+//!
+//! Every piece is a process of its own, as on a ground station:
+//!
+//! - the real release `teleop-gateway` on hardware settings (1 kHz loop,
+//!   `control.realtime` as shipped, `server.estop_udp` on), its arm the
+//!   firmware emulator (`sim::emu::firmware` on a pty, 1 kHz) and its car
+//!   (`drivers::vehicle::car::CarSession` on a UDP socket, 1 kHz): this
+//!   binary run again as those two helpers (`ESTOP_TAIL_ROLE=arm|car`);
+//! - "the Python way" (`benches/py/python_gateway.py`): an aiohttp gateway
+//!   with a 100 Hz loop sending its own car (a second car process) the
+//!   authenticated commands, whose `POST /api/estop` sets a flag and sends
+//!   the stop from the handler;
+//! - N CPU-busy processes (`sh -c 'while :; do :; done'`, normal priority)
+//!   for N in `--busy` (0, 2, 4).
+//!
+//! Three paths are measured, in alternating blocks of `--block` stops in one
+//! run, so all see the same machine: `POST /api/estop` to our gateway, an
+//! `ESTOP` datagram to its `server.estop_udp`, and `POST /api/estop` to the
+//! Python way. Each stop starts from released and flowing (reset, then a
+//! plain command seen at the car), waits a random 0–10 ms, and is timed from
+//! `CLOCK_REALTIME` just before the client's `connect` (REST) or `send` (UDP)
+//! to the car socket's kernel receive timestamp (`SO_TIMESTAMPNS`) of the
+//! first `ESTOP`-flagged authentic command: the car's own scheduling is not
+//! in the figure. Beside each N, an empty `SCHED_FIFO` 50 loop at 1 kHz (the
+//! control loop's pacing) measures how late this machine wakes a real-time
+//! thread: its own limit.
+//!
+//! The client (this process's main thread) and the threads that read the
+//! cars' reports run `SCHED_FIFO` 1 when allowed, so that the busy processes
+//! do not delay the client between its timestamp and its request: what is
+//! measured is the gateway, not the client. Without root (no `SCHED_FIFO`)
+//! the bench says so and runs everything at normal priority; the gateway
+//! then falls back to normal priority too, as it does in the field.
+
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead as _, BufReader, Read as _, Write as _};
+use std::net::{SocketAddr, TcpStream, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, bail};
+use hdrhistogram::Histogram;
+use server::control::{LoopReport, Pacer};
+
+/// The binary cargo built for this bench.
+const GATEWAY: &str = env!("CARGO_BIN_EXE_teleop-gateway");
+/// Which helper this process is (unset: the bench itself).
+const ROLE: &str = "ESTOP_TAIL_ROLE";
+/// The key file a car helper loads.
+const KEY: &str = "ESTOP_TAIL_KEY";
+/// How long any one step may take before the bench gives up.
+const WAIT: Duration = Duration::from_secs(10);
+
+struct Args {
+    stops: usize,
+    block: usize,
+    busy: Vec<usize>,
+    io_priority: Option<i32>,
+    python: bool,
+    /// Where to write every stop: `path N t0_monotonic_ns latency_ns`.
+    dump: Option<PathBuf>,
+}
+
+fn args() -> Args {
+    let mut a = Args {
+        stops: 500,
+        block: 50,
+        busy: vec![0, 2, 4],
+        io_priority: None,
+        python: true,
+        dump: None,
+    };
+    let argv: Vec<String> = std::env::args().skip(1).collect();
+    let mut it = argv.iter();
+    while let Some(arg) = it.next() {
+        match arg.as_str() {
+            "--stops" => a.stops = it.next().and_then(|v| v.parse().ok()).unwrap_or(a.stops),
+            "--block" => a.block = it.next().and_then(|v| v.parse().ok()).unwrap_or(a.block),
+            "--busy" => {
+                if let Some(v) = it.next() {
+                    a.busy = v.split(',').filter_map(|n| n.trim().parse().ok()).collect();
+                }
+            }
+            "--io-priority" => a.io_priority = it.next().and_then(|v| v.parse().ok()),
+            "--no-python" => a.python = false,
+            "--dump" => a.dump = it.next().map(PathBuf::from),
+            // `cargo bench` passes `--bench`; anything else is ignored too.
+            _ => {}
+        }
+    }
+    a.block = a.block.clamp(1, a.stops.max(1));
+    a
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
+}
+
+/// `CLOCK_REALTIME` in ns: the clock `SO_TIMESTAMPNS` stamps with.
+fn realtime_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a local timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
+    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+}
+
+/// `CLOCK_MONOTONIC` in ns: the clock `perf sched record -k CLOCK_MONOTONIC` stamps with.
+fn monotonic_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a local timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+}
+
+/// `SCHED_FIFO` at `priority` for the calling thread; false where refused.
+fn fifo(priority: i32) -> bool {
+    server::control::set_realtime(priority)
+}
+
+fn main() -> Result<()> {
+    match std::env::var(ROLE).as_deref() {
+        Ok("car") => car_main(),
+        Ok("arm") => arm_main(),
+        _ => bench_main(),
+    }
+}
+
+// ─── the helpers ───────────────────────────────────────────────────────────
+
+/// End this process when the bench closes our stdin (or dies).
+fn exit_with_stdin() {
+    std::thread::spawn(|| {
+        let mut sink = Vec::new();
+        let _ = std::io::stdin().read_to_end(&mut sink);
+        std::process::exit(0);
+    });
+}
+
+/// The car: `CarSession` on a UDP socket, polled at 1 kHz, telemetry at
+/// 100 Hz. Prints `addr ADDR`, then `estop NS` / `plain NS` at every change
+/// of the `ESTOP` flag of the authentic commands it accepts, NS being the
+/// datagram's kernel receive time.
+fn car_main() -> Result<()> {
+    use drivers::vehicle::auth::Key;
+    use drivers::vehicle::car::{CarSession, CarSessionConfig};
+    use drivers::vehicle::{CMD_ESTOP, Telemetry};
+    let key = Key::load(Path::new(&std::env::var(KEY).context("no key file")?))?;
+    let sock = UdpSocket::bind("127.0.0.1:0")?;
+    sock.set_nonblocking(true)?;
+    stamp_receives(&sock)?;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "addr {}", sock.local_addr()?)?;
+    out.flush()?;
+    exit_with_stdin();
+    let mut seed = [0u8; 32];
+    seed[..16].copy_from_slice(&realtime_ns().to_le_bytes().repeat(2));
+    seed[16..20].copy_from_slice(&std::process::id().to_le_bytes());
+    let mut s = CarSession::new(CarSessionConfig::default(), key, seed, Instant::now());
+    // Four sensors (the gateway's default configuration), nothing in range.
+    let t = Telemetry {
+        acc: [0.0, 0.0, 9.81],
+        count: 4,
+        ..Telemetry::default()
+    };
+    let (mut rx, mut tx) = ([0u8; 2048], Vec::new());
+    let mut estop: Option<bool> = None;
+    let mut next = Instant::now();
+    let mut next_telemetry = next;
+    loop {
+        next += Duration::from_millis(1);
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+        let now = Instant::now();
+        while let Some((n, from, at)) = recv_stamped(&sock, &mut rx)? {
+            let Some(c) = s.handle_datagram(now, from, &rx[..n]) else {
+                continue;
+            };
+            let e = c.flags & CMD_ESTOP != 0;
+            if estop != Some(e) {
+                estop = Some(e);
+                writeln!(out, "{} {at}", if e { "estop" } else { "plain" })?;
+                out.flush()?;
+            }
+        }
+        if now >= next_telemetry {
+            next_telemetry = now + Duration::from_millis(10);
+            if let Some(to) = s.send_telemetry(now, &t, &mut tx) {
+                let _ = sock.send_to(&tx, to);
+            }
+        }
+        while let Some(to) = s.poll_transmit(now, &mut tx) {
+            let _ = sock.send_to(&tx, to);
+        }
+    }
+}
+
+/// Ask the kernel to stamp every datagram with its receive time (`CLOCK_REALTIME`).
+fn stamp_receives(sock: &UdpSocket) -> Result<()> {
+    use std::os::fd::AsRawFd as _;
+    let on: libc::c_int = 1;
+    // SAFETY: a valid socket and a pointer to a local int of the size given.
+    let rc = unsafe {
+        libc::setsockopt(
+            sock.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_TIMESTAMPNS,
+            (&on as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        bail!("SO_TIMESTAMPNS: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// One datagram, its sender and its kernel receive time (ns); `None` when none is waiting.
+fn recv_stamped(sock: &UdpSocket, buf: &mut [u8]) -> Result<Option<(usize, SocketAddr, i64)>> {
+    use std::os::fd::AsRawFd as _;
+    // SAFETY: every pointer in `msg` points at a live local of the length
+    // given; the control messages are read only within what the kernel
+    // filled (CMSG_FIRSTHDR/NXTHDR), unaligned.
+    unsafe {
+        let mut addr: libc::sockaddr_in = std::mem::zeroed();
+        let mut iov = libc::iovec {
+            iov_base: buf.as_mut_ptr().cast(),
+            iov_len: buf.len(),
+        };
+        let mut control = [0u64; 16];
+        let mut msg: libc::msghdr = std::mem::zeroed();
+        msg.msg_name = (&mut addr as *mut libc::sockaddr_in).cast();
+        msg.msg_namelen = std::mem::size_of::<libc::sockaddr_in>() as libc::socklen_t;
+        msg.msg_iov = &mut iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = control.as_mut_ptr().cast();
+        msg.msg_controllen = std::mem::size_of_val(&control);
+        let n = libc::recvmsg(sock.as_raw_fd(), &mut msg, libc::MSG_DONTWAIT);
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            return match e.kind() {
+                std::io::ErrorKind::WouldBlock => Ok(None),
+                // ICMP errors from an earlier send: nothing to read here.
+                std::io::ErrorKind::ConnectionRefused => Ok(None),
+                _ => Err(e.into()),
+            };
+        }
+        let mut at = None;
+        let mut c = libc::CMSG_FIRSTHDR(&msg);
+        while !c.is_null() {
+            if (*c).cmsg_level == libc::SOL_SOCKET && (*c).cmsg_type == libc::SCM_TIMESTAMPNS {
+                let ts: libc::timespec = std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
+                at = Some(ts.tv_sec * 1_000_000_000 + ts.tv_nsec);
+            }
+            c = libc::CMSG_NXTHDR(&msg, c);
+        }
+        let from = SocketAddr::from((
+            std::net::Ipv4Addr::from(u32::from_be(addr.sin_addr.s_addr)),
+            u16::from_be(addr.sin_port),
+        ));
+        Ok(Some((
+            n as usize,
+            from,
+            at.context("no receive timestamp")?,
+        )))
+    }
+}
+
+/// The arm: the firmware emulator on a pty, its hand gripping at home.
+/// Prints `pty PATH`.
+fn arm_main() -> Result<()> {
+    use sim::emu::firmware::{Firmware, FirmwareConfig};
+    let hand = sim::human::ExternalHand::default();
+    hand.set([0.0; 3], true);
+    let arm = sim::simulation::HeldArm::new(
+        sim::arm::ArmParams::default(),
+        sim::human::Human {
+            params: sim::human::HandParams::default(),
+            script: sim::human::Script::External(hand.clone()),
+            q_home: server::config::Config::default().arm.q_home,
+        },
+    );
+    let fw = Firmware::spawn(arm, FirmwareConfig::default())?;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "pty {}", fw.path().context("no pty")?.display())?;
+    out.flush()?;
+    drop(out);
+    let mut sink = Vec::new();
+    let _ = std::io::stdin().read_to_end(&mut sink);
+    drop(fw);
+    Ok(())
+}
+
+// ─── processes ─────────────────────────────────────────────────────────────
+
+/// A child process, killed when dropped.
+struct Proc {
+    child: Child,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Every child: normal scheduling whatever the spawning thread runs at (a
+/// policy is inherited), and killed with the bench (whatever ends it).
+fn child(cmd: &mut Command) -> &mut Command {
+    use std::os::unix::process::CommandExt as _;
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let param = libc::sched_param { sched_priority: 0 };
+            libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        })
+    }
+}
+
+/// Start `cmd` with piped stdin and stdout (stderr to `log`); the first
+/// stdout line starting with `prefix` (what follows it), and the rest of
+/// stdout line by line on `rest`.
+fn start(
+    mut cmd: Command,
+    prefix: &'static str,
+    log: &Path,
+    rest: Option<Sender<String>>,
+) -> Result<(Proc, String)> {
+    let mut child = child(&mut cmd)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log)?)
+        .spawn()
+        .with_context(|| format!("starting {cmd:?}"))?;
+    let stdout = child.stdout.take().context("no stdout")?;
+    let proc = Proc { child };
+    let (first_tx, first_rx) = channel();
+    std::thread::spawn(move || {
+        // The cars' reports come through here: read them promptly.
+        fifo(1);
+        let mut first = Some(first_tx);
+        for line in BufReader::new(stdout).lines() {
+            let Ok(line) = line else { break };
+            if let Some(v) = line.strip_prefix(prefix)
+                && let Some(tx) = first.take()
+            {
+                let _ = tx.send(v.trim().to_string());
+                continue;
+            }
+            if let Some(r) = &rest {
+                let _ = r.send(line);
+            }
+        }
+    });
+    match first_rx.recv_timeout(WAIT) {
+        Ok(v) => Ok((proc, v)),
+        Err(_) => bail!(
+            "{cmd:?} printed no {prefix:?}; its log ({}):\n{}",
+            log.display(),
+            std::fs::read_to_string(log).unwrap_or_default()
+        ),
+    }
+}
+
+/// This binary again as the helper `role` (`car` or `arm`); `name` names its log.
+fn helper(
+    role: &str,
+    name: &str,
+    dir: &Path,
+    key: &Path,
+    events: Option<Sender<String>>,
+) -> Result<(Proc, String)> {
+    let mut cmd = Command::new(std::env::current_exe()?);
+    cmd.env(ROLE, role).env(KEY, key);
+    let prefix = if role == "car" { "addr " } else { "pty " };
+    start(cmd, prefix, &dir.join(format!("{name}.log")), events)
+}
+
+/// A car's reports (`estop NS` / `plain NS` lines), and the last state read from them.
+struct CarEvents {
+    lines: Receiver<String>,
+    /// Whether the car's newest report was `estop` (`None` before the first).
+    estop: std::cell::Cell<Option<bool>>,
+}
+
+impl CarEvents {
+    fn new(lines: Receiver<String>) -> Self {
+        Self {
+            lines,
+            estop: std::cell::Cell::new(None),
+        }
+    }
+
+    fn take(&self, line: &str) -> Option<(bool, i64)> {
+        let (kind, at) = line.split_once(' ')?;
+        let estop = match kind {
+            "estop" => true,
+            "plain" => false,
+            _ => return None,
+        };
+        self.estop.set(Some(estop));
+        Some((estop, at.trim().parse().ok()?))
+    }
+
+    /// Read every report waiting (keeping the state they end in).
+    fn drain(&self) {
+        while let Ok(line) = self.lines.try_recv() {
+            self.take(&line);
+        }
+    }
+
+    /// Until the car reports plain commands (at once if it does already).
+    fn until_driving(&self) -> Result<()> {
+        self.drain();
+        if self.estop.get() == Some(false) {
+            return Ok(());
+        }
+        self.next(false).map(|_| ())
+    }
+
+    /// The next report of `estop` (true) or plain commands (false) in
+    /// order, its kernel time.
+    fn next(&self, estop: bool) -> Result<i64> {
+        let end = Instant::now() + WAIT;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    if let Some((e, at)) = self.take(&line)
+                        && e == estop
+                    {
+                        return Ok(at);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => bail!(
+                    "no {} command at the car within {WAIT:?}",
+                    if estop { "e-stop" } else { "plain" }
+                ),
+                Err(RecvTimeoutError::Disconnected) => bail!("the car process ended"),
+            }
+        }
+    }
+}
+
+fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("TELEOP_PYTHON") {
+        return p.into();
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/py-venv/bin/python");
+    if venv.exists() {
+        return venv;
+    }
+    "python3".into()
+}
+
+/// `n` processes that spin on a core each, at normal priority.
+fn busy(n: usize) -> Result<Vec<Proc>> {
+    (0..n)
+        .map(|_| {
+            let child = child(&mut Command::new("sh"))
+                .args(["-c", "while :; do :; done"])
+                .stdin(Stdio::null())
+                .spawn()?;
+            Ok(Proc { child })
+        })
+        .collect()
+}
+
+// ─── the client ────────────────────────────────────────────────────────────
+
+/// A request on a fresh connection; the status code.
+fn http(addr: SocketAddr, method: &str, path: &str) -> Result<u16> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_nodelay(true)?;
+    s.set_read_timeout(Some(WAIT))?;
+    // Our gateway wants state-changing requests declared JSON (415 otherwise).
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\
+         Content-Type: application/json\r\nContent-Length: 0\r\n\r\n"
+    );
+    s.write_all(req.as_bytes())?;
+    let mut out = String::new();
+    s.read_to_string(&mut out)?;
+    Ok(out
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0))
+}
+
+/// A body of `GET path`, as text.
+fn get(addr: SocketAddr, path: &str) -> Result<String> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(WAIT))?;
+    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    s.write_all(req.as_bytes())?;
+    let mut out = String::new();
+    s.read_to_string(&mut out)?;
+    Ok(out
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default())
+}
+
+/// Where a stop is asked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Path3 {
+    /// `POST /api/estop` to our gateway.
+    Rest,
+    /// `ESTOP` to our `server.estop_udp`.
+    Udp,
+    /// `POST /api/estop` to the Python way.
+    Python,
+}
+
+impl Path3 {
+    fn label(self) -> &'static str {
+        match self {
+            Self::Rest => "ours, `POST /api/estop`",
+            Self::Udp => "ours, `ESTOP` datagram to `server.estop_udp`",
+            Self::Python => "the Python way, `POST /api/estop`",
+        }
+    }
+}
+
+struct Target {
+    http: SocketAddr,
+    car: CarEvents,
+}
+
+/// xorshift64*: the random wait before each stop (no phase lock with any loop).
+struct Jitter(u64);
+
+impl Jitter {
+    fn next(&mut self, max: Duration) -> Duration {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let r = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        Duration::from_nanos(r % (max.as_nanos() as u64).max(1))
+    }
+}
+
+/// One stop on `path`: released and flowing first, then timed; ns.
+fn one_stop(
+    path: Path3,
+    t: &Target,
+    udp: &UdpSocket,
+    estop_udp: SocketAddr,
+    jitter: &mut Jitter,
+) -> Result<(i64, i64)> {
+    t.car.drain();
+    let end = Instant::now() + WAIT;
+    loop {
+        match http(t.http, "POST", "/api/estop/reset")? {
+            200 => break,
+            // Refused while a link is down (a stalled helper): try again.
+            code if Instant::now() < end => {
+                let _ = code;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            code => bail!("reset refused ({code}) on {path:?}"),
+        }
+    }
+    t.car.until_driving()?;
+    std::thread::sleep(jitter.next(Duration::from_millis(10)));
+    t.car.drain();
+    if t.car.estop.get() != Some(false) {
+        bail!("the car is not driving before the stop on {path:?}");
+    }
+    // Made before the clock starts and written in one call (one segment),
+    // as a client sends a request; `write!` would write it piece by piece.
+    let req = format!(
+        "POST /api/estop HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n",
+        t.http
+    );
+    let mut conn = None;
+    let t0 = realtime_ns();
+    let t0_mono = monotonic_ns();
+    match path {
+        Path3::Rest | Path3::Python => {
+            let mut s = TcpStream::connect(t.http)?;
+            s.set_nodelay(true)?;
+            s.write_all(req.as_bytes())?;
+            conn = Some(s);
+        }
+        Path3::Udp => {
+            udp.send_to(b"ESTOP", estop_udp)?;
+        }
+    }
+    let at = t.car.next(true)?;
+    if let Some(mut s) = conn {
+        s.set_read_timeout(Some(WAIT))?;
+        let mut sink = Vec::new();
+        let _ = s.read_to_end(&mut sink);
+    }
+    // The estop_udp answers `OK`: read it so the socket's queue stays empty.
+    let mut buf = [0u8; 16];
+    while udp.recv_from(&mut buf).is_ok() {}
+    Ok((t0_mono, at - t0))
+}
+
+// ─── the empty loop ────────────────────────────────────────────────────────
+
+/// The control loop's pacing (1 kHz, sleep to 100 µs before, then spin)
+/// doing nothing at `SCHED_FIFO` 50, until `stop`.
+fn empty_loop(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<(LoopReport, bool)> {
+    std::thread::Builder::new()
+        .name("empty-loop".into())
+        .spawn(move || {
+            // SAFETY: only this thread's timer slack, as the control loop does.
+            unsafe {
+                libc::prctl(libc::PR_SET_TIMERSLACK, 1usize, 0usize, 0usize, 0usize);
+            }
+            let rt = fifo(50);
+            let mut pacer = Pacer::new(Duration::from_millis(1), Duration::from_micros(100));
+            let mut report = LoopReport {
+                lateness_ns: histogram(),
+                compute_ns: histogram(),
+                ticks: 0,
+                missed: 0,
+                overruns: 0,
+            };
+            while !stop.load(Ordering::Relaxed) {
+                let w = pacer.wait();
+                report
+                    .lateness_ns
+                    .saturating_record((w.late.as_nanos() as u64).max(1));
+                report.missed += w.missed;
+                report.ticks += 1;
+            }
+            (report, rt)
+        })
+        .expect("spawn")
+}
+
+// ─── the bench ─────────────────────────────────────────────────────────────
+
+struct Phase {
+    busy: usize,
+    stops: Vec<(Path3, Histogram<u64>)>,
+    empty: LoopReport,
+    gateway_missed: Option<u64>,
+}
+
+fn metric(addr: SocketAddr, name: &str) -> Option<u64> {
+    let text = get(addr, "/metrics").ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .map(|v| v as u64)
+}
+
+fn bench_main() -> Result<()> {
+    let a = args();
+    let rt = fifo(1);
+    if !rt {
+        eprintln!(
+            "estop_tail: SCHED_FIFO refused (run as root for the real-time figures); \
+             everything runs at normal priority, the gateway's loop and e-stop threads too"
+        );
+    }
+    let dir = std::env::temp_dir().join(format!("estop-tail-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let key = dir.join("vehicle.key");
+    drivers::vehicle::auth::Key::write_new(&key)?;
+
+    let (ours_tx, ours_rx) = channel();
+    let (_car_a, car_a) = helper("car", "car", &dir, &key, Some(ours_tx))?;
+    let (_arm, pty) = helper("arm", "arm", &dir, &key, None)?;
+    let mut io = String::new();
+    if let Some(p) = a.io_priority {
+        io = format!("io_priority = {p}\n");
+    }
+    let config = dir.join("gateway.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[server]\nestop_udp = \"127.0.0.1:0\"\n[control]\n{io}[arm]\nport = {:?}\n\
+             [vehicle]\naddress = \"{car_a}\"\nlocal = \"127.0.0.1:0\"\nkey_file = {:?}\n\
+             [mode]\ndrive = \"full\"\ngrip = \"always_held\"\n",
+            pty,
+            key.display().to_string(),
+        ),
+    )?;
+    let mut cmd = Command::new(GATEWAY);
+    cmd.args(["--bind", "127.0.0.1:0", "--config"]).arg(&config);
+    let gw_log = dir.join("gateway.log");
+    let (gw, ours) = start(cmd, "listening on http://", &gw_log, None)?;
+    let ours: SocketAddr = ours.parse()?;
+    let health: serde_json::Value = serde_json::from_str(&get(ours, "/api/health")?)?;
+    let estop_udp: SocketAddr = health["estop_udp"]
+        .as_str()
+        .context("no estop_udp in /api/health")?
+        .parse()?;
+    let ours = Target {
+        http: ours,
+        car: CarEvents::new(ours_rx),
+    };
+
+    let mut paths = vec![Path3::Rest, Path3::Udp];
+    let mut py_procs = Vec::new();
+    let mut theirs = None;
+    if a.python {
+        let py = python();
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/py/python_gateway.py");
+        let ok = child(&mut Command::new(&py))
+            .args(["-c", "import aiohttp"])
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if ok {
+            let (tx, rx) = channel();
+            let (car_b, car_b_addr) = helper("car", "python-car", &dir, &key, Some(tx))?;
+            let mut cmd = Command::new(&py);
+            cmd.arg(&script)
+                .args(["--car", &car_b_addr, "--key"])
+                .arg(&key);
+            let (pg, addr) = start(cmd, "listening on http://", &dir.join("python.log"), None)?;
+            py_procs.push(car_b);
+            py_procs.push(pg);
+            theirs = Some(Target {
+                http: addr.parse()?,
+                car: CarEvents::new(rx),
+            });
+            paths.push(Path3::Python);
+        } else {
+            eprintln!(
+                "estop_tail: {} has no aiohttp (pip install aiohttp, or set TELEOP_PYTHON): \
+                 the Python way is left out",
+                py.display()
+            );
+        }
+    }
+
+    let udp = UdpSocket::bind("127.0.0.1:0")?;
+    udp.set_nonblocking(true)?;
+    let mut jitter = Jitter(0x9e37_79b9_7f4a_7c15 ^ realtime_ns() as u64);
+    // Links up and driving before the first stop.
+    let end = Instant::now() + WAIT;
+    while http(ours.http, "POST", "/api/estop/reset")? != 200 {
+        if Instant::now() > end {
+            bail!(
+                "our gateway never came up; its log:\n{}",
+                std::fs::read_to_string(&gw_log).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    eprintln!(
+        "gateway {} (pid {}, estop_udp {estop_udp}), python way {:?}; io_priority {:?}; client SCHED_FIFO 1: {rt}",
+        ours.http,
+        gw.child.id(),
+        theirs.as_ref().map(|t| t.http),
+        a.io_priority,
+    );
+
+    let mut dump = match &a.dump {
+        Some(path) => Some(std::io::BufWriter::new(std::fs::File::create(path)?)),
+        None => None,
+    };
+    let missed_name = "teleop_loop_missed_ticks_total";
+    let mut phases = Vec::new();
+    for &n in &a.busy {
+        let _busy = busy(n)?;
+        std::thread::sleep(Duration::from_millis(500));
+        let stop = Arc::new(AtomicBool::new(false));
+        let empty = empty_loop(stop.clone());
+        let missed0 = metric(ours.http, missed_name);
+        let mut stops: Vec<(Path3, Histogram<u64>)> =
+            paths.iter().map(|&p| (p, histogram())).collect();
+        let t_phase = Instant::now();
+        let mut done = 0;
+        while done < a.stops {
+            let k = a.block.min(a.stops - done);
+            for (p, h) in &mut stops {
+                let t = match p {
+                    Path3::Python => theirs.as_ref().context("no python")?,
+                    _ => &ours,
+                };
+                for _ in 0..k {
+                    let (t0, ns) = one_stop(*p, t, &udp, estop_udp, &mut jitter)
+                        .with_context(|| format!("{p:?}, busy {n}"))?;
+                    h.saturating_record(ns.max(1) as u64);
+                    if let Some(d) = &mut dump {
+                        writeln!(d, "{p:?} {n} {t0} {ns}")?;
+                    }
+                }
+            }
+            done += k;
+        }
+        stop.store(true, Ordering::Relaxed);
+        let (report, loop_rt) = empty.join().map_err(|_| anyhow::anyhow!("empty loop"))?;
+        if !loop_rt {
+            eprintln!("the empty loop ran at normal priority (SCHED_FIFO refused)");
+        }
+        let missed = match (missed0, metric(ours.http, missed_name)) {
+            (Some(a), Some(b)) => Some(b.saturating_sub(a)),
+            _ => None,
+        };
+        eprintln!(
+            "busy {n}: {} stops per path in {:.0} s",
+            a.stops,
+            t_phase.elapsed().as_secs_f64()
+        );
+        phases.push(Phase {
+            busy: n,
+            stops,
+            empty: report,
+            gateway_missed: missed,
+        });
+        if let Some(p) = phases.last() {
+            print_phase(p);
+        }
+    }
+    drop(py_procs);
+    drop(gw);
+    if let Some(mut d) = dump {
+        d.flush()?;
+    }
+    print_summary(&phases);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+fn us(ns: u64) -> String {
+    if ns >= 1_000_000 {
+        format!("{:.2} ms", ns as f64 / 1e6)
+    } else {
+        format!("{:.0} µs", ns as f64 / 1e3)
+    }
+}
+
+fn print_phase(p: &Phase) {
+    println!("\nN = {} busy processes", p.busy);
+    println!("| path | stops | p50 | p99 | max |");
+    println!("| --- | ---: | ---: | ---: | ---: |");
+    for (path, h) in &p.stops {
+        println!(
+            "| {} | {} | {} | {} | {} |",
+            path.label(),
+            h.len(),
+            us(h.value_at_quantile(0.5)),
+            us(h.value_at_quantile(0.99)),
+            us(h.max())
+        );
+    }
+    let l = &p.empty.lateness_ns;
+    println!(
+        "| empty `SCHED_FIFO` 50 loop, lateness ({} ticks, {} missed) | — | {} | {} | {} |",
+        p.empty.ticks,
+        p.empty.missed,
+        us(l.value_at_quantile(0.5)),
+        us(l.value_at_quantile(0.99)),
+        us(l.max())
+    );
+    if let Some(m) = p.gateway_missed {
+        println!("(the gateway's loop missed {m} ticks over these stops)");
+    }
+}
+
+fn print_summary(phases: &[Phase]) {
+    println!("\n| N busy | path | p50 | p99 | max | empty loop p99 / max |");
+    println!("| ---: | --- | ---: | ---: | ---: | ---: |");
+    for p in phases {
+        let l = &p.empty.lateness_ns;
+        for (path, h) in &p.stops {
+            println!(
+                "| {} | {} | {} | {} | {} | {} / {} |",
+                p.busy,
+                path.label(),
+                us(h.value_at_quantile(0.5)),
+                us(h.value_at_quantile(0.99)),
+                us(h.max()),
+                us(l.value_at_quantile(0.99)),
+                us(l.max())
+            );
+        }
+    }
+    let p99 = |p: &Phase, path: Path3| {
+        p.stops
+            .iter()
+            .find(|(q, _)| *q == path)
+            .map(|(_, h)| h.value_at_quantile(0.99) as f64)
+    };
+    for p in phases {
+        if let (Some(o), Some(py)) = (p99(p, Path3::Rest), p99(p, Path3::Python)) {
+            println!(
+                "N = {}: ours / the Python way at p99: {:.2} (target ≤ 0.5)",
+                p.busy,
+                o / py
+            );
+        }
+    }
+    let first = phases.iter().find(|p| p.busy == 0);
+    for p in phases.iter().filter(|p| p.busy > 0) {
+        for path in [Path3::Rest, Path3::Udp] {
+            if let (Some(f), Some(base)) = (p99(p, path), first.and_then(|f| p99(f, path))) {
+                println!(
+                    "{path:?}: p99 at N = {} / at N = 0: {:.2} (target ≤ 1.5)",
+                    p.busy,
+                    f / base
+                );
+            }
+        }
+    }
+}
