@@ -197,6 +197,10 @@ pub struct ControlConfig {
     pub realtime: bool,
     /// `SCHED_FIFO` priority, 1–99.
     pub realtime_priority: i32,
+    /// `SCHED_FIFO` priority of the async runtime's threads (HTTP, WebSocket,
+    /// the REST e-stop's handler) while `realtime` is on, 0–44 (below the
+    /// e-stop threads' 45); 0 leaves them at normal priority.
+    pub io_priority: i32,
     /// Longest `dt` handed to the control law, s; a longer stall is clipped to it.
     pub max_dt_s: f64,
     /// Pin the loop thread to this CPU (Linux); `-1` leaves it to the scheduler.
@@ -213,6 +217,7 @@ impl Default for ControlConfig {
             spin_us: 100,
             realtime: true,
             realtime_priority: 50,
+            io_priority: 10,
             max_dt_s: 0.02,
             cpu: -1,
             passivity_rtt_ms: control_core::controller::DEFAULT_PASSIVITY_RTT_S * 1e3,
@@ -918,6 +923,16 @@ impl Config {
         if !(1..=99).contains(&c.realtime_priority) {
             return Err(bad("control.realtime_priority", "must be within [1, 99]"));
         }
+        // Below the threads that carry a stop, so HTTP work never delays one.
+        if !(0..crate::control::ESTOP_PRIORITY).contains(&c.io_priority) {
+            return Err(bad(
+                "control.io_priority",
+                format!(
+                    "must be within [0, {}] (below the e-stop threads)",
+                    crate::control::ESTOP_PRIORITY - 1
+                ),
+            ));
+        }
         check_range("control.max_dt_s", c.max_dt_s, 1.0 / c.rate_hz, 1.0)?;
         check_range(
             "control.passivity_rtt_ms",
@@ -1512,6 +1527,25 @@ mod tests {
         // Its [arm.roboclaw] block is valid once in use.
         let rc = text.replace("motors = \"teensy\"", "motors = \"roboclaw\"");
         assert_eq!(Config::parse(&rc).unwrap().arm.motors, Motors::Roboclaw);
+    }
+
+    #[test]
+    fn the_runtimes_priority_stays_below_the_estop_threads_and_only_with_realtime() {
+        let io = |text: &str| crate::control::io_priority(&Config::parse(text).unwrap());
+        assert_eq!(io(""), Some(10));
+        assert_eq!(io("[control]\nio_priority = 0\n"), None);
+        assert_eq!(io("[control]\nrealtime = false\n"), None);
+        assert_eq!(io("[control]\nio_priority = 44\n"), Some(44));
+        // A loop set below the e-stop threads keeps them, and then this, below it.
+        assert_eq!(
+            io("[control]\nrealtime_priority = 20\nio_priority = 30\n"),
+            Some(18)
+        );
+        assert_eq!(io("[control]\nrealtime_priority = 2\n"), None);
+        for bad in ["45", "99", "-1"] {
+            let e = Config::parse(&format!("[control]\nio_priority = {bad}\n")).unwrap_err();
+            assert!(e.to_string().contains("control.io_priority"), "{e}");
+        }
     }
 
     #[test]

@@ -874,6 +874,44 @@ pub fn set_realtime(priority: i32) -> bool {
     drivers::rt::set_fifo(priority)
 }
 
+/// `SCHED_FIFO` priority of the async runtime's threads, `None` for normal:
+/// `control.io_priority` while the loop is real-time, kept below the
+/// threads that carry a stop (and so below the loop).
+///
+/// Why at all: the REST and WebSocket e-stops are handled on a runtime
+/// thread, which sends the stop to the car itself; at normal priority its
+/// wake-up waits behind whatever else runs (issue 24: REST → car p99 0.7 ms
+/// beside the car and arm, 1.9 ms with four busy processes; 0.40 and 0.46 ms
+/// at `SCHED_FIFO` 10). Why so low: the loop (50) and the e-stop threads
+/// (45) must preempt HTTP work, whatever a client sends.
+pub fn io_priority(config: &crate::config::Config) -> Option<i32> {
+    let c = &config.control;
+    if !c.realtime || c.io_priority <= 0 {
+        return None;
+    }
+    let cap = ESTOP_PRIORITY.min(c.realtime_priority - 1) - 1;
+    (cap >= 1).then(|| c.io_priority.min(cap))
+}
+
+/// What every thread of the async runtime runs first: off the loop's CPU
+/// ([`avoid_loop_cpu`]) and, with `io_priority`, `SCHED_FIFO` at it. The
+/// threads such a thread starts begin at normal priority
+/// (`SCHED_RESET_ON_FORK`): only the runtime's own threads are raised.
+pub fn io_thread_start(loop_cpu: Option<usize>, io_priority: Option<i32>) {
+    avoid_loop_cpu(loop_cpu);
+    if let Some(p) = io_priority
+        && !drivers::rt::set_fifo_not_inherited(p)
+    {
+        static WARNED: AtomicBool = AtomicBool::new(false);
+        if !WARNED.swap(true, Ordering::Relaxed) {
+            tracing::warn!(
+                priority = p,
+                "SCHED_FIFO refused; the async runtime (HTTP, WebSocket, the REST e-stop) runs with normal priority"
+            );
+        }
+    }
+}
+
 /// Keep the calling thread off the control loop's CPU (when it is pinned),
 /// so that the async side's socket work, and the kernel's network processing
 /// it triggers on its CPU, never delays the loop. For the runtime's threads.

@@ -72,11 +72,18 @@ fn run(cli: Cli, signals: server::safety::SignalThread) -> anyhow::Result<()> {
     server::safety::install_panic_hook();
 
     let loop_cpu = usize::try_from(config.control.cpu).ok();
+    // The REST and WebSocket e-stops are served here: real-time (below the
+    // loop and the e-stop threads) when the loop is, so that ordinary load
+    // on the machine does not stand between the request and the car.
+    let io_priority = server::control::io_priority(&config);
+    if let Some(p) = io_priority {
+        tracing::info!(priority = p, "the async runtime's threads run SCHED_FIFO");
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .thread_name("gateway-io")
-        .on_thread_start(move || server::control::avoid_loop_cpu(loop_cpu))
+        .on_thread_start(move || server::control::io_thread_start(loop_cpu, io_priority))
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(async move {
