@@ -6,6 +6,8 @@
 //! cargo bench -p server --bench estop_tail                       # 500 stops per path and N
 //! cargo bench -p server --bench estop_tail -- --stops 100 --busy 0,4
 //! cargo bench -p server --bench estop_tail -- --io-priority 0    # the runtime at normal priority
+//! cargo bench -p server --bench estop_tail -- --no-idle          # CPUs kept out of idle states
+//! cargo bench -p server --bench estop_tail -- --dump stops.txt   # every stop, for py/estop_hops.py
 //! ```
 //!
 //! Every piece is a process of its own, as on a ground station:
@@ -23,7 +25,7 @@
 //!   for N in `--busy` (0, 2, 4).
 //!
 //! Three paths are measured, in alternating blocks of `--block` stops in one
-//! run, so all see the same machine: `POST /api/estop` to our gateway, an
+//! run (and the N interleaved block by block too), so all see the same machine: `POST /api/estop` to our gateway, an
 //! `ESTOP` datagram to its `server.estop_udp`, and `POST /api/estop` to the
 //! Python way. Each stop starts from released and flowing (reset, then a
 //! plain command seen at the car), waits a random 0–10 ms, and is timed from
@@ -48,7 +50,7 @@ use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::time::{Duration, Instant};
 
@@ -73,6 +75,8 @@ struct Args {
     python: bool,
     /// Where to write every stop: `path N t0_monotonic_ns latency_ns`.
     dump: Option<PathBuf>,
+    /// Hold `/dev/cpu_dma_latency` at 0 for the run, as cyclictest does.
+    no_idle: bool,
 }
 
 fn args() -> Args {
@@ -83,6 +87,7 @@ fn args() -> Args {
         io_priority: None,
         python: true,
         dump: None,
+        no_idle: false,
     };
     let argv: Vec<String> = std::env::args().skip(1).collect();
     let mut it = argv.iter();
@@ -98,6 +103,7 @@ fn args() -> Args {
             "--io-priority" => a.io_priority = it.next().and_then(|v| v.parse().ok()),
             "--no-python" => a.python = false,
             "--dump" => a.dump = it.next().map(PathBuf::from),
+            "--no-idle" => a.no_idle = true,
             // `cargo bench` passes `--bench`; anything else is ignored too.
             _ => {}
         }
@@ -629,8 +635,14 @@ fn one_stop(
 // ─── the empty loop ────────────────────────────────────────────────────────
 
 /// The control loop's pacing (1 kHz, sleep to 100 µs before, then spin)
-/// doing nothing at `SCHED_FIFO` 50, until `stop`.
-fn empty_loop(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<(LoopReport, bool)> {
+/// doing nothing at `SCHED_FIFO` 50, until `stop`: each tick's lateness
+/// goes to the report of the phase `phase` names (none while it is out of
+/// range, between blocks).
+fn empty_loop(
+    stop: Arc<AtomicBool>,
+    phase: Arc<AtomicUsize>,
+    phases: usize,
+) -> std::thread::JoinHandle<(Vec<LoopReport>, bool)> {
     std::thread::Builder::new()
         .name("empty-loop".into())
         .spawn(move || {
@@ -640,22 +652,25 @@ fn empty_loop(stop: Arc<AtomicBool>) -> std::thread::JoinHandle<(LoopReport, boo
             }
             let rt = fifo(50);
             let mut pacer = Pacer::new(Duration::from_millis(1), Duration::from_micros(100));
-            let mut report = LoopReport {
-                lateness_ns: histogram(),
-                compute_ns: histogram(),
-                ticks: 0,
-                missed: 0,
-                overruns: 0,
-            };
+            let mut reports: Vec<LoopReport> = (0..phases)
+                .map(|_| LoopReport {
+                    lateness_ns: histogram(),
+                    compute_ns: histogram(),
+                    ticks: 0,
+                    missed: 0,
+                    overruns: 0,
+                })
+                .collect();
             while !stop.load(Ordering::Relaxed) {
                 let w = pacer.wait();
-                report
-                    .lateness_ns
-                    .saturating_record((w.late.as_nanos() as u64).max(1));
-                report.missed += w.missed;
-                report.ticks += 1;
+                if let Some(r) = reports.get_mut(phase.load(Ordering::Relaxed)) {
+                    r.lateness_ns
+                        .saturating_record((w.late.as_nanos() as u64).max(1));
+                    r.missed += w.missed;
+                    r.ticks += 1;
+                }
             }
-            (report, rt)
+            (reports, rt)
         })
         .expect("spawn")
 }
@@ -686,6 +701,21 @@ fn bench_main() -> Result<()> {
              everything runs at normal priority, the gateway's loop and e-stop threads too"
         );
     }
+    // An idle CPU of a VM halts, and the host takes its time to run it
+    // again when a thread is woken there: the empty loop's lateness at N = 0
+    // shows it. Real-time test tools keep the CPUs out of idle states while
+    // they measure (cyclictest writes 0 here by default); the request holds
+    // while the file is open, i.e. for this process's life.
+    let _no_idle = if a.no_idle {
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .context("--no-idle: /dev/cpu_dma_latency (root)")?;
+        f.write_all(&0i32.to_ne_bytes())?;
+        Some(f)
+    } else {
+        None
+    };
     let dir = std::env::temp_dir().join(format!("estop-tail-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -775,11 +805,13 @@ fn bench_main() -> Result<()> {
         std::thread::sleep(Duration::from_millis(50));
     }
     eprintln!(
-        "gateway {} (pid {}, estop_udp {estop_udp}), python way {:?}; io_priority {:?}; client SCHED_FIFO 1: {rt}",
+        "gateway {} (pid {}, estop_udp {estop_udp}), python way {:?}; io_priority {:?}; \
+         client SCHED_FIFO 1: {rt}; CPUs kept out of idle states: {}",
         ours.http,
         gw.child.id(),
         theirs.as_ref().map(|t| t.http),
         a.io_priority,
+        a.no_idle,
     );
 
     let mut dump = match &a.dump {
@@ -787,20 +819,40 @@ fn bench_main() -> Result<()> {
         None => None,
     };
     let missed_name = "teleop_loop_missed_ticks_total";
-    let mut phases = Vec::new();
-    for &n in &a.busy {
-        let _busy = busy(n)?;
-        std::thread::sleep(Duration::from_millis(500));
-        let stop = Arc::new(AtomicBool::new(false));
-        let empty = empty_loop(stop.clone());
-        let missed0 = metric(ours.http, missed_name);
-        let mut stops: Vec<(Path3, Histogram<u64>)> =
-            paths.iter().map(|&p| (p, histogram())).collect();
-        let t_phase = Instant::now();
-        let mut done = 0;
-        while done < a.stops {
-            let k = a.block.min(a.stops - done);
-            for (p, h) in &mut stops {
+    // The N of the phases interleave block by block (N = 0, 2, 4, 0, 2, …),
+    // as the paths do within a block: a noisy minute on a shared machine
+    // then lands on every N and every path alike.
+    // Warm-up, not recorded: every process past its start (page faults,
+    // first connections, the Python way's first requests).
+    for p in &paths {
+        let t = match p {
+            Path3::Python => theirs.as_ref().context("no python")?,
+            _ => &ours,
+        };
+        for _ in 0..20 {
+            one_stop(*p, t, &udp, estop_udp, &mut jitter)?;
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let current = Arc::new(AtomicUsize::new(usize::MAX));
+    let empty = empty_loop(stop.clone(), current.clone(), a.busy.len());
+    let mut stops: Vec<Vec<(Path3, Histogram<u64>)>> = a
+        .busy
+        .iter()
+        .map(|_| paths.iter().map(|&p| (p, histogram())).collect())
+        .collect();
+    let mut missed: Vec<Option<u64>> = vec![Some(0); a.busy.len()];
+    let t_run = Instant::now();
+    let mut done = 0;
+    while done < a.stops {
+        let k = a.block.min(a.stops - done);
+        for (i, &n) in a.busy.iter().enumerate() {
+            let busy = busy(n)?;
+            // The busy processes running before the block's first stop.
+            std::thread::sleep(Duration::from_millis(200));
+            current.store(i, Ordering::Relaxed);
+            let missed0 = metric(ours.http, missed_name);
+            for (p, h) in &mut stops[i] {
                 let t = match p {
                     Path3::Python => theirs.as_ref().context("no python")?,
                     _ => &ours,
@@ -814,31 +866,40 @@ fn bench_main() -> Result<()> {
                     }
                 }
             }
-            done += k;
+            current.store(usize::MAX, Ordering::Relaxed);
+            missed[i] = match (missed[i], missed0, metric(ours.http, missed_name)) {
+                (Some(m), Some(a), Some(b)) => Some(m + b.saturating_sub(a)),
+                _ => None,
+            };
+            drop(busy);
         }
-        stop.store(true, Ordering::Relaxed);
-        let (report, loop_rt) = empty.join().map_err(|_| anyhow::anyhow!("empty loop"))?;
-        if !loop_rt {
-            eprintln!("the empty loop ran at normal priority (SCHED_FIFO refused)");
-        }
-        let missed = match (missed0, metric(ours.http, missed_name)) {
-            (Some(a), Some(b)) => Some(b.saturating_sub(a)),
-            _ => None,
-        };
+        done += k;
         eprintln!(
-            "busy {n}: {} stops per path in {:.0} s",
+            "{done} of {} stops per path and N, {:.0} s",
             a.stops,
-            t_phase.elapsed().as_secs_f64()
+            t_run.elapsed().as_secs_f64()
         );
-        phases.push(Phase {
-            busy: n,
+    }
+    stop.store(true, Ordering::Relaxed);
+    let (reports, loop_rt) = empty.join().map_err(|_| anyhow::anyhow!("empty loop"))?;
+    if !loop_rt {
+        eprintln!("the empty loop ran at normal priority (SCHED_FIFO refused)");
+    }
+    let phases: Vec<Phase> = a
+        .busy
+        .iter()
+        .zip(stops)
+        .zip(reports)
+        .zip(missed)
+        .map(|(((&busy, stops), empty), gateway_missed)| Phase {
+            busy,
             stops,
-            empty: report,
-            gateway_missed: missed,
-        });
-        if let Some(p) = phases.last() {
-            print_phase(p);
-        }
+            empty,
+            gateway_missed,
+        })
+        .collect();
+    for p in &phases {
+        print_phase(p);
     }
     drop(py_procs);
     drop(gw);
@@ -883,6 +944,12 @@ fn print_phase(p: &Phase) {
     );
     if let Some(m) = p.gateway_missed {
         println!("(the gateway's loop missed {m} ticks over these stops)");
+    }
+    if l.value_at_quantile(0.99) > 200_000 {
+        println!(
+            "(the machine itself woke a real-time thread {} late at p99: these figures measure it)",
+            us(l.value_at_quantile(0.99))
+        );
     }
 }
 
