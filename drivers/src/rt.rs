@@ -46,3 +46,32 @@ pub fn set_fifo_not_inherited(priority: i32) -> bool {
         false
     }
 }
+
+/// Switch every thread of this process whose name starts with `prefix` to
+/// `SCHED_FIFO` at `priority` (threads a library started, named by it);
+/// how many were switched.
+pub fn set_fifo_threads(prefix: &str, priority: i32) -> usize {
+    #[cfg(target_os = "linux")]
+    {
+        let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+            return 0;
+        };
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        dir.filter_map(Result::ok)
+            .filter(|t| {
+                std::fs::read_to_string(t.path().join("comm"))
+                    .is_ok_and(|c| c.trim_end().starts_with(prefix))
+            })
+            .filter_map(|t| t.file_name().to_str()?.parse::<libc::pid_t>().ok())
+            // SAFETY: sched_setscheduler on a thread id of this process, with a valid local sched_param.
+            .filter(|&tid| unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0)
+            .count()
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (prefix, priority);
+        0
+    }
+}

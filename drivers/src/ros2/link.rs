@@ -378,6 +378,10 @@ impl Ros2VehicleLink {
                     Ok(e) => {
                         if let Some(p) = config.priority {
                             crate::rt::set_fifo(p);
+                            // RustDDS's event loop puts every write on the wire:
+                            // real-time too, but at the bottom (a flood of DDS
+                            // traffic must stay below the HTTP side and the stops).
+                            crate::rt::set_fifo_threads("RustDDS Partici", DDS_PRIORITY);
                         }
                         let _ = ready_tx.send(Ok(()));
                         run(&e, &sh);
@@ -460,6 +464,10 @@ impl Drop for Ros2VehicleLink {
         self.shutdown();
     }
 }
+
+/// `SCHED_FIFO` priority of RustDDS's event-loop threads when the link runs
+/// real-time: below the async runtime's workers (10), the stops (45) and the loop (50).
+pub const DDS_PRIORITY: i32 = 5;
 
 /// How often discovery is read for other writers on the drive and e-stop topics.
 const DISCOVERY_EVERY: Duration = Duration::from_millis(200);

@@ -27,6 +27,15 @@ RELIABLE = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(millisecon
 LATCHED = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(1),
               Policy.Durability.TransientLocal)
 
+if os.environ.get("PEER_REALTIME"):
+    # For the latency bench: the measuring end at SCHED_FIFO 20 (before the
+    # participant, so Cyclone's own threads inherit it), so its wake-ups do
+    # not add to what it measures. Where refused, it stays as it is.
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+    except (AttributeError, PermissionError, OSError):
+        pass
+
 dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
 imu_w = DataWriter(dp, Topic(dp, "rt/sensors/imu/raw", Imu_), qos=BEST_EFFORT)
 scan_w = DataWriter(dp, Topic(dp, "rt/scan", LaserScan_), qos=BEST_EFFORT)
