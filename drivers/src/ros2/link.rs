@@ -122,8 +122,9 @@ pub struct Ros2LinkConfig {
     /// The session's rules.
     pub session: Ros2SessionConfig,
     /// `SCHED_FIFO` priority of the link's thread (`None`: normal). Set
-    /// after the DDS entities exist, so DDS's own threads keep normal
-    /// priority: a flood of DDS traffic must not run above the HTTP side.
+    /// after the DDS entities exist, so DDS's own threads do not inherit
+    /// it: they get [`DDS_PRIORITY`] instead, for a flood of DDS traffic
+    /// must not run above the HTTP side.
     pub priority: Option<i32>,
 }
 
