@@ -6,7 +6,8 @@
 //! cargo bench -p server --bench estop_tail                       # 500 stops per path and N
 //! cargo bench -p server --bench estop_tail -- --stops 100 --busy 0,4
 //! cargo bench -p server --bench estop_tail -- --io-priority 0    # the runtime at normal priority
-//! cargo bench -p server --bench estop_tail -- --no-idle          # CPUs kept out of idle states
+//! cargo bench -p server --bench estop_tail -- --no-idle          # CPUs kept out of idle states by the bench too
+//! cargo bench -p server --bench estop_tail -- --cpus-may-idle    # the gateway with control.keep_cpus_awake = false
 //! cargo bench -p server --bench estop_tail -- --dump stops.txt   # every stop, for py/estop_hops.py
 //! ```
 //!
@@ -77,6 +78,8 @@ struct Args {
     dump: Option<PathBuf>,
     /// Hold `/dev/cpu_dma_latency` at 0 for the run, as cyclictest does.
     no_idle: bool,
+    /// The gateway with `control.keep_cpus_awake = false`.
+    cpus_may_idle: bool,
 }
 
 fn args() -> Args {
@@ -88,6 +91,7 @@ fn args() -> Args {
         python: true,
         dump: None,
         no_idle: false,
+        cpus_may_idle: false,
     };
     let argv: Vec<String> = std::env::args().skip(1).collect();
     let mut it = argv.iter();
@@ -104,6 +108,7 @@ fn args() -> Args {
             "--no-python" => a.python = false,
             "--dump" => a.dump = it.next().map(PathBuf::from),
             "--no-idle" => a.no_idle = true,
+            "--cpus-may-idle" => a.cpus_may_idle = true,
             // `cargo bench` passes `--bench`; anything else is ignored too.
             _ => {}
         }
@@ -728,6 +733,9 @@ fn bench_main() -> Result<()> {
     let mut io = String::new();
     if let Some(p) = a.io_priority {
         io = format!("io_priority = {p}\n");
+    }
+    if a.cpus_may_idle {
+        io.push_str("keep_cpus_awake = false\n");
     }
     let config = dir.join("gateway.toml");
     std::fs::write(

@@ -201,6 +201,11 @@ pub struct ControlConfig {
     /// the REST e-stop's handler) while `realtime` is on, 0–44 (below the
     /// e-stop threads' 45); 0 leaves them at normal priority.
     pub io_priority: i32,
+    /// While `realtime` is on, hold `/dev/cpu_dma_latency` at 0 µs: keep
+    /// the CPUs out of deep idle states, from which waking a real-time
+    /// thread takes up to milliseconds (a VM's halted vCPU, a laptop's C6).
+    /// Costs power; `false` lets the CPUs sleep.
+    pub keep_cpus_awake: bool,
     /// Longest `dt` handed to the control law, s; a longer stall is clipped to it.
     pub max_dt_s: f64,
     /// Pin the loop thread to this CPU (Linux); `-1` leaves it to the scheduler.
@@ -218,6 +223,7 @@ impl Default for ControlConfig {
             realtime: true,
             realtime_priority: 50,
             io_priority: 10,
+            keep_cpus_awake: true,
             max_dt_s: 0.02,
             cpu: -1,
             passivity_rtt_ms: control_core::controller::DEFAULT_PASSIVITY_RTT_S * 1e3,

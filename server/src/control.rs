@@ -912,6 +912,29 @@ pub fn io_thread_start(loop_cpu: Option<usize>, io_priority: Option<i32>) {
     }
 }
 
+/// Ask the kernel to keep every CPU out of idle states deeper than 0 µs of
+/// exit latency, for as long as the returned file stays open (the PM QoS
+/// interface cyclictest uses); `None` where that is not allowed or not there.
+pub fn hold_cpus_awake() -> Option<std::fs::File> {
+    use std::io::Write as _;
+    let opened = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .and_then(|mut f| f.write_all(&0i32.to_ne_bytes()).map(|()| f));
+    match opened {
+        Ok(f) => {
+            tracing::info!(
+                "CPUs kept out of deep idle states while the gateway runs (control.keep_cpus_awake)"
+            );
+            Some(f)
+        }
+        Err(e) => {
+            tracing::debug!(error = %e, "cannot hold /dev/cpu_dma_latency; CPUs may idle");
+            None
+        }
+    }
+}
+
 /// Keep the calling thread off the control loop's CPU (when it is pinned),
 /// so that the async side's socket work, and the kernel's network processing
 /// it triggers on its CPU, never delays the loop. For the runtime's threads.

@@ -71,6 +71,11 @@ fn run(cli: Cli, signals: server::safety::SignalThread) -> anyhow::Result<()> {
     gateway::check_bind(&config.server.bind, token.as_deref())?;
     server::safety::install_panic_hook();
 
+    // Held for the process's life: a real-time thread woken on a CPU in a
+    // deep idle state waits for it to wake (milliseconds on a VM).
+    let _cpus_awake = (config.control.realtime && config.control.keep_cpus_awake)
+        .then(server::control::hold_cpus_awake)
+        .flatten();
     let loop_cpu = usize::try_from(config.control.cpu).ok();
     // The REST and WebSocket e-stops are served here: real-time (below the
     // loop and the e-stop threads) when the loop is, so that ordinary load
