@@ -100,6 +100,14 @@ impl SignalThread {
                     if rc != 0 {
                         continue;
                     }
+                    if ESTOP.get().is_none() {
+                        // Still starting (no gateway to stop cleanly): end now,
+                        // as the default action would, after zero to whatever
+                        // link is already open.
+                        zero_now();
+                        eprintln!("teleop-gateway: signal {sig} while starting; exiting");
+                        std::process::exit(128 + sig);
+                    }
                     // Latch first, then anything else.
                     estop_now();
                     let _ = tx.send(true);

@@ -971,3 +971,34 @@ async fn an_estop_datagram_latches_and_nothing_sent_there_releases_it() {
     assert!(metric(m, "teleop_estop_udp_latched_total") >= 2.0, "{m}");
     assert!(metric(m, "teleop_estop_udp_ignored_total") >= 4.0, "{m}");
 }
+
+#[tokio::test]
+async fn sigterm_at_any_moment_of_start_up_ends_the_process() {
+    // The signal thread takes SIGTERM from the first instruction on: while
+    // starting it must end the process as the default action would, never
+    // leave it deaf to the service manager.
+    for delay_ms in [0u64, 2, 10, 40, 150] {
+        let mut child = tokio::process::Command::new(GATEWAY)
+            .args(["--sim", "--sim-human", "idle", "--bind", "127.0.0.1:0"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(delay_ms)).await;
+        let pid = child.id().unwrap();
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status();
+        let status = tokio::time::timeout(WAIT, child.wait())
+            .await
+            .unwrap_or_else(|_| panic!("SIGTERM {delay_ms} ms after start left it running"))
+            .unwrap();
+        // 0: stopped cleanly after starting; 143 (128 + 15): still starting;
+        // killed by it: before main took the signal at all.
+        use std::os::unix::process::ExitStatusExt as _;
+        assert!(
+            status.success() || status.code() == Some(143) || status.signal() == Some(15),
+            "{delay_ms} ms: {status:?}"
+        );
+    }
+}
