@@ -16,10 +16,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// The two tests' namespaces, one at a time: two DDS peers and two links at
-/// once on two cores make timing the peers' problem.
-static ONE_NETNS_AT_A_TIME: Mutex<()> = Mutex::new(());
-
 /// Discovery plus a busy machine: generous.
 const UP_WITHIN: Duration = Duration::from_secs(20);
 
@@ -76,9 +72,6 @@ fn link_against_a_cyclone_dds_car() {
         return;
     };
     if !support::in_netns() {
-        let _one = ONE_NETNS_AT_A_TIME
-            .lock()
-            .unwrap_or_else(|p| p.into_inner());
         support::rerun_in_netns("link_against_a_cyclone_dds_car");
         return;
     }
@@ -210,9 +203,6 @@ fn camera_against_a_cyclone_dds_camera() {
         return;
     };
     if !support::in_netns() {
-        let _one = ONE_NETNS_AT_A_TIME
-            .lock()
-            .unwrap_or_else(|p| p.into_inner());
         support::rerun_in_netns("camera_against_a_cyclone_dds_camera");
         return;
     }

@@ -296,6 +296,12 @@ async fn a_forged_estop_release_stands_no_longer_than_100_ms_and_is_named() {
     assert_eq!(status, 200);
     let mut attacker = support::Peer::start_script(&py, "attacker.py");
     // While latched, Bool(true) at 10 Hz or more: no gap over 100 ms.
+    // First the attacker's reader and the gateway's writer must have met.
+    let seen = attacker.ask("seen 20");
+    assert!(
+        seen["seen"].as_u64().unwrap_or(0) > 0,
+        "the e-stop topic never heard: {seen}"
+    );
     let w = attacker.ask("watch 2");
     assert!(w["true"].as_u64().unwrap_or(0) >= 20, "{w}");
     assert_eq!(w["false"], 0, "{w}");

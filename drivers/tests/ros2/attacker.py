@@ -141,6 +141,16 @@ for line in sys.stdin:
                    Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
         n = paced(hz, secs, lambda: w.write(CompressedImage_(header=header("camera"), format="jpeg", data=data)))
         answer(sent=n)
+    elif op == "seen":
+        # seen SECONDS: wait (at most SECONDS) until the e-stop topic has been heard at all (discovery done).
+        end = time.monotonic() + float(args[0])
+        while time.monotonic() < end:
+            with lock:
+                if estops:
+                    break
+            time.sleep(0.01)
+        with lock:
+            answer(seen=len(estops))
     elif op == "watch":
         # watch SECONDS: the e-stop messages seen in that window: how many true, the longest gap between them.
         secs = float(args[0])

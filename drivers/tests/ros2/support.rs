@@ -59,6 +59,10 @@ pub fn in_netns() -> bool {
 /// discovery never leaves the machine. Returns `false` (skipped) where
 /// namespaces cannot be made outside CI; panics if the inner run fails.
 pub fn rerun_in_netns(name: &str) -> bool {
+    // One at a time: each inner run is a gateway at 1 kHz, a car and DDS
+    // peers; several at once on two cores measure the machine, not the link.
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let exe = std::env::current_exe().expect("test binary path");
     let script = "ip link set lo up && ip link set lo multicast on && \
                   ip route add 224.0.0.0/4 dev lo && exec \"$0\" \"$@\"";
