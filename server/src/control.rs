@@ -940,18 +940,21 @@ pub fn hold_cpus_awake() -> Option<std::fs::File> {
 /// it triggers on its CPU, never delays the loop. For the runtime's threads.
 pub fn avoid_loop_cpu(loop_cpu: Option<usize>) {
     #[cfg(target_os = "linux")]
-    if let Some(cpu) = loop_cpu {
-        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if n < 2 {
-            return;
-        }
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; this thread only.
+    if let Some(cpu) = loop_cpu.filter(|&c| c < libc::CPU_SETSIZE as usize) {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; sched_getaffinity
+        // fills it and sched_setaffinity reads it, for this thread only.
         unsafe {
+            // The CPUs this thread may use now (a cpuset may allow 4–7 only),
+            // less the loop's; left as it is if that would leave none.
             let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for c in (0..n).filter(|&c| c != cpu) {
-                libc::CPU_SET(c, &mut set);
+            let size = std::mem::size_of::<libc::cpu_set_t>();
+            if libc::sched_getaffinity(0, size, &mut set) != 0 || !libc::CPU_ISSET(cpu, &set) {
+                return;
             }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            libc::CPU_CLR(cpu, &mut set);
+            if libc::CPU_COUNT(&set) > 0 {
+                libc::sched_setaffinity(0, size, &set);
+            }
         }
     }
     #[cfg(not(target_os = "linux"))]
@@ -1154,6 +1157,40 @@ mod tests {
         fn estop(&self) {
             self.flags.estop.store(true, Ordering::Release);
         }
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn avoiding_the_loop_cpu_keeps_the_other_allowed_cpus_only() {
+        // On a thread of its own: its affinity is changed for good.
+        std::thread::spawn(|| {
+            let allowed = || {
+                // SAFETY: a zeroed cpu_set_t filled by sched_getaffinity for this thread.
+                unsafe {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+                    (0..libc::CPU_SETSIZE as usize)
+                        .filter(|&c| libc::CPU_ISSET(c, &set))
+                        .collect::<Vec<_>>()
+                }
+            };
+            let before = allowed();
+            let Some(&loop_cpu) = before.first() else {
+                return;
+            };
+            avoid_loop_cpu(Some(loop_cpu));
+            let after = allowed();
+            if before.len() < 2 {
+                assert_eq!(after, before, "the only CPU must stay");
+            } else {
+                assert_eq!(after, before[1..].to_vec());
+            }
+            // A CPU this thread may not use anyway changes nothing.
+            avoid_loop_cpu(Some(libc::CPU_SETSIZE as usize - 1));
+            assert_eq!(allowed(), after);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
