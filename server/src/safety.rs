@@ -65,6 +65,25 @@ pub fn install_panic_hook() {
     }));
 }
 
+/// The signal thread, for [`forward_to_signal_thread`] (0 before it runs).
+static SIGNAL_THREAD: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The handler of SIGINT/SIGTERM on a thread that had them unblocked: hand
+/// the signal to the signal thread, which has them blocked and waits for
+/// them. Async-signal-safe: an atomic load and `pthread_kill` (or `_exit`).
+extern "C" fn forward_to_signal_thread(sig: libc::c_int) {
+    let t = SIGNAL_THREAD.load(Ordering::SeqCst);
+    if t == 0 {
+        // SAFETY: _exit is async-signal-safe; nothing is driven yet.
+        unsafe { libc::_exit(128 + sig) };
+    }
+    // SAFETY: pthread_kill is async-signal-safe; `t` is the live signal thread's id.
+    #[allow(clippy::useless_conversion)]
+    unsafe {
+        libc::pthread_kill(t as libc::pthread_t, sig);
+    }
+}
+
 /// SIGINT and SIGTERM, taken by a thread of their own (see the module doc).
 pub struct SignalThread {
     got: tokio::sync::watch::Receiver<bool>,
@@ -75,6 +94,23 @@ impl SignalThread {
     /// after it, and start the thread that waits for them. Call it first in
     /// `main`, before any other thread exists.
     pub fn install() -> std::io::Result<Self> {
+        // A thread may still take a signal with the mask lifted for the
+        // length of a call (serialport's `ppoll` waits with an empty mask):
+        // there, instead of the default action (the process killed, the
+        // car not stopped), this handler hands it on to the signal thread.
+        // SAFETY: sigaction with a zeroed struct whose handler is a valid
+        // `extern "C" fn(c_int)`; both signals are ours to handle.
+        unsafe {
+            let mut act: libc::sigaction = std::mem::zeroed();
+            act.sa_sigaction = forward_to_signal_thread as *const () as libc::sighandler_t;
+            act.sa_flags = libc::SA_RESTART;
+            libc::sigemptyset(&mut act.sa_mask);
+            for sig in [libc::SIGINT, libc::SIGTERM] {
+                if libc::sigaction(sig, &act, std::ptr::null_mut()) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+            }
+        }
         // SAFETY: plain libc calls on a local sigset_t, initialised by sigemptyset.
         let set = unsafe {
             let mut set: libc::sigset_t = std::mem::zeroed();
@@ -91,6 +127,10 @@ impl SignalThread {
         std::thread::Builder::new()
             .name("signals".into())
             .spawn(move || {
+                // SAFETY: pthread_self has no preconditions.
+                let me = unsafe { libc::pthread_self() };
+                #[allow(clippy::useless_conversion)] // pthread_t is u64 on Linux, not everywhere
+                SIGNAL_THREAD.store(u64::from(me), Ordering::SeqCst);
                 // Above the link threads and below the loop (see docs/safety.md).
                 crate::control::set_realtime(crate::control::SIGNAL_PRIORITY);
                 loop {

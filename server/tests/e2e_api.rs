@@ -1002,3 +1002,34 @@ async fn sigterm_at_any_moment_of_start_up_ends_the_process() {
         );
     }
 }
+
+#[tokio::test]
+async fn sigterm_to_a_thread_that_waits_with_signals_unblocked_still_stops_cleanly() {
+    // The serial port's reader waits in ppoll with an empty signal mask:
+    // a SIGTERM the kernel hands to that thread must still reach the signal
+    // thread (latch, zero, a clean exit), not kill the process outright.
+    let mut gw = Gateway::start(GATEWAY, &["--sim", "--sim-human", "idle"])
+        .await
+        .unwrap();
+    gw.get("/api/health").await.unwrap();
+    let pid = gw.pid().unwrap();
+    let tid = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .find(|t| {
+            std::fs::read_to_string(t.path().join("comm")).is_ok_and(|c| c.trim() == "arm-link")
+        })
+        .and_then(|t| t.file_name().to_str()?.parse::<libc::pid_t>().ok())
+        .expect("an arm-link thread");
+    let pid = libc::pid_t::try_from(pid).unwrap();
+    // SAFETY: tgkill to a thread of our own child process.
+    let rc = unsafe { libc::syscall(libc::SYS_tgkill, pid, tid, libc::SIGTERM) };
+    assert_eq!(rc, 0, "tgkill: {}", std::io::Error::last_os_error());
+    let status = gw.wait().await.unwrap();
+    assert!(status.success(), "{status:?}\n{}", gw.log());
+    assert!(
+        gw.log().contains("stopping: commanding zero"),
+        "{}",
+        gw.log()
+    );
+}
