@@ -1,26 +1,36 @@
 //! Real-time scheduling for the threads that carry a stop.
 
-/// Switch the calling thread to `SCHED_FIFO` at `priority`; false (and a
-/// debug line) where that is not allowed, and the thread keeps its priority.
-pub fn set_fifo(priority: i32) -> bool {
-    #[cfg(target_os = "linux")]
-    {
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
-        // SAFETY: valid pointer to a local sched_param; acts on the calling thread.
-        let rc =
-            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-        if rc != 0 {
-            tracing::debug!(priority, error = %std::io::Error::from_raw_os_error(rc), "SCHED_FIFO refused");
-        }
-        rc == 0
+/// `sched_setscheduler(tid, policy, priority)` (`tid` 0: the calling thread).
+#[cfg(target_os = "linux")]
+fn set_scheduler(tid: libc::pid_t, policy: libc::c_int, priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: a valid pointer to a local sched_param; acts on one thread of this process.
+    if unsafe { libc::sched_setscheduler(tid, policy, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
     }
+}
+
+/// Switch the calling thread to `SCHED_FIFO` at `priority`; the refusal
+/// where that is not allowed (the thread keeps its priority).
+pub fn try_set_fifo(priority: i32) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    return set_scheduler(0, libc::SCHED_FIFO, priority);
     #[cfg(not(target_os = "linux"))]
     {
         let _ = priority;
-        false
+        Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
     }
+}
+
+/// As [`try_set_fifo`]; false (and a debug line) where refused.
+pub fn set_fifo(priority: i32) -> bool {
+    try_set_fifo(priority)
+        .inspect_err(|e| tracing::debug!(priority, error = %e, "SCHED_FIFO refused"))
+        .is_ok()
 }
 
 /// As [`set_fifo`], with `SCHED_RESET_ON_FORK`: threads (and processes) the
@@ -28,17 +38,9 @@ pub fn set_fifo(priority: i32) -> bool {
 pub fn set_fifo_not_inherited(priority: i32) -> bool {
     #[cfg(target_os = "linux")]
     {
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
-        // SAFETY: valid pointer to a local sched_param; pid 0 is the calling thread.
-        let rc = unsafe {
-            libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
-        };
-        if rc != 0 {
-            tracing::debug!(priority, error = %std::io::Error::last_os_error(), "SCHED_FIFO refused");
-        }
-        rc == 0
+        set_scheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, priority)
+            .inspect_err(|e| tracing::debug!(priority, error = %e, "SCHED_FIFO refused"))
+            .is_ok()
     }
     #[cfg(not(target_os = "linux"))]
     {
@@ -56,17 +58,13 @@ pub fn set_fifo_threads(prefix: &str, priority: i32) -> usize {
         let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
             return 0;
         };
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
         dir.filter_map(Result::ok)
             .filter(|t| {
                 std::fs::read_to_string(t.path().join("comm"))
                     .is_ok_and(|c| c.trim_end().starts_with(prefix))
             })
             .filter_map(|t| t.file_name().to_str()?.parse::<libc::pid_t>().ok())
-            // SAFETY: sched_setscheduler on a thread id of this process, with a valid local sched_param.
-            .filter(|&tid| unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0)
+            .filter(|&tid| set_scheduler(tid, libc::SCHED_FIFO, priority).is_ok())
             .count()
     }
     #[cfg(not(target_os = "linux"))]

@@ -145,7 +145,7 @@ fn monotonic_ns() -> i64 {
 
 /// `SCHED_FIFO` at `priority` for the calling thread; false where refused.
 fn fifo(priority: i32) -> bool {
-    server::control::set_realtime(priority)
+    drivers::rt::set_fifo(priority)
 }
 
 fn main() -> Result<()> {

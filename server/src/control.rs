@@ -838,20 +838,14 @@ fn tune_thread(params: &LoopParams) {
             }
         }
         if params.realtime {
-            let param = libc::sched_param {
-                sched_priority: params.priority,
-            };
-            // SAFETY: valid pointer to a local sched_param; acts on the calling thread.
-            let rc = unsafe {
-                libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param)
-            };
-            if rc == 0 {
-                tracing::info!(priority = params.priority, "control loop runs SCHED_FIFO");
-            } else {
-                tracing::warn!(
-                    error = %std::io::Error::from_raw_os_error(rc),
+            match drivers::rt::try_set_fifo(params.priority) {
+                Ok(()) => {
+                    tracing::info!(priority = params.priority, "control loop runs SCHED_FIFO");
+                }
+                Err(e) => tracing::warn!(
+                    error = %e,
                     "SCHED_FIFO refused; the control loop runs with normal priority"
-                );
+                ),
             }
         }
     }
@@ -868,11 +862,6 @@ fn tune_thread(params: &LoopParams) {
 pub const ESTOP_PRIORITY: i32 = 45;
 /// The signal thread's priority.
 pub const SIGNAL_PRIORITY: i32 = ESTOP_PRIORITY;
-
-/// Switch the calling thread to `SCHED_FIFO` at `priority` (false where refused).
-pub fn set_realtime(priority: i32) -> bool {
-    drivers::rt::set_fifo(priority)
-}
 
 /// `SCHED_FIFO` priority of the async runtime's threads, `None` for normal:
 /// `control.io_priority` while the loop is real-time, kept below the

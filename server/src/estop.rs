@@ -27,7 +27,7 @@ pub fn spawn(addr: SocketAddr, shared: Weak<Shared>) -> std::io::Result<SocketAd
     std::thread::Builder::new()
         .name("estop-udp".into())
         .spawn(move || {
-            crate::control::set_realtime(crate::control::ESTOP_PRIORITY);
+            drivers::rt::set_fifo(crate::control::ESTOP_PRIORITY);
             serve(&sock, &shared);
         })?;
     Ok(local)
