@@ -6,7 +6,9 @@
 //! ([`crate::control::ESTOP_PRIORITY`]), so neither a flood of TCP
 //! connections nor a busy machine stands between the datagram and the car.
 //! Each accepted datagram is answered `OK\n` (shorter than the request, so
-//! the port amplifies nothing); anything else is counted and ignored.
+//! the port amplifies nothing); anything else is counted and ignored. At
+//! most [`PER_WINDOW`] datagrams are taken per [`WINDOW`], so a flood costs
+//! the thread a bounded share of a CPU.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Weak;
@@ -33,8 +35,16 @@ pub fn spawn(addr: SocketAddr, shared: Weak<Shared>) -> std::io::Result<SocketAd
     Ok(local)
 }
 
+/// Datagrams taken in one [`WINDOW`] at most; beyond, the thread sleeps out
+/// the window (the kernel drops the rest). The thread runs above the HTTP
+/// side: a flood must not turn that into a way to starve it.
+const PER_WINDOW: u32 = 64;
+/// See [`PER_WINDOW`].
+const WINDOW: Duration = Duration::from_millis(10);
+
 fn serve(sock: &UdpSocket, shared: &Weak<Shared>) {
     let mut buf = [0u8; 64];
+    let (mut window_start, mut taken) = (std::time::Instant::now(), 0u32);
     loop {
         let got = sock.recv_from(&mut buf);
         let Some(s) = shared.upgrade() else { return };
@@ -48,6 +58,17 @@ fn serve(sock: &UdpSocket, shared: &Weak<Shared>) {
             let _ = sock.send_to(b"OK\n", from);
         } else {
             s.metrics.estop_udp_ignored.fetch_add(1, Ordering::Relaxed);
+        }
+        drop(s);
+        // Checked after the datagram: the first of a flood, a stop, always counts.
+        let now = std::time::Instant::now();
+        if now.duration_since(window_start) >= WINDOW {
+            (window_start, taken) = (now, 0);
+        }
+        taken += 1;
+        if taken >= PER_WINDOW {
+            std::thread::sleep(WINDOW.saturating_sub(now.duration_since(window_start)));
+            (window_start, taken) = (std::time::Instant::now(), 0);
         }
     }
 }

@@ -953,12 +953,26 @@ async fn an_estop_datagram_latches_and_nothing_sent_there_releases_it() {
     for junk in [&b"hello"[..], b"", b"RESET", b"estop"] {
         sock.send_to(junk, at).unwrap();
     }
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // A flood of junk: the thread takes a bounded share, the rest waits or
+    // is dropped by the kernel; the HTTP side keeps answering.
+    for _ in 0..20_000 {
+        let _ = sock.send_to(b"junk", at);
+    }
     assert_eq!(gw.get("/api/health").await.unwrap()["estop"], false);
-    sock.send_to(b"ESTOP\n", at).unwrap();
+    // A stop behind the flood is taken (sent again until answered: the
+    // kernel may have dropped one in a full buffer).
     let mut buf = [0u8; 16];
-    let (n, _) = sock.recv_from(&mut buf).unwrap();
-    assert_eq!(&buf[..n], b"OK\n");
+    sock.set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let mut answered = None;
+    for _ in 0..100 {
+        sock.send_to(b"ESTOP\n", at).unwrap();
+        if let Ok((n, _)) = sock.recv_from(&mut buf) {
+            answered = Some(buf[..n].to_vec());
+            break;
+        }
+    }
+    assert_eq!(answered.as_deref(), Some(&b"OK\n"[..]));
     assert_eq!(gw.get("/api/health").await.unwrap()["estop"], true);
     // Nothing on the datagram port can release it; only a reset can.
     for word in [&b"RESET"[..], b"ESTOP RESET", b"{\"type\":\"reset\"}"] {
