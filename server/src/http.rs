@@ -146,11 +146,12 @@ struct Registry {
     per_source: HashMap<IpAddr, usize>,
 }
 
-impl Registry {
-    fn now_ns(&self) -> u64 {
-        u64::try_from(self.epoch.elapsed().as_nanos()).unwrap_or(u64::MAX)
-    }
+/// ns since `epoch`: a connection's last answer, kept in an `AtomicU64`.
+fn ns_since(epoch: Instant) -> u64 {
+    u64::try_from(epoch.elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
 
+impl Registry {
     /// The id of the connection longest without completing a request,
     /// among those of `source` (or all).
     fn stalest(&self, source: Option<IpAddr>) -> Option<u64> {
@@ -196,7 +197,7 @@ impl Registry {
         }
         let id = self.next_id;
         self.next_id += 1;
-        let progress = Arc::new(AtomicU64::new(self.now_ns()));
+        let progress = Arc::new(AtomicU64::new(ns_since(self.epoch)));
         let evict = Arc::new(Notify::new());
         self.live.insert(
             id,
@@ -220,8 +221,9 @@ pub async fn serve(
     metrics: Arc<Metrics>,
     mut shutdown: watch::Receiver<bool>,
 ) {
+    let epoch = Instant::now();
     let registry = Arc::new(Mutex::new(Registry {
-        epoch: Instant::now(),
+        epoch,
         next_id: 0,
         live: HashMap::new(),
         per_source: HashMap::new(),
@@ -259,7 +261,7 @@ pub async fn serve(
             tracing::debug!(error = %e, "TCP_NODELAY refused");
         }
         let ip = peer.ip();
-        let (done, epoch) = (progress.clone(), lock(&registry).epoch);
+        let done = progress;
         let service = tower::ServiceBuilder::new()
             .map_request(move |mut req: hyper::Request<hyper::body::Incoming>| {
                 req.extensions_mut().insert(Peer(ip));
@@ -267,8 +269,7 @@ pub async fn serve(
             })
             .map_response(move |res: axum::response::Response| {
                 // A request answered: this connection is not the stalest.
-                let ns = u64::try_from(epoch.elapsed().as_nanos()).unwrap_or(u64::MAX);
-                done.store(ns, Ordering::Relaxed);
+                done.store(ns_since(epoch), Ordering::Relaxed);
                 res
             })
             .service(app.clone());
