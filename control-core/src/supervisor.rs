@@ -166,6 +166,8 @@ pub enum VehicleTopic {
     Drive,
     /// The e-stop the gateway publishes.
     Estop,
+    /// The camera's compressed images.
+    Camera,
 }
 
 impl std::fmt::Display for VehicleTopic {
@@ -177,6 +179,7 @@ impl std::fmt::Display for VehicleTopic {
             VehicleTopic::Range(i) => write!(f, "range {i}"),
             VehicleTopic::Drive => f.write_str("drive"),
             VehicleTopic::Estop => f.write_str("e-stop"),
+            VehicleTopic::Camera => f.write_str("camera"),
         }
     }
 }

@@ -16,7 +16,8 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use control_core::WriterGuid;
+use super::session::WriterGate;
+use control_core::{VehicleTopic, WriterGuid};
 
 /// How often the thread looks for a new frame (a sample waits at most this long).
 const POLL: Duration = Duration::from_millis(1);
@@ -70,47 +71,6 @@ pub struct CameraPublishers {
     pub other: Option<WriterGuid>,
 }
 
-/// The one-publisher rule of the camera topic (see `super::session`'s gates).
-#[derive(Debug, Default)]
-struct PublisherGate {
-    accepted: Option<(WriterGuid, Instant)>,
-    other: Option<(WriterGuid, Instant)>,
-}
-
-impl PublisherGate {
-    fn admit(&mut self, now: Instant, w: WriterGuid, cfg: &Ros2CameraConfig) -> bool {
-        if cfg.car_participant.is_some_and(|p| w.0[..12] != p) {
-            self.other = Some((w, now));
-            return false;
-        }
-        match self.accepted {
-            _ if cfg.shared => {}
-            Some((a, _)) if a == w => {}
-            Some((_, last)) if now.saturating_duration_since(last) < CAMERA_TAKEOVER => {
-                self.other = Some((w, now));
-                return false;
-            }
-            _ => {
-                tracing::info!(publisher = %w, topic = %cfg.topic, "camera frames from this publisher")
-            }
-        }
-        self.accepted = Some((w, now));
-        true
-    }
-
-    fn view(&self, now: Instant) -> CameraPublishers {
-        CameraPublishers {
-            accepted: self.accepted.map(|(w, _)| w),
-            other: self
-                .other
-                .filter(|(_, at)| {
-                    now.saturating_duration_since(*at) < super::session::INTRUDER_HOLD
-                })
-                .map(|(w, _)| w),
-        }
-    }
-}
-
 /// What the camera thread counted.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct CameraStats {
@@ -124,14 +84,25 @@ pub struct CameraStats {
     pub last_refusal: Option<String>,
 }
 
-#[derive(Default)]
 struct Counters {
     frames: AtomicU64,
     superseded: AtomicU64,
     refused: AtomicU64,
     last_refusal: Mutex<Option<String>>,
     stop: AtomicBool,
-    publishers: Mutex<PublisherGate>,
+    /// The one-publisher rule of the link's topics ([`WriterGate`]).
+    publishers: Mutex<WriterGate>,
+}
+
+/// The gate's rate limit: far above any camera (the newest frame is taken
+/// anyway); the rule that matters here is the one publisher.
+const CAMERA_MAX_HZ: f64 = 10_000.0;
+
+fn view(gate: &WriterGate, now: Instant) -> CameraPublishers {
+    CameraPublishers {
+        accepted: gate.accepted(),
+        other: gate.intrusion(now).map(|i| i.writer),
+    }
 }
 
 impl Counters {
@@ -150,7 +121,18 @@ pub struct Ros2Camera {
 impl Ros2Camera {
     /// Join the graph and hand every frame, accepted or refused, to `sink` (on the camera thread).
     pub fn spawn(config: Ros2CameraConfig, mut sink: FrameSink) -> Result<Self, Ros2Error> {
-        let counters = Arc::new(Counters::default());
+        let counters = Arc::new(Counters {
+            frames: AtomicU64::new(0),
+            superseded: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+            last_refusal: Mutex::new(None),
+            stop: AtomicBool::new(false),
+            publishers: Mutex::new(WriterGate::new(
+                VehicleTopic::Camera,
+                CAMERA_MAX_HZ,
+                config.shared,
+            )),
+        });
         let c = Arc::clone(&counters);
         let (ready_tx, ready_rx) = mpsc::channel();
         let thread = thread::Builder::new()
@@ -185,10 +167,11 @@ impl Ros2Camera {
                         match sub.take() {
                             Ok(Some((m, info))) => {
                                 let w = super::link::writer_of(&info);
-                                let admitted = crate::slot::lock(&c.publishers).admit(
+                                let admitted = crate::slot::lock(&c.publishers).admits(
                                     Instant::now(),
                                     w,
-                                    &config,
+                                    config.car_participant,
+                                    CAMERA_TAKEOVER,
                                 );
                                 if !admitted {
                                     let e = VideoError::OtherPublisher(w.to_string());
@@ -252,13 +235,16 @@ impl Ros2Camera {
 
     /// Whose frames are shown, and who else publishes (see [`CameraPublishers`]).
     pub fn publishers(&self) -> CameraPublishers {
-        crate::slot::lock(&self.counters.publishers).view(Instant::now())
+        view(
+            &crate::slot::lock(&self.counters.publishers),
+            Instant::now(),
+        )
     }
 
     /// A probe of [`Self::publishers`] that outlives no one: it reads the counters it shares.
     pub fn publishers_probe(&self) -> impl Fn() -> CameraPublishers + Send + Sync + 'static {
         let c = Arc::clone(&self.counters);
-        move || crate::slot::lock(&c.publishers).view(Instant::now())
+        move || view(&crate::slot::lock(&c.publishers), Instant::now())
     }
 
     /// The counters so far.

@@ -224,7 +224,7 @@ pub const ESTOP_REPEAT_CLEAR: Duration = Duration::from_millis(500);
 /// restarted car node has a new GUID). On a shared topic every writer is
 /// accepted with a limit of its own.
 #[derive(Clone, Debug)]
-struct WriterGate {
+pub(crate) struct WriterGate {
     topic: VehicleTopic,
     max_hz: f64,
     accepted: Option<(WriterGuid, Instant)>,
@@ -234,7 +234,7 @@ struct WriterGate {
 }
 
 impl WriterGate {
-    fn new(topic: VehicleTopic, max_hz: f64, shared: bool) -> Self {
+    pub(crate) fn new(topic: VehicleTopic, max_hz: f64, shared: bool) -> Self {
         Self {
             topic,
             max_hz,
@@ -257,6 +257,8 @@ impl WriterGate {
             return Err(Refusal::Foreign);
         }
         if let Some(writers) = &mut self.shared {
+            // Whose samples came last (unused on a shared topic but to say so).
+            self.accepted = Some((writer, now));
             let i = match writers.iter().position(|(w, _)| *w == writer) {
                 Some(i) => i,
                 None if writers.len() < MAX_SHARED_WRITERS => {
@@ -295,7 +297,23 @@ impl WriterGate {
         }
     }
 
-    fn intrusion(&self, now: Instant) -> Option<VehicleIntrusion> {
+    /// [`Self::admit`] as a yes or no.
+    pub(crate) fn admits(
+        &mut self,
+        now: Instant,
+        writer: WriterGuid,
+        pin: Option<[u8; 12]>,
+        takeover_after: Duration,
+    ) -> bool {
+        self.admit(now, writer, pin, takeover_after).is_ok()
+    }
+
+    /// The writer accepted last.
+    pub(crate) fn accepted(&self) -> Option<WriterGuid> {
+        self.accepted.map(|(w, _)| w)
+    }
+
+    pub(crate) fn intrusion(&self, now: Instant) -> Option<VehicleIntrusion> {
         self.intruder
             .filter(|(_, at)| now.saturating_duration_since(*at) < INTRUDER_HOLD)
             .map(|(writer, _)| VehicleIntrusion {
