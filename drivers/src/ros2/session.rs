@@ -297,7 +297,8 @@ impl WriterGate {
         }
     }
 
-    /// [`Self::admit`] as a yes or no.
+    /// [`Self::admit`] as a yes or no (the camera's gate, with the `ros2` feature).
+    #[cfg_attr(not(feature = "ros2"), allow(dead_code))]
     pub(crate) fn admits(
         &mut self,
         now: Instant,
@@ -309,6 +310,7 @@ impl WriterGate {
     }
 
     /// The writer accepted last.
+    #[cfg_attr(not(feature = "ros2"), allow(dead_code))]
     pub(crate) fn accepted(&self) -> Option<WriterGuid> {
         self.accepted.map(|(w, _)| w)
     }
