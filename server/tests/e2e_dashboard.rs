@@ -734,6 +734,20 @@ async fn click_at(page: &Page, x: f64, y: f64) -> Result<()> {
     mouse(page, "mouseReleased", x, y).await
 }
 
+/// The centre of the dashboard's Reset button, in CSS pixels.
+async fn reset_button_centre(page: &Page) -> Result<(f64, f64)> {
+    let rect = page
+        .eval(
+            "(() => { const r = document.getElementById('reset').getBoundingClientRect(); \
+             return [r.left + r.width / 2, r.top + r.height / 2]; })()",
+        )
+        .await?;
+    Ok((
+        rect[0].as_f64().context("reset x")?,
+        rect[1].as_f64().context("reset y")?,
+    ))
+}
+
 async fn estop_latched(gw: &Gateway) -> Result<bool> {
     gw.get("/api/state").await?["estop"]
         .as_bool()
@@ -746,29 +760,29 @@ async fn a_foreign_page_that_frames_the_dashboard_cannot_click_its_reset() {
         let gw = Gateway::start(GATEWAY, &["--sim"]).await?;
         let addr = gw.addr();
         let browser = Browser::launch(&exe).await?;
-        // Where the Reset button is on the dashboard at this window size.
         let own = browser.new_page().await?;
         own.set_viewport(1400, 1000, 1.0).await?;
         own.navigate(&format!("http://{addr}/")).await?;
         own.wait_for(&format!("{} === 'live'", text_of("st-ws")), WAIT)
             .await?;
-        let rect = own
-            .eval(
-                "(() => { const r = document.getElementById('reset').getBoundingClientRect(); \
-                 return [r.left + r.width / 2, r.top + r.height / 2]; })()",
-            )
-            .await?;
-        let (x, y) = (
-            rect[0].as_f64().context("reset x")?,
-            rect[1].as_f64().context("reset y")?,
-        );
-        let (decoy, _server) = serve_decoy(addr).await?;
+        let before = reset_button_centre(&own).await?;
         let (code, _) = gw.request("POST", "/api/estop", &[], None).await?;
         anyhow::ensure!(code == 200, "estop answered {code}");
         wait_api(&gw, "/api/state", "the e-stop latched", |s| {
             s["estop"] == true
         })
         .await?;
+        // Where the Reset button is on the e-stopped dashboard at this window
+        // size. The state chip's text grew and the chips may have wrapped;
+        // the button must not have moved under the operator's pointer.
+        own.wait_for(&visible("banner-estop"), WAIT).await?;
+        let (x, y) = reset_button_centre(&own).await?;
+        anyhow::ensure!(
+            before == (x, y),
+            "the Reset button moved from {before:?} to {:?} when the e-stop latched",
+            (x, y)
+        );
+        let (decoy, _server) = serve_decoy(addr).await?;
 
         let framing = browser.new_page().await?;
         framing.set_viewport(1400, 1000, 1.0).await?;
@@ -789,15 +803,34 @@ async fn a_foreign_page_that_frames_the_dashboard_cannot_click_its_reset() {
             .await?;
         println!("frames on the foreign page: {tree}");
 
-        // The same click on the gateway's own page is a reset: the click
-        // above landed where the button would have been.
+        // The same point on the gateway's own page is its Reset button, and a
+        // click there is a reset: the clicks above landed where the button
+        // would have been.
         own.call("Page.bringToFront", serde_json::json!({})).await?;
-        click_at(&own, x, y).await?;
-        wait_api(&gw, "/api/state", "the real page's reset", |s| {
-            s["estop"] == false
-        })
-        .await?;
-        Ok(())
+        let hit = own
+            .eval(&format!(
+                "(() => {{ const e = document.elementFromPoint({x}, {y}); return e ? (e.closest('button')?.id || e.tagName + '#' + e.id + '.' + e.className) : 'nothing'; }})()"
+            ))
+            .await?;
+        anyhow::ensure!(
+            hit == "reset",
+            "({x}, {y}) on the gateway's page is {hit}, not its Reset button"
+        );
+        // A page just brought to the front on a loaded machine may miss one
+        // synthetic click; what it said is kept for the failure message.
+        let mut said = Vec::new();
+        for _ in 0..3 {
+            click_at(&own, x, y).await?;
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+            while tokio::time::Instant::now() < deadline {
+                if !estop_latched(&gw).await? {
+                    return Ok(());
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            said.push(own.eval(&text_of("reset-msg")).await?);
+        }
+        anyhow::bail!("three clicks on the real page's Reset did not reset; it said {said:?}")
     })
     .await;
 }
