@@ -7,7 +7,7 @@
 //! The simulator (`sim::emu`) speaks the same protocols from the far end.
 //!
 //! # Layout
-//! - [`crc`]: CRC-16/XMODEM and CRC-32.
+//! - [`crc`]: CRC-16/XMODEM, the serial links' checksum.
 //! - [`cobs`]: COBS byte stuffing (the arm's framing).
 //! - [`health`]: link health tracking, sequence-number filter.
 //! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::session`]: the

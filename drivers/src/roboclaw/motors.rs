@@ -301,8 +301,10 @@ pub struct MotorsHealth {
     pub packets: u64,
     /// Requests that got no (complete) reply in time.
     pub timeouts: u64,
-    /// Replies with a bad CRC.
+    /// Replies with a bad CRC or of the wrong length.
     pub crc_errors: u64,
+    /// Writes answered with another byte than the ack (0xFF); writes carry no reply CRC.
+    pub bad_acks: u64,
     /// Times the port was reopened after it went away.
     pub reconnects: u64,
     /// Duty updates acknowledged per joint so far.
@@ -455,8 +457,12 @@ fn exchange(
             bus.silent[i] = bus.silent[i].saturating_add(1);
             Ok(None)
         }
-        Err(RoboclawError::Crc | RoboclawError::Length | RoboclawError::BadAck(_)) => {
+        Err(RoboclawError::Crc | RoboclawError::Length) => {
             h.crc_errors += 1;
+            Ok(None)
+        }
+        Err(RoboclawError::BadAck(_)) => {
+            h.bad_acks += 1;
             Ok(None)
         }
         Err(_) => Err(()),
