@@ -26,6 +26,7 @@
 //! - [`hal`]: the hardware traits ([`Encoders`], [`Motors`], [`Grip`], [`Clock`], [`Serial`]).
 //! - this file: [`Firmware`], its [`Timing`] and [`Stats`], and the runner [`Firmware::poll`].
 #![cfg_attr(not(test), no_std)]
+#![forbid(unsafe_code)]
 
 pub mod hal;
 

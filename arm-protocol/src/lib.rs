@@ -30,6 +30,7 @@
 //! - this file: the messages, [`raw_frame`]/[`parse`] and the streaming [`Decoder`].
 
 #![cfg_attr(not(any(feature = "std", test)), no_std)]
+#![forbid(unsafe_code)]
 
 pub mod cobs;
 pub mod crc;

@@ -22,6 +22,10 @@
 //! - [`video`]: camera frames (JPEG) as the gateway carries them, checked.
 //!
 //! Protocol documents: `docs/protocols/{arm,roboclaw,vehicle}.md`.
+//!
+//! Unsafe code is denied everywhere but in [`rt`], whose `sched_setscheduler`
+//! call sets thread priorities (the standard library has no safe wrapper).
+#![deny(unsafe_code)]
 
 pub mod arm;
 pub mod cobs;
@@ -29,6 +33,7 @@ pub mod crc;
 pub mod health;
 pub mod roboclaw;
 pub mod ros2;
+#[allow(unsafe_code)]
 pub mod rt;
 pub mod serial;
 mod slot;

@@ -12,6 +12,7 @@
 //! - [`cdr`]: the plain CDR (XCDR1, little-endian) writer and reader.
 //! - here: the [`Message`] trait and the standard types.
 //! - [`teleop`]: the project's own types.
+#![forbid(unsafe_code)]
 
 pub mod cdr;
 pub mod nav;
