@@ -3,7 +3,7 @@
 //! ```text
 //!  poll(clock, serial)               one pass of the main loop (the runner):
 //!    serial.dtr() dropped?  ──► disconnected(now): session ends, motors off
-//!    serial.read ──► handle_bytes(now, &[u8])
+//!    serial.read ──► handle_input(now, &[u8])
 //!        Hello (any time) → HelloAck queued; new session, motors off
 //!        Command (in a session) → duties, watchdog fed    bad CRC/framing: counted, ignored
 //!    handle_timeout(now)             every tick due (absolute deadlines, period = 1 / rate_hz):
@@ -12,7 +12,7 @@
 //!        board.drive(duty, enable); board.counts(); board.read() (grip)
 //!        Sample queued (in a session)
 //!    poll_transmit ──► serial.write(frame, ≤ 2 ms) ──► on_written   (a frame with no room is dropped)
-//!  poll_timeout()                    ──► the next tick's deadline
+//!  poll_timeout(now)                 ──► the next tick's deadline
 //! ```
 //!
 //! The rules are "Firmware requirements" in `docs/protocols/arm.md`; every
@@ -25,11 +25,13 @@
 //! # Layout
 //! - [`hal`]: the hardware traits ([`Encoders`], [`Motors`], [`Grip`], [`Clock`], [`Serial`]).
 //! - this file: [`Firmware`], its [`Timing`] and [`Stats`], and the runner [`Firmware::poll`].
+//!   The firmware is a [`Session`] (`arm_protocol::session`), the shape of the gateway's sessions too.
 #![cfg_attr(not(test), no_std)]
 #![forbid(unsafe_code)]
 
 pub mod hal;
 
+pub use arm_protocol::Session;
 pub use hal::{Board, Clock, Encoders, Grip, Motors, Serial};
 
 use arm_protocol::{
@@ -113,7 +115,7 @@ pub struct Transmit {
 
 /// State a new session (Hello) or a disconnect resets.
 #[derive(Clone, Copy, Debug)]
-struct Session {
+struct SessionState {
     active: bool,
     seq: u16,
     last_cmd_us: Option<u64>,
@@ -121,7 +123,7 @@ struct Session {
     cmd: Command,
 }
 
-impl Session {
+impl SessionState {
     fn new(now_us: u64) -> Self {
         Self {
             active: false,
@@ -146,12 +148,14 @@ pub struct Firmware<B> {
     period_us: u64,
     next_tick_us: u64,
     decoder: Decoder,
-    session: Session,
+    session: SessionState,
     ack_pending: bool,
     sample_pending: Option<Sample>,
     overrun: bool,
     line_up: bool,
     resync: bool,
+    /// `close` was called: nothing is taken in or sent any more.
+    closed: bool,
     stats: Stats,
 }
 
@@ -166,12 +170,13 @@ impl<B: Board> Firmware<B> {
             period_us,
             next_tick_us: now_us.saturating_add(period_us),
             decoder: Decoder::new(),
-            session: Session::new(now_us),
+            session: SessionState::new(now_us),
             ack_pending: false,
             sample_pending: None,
             overrun: false,
             line_up: false,
             resync: false,
+            closed: false,
             stats: Stats::default(),
         }
     }
@@ -192,37 +197,32 @@ impl<B: Board> Firmware<B> {
     }
 
     /// The USB line dropped at `now_us`: end the session (encoders and clock keep running).
-    ///
     pub fn disconnected(&mut self, now_us: u64) {
         self.stats.disconnects += 1;
+        self.end_session(now_us);
+    }
+
+    /// Motors off and the session ended (encoders and clock keep running).
+    fn end_session(&mut self, now_us: u64) {
         self.board.drive(now_us, [0; 3], false);
         self.stats.enabled = false;
         self.stats.duty = [0; 3];
         self.decoder.reset();
-        self.session = Session::new(now_us);
+        self.session = SessionState::new(now_us);
         self.ack_pending = false;
         self.sample_pending = None;
         self.resync = false;
     }
 
-    /// Feed bytes received at `now_us`.
-    pub fn handle_bytes(&mut self, now_us: u64, bytes: &[u8]) {
-        for &b in bytes {
-            if let Some(Ok(m)) = self.decoder.push(b) {
-                self.handle_message(now_us, m);
-            }
-        }
-        let ds = self.decoder.stats();
-        self.stats.rx_crc_errors = ds.crc_errors;
-        self.stats.rx_framing_errors = ds.framing_errors;
-    }
-
     fn handle_message(&mut self, now_us: u64, m: Message) {
+        if self.closed {
+            return;
+        }
         match m {
             Message::Hello(h) => {
                 self.stats.hellos += 1;
                 // A new session starts with the motors off, whatever the last one did.
-                self.session = Session::new(now_us);
+                self.session = SessionState::new(now_us);
                 self.session.active = h.version == PROTOCOL_VERSION;
                 self.sample_pending = None;
                 self.ack_pending = true;
@@ -238,23 +238,6 @@ impl<B: Board> Firmware<B> {
             // Commands before a Hello, and frames only the firmware sends, are ignored.
             _ => {}
         }
-    }
-
-    /// The deadline of the next tick, µs.
-    pub fn poll_timeout(&self) -> u64 {
-        self.next_tick_us
-    }
-
-    /// Run the tick if its deadline has come (missed deadlines are skipped and counted).
-    pub fn handle_timeout(&mut self, now_us: u64) {
-        if now_us < self.next_tick_us {
-            return;
-        }
-        let behind = (now_us - self.next_tick_us) / self.period_us;
-        self.next_tick_us = self
-            .next_tick_us
-            .saturating_add((behind + 1).saturating_mul(self.period_us));
-        self.tick(now_us, behind);
     }
 
     fn watchdog(&self, now_us: u64) -> bool {
@@ -318,22 +301,6 @@ impl<B: Board> Firmware<B> {
         });
     }
 
-    /// Put the next frame to write into `buf`: the HelloAck first, then the tick's Sample.
-    pub fn poll_transmit(
-        &mut self,
-        _now_us: u64,
-        buf: &mut [u8; MAX_WIRE_FRAME],
-    ) -> Option<Transmit> {
-        if self.ack_pending {
-            self.ack_pending = false;
-            let len = proto::encode_to_slice(&Message::HelloAck(self.hello_ack()), buf);
-            return Some(Transmit { len, sample: false });
-        }
-        let s = self.sample_pending.take()?;
-        let len = proto::encode_to_slice(&Message::Sample(s), buf);
-        Some(Transmit { len, sample: true })
-    }
-
     /// The frame `t` was written (`ok`) or dropped.
     pub fn on_written(&mut self, t: Transmit, ok: bool) {
         if t.sample {
@@ -348,7 +315,7 @@ impl<B: Board> Firmware<B> {
     /// One pass of the firmware's main loop: the line's state, what arrived, the tick if due, what to send.
     ///
     /// Call it as often as convenient (the Teensy spins on it; the host
-    /// sleeps until [`Self::poll_timeout`] between calls). It never waits
+    /// sleeps until [`Session::poll_timeout`] between calls). It never waits
     /// longer than [`WRITE_WAIT_US`] per frame on a congested line.
     pub fn poll<C: Clock, S: Serial>(&mut self, clock: &mut C, serial: &mut S) {
         let now = clock.now_us();
@@ -366,7 +333,7 @@ impl<B: Board> Firmware<B> {
                 if n == 0 {
                     break;
                 }
-                self.handle_bytes(now, &rx[..n]);
+                self.handle_input(now, &rx[..n]);
                 budget -= n;
             }
         }
@@ -406,5 +373,75 @@ impl<B: Board> Firmware<B> {
     /// The board, to change it under the firmware (a test's hand on the handle).
     pub fn board_mut(&mut self) -> &mut B {
         &mut self.board
+    }
+}
+
+impl<B: Board> Session for Firmware<B> {
+    /// µs since boot.
+    type Instant = u64;
+    /// Bytes received.
+    type Input<'a> = &'a [u8];
+    type Event = ();
+    type Buf = [u8; MAX_WIRE_FRAME];
+    /// The frame's length and kind, for [`Firmware::on_written`].
+    type Transmit = Transmit;
+
+    /// Feed bytes received at `now_us`.
+    fn handle_input(&mut self, now_us: u64, bytes: &[u8]) {
+        for &b in bytes {
+            if let Some(Ok(m)) = self.decoder.push(b) {
+                self.handle_message(now_us, m);
+            }
+        }
+        let ds = self.decoder.stats();
+        self.stats.rx_crc_errors = ds.crc_errors;
+        self.stats.rx_framing_errors = ds.framing_errors;
+    }
+
+    /// The deadline of the next tick, µs.
+    fn poll_timeout(&self, _now_us: u64) -> Option<u64> {
+        Some(self.next_tick_us)
+    }
+
+    /// Run the tick if its deadline has come (missed deadlines are skipped and counted).
+    fn handle_timeout(&mut self, now_us: u64) {
+        if now_us < self.next_tick_us {
+            return;
+        }
+        let behind = (now_us - self.next_tick_us) / self.period_us;
+        self.next_tick_us = self
+            .next_tick_us
+            .saturating_add((behind + 1).saturating_mul(self.period_us));
+        self.tick(now_us, behind);
+    }
+
+    /// Put the next frame to write into `buf`: the HelloAck first, then the tick's Sample.
+    fn poll_transmit(&mut self, _now_us: u64, buf: &mut [u8; MAX_WIRE_FRAME]) -> Option<Transmit> {
+        if self.closed {
+            return None;
+        }
+        if self.ack_pending {
+            self.ack_pending = false;
+            let len = proto::encode_to_slice(&Message::HelloAck(self.hello_ack()), buf);
+            return Some(Transmit { len, sample: false });
+        }
+        let s = self.sample_pending.take()?;
+        let len = proto::encode_to_slice(&Message::Sample(s), buf);
+        Some(Transmit { len, sample: true })
+    }
+
+    /// Stop for good at `now_us`: motors off, the session ended, nothing more
+    /// taken in or sent (the ticks go on driving zeros). A Teensy never does
+    /// this by itself; a host running the firmware does, before it drops it.
+    fn close(&mut self, now_us: u64) {
+        if !self.closed {
+            self.closed = true;
+            self.end_session(now_us);
+        }
+    }
+
+    /// Whether `close` was called (the firmware has no last words).
+    fn is_closed(&self) -> bool {
+        self.closed
     }
 }

@@ -3,7 +3,7 @@
 
 mod support;
 
-use arm_firmware::{GRIP_MAX, WRITE_WAIT_US};
+use arm_firmware::{GRIP_MAX, Session as _, WRITE_WAIT_US};
 use arm_protocol::{
     Command, FLAG_ENABLE, Hello, MAX_FRAME, Message, PROTOCOL_VERSION, STATUS_ENABLED,
     STATUS_GRIP_ABSENT, STATUS_OVERRUN, STATUS_WATCHDOG, cobs, raw_frame,
@@ -29,7 +29,7 @@ fn rule1_silent_until_hello_then_a_sample_per_tick_and_missed_ticks_skipped_and_
     r.hello();
     r.poll_at(1500);
     assert_eq!(r.received(), [Message::HelloAck(r.fw.hello_ack())]);
-    assert_eq!(r.fw.poll_timeout(), 2000);
+    assert_eq!(r.fw.poll_timeout(0), Some(2000));
     r.poll_at(2000);
     let s = r.samples();
     assert_eq!(s.len(), 1);
@@ -41,7 +41,11 @@ fn rule1_silent_until_hello_then_a_sample_per_tick_and_missed_ticks_skipped_and_
     assert_eq!(s.len(), 1, "no burst");
     assert_eq!(s[0].seq, 2);
     assert!(s[0].status & STATUS_OVERRUN != 0);
-    assert_eq!(r.fw.poll_timeout(), 8000, "back on the absolute deadlines");
+    assert_eq!(
+        r.fw.poll_timeout(0),
+        Some(8000),
+        "back on the absolute deadlines"
+    );
     let st = r.fw.stats();
     assert_eq!((st.ticks, st.missed_ticks, st.samples_sent), (3, 4, 2));
     r.poll_at(8000);

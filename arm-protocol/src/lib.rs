@@ -27,6 +27,8 @@
 //! # Layout
 //! - [`crc`], CRC-16/XMODEM;
 //! - [`cobs`], COBS byte stuffing;
+//! - [`session`], the [`Session`] trait every sans-IO link session implements
+//!   (here because the `no_std` firmware implements it too);
 //! - this file: the messages, [`raw_frame`]/[`parse`] and the streaming [`Decoder`].
 
 #![cfg_attr(not(any(feature = "std", test)), no_std)]
@@ -34,6 +36,9 @@
 
 pub mod cobs;
 pub mod crc;
+pub mod session;
+
+pub use session::Session;
 
 use crate::crc::crc16_xmodem;
 

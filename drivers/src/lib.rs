@@ -8,6 +8,8 @@
 //!
 //! # Layout
 //! - [`crc`]: CRC-16/XMODEM, the serial links' checksum.
+//! - [`session`]: the [`session::Session`] trait every link session implements, and the
+//!   loop the UDP and DDS adapters share.
 //! - [`cobs`]: COBS byte stuffing (the arm's framing).
 //! - [`health`]: link health tracking, sequence-number filter.
 //! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::session`]: the
@@ -36,6 +38,7 @@ pub mod ros2;
 #[allow(unsafe_code)]
 pub mod rt;
 pub mod serial;
+pub mod session;
 mod slot;
 pub mod vehicle;
 pub mod video;

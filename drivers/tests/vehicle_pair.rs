@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use control_core::VehicleCommand;
+use drivers::session::Session as _;
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::car::{CarSession, CarSessionConfig};
 use drivers::vehicle::session::{GatewaySession, SessionConfig};
@@ -104,12 +105,12 @@ impl Pair {
             let f = self.wire.pop_front().unwrap();
             if f.to == CAR.parse().unwrap() {
                 if self.car_online
-                    && let Some(c) = self.car.handle_datagram(now, f.from, &f.bytes)
+                    && let Some(c) = self.car.handle_input(now, (f.from, &f.bytes))
                 {
                     self.applied.push((now, c));
                 }
             } else if f.to == GW.parse().unwrap() {
-                self.gw.handle_datagram(now, f.from, &f.bytes);
+                self.gw.handle_input(now, (f.from, &f.bytes));
             }
         }
         let mut buf = Vec::new();

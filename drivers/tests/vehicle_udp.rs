@@ -8,6 +8,7 @@ mod common;
 
 use common::{RecordingCar, wait_until};
 use control_core::VehicleCommand;
+use drivers::session::Session as _;
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink, VehicleLinkConfig};
 use drivers::vehicle::session::{GatewaySession, SessionConfig};
@@ -199,7 +200,7 @@ fn another_process_cannot_drive_the_car_while_the_gateway_holds_an_estop() {
         link.send(VehicleCommand::ZERO, true);
         evil.set_command(now, VehicleCommand { v: 2.0, steer: 0.3 }, false);
         while let Ok((n, from)) = attacker.recv_from(&mut rx) {
-            evil.handle_datagram(now, from, &rx[..n]);
+            evil.handle_input(now, (from, &rx[..n]));
         }
         while let Some(to) = evil.poll_transmit(now, &mut buf) {
             attacker.send_to(&buf, to).unwrap();

@@ -7,6 +7,7 @@ use drivers::arm::session::CloseStatus;
 use drivers::arm::{
     Decoder, HelloAck, Message, PROTOCOL_VERSION, STATUS_ENABLED, STATUS_WATCHDOG, encode,
 };
+use drivers::session::Session as _;
 use pair::{Pair, SpinArm};
 use sim::emu::firmware::{ClockFault, FirmwareSession, FirmwareTiming, SampleFault};
 use std::time::Duration;
@@ -132,8 +133,8 @@ fn garbage_and_truncated_frames_are_counted_and_never_acted_on() {
     let before = p.gw.latest(p.now()).unwrap().value;
     // Line noise longer than any frame, a short bogus frame, and a sample cut short.
     let now = p.now();
-    p.gw.handle_bytes(now, &[0x13; 100]);
-    p.gw.handle_bytes(now, &[0x00, 0x02, 0x55, 0x00]);
+    p.gw.handle_input(now, &[0x13; 100]);
+    p.gw.handle_input(now, &[0x00, 0x02, 0x55, 0x00]);
     let mut k = 0;
     p.mangle = Some(Box::new(move |chunk| {
         k += 1;

@@ -3,7 +3,7 @@
 //! ```text
 //!  control loop (1 kHz)         ArmLink threads (this file)                       Teensy
 //!  ───────────────────          ─────────────────────────────                     ──────
-//!  latest() ─┐                  reader: read (5 ms timeout) ─► handle_bytes ◄───── Sample
+//!  latest() ─┐                  reader: read (5 ms timeout) ─► handle_input ◄───── Sample
 //!  health() ─┼─► Mutex<ArmSession>                                                HelloAck
 //!  firmware()┘        ▲         writer: wait for send() or poll_timeout,
 //!  send() ──► Slot ───┴──────────────── set_command ─► poll_transmit ─► write ───► Command
@@ -27,6 +27,7 @@ use super::HelloAck;
 use super::joints::JointConfig;
 use super::session::{ArmSession, ArmSessionConfig};
 use crate::health::{LinkHealth, Received};
+use crate::session::Session as _;
 use crate::slot::{Slot, lock};
 use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{self, Read, Write};
@@ -240,7 +241,7 @@ fn serve(sh: &Arc<Shared>, mut port: TTYPort) {
                 break;
             }
         };
-        lock(&sh.session).handle_bytes(Instant::now(), &buf[..n]);
+        lock(&sh.session).handle_input(Instant::now(), &buf[..n]);
     }
     dead.store(true, Ordering::SeqCst);
     sh.outbox.wake();
@@ -261,7 +262,10 @@ fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
             lock(&sh.session).close(Instant::now());
         }
         // Write everything the session has for now, one frame at a time.
-        while lock(&sh.session).poll_transmit(Instant::now(), &mut out) {
+        while lock(&sh.session)
+            .poll_transmit(Instant::now(), &mut out)
+            .is_some()
+        {
             let ok = port.write_all(&out);
             lock(&sh.session).on_write(ok.is_ok());
             if let Err(e) = ok {
@@ -275,7 +279,8 @@ fn writer_main(port: &mut TTYPort, sh: &Shared, dead: &AtomicBool) {
         }
         let (wake, done) = {
             let mut s = lock(&sh.session);
-            (s.poll_timeout(), s.close_status(Instant::now()).is_done())
+            let now = Instant::now();
+            (s.poll_timeout(now), s.close_status(now).is_done())
         };
         if stopping {
             // Closing a port can discard what is still in flight: push the last words out.

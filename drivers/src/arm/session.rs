@@ -14,9 +14,9 @@
 //!                                                                      ▼ down, Hello again
 //!  close(now): one disabling Command; done when a Sample echoes its seq, or after LAST_WORDS_TIMEOUT
 //!
-//!  handle_bytes(now, &[u8])    ◄── what the port read
+//!  handle_input(now, &[u8])    ◄── what the port read
 //!  poll_transmit(now, &mut buf) ──► one frame to write (Hello, last words, or the pending command)
-//!  poll_timeout()              ──► when to call poll_transmit again without new input
+//!  poll_timeout(now)           ──► when to call poll_transmit again without new input
 //! ```
 //!
 //! Nothing here reads a clock or touches a port; [`super::link`] is the
@@ -29,6 +29,7 @@
 use super::joints::{JointConfig, JointDecoder, JointState};
 use super::{Command, Decoder, DecoderStats, Hello, HelloAck, Message, PROTOCOL_VERSION, Sample};
 use crate::health::{HealthTracker, LinkHealth, Received, SeqFilter, SeqVerdict};
+use crate::session::Session;
 use std::time::{Duration, Instant};
 
 /// How long [`ArmSession::close`] waits for the firmware to echo the disabling command.
@@ -288,21 +289,6 @@ impl ArmSession {
         }
     }
 
-    /// Feed bytes read from the port at `now` (any chunking; partial frames are kept).
-    pub fn handle_bytes(&mut self, now: Instant, bytes: &[u8]) {
-        for &b in bytes {
-            if let Some(Ok(m)) = self.decoder.push(b) {
-                self.handle_message(now, m);
-            }
-        }
-        let stats = self.decoder.stats();
-        let c = self.tracker.counters_mut();
-        c.crc_errors += stats.crc_errors - self.seen.crc_errors;
-        c.framing_errors += stats.framing_errors - self.seen.framing_errors;
-        c.malformed += stats.malformed - self.seen.malformed;
-        self.seen = stats;
-    }
-
     fn handle_message(&mut self, now: Instant, m: Message) {
         match m {
             Message::HelloAck(ack) if self.open => {
@@ -362,61 +348,6 @@ impl ArmSession {
         }
     }
 
-    /// Put the next frame to write into `buf` (cleared first); false when there is none now.
-    ///
-    /// Call until it returns false, then report each write with [`Self::on_write`].
-    pub fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> bool {
-        buf.clear();
-        if !self.open {
-            return false;
-        }
-        match self.closing {
-            Closing::Open => {}
-            Closing::Pending {
-                seq: None,
-                since,
-                deadline,
-            } => {
-                // Last words: motors off now, rather than after the watchdog.
-                let seq = self.next_seq();
-                super::encode(
-                    &Message::Command(Command::from_duty(seq, [0.0; 3], false)),
-                    buf,
-                );
-                self.closing = Closing::Pending {
-                    seq: Some(seq),
-                    since,
-                    deadline,
-                };
-                return true;
-            }
-            Closing::Pending { .. } | Closing::Done(_) => return false,
-        }
-        if !self.is_up(now) && self.next_hello.is_some_and(|t| now >= t) {
-            self.next_hello = Some(now + self.config.hello_interval);
-            super::encode(
-                &Message::Hello(Hello {
-                    version: PROTOCOL_VERSION,
-                }),
-                buf,
-            );
-            return true;
-        }
-        let Some(w) = self.pending.take() else {
-            return false;
-        };
-        if !self.session_ok {
-            // No session yet: a command would be ignored, and is stale by the time there is one.
-            return false;
-        }
-        let seq = self.next_seq();
-        super::encode(
-            &Message::Command(Command::from_duty(seq, w.duty, w.enable)),
-            buf,
-        );
-        true
-    }
-
     fn next_seq(&mut self) -> u16 {
         self.tx_seq = self.tx_seq.wrapping_add(1);
         self.tx_seq
@@ -432,32 +363,6 @@ impl ArmSession {
         }
     }
 
-    /// When `poll_transmit` or `close_status` next has something new without new input; `None`: wait for input.
-    pub fn poll_timeout(&self) -> Option<Instant> {
-        if !self.open {
-            return None;
-        }
-        match self.closing {
-            Closing::Pending {
-                seq: None, since, ..
-            } => return Some(since),
-            Closing::Pending { deadline, .. } => return Some(deadline),
-            Closing::Done(_) => return None,
-            Closing::Open => {}
-        }
-        if let Some(w) = self.pending
-            && self.session_ok
-        {
-            return Some(w.at);
-        }
-        // The next Hello is due when it is scheduled and the link is (or will be) down.
-        let hello = self.next_hello?;
-        match self.up_until() {
-            Some(t) => Some(hello.max(t + Duration::from_nanos(1))),
-            None => Some(hello),
-        }
-    }
-
     fn up_until(&self) -> Option<Instant> {
         if !self.session_ok {
             return None;
@@ -467,23 +372,6 @@ impl ArmSession {
 
     fn is_up(&self, now: Instant) -> bool {
         self.tracker.is_up(now)
-    }
-
-    /// Start closing at `now`: queue the disabling last-words command (if there is a session to tell).
-    pub fn close(&mut self, now: Instant) {
-        if self.closing != Closing::Open {
-            return;
-        }
-        self.pending = None;
-        self.closing = if self.open && self.session_ok {
-            Closing::Pending {
-                seq: None,
-                since: now,
-                deadline: now + LAST_WORDS_TIMEOUT,
-            }
-        } else {
-            Closing::Done(CloseStatus::NothingToSay)
-        };
     }
 
     /// Where closing has got to at `now`.
@@ -521,6 +409,137 @@ impl ArmSession {
     }
 }
 
+impl Session for ArmSession {
+    type Instant = Instant;
+    /// Bytes read from the port.
+    type Input<'a> = &'a [u8];
+    type Event = ();
+    type Buf = Vec<u8>;
+    type Transmit = ();
+
+    /// Feed bytes read from the port at `now` (any chunking; partial frames are kept).
+    fn handle_input(&mut self, now: Instant, bytes: &[u8]) {
+        for &b in bytes {
+            if let Some(Ok(m)) = self.decoder.push(b) {
+                self.handle_message(now, m);
+            }
+        }
+        let stats = self.decoder.stats();
+        let c = self.tracker.counters_mut();
+        c.crc_errors += stats.crc_errors - self.seen.crc_errors;
+        c.framing_errors += stats.framing_errors - self.seen.framing_errors;
+        c.malformed += stats.malformed - self.seen.malformed;
+        self.seen = stats;
+    }
+
+    /// The last words' deadline: past it, closing is done without their echo.
+    fn handle_timeout(&mut self, now: Instant) {
+        self.close_status(now);
+    }
+
+    /// Put the next frame to write into `buf` (cleared first); `None` when there is none now.
+    ///
+    /// Call until `None`, reporting each write with [`ArmSession::on_write`].
+    fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> Option<()> {
+        buf.clear();
+        if !self.open {
+            return None;
+        }
+        match self.closing {
+            Closing::Open => {}
+            Closing::Pending {
+                seq: None,
+                since,
+                deadline,
+            } => {
+                // Last words: motors off now, rather than after the watchdog.
+                let seq = self.next_seq();
+                super::encode(
+                    &Message::Command(Command::from_duty(seq, [0.0; 3], false)),
+                    buf,
+                );
+                self.closing = Closing::Pending {
+                    seq: Some(seq),
+                    since,
+                    deadline,
+                };
+                return Some(());
+            }
+            Closing::Pending { .. } | Closing::Done(_) => return None,
+        }
+        if !self.is_up(now) && self.next_hello.is_some_and(|t| now >= t) {
+            self.next_hello = Some(now + self.config.hello_interval);
+            super::encode(
+                &Message::Hello(Hello {
+                    version: PROTOCOL_VERSION,
+                }),
+                buf,
+            );
+            return Some(());
+        }
+        let w = self.pending.take()?;
+        if !self.session_ok {
+            // No session yet: a command would be ignored, and is stale by the time there is one.
+            return None;
+        }
+        let seq = self.next_seq();
+        super::encode(
+            &Message::Command(Command::from_duty(seq, w.duty, w.enable)),
+            buf,
+        );
+        Some(())
+    }
+
+    /// When `poll_transmit` or `close_status` next has something new without new input; `None`: wait for input.
+    fn poll_timeout(&self, _now: Instant) -> Option<Instant> {
+        if !self.open {
+            return None;
+        }
+        match self.closing {
+            Closing::Pending {
+                seq: None, since, ..
+            } => return Some(since),
+            Closing::Pending { deadline, .. } => return Some(deadline),
+            Closing::Done(_) => return None,
+            Closing::Open => {}
+        }
+        if let Some(w) = self.pending
+            && self.session_ok
+        {
+            return Some(w.at);
+        }
+        // The next Hello is due when it is scheduled and the link is (or will be) down.
+        let hello = self.next_hello?;
+        match self.up_until() {
+            Some(t) => Some(hello.max(t + Duration::from_nanos(1))),
+            None => Some(hello),
+        }
+    }
+
+    /// Start closing at `now`: queue the disabling last-words command (if there is a session to tell).
+    fn close(&mut self, now: Instant) {
+        if self.closing != Closing::Open {
+            return;
+        }
+        self.pending = None;
+        self.closing = if self.open && self.session_ok {
+            Closing::Pending {
+                seq: None,
+                since: now,
+                deadline: now + LAST_WORDS_TIMEOUT,
+            }
+        } else {
+            Closing::Done(CloseStatus::NothingToSay)
+        };
+    }
+
+    /// Whether closing is done: echoed, timed out (as of the last
+    /// `handle_timeout` or `close_status`), or with nothing to say.
+    fn is_closed(&self) -> bool {
+        matches!(self.closing, Closing::Done(_))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -539,7 +558,7 @@ mod tests {
     fn transmit(s: &mut ArmSession, now: Instant) -> Vec<Message> {
         let mut all = Vec::new();
         let mut buf = Vec::new();
-        while s.poll_transmit(now, &mut buf) {
+        while s.poll_transmit(now, &mut buf).is_some() {
             s.on_write(true);
             all.extend(frames(&buf));
         }
@@ -592,8 +611,8 @@ mod tests {
         let mut s = ArmSession::new(ArmSessionConfig::default());
         s.port_opened(t0);
         assert_eq!(transmit(&mut s, t0).len(), 1);
-        s.handle_bytes(t0, &ack(PROTOCOL_VERSION));
-        s.handle_bytes(t0, &sample(1, 0));
+        s.handle_input(t0, &ack(PROTOCOL_VERSION));
+        s.handle_input(t0, &sample(1, 0));
         assert!(s.health(t0).up);
         s
     }
@@ -602,9 +621,9 @@ mod tests {
     fn hello_at_open_then_every_interval_while_down() {
         let t0 = Instant::now();
         let mut s = ArmSession::new(ArmSessionConfig::default());
-        assert_eq!(s.poll_timeout(), None, "no port, nothing to do");
+        assert_eq!(s.poll_timeout(t0), None, "no port, nothing to do");
         s.port_opened(t0);
-        assert_eq!(s.poll_timeout(), Some(t0));
+        assert_eq!(s.poll_timeout(t0), Some(t0));
         assert_eq!(
             transmit(&mut s, t0),
             [Message::Hello(Hello {
@@ -612,7 +631,7 @@ mod tests {
             })]
         );
         assert!(transmit(&mut s, t0 + 99 * MS).is_empty());
-        assert_eq!(s.poll_timeout(), Some(t0 + 100 * MS));
+        assert_eq!(s.poll_timeout(t0), Some(t0 + 100 * MS));
         assert_eq!(transmit(&mut s, t0 + 100 * MS).len(), 1);
         assert_eq!(s.health(t0).sent, 2);
     }
@@ -628,7 +647,7 @@ mod tests {
         let mut s = up(t0);
         s.set_command(t0, [0.5, 0.0, 0.0], true);
         s.set_command(t0, [0.25, 0.0, 0.0], true); // replaces the unsent one
-        assert_eq!(s.poll_timeout(), Some(t0));
+        assert_eq!(s.poll_timeout(t0), Some(t0));
         let sent = transmit(&mut s, t0);
         let [Message::Command(c)] = sent[..] else {
             panic!("{sent:?}")
@@ -646,7 +665,7 @@ mod tests {
             transmit(&mut s, t0 + 50 * MS).is_empty(),
             "still up at 50 ms"
         );
-        let wake = s.poll_timeout().unwrap();
+        let wake = s.poll_timeout(t0).unwrap();
         assert!(wake > t0 + 50 * MS && wake <= t0 + 100 * MS, "{wake:?}");
         assert_eq!(transmit(&mut s, t0 + 100 * MS).len(), 1, "Hello");
         assert!(!s.health(t0 + 100 * MS).up);
@@ -658,8 +677,8 @@ mod tests {
         let mut s = ArmSession::new(ArmSessionConfig::default());
         s.port_opened(t0);
         transmit(&mut s, t0);
-        s.handle_bytes(t0, &ack(PROTOCOL_VERSION + 1));
-        s.handle_bytes(t0, &sample(1, 0));
+        s.handle_input(t0, &ack(PROTOCOL_VERSION + 1));
+        s.handle_input(t0, &sample(1, 0));
         let h = s.health(t0);
         assert!(h.version_mismatch && !h.up && !h.connected && h.foreign == 1);
         assert!(s.latest(t0).is_none());
@@ -670,10 +689,10 @@ mod tests {
     fn seq_filter_counts_gaps_and_stale() {
         let t0 = Instant::now();
         let mut s = up(t0);
-        s.handle_bytes(t0, &sample(4, 0)); // 2 and 3 lost
-        s.handle_bytes(t0, &sample(3, 0)); // reordered
+        s.handle_input(t0, &sample(4, 0)); // 2 and 3 lost
+        s.handle_input(t0, &sample(3, 0)); // reordered
         // 5 truncated (a delimiter in the middle, as from a line glitch): costs only itself.
-        s.handle_bytes(t0, &[&sample(5, 0)[..3], &[0], &sample(6, 0)[..]].concat());
+        s.handle_input(t0, &[&sample(5, 0)[..3], &[0], &sample(6, 0)[..]].concat());
         let h = s.health(t0);
         assert_eq!((h.frames, h.lost, h.stale), (3, 3, 1), "{h:?}");
         assert_eq!(h.framing_errors + h.crc_errors + h.malformed, 1, "{h:?}");
@@ -688,7 +707,7 @@ mod tests {
         s.set_command(t0, [1.0; 3], true);
         s.close(t0);
         assert_eq!(s.close_status(t0), CloseStatus::Pending);
-        assert!(s.poll_timeout().unwrap() <= t0);
+        assert!(s.poll_timeout(t0).unwrap() <= t0);
         let sent = transmit(&mut s, t0);
         let [Message::Command(c)] = sent[..] else {
             panic!("{sent:?}")
@@ -699,10 +718,10 @@ mod tests {
         );
         s.set_command(t0, [1.0; 3], true);
         assert!(transmit(&mut s, t0).is_empty(), "nothing after last words");
-        assert_eq!(s.poll_timeout(), Some(t0 + LAST_WORDS_TIMEOUT));
-        s.handle_bytes(t0 + MS, &sample(2, c.seq.wrapping_sub(1)));
+        assert_eq!(s.poll_timeout(t0), Some(t0 + LAST_WORDS_TIMEOUT));
+        s.handle_input(t0 + MS, &sample(2, c.seq.wrapping_sub(1)));
         assert_eq!(s.close_status(t0 + MS), CloseStatus::Pending);
-        s.handle_bytes(t0 + MS, &sample(3, c.seq));
+        s.handle_input(t0 + MS, &sample(3, c.seq));
         assert_eq!(s.close_status(t0 + MS), CloseStatus::Echoed);
 
         let mut s = up(t0);
@@ -730,7 +749,7 @@ mod tests {
                 version: PROTOCOL_VERSION
             })]
         );
-        s.handle_bytes(t0 + MS, &ack(PROTOCOL_VERSION));
+        s.handle_input(t0 + MS, &ack(PROTOCOL_VERSION));
         assert!(
             transmit(&mut s, t0 + MS).is_empty(),
             "the old command is stale"
@@ -741,11 +760,11 @@ mod tests {
         let t0 = Instant::now();
         let mut s = up(t0);
         // A new session whose clock reads just before the wrap, and wraps.
-        s.handle_bytes(t0, &ack(PROTOCOL_VERSION));
+        s.handle_input(t0, &ack(PROTOCOL_VERSION));
         let start = u32::MAX - 2500;
         for k in 0..6u16 {
             let t = t0 + u32::from(k + 1) * MS;
-            s.handle_bytes(
+            s.handle_input(
                 t,
                 &sample_at(k + 1, start.wrapping_add(u32::from(k) * 1000), [0; 3]),
             );
@@ -764,16 +783,16 @@ mod tests {
     fn a_repeated_time_is_refused_and_three_in_a_row_stall_the_clock() {
         let t0 = Instant::now();
         let mut s = up(t0); // sample 1 at 1000 µs
-        s.handle_bytes(t0 + MS, &sample_at(2, 2000, [0; 3]));
+        s.handle_input(t0 + MS, &sample_at(2, 2000, [0; 3]));
         // The clock stops at 2000 µs; meanwhile joint 2 reads a 1 rad jump.
         let jumped = [0, 0, counts_of(1.0)];
         for k in 0..2u16 {
-            s.handle_bytes(t0 + u32::from(k + 2) * MS, &sample_at(k + 3, 2000, jumped));
+            s.handle_input(t0 + u32::from(k + 2) * MS, &sample_at(k + 3, 2000, jumped));
         }
         let h = s.health(t0 + 3 * MS);
         assert_eq!((h.frames, h.clock), (2, 2), "{h:?}");
         assert!(!h.clock_stalled, "two refusals are not yet a stall: {h:?}");
-        s.handle_bytes(t0 + 4 * MS, &sample_at(5, 2000, jumped));
+        s.handle_input(t0 + 4 * MS, &sample_at(5, 2000, jumped));
         let h = s.health(t0 + 4 * MS);
         assert!(h.clock_stalled && h.clock == 3 && h.dropped() == 3, "{h:?}");
         // Refused samples never became the latest: the reading is the last good one.
@@ -783,11 +802,11 @@ mod tests {
         assert_eq!(h.lost, 0, "refused, not lost");
         // Still stalled while refusals keep coming, for as long as they come.
         for k in 0..40u16 {
-            s.handle_bytes(t0 + u32::from(k + 5) * MS, &sample_at(k + 6, 2000, jumped));
+            s.handle_input(t0 + u32::from(k + 5) * MS, &sample_at(k + 6, 2000, jumped));
         }
         assert!(s.health(t0 + 44 * MS).clock_stalled);
         // The clock advances again: accepted, and the stall is over.
-        s.handle_bytes(t0 + 45 * MS, &sample_at(46, 45_000, [0; 3]));
+        s.handle_input(t0 + 45 * MS, &sample_at(46, 45_000, [0; 3]));
         let h = s.health(t0 + 45 * MS);
         assert!(!h.clock_stalled && h.up, "{h:?}");
         assert_eq!((h.frames, h.clock), (3, 43), "{h:?}");
@@ -798,19 +817,19 @@ mod tests {
     fn a_time_that_steps_back_is_refused_until_it_passes_the_last_accepted_one() {
         let t0 = Instant::now();
         let mut s = up(t0); // 1000 µs
-        s.handle_bytes(t0 + MS, &sample_at(2, 2000, [0; 3]));
+        s.handle_input(t0 + MS, &sample_at(2, 2000, [0; 3]));
         // The clock is set back 10 ms (it wraps below zero) and runs on from there.
         let back = 2000u32.wrapping_sub(10_000);
         for k in 1..=10u16 {
             let at = back.wrapping_add(u32::from(k) * 1000);
-            s.handle_bytes(t0 + u32::from(k + 1) * MS, &sample_at(k + 2, at, [0; 3]));
+            s.handle_input(t0 + u32::from(k + 1) * MS, &sample_at(k + 2, at, [0; 3]));
         }
         let h = s.health(t0 + 11 * MS);
         // None of the ten is past 2000 µs (the tenth equals it): all refused.
         assert_eq!((h.frames, h.clock), (2, 10), "{h:?}");
         assert!(h.clock_stalled, "{h:?}");
         assert_eq!(s.latest(t0 + 11 * MS).unwrap().value.sample.seq, 2);
-        s.handle_bytes(t0 + 12 * MS, &sample_at(13, 3000, [0; 3]));
+        s.handle_input(t0 + 12 * MS, &sample_at(13, 3000, [0; 3]));
         let h = s.health(t0 + 12 * MS);
         assert_eq!(
             (h.frames, h.clock, h.clock_stalled),
@@ -824,23 +843,23 @@ mod tests {
         let t0 = Instant::now();
         let mut s = up(t0);
         for k in 0..3u16 {
-            s.handle_bytes(t0 + MS, &sample_at(k + 2, 1000, [0; 3]));
+            s.handle_input(t0 + MS, &sample_at(k + 2, 1000, [0; 3]));
         }
         assert!(s.health(t0 + MS).clock_stalled);
         // The link goes down, the gateway says Hello, the firmware answers.
-        s.handle_bytes(t0 + 2 * MS, &ack(PROTOCOL_VERSION));
-        s.handle_bytes(t0 + 2 * MS, &sample_at(1, 1000, [0; 3]));
+        s.handle_input(t0 + 2 * MS, &ack(PROTOCOL_VERSION));
+        s.handle_input(t0 + 2 * MS, &sample_at(1, 1000, [0; 3]));
         assert!(
             s.health(t0 + 2 * MS).clock_stalled,
             "a first sample proves nothing of the clock"
         );
-        s.handle_bytes(t0 + 3 * MS, &sample_at(2, 1000, [0; 3]));
+        s.handle_input(t0 + 3 * MS, &sample_at(2, 1000, [0; 3]));
         assert_eq!(s.health(t0 + 3 * MS).clock, 4);
-        s.handle_bytes(t0 + 4 * MS, &sample_at(3, 2000, [0; 3]));
+        s.handle_input(t0 + 4 * MS, &sample_at(3, 2000, [0; 3]));
         assert!(!s.health(t0 + 4 * MS).clock_stalled);
         // Samples that stop altogether are the link's silence, not a stall.
         for k in 0..3u16 {
-            s.handle_bytes(t0 + 5 * MS, &sample_at(k + 4, 2000, [0; 3]));
+            s.handle_input(t0 + 5 * MS, &sample_at(k + 4, 2000, [0; 3]));
         }
         assert!(s.health(t0 + 55 * MS).clock_stalled);
         let h = s.health(t0 + 56 * MS);
@@ -859,13 +878,13 @@ mod tests {
         for k in 1..=5u16 {
             let at = t0 + u32::from(k) * MS;
             let q = counts_of(0.01 * f64::from(k));
-            s.handle_bytes(at, &sample_at(k + 1, 1000 + 1000 * u32::from(k), [0, 0, q]));
+            s.handle_input(at, &sample_at(k + 1, 1000 + 1000 * u32::from(k), [0, 0, q]));
         }
         let r = rate(&s, t0 + 5 * MS);
         assert!((r[2] - 0.01 / 0.011).abs() < 0.02, "{r:?}");
         // A 1 rad jump whose time_us claims a whole second went by: the firmware's
         // rate is small (1 rad/s), the step rate is not (1 rad / 11 ms).
-        s.handle_bytes(
+        s.handle_input(
             t0 + 6 * MS,
             &sample_at(7, 1_006_000, [0, 0, counts_of(1.05)]),
         );
@@ -878,7 +897,7 @@ mod tests {
         // Held for 20 ms of receive time through samples that do not move…
         for k in 7..=25u16 {
             let at = t0 + u32::from(k) * MS;
-            s.handle_bytes(
+            s.handle_input(
                 at,
                 &sample_at(
                     k + 1,
@@ -888,7 +907,7 @@ mod tests {
             );
         }
         assert!(rate(&s, t0 + 25 * MS)[2] > 90.0);
-        s.handle_bytes(
+        s.handle_input(
             t0 + 26 * MS,
             &sample_at(27, 1_026_000, [0, 0, counts_of(1.05)]),
         );
@@ -896,7 +915,7 @@ mod tests {
         // Bursts: samples read together, each a period's motion, stay low.
         for k in 0..10u16 {
             let q = counts_of(1.05 + 0.02 * f64::from(k + 1));
-            s.handle_bytes(
+            s.handle_input(
                 t0 + 27 * MS,
                 &sample_at(k + 28, 1_027_000 + 1000 * u32::from(k), [0, 0, q]),
             );
@@ -904,8 +923,8 @@ mod tests {
         let r = rate(&s, t0 + 27 * MS);
         assert!(r[2] < 2.1 && r[2] > 1.9, "0.02 rad / 10 ms: {r:?}");
         // A new session starts with no step.
-        s.handle_bytes(t0 + 30 * MS, &ack(PROTOCOL_VERSION));
-        s.handle_bytes(t0 + 30 * MS, &sample_at(1, 5, [0; 3]));
+        s.handle_input(t0 + 30 * MS, &ack(PROTOCOL_VERSION));
+        s.handle_input(t0 + 30 * MS, &sample_at(1, 5, [0; 3]));
         assert_eq!(rate(&s, t0 + 30 * MS), [0.0; 3]);
     }
 }

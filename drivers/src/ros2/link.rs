@@ -5,19 +5,22 @@
 //! ```text
 //!  control loop              ros2-link thread                                  DDS (RustDDS threads)
 //!  ────────────              ────────────────                                  ─────────────────────
-//!  send(cmd) ──► Mutex<session> ◄── loop: take() every subscription → handle_*  ◄── rt/scan, rt/…imu…
+//!  send(cmd) ──► Mutex<session> ◄── loop: take() every subscription → handle_input ◄── rt/scan, rt/…imu…
 //!  latest()  ◄──                      poll_transmit(now) → publish ──────────► rt/drive, rt/teleop/estop
 //!  health()  ◄──                      park until poll_timeout (≤ 1 ms)
 //! ```
 //!
 //! All rules live in the session; this file only moves messages and reads
-//! the clock. A restarted car is a new DDS participant: discovery matches it
+//! the clock, and the loop is [`crate::session::run`], the UDP adapter's too.
+//! No session lock is held while a message is published or the recorder's
+//! scan observer runs. A restarted car is a new DDS participant: discovery matches it
 //! to the same readers and writers, nothing here restarts. Dropping the
 //! handle (or [`Ros2VehicleLink::shutdown`]) sends the last words first.
 
 use super::msgs::{AckermannDriveStamped, Bool, Imu, LaserScan, Odometry, Range, Time};
-use super::session::{Outgoing, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
+use super::session::{Outgoing, Ros2Input, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
 use crate::health::{LinkHealth, Received};
+use crate::session::{self, Session as _};
 use crate::slot::{Closing, lock};
 use control_core::{VehicleCommand, VehicleIntrusion, WriterGuid};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
@@ -508,11 +511,11 @@ pub fn writer_of(info: &ros2_client::MessageInfo) -> WriterGuid {
 fn drain<M: 'static + serde::de::DeserializeOwned>(
     sub: &Subscription<M>,
     s: &mut Ros2Session,
-    mut f: impl FnMut(&mut Ros2Session, WriterGuid, &M),
+    mut f: impl FnMut(&mut Ros2Session, WriterGuid, M),
 ) {
     for _ in 0..TAKE_PER_PASS {
         match sub.take() {
-            Ok(Some((m, info))) => f(s, writer_of(&info), &m),
+            Ok(Some((m, info))) => f(s, writer_of(&info), m),
             Ok(None) => break,
             Err(e) => {
                 tracing::debug!(error = %e, "ros2 take");
@@ -522,71 +525,82 @@ fn drain<M: 'static + serde::de::DeserializeOwned>(
     }
 }
 
-fn run(e: &Endpoints, sh: &Shared) {
-    let mut next_discovery = Instant::now();
-    loop {
-        let now = Instant::now();
-        let stopping = sh.closing.requested();
+/// The node's readers and writers as [`session::run`] drives them.
+struct Dds<'a> {
+    e: &'a Endpoints,
+    sh: &'a Shared,
+    next_discovery: Instant,
+    /// Scans the session accepted in this pass, for the observer once the lock is released.
+    accepted_scans: Vec<LaserScan>,
+}
+
+impl session::Wire<Ros2Session> for Dds<'_> {
+    fn receive(&mut self, now: Instant, session: &Mutex<Ros2Session>) {
+        let e = self.e;
         // Read without the session lock: discovery's own lock may be busy.
-        let command_writers = (now >= next_discovery).then(|| {
-            next_discovery = now + DISCOVERY_EVERY;
+        let command_writers = (now >= self.next_discovery).then(|| {
+            self.next_discovery = now + DISCOVERY_EVERY;
             foreign_writers(&e.ctx, &e.command_topics)
         });
-        let (out, wake, closed) = {
-            let mut s = lock(&sh.session);
+        {
+            let mut s = lock(session);
             if let Some([drive, estop]) = &command_writers {
-                s.handle_command_writers(now, drive, estop);
+                s.handle_input(now, Ros2Input::CommandWriters { drive, estop });
             }
-            if stopping {
-                s.close(now);
-            }
-            drain(&e.imu, &mut s, |s, w, m| s.handle_imu(now, w, m));
+            drain(&e.imu, &mut s, |s, w, m| {
+                s.handle_input(now, Ros2Input::Imu(w, &m));
+            });
             if let Some(sub) = &e.scan {
-                let observer = lock(&sh.scan_observer);
+                let accepted = &mut self.accepted_scans;
                 drain(sub, &mut s, |s, w, m| {
                     // A refused scan (malformed, foreign, a flood) is not recorded either.
-                    if s.handle_scan(now, w, m)
-                        && let Some(f) = observer.as_ref()
-                    {
-                        f(m);
+                    if s.handle_input(now, Ros2Input::Scan(w, &m)) {
+                        accepted.push(m);
                     }
                 });
             }
             if let Some(sub) = &e.odom {
-                drain(sub, &mut s, |s, w, m| s.handle_odom(now, w, m));
+                drain(sub, &mut s, |s, w, m| {
+                    s.handle_input(now, Ros2Input::Odom(w, &m));
+                });
             }
             for (i, sub) in e.ranges.iter().enumerate() {
-                drain(sub, &mut s, |s, w, m| s.handle_range(now, i, w, m));
+                drain(sub, &mut s, |s, w, m| {
+                    s.handle_input(now, Ros2Input::Range(i, w, &m));
+                });
             }
-            let out: Vec<Outgoing> = std::iter::from_fn(|| s.poll_transmit(now)).collect();
-            (out, s.poll_timeout(now), s.is_closed())
-        };
-        // Published without the session lock: a write may take a few microseconds.
-        let mut failed = 0;
-        for o in out {
-            let ok = match o {
-                Outgoing::Drive(mut d) => {
-                    d.header.stamp = stamp_now();
-                    e.drive.publish(d).is_ok()
+        }
+        // The recorder's tap runs after the session's lock is released, as
+        // sends do: whatever it does must not hold up the control loop's calls.
+        if !self.accepted_scans.is_empty() {
+            let observer = lock(&self.sh.scan_observer);
+            for m in self.accepted_scans.drain(..) {
+                if let Some(f) = observer.as_ref() {
+                    f(&m);
                 }
-                Outgoing::Estop(b) => e.estop.publish(b).is_ok(),
-            };
-            failed += u64::from(!ok);
-        }
-        if failed > 0 {
-            lock(&sh.session).counters_mut().send_errors += failed;
-        }
-        if closed {
-            break;
-        }
-        let wait = wake
-            .map_or(Duration::from_millis(1), |w| {
-                w.saturating_duration_since(Instant::now())
-            })
-            .min(Duration::from_millis(1));
-        if !wait.is_zero() {
-            thread::park_timeout(wait);
+            }
         }
     }
-    sh.closing.done();
+
+    fn buffer(&self) {}
+
+    fn send(&mut self, o: Outgoing, _: &()) -> bool {
+        match o {
+            Outgoing::Drive(mut d) => {
+                d.header.stamp = stamp_now();
+                self.e.drive.publish(d).is_ok()
+            }
+            Outgoing::Estop(b) => self.e.estop.publish(b).is_ok(),
+        }
+    }
+}
+
+fn run(e: &Endpoints, sh: &Shared) {
+    let mut dds = Dds {
+        e,
+        sh,
+        next_discovery: Instant::now(),
+        accepted_scans: Vec::new(),
+    };
+    session::run(&mut dds, &sh.session, &sh.closing);
 }

@@ -21,6 +21,7 @@ use super::msgs::{
     AckermannDrive, AckermannDriveStamped, Bool, Header, Imu, LaserScan, Odometry, Range,
 };
 use crate::health::{HealthTracker, LinkHealth};
+use crate::session::Session;
 use crate::vehicle::{MAX_ACCEL, MAX_GYRO, MAX_SPEED};
 use control_core::params::MAX_SENSORS;
 use control_core::{VehicleCommand, VehicleIntrusion, VehicleTopic, WriterGuid};
@@ -157,6 +158,26 @@ pub enum Outgoing {
     Drive(AckermannDriveStamped),
     /// On the e-stop topic.
     Estop(Bool),
+}
+
+/// One thing the adapter read, from the writer it came from.
+#[derive(Clone, Copy, Debug)]
+pub enum Ros2Input<'a> {
+    /// An IMU message.
+    Imu(WriterGuid, &'a Imu),
+    /// A scan.
+    Scan(WriterGuid, &'a LaserScan),
+    /// Odometry.
+    Odom(WriterGuid, &'a Odometry),
+    /// A message of range topic `.0`.
+    Range(usize, WriterGuid, &'a Range),
+    /// The writers discovery shows on the drive and e-stop topics besides the gateway's own.
+    CommandWriters {
+        /// On the drive topic.
+        drive: &'a [WriterGuid],
+        /// On the e-stop topic.
+        estop: &'a [WriterGuid],
+    },
 }
 
 /// Why a message was refused.
@@ -463,12 +484,7 @@ impl Ros2Session {
     /// What discovery shows at `now` of the writers on the drive and e-stop
     /// topics besides the gateway's own: any one is an intruder (unless the
     /// topic is shared), reported while it stays and [`INTRUDER_HOLD`] after.
-    pub fn handle_command_writers(
-        &mut self,
-        now: Instant,
-        drive: &[WriterGuid],
-        estop: &[WriterGuid],
-    ) {
+    fn handle_command_writers(&mut self, now: Instant, drive: &[WriterGuid], estop: &[WriterGuid]) {
         let found = [(VehicleTopic::Drive, drive), (VehicleTopic::Estop, estop)]
             .into_iter()
             .filter(|(t, _)| !self.cfg.shared_topics.contains(t))
@@ -491,16 +507,21 @@ impl Ros2Session {
         }
     }
 
-    fn settle(&mut self, r: Result<(), Refusal>) {
-        if let Err(r) = r {
-            self.count(r);
+    /// Count a refusal; whether the message was accepted.
+    fn settle(&mut self, r: Result<(), Refusal>) -> bool {
+        match r {
+            Ok(()) => true,
+            Err(r) => {
+                self.count(r);
+                false
+            }
         }
     }
 
-    /// Take in an IMU message from `writer` that arrived at `now`.
-    pub fn handle_imu(&mut self, now: Instant, writer: WriterGuid, m: &Imu) {
+    /// Take in an IMU message from `writer` that arrived at `now`; whether it was accepted.
+    fn handle_imu(&mut self, now: Instant, writer: WriterGuid, m: &Imu) -> bool {
         let r = self.accept_imu(now, writer, m);
-        self.settle(r);
+        self.settle(r)
     }
 
     fn accept_imu(&mut self, now: Instant, writer: WriterGuid, m: &Imu) -> Result<(), Refusal> {
@@ -536,11 +557,9 @@ impl Ros2Session {
     }
 
     /// Take in a scan from `writer` that arrived at `now`; whether it was accepted.
-    pub fn handle_scan(&mut self, now: Instant, writer: WriterGuid, m: &LaserScan) -> bool {
+    fn handle_scan(&mut self, now: Instant, writer: WriterGuid, m: &LaserScan) -> bool {
         let r = self.accept_scan(now, writer, m);
-        let accepted = r.is_ok();
-        self.settle(r);
-        accepted
+        self.settle(r)
     }
 
     fn accept_scan(
@@ -596,10 +615,10 @@ impl Ros2Session {
         Ok(())
     }
 
-    /// Take in an odometry message from `writer` that arrived at `now`.
-    pub fn handle_odom(&mut self, now: Instant, writer: WriterGuid, m: &Odometry) {
+    /// Take in an odometry message from `writer` that arrived at `now`; whether it was accepted.
+    fn handle_odom(&mut self, now: Instant, writer: WriterGuid, m: &Odometry) -> bool {
         let r = self.accept_odom(now, writer, m);
-        self.settle(r);
+        self.settle(r)
     }
 
     fn accept_odom(
@@ -621,10 +640,10 @@ impl Ros2Session {
         Ok(())
     }
 
-    /// Take in a message from `writer` of range topic `i` that arrived at `now`.
-    pub fn handle_range(&mut self, now: Instant, i: usize, writer: WriterGuid, m: &Range) {
+    /// Take in a message from `writer` of range topic `i` that arrived at `now`; whether it was accepted.
+    fn handle_range(&mut self, now: Instant, i: usize, writer: WriterGuid, m: &Range) -> bool {
         let r = self.accept_range(now, i, writer, m);
-        self.settle(r);
+        self.settle(r)
     }
 
     fn accept_range(
@@ -750,19 +769,6 @@ impl Ros2Session {
         self.wanted = Some((cmd, estop, now));
     }
 
-    /// Send the last words (three zero drives 2 ms apart, and the e-stop) and nothing else from now on.
-    pub fn close(&mut self, now: Instant) {
-        if self.closing.is_none() {
-            self.closing = Some((LAST_WORDS, now));
-            self.estop_due = true;
-        }
-    }
-
-    /// Whether `close` was called and the last words are all out.
-    pub fn is_closed(&self) -> bool {
-        matches!(self.closing, Some((0, _))) && !self.estop_due
-    }
-
     fn estopped(&self) -> bool {
         self.closing.is_some() || self.wanted.is_some_and(|(_, e, _)| e)
     }
@@ -779,9 +785,40 @@ impl Ros2Session {
         })
     }
 
+    fn estop_repeat(latched: bool) -> Duration {
+        if latched {
+            ESTOP_REPEAT_LATCHED
+        } else {
+            ESTOP_REPEAT_CLEAR
+        }
+    }
+}
+
+impl Session for Ros2Session {
+    type Instant = Instant;
+    type Input<'a> = Ros2Input<'a>;
+    /// Whether the message was accepted (a refused one is counted and changes nothing).
+    type Event = bool;
+    /// Messages are values, not bytes: the adapter serializes them.
+    type Buf = ();
+    type Transmit = Outgoing;
+
+    fn handle_input(&mut self, now: Instant, input: Ros2Input<'_>) -> bool {
+        match input {
+            Ros2Input::Imu(w, m) => self.handle_imu(now, w, m),
+            Ros2Input::Scan(w, m) => self.handle_scan(now, w, m),
+            Ros2Input::Odom(w, m) => self.handle_odom(now, w, m),
+            Ros2Input::Range(i, w, m) => self.handle_range(now, i, w, m),
+            Ros2Input::CommandWriters { drive, estop } => {
+                self.handle_command_writers(now, drive, estop);
+                true
+            }
+        }
+    }
+
     /// The next message to publish at `now`, if any (call until `None`).
     /// Drive stamps are left zero for the adapter to set from the wall clock.
-    pub fn poll_transmit(&mut self, now: Instant) -> Option<Outgoing> {
+    fn poll_transmit(&mut self, now: Instant, _: &mut ()) -> Option<Outgoing> {
         if self.estop_due {
             let e = self.estopped();
             if self.estop_sent != Some(e) {
@@ -827,16 +864,8 @@ impl Ros2Session {
         Some(self.drive_msg(d))
     }
 
-    fn estop_repeat(latched: bool) -> Duration {
-        if latched {
-            ESTOP_REPEAT_LATCHED
-        } else {
-            ESTOP_REPEAT_CLEAR
-        }
-    }
-
     /// When `poll_transmit` has something next (`None` once closed).
-    pub fn poll_timeout(&self, now: Instant) -> Option<Instant> {
+    fn poll_timeout(&self, now: Instant) -> Option<Instant> {
         if self.estop_due {
             return Some(now);
         }
@@ -845,6 +874,25 @@ impl Ros2Session {
             Some((_, at)) => Some(at.min(self.next_estop_repeat)),
             None => Some(self.next_drive.min(self.next_estop_repeat)),
         }
+    }
+
+    /// Send the last words (three zero drives 2 ms apart, and the e-stop) and nothing else from now on.
+    fn close(&mut self, now: Instant) {
+        if self.closing.is_none() {
+            self.closing = Some((LAST_WORDS, now));
+            self.estop_due = true;
+        }
+    }
+
+    /// Whether `close` was called and the last words are all out.
+    fn is_closed(&self) -> bool {
+        matches!(self.closing, Some((0, _))) && !self.estop_due
+    }
+}
+
+impl crate::session::CountsSendErrors for Ros2Session {
+    fn send_errors(&mut self, n: u64) {
+        self.tracker.counters_mut().send_errors += n;
     }
 }
 
@@ -883,7 +931,7 @@ mod tests {
     }
 
     fn drives(s: &mut Ros2Session, now: Instant) -> Vec<Outgoing> {
-        std::iter::from_fn(|| s.poll_transmit(now)).collect()
+        std::iter::from_fn(|| s.poll_transmit(now, &mut ())).collect()
     }
 
     #[test]
@@ -1009,7 +1057,7 @@ mod tests {
             for i in 0..secs * 1000 {
                 let t = from + Duration::from_millis(i);
                 s.set_command(t, VehicleCommand::ZERO, want);
-                for o in std::iter::from_fn(|| s.poll_transmit(t)) {
+                for o in std::iter::from_fn(|| s.poll_transmit(t, &mut ())) {
                     if let Outgoing::Estop(b) = o {
                         assert_eq!(b.data, want);
                         n += 1;

@@ -19,6 +19,7 @@ use super::auth::{Key, NONCE_LEN, SessionKeys};
 use super::session::{Echo, Refusal, next_on_grid};
 use super::{Body, CarCommand, Telemetry, parse, seal};
 use crate::health::{LinkHealth, SeqFilter, SeqVerdict};
+use crate::session::Session;
 use core::net::SocketAddr;
 use rand_chacha::ChaCha20Rng;
 use rand_chacha::rand_core::{RngCore, SeedableRng};
@@ -124,6 +125,8 @@ pub struct CarSession {
     /// Refusals by reason (the same counters as the gateway's).
     drops: LinkHealth,
     last_command: Option<CarCommand>,
+    /// `close` was called: nothing is sent any more.
+    closed: bool,
 }
 
 impl CarSession {
@@ -148,6 +151,7 @@ impl CarSession {
             stats: CarLinkStats::default(),
             drops: LinkHealth::default(),
             last_command: None,
+            closed: false,
         }
     }
 
@@ -179,22 +183,6 @@ impl CarSession {
 
     fn time_us(&self, now: Instant) -> u64 {
         now.saturating_duration_since(self.epoch).as_micros() as u64
-    }
-
-    /// Take in one datagram; returns the command to apply if it was an authentic, new one.
-    pub fn handle_datagram(
-        &mut self,
-        now: Instant,
-        from: SocketAddr,
-        data: &[u8],
-    ) -> Option<CarCommand> {
-        match self.accept(now, from, data) {
-            Ok(cmd) => cmd,
-            Err(reason) => {
-                reason.count(&mut self.drops);
-                None
-            }
-        }
     }
 
     fn accept(
@@ -336,9 +324,38 @@ impl CarSession {
         );
         Some(cur.gateway)
     }
+}
+
+impl Session for CarSession {
+    type Instant = Instant;
+    /// A datagram and its sender.
+    type Input<'a> = (SocketAddr, &'a [u8]);
+    /// The command to apply, if the datagram was an authentic, new one.
+    type Event = Option<CarCommand>;
+    type Buf = Vec<u8>;
+    /// Where the datagram goes.
+    type Transmit = SocketAddr;
+
+    /// Take in one datagram; returns the command to apply if it was an authentic, new one.
+    fn handle_input(
+        &mut self,
+        now: Instant,
+        (from, data): (SocketAddr, &[u8]),
+    ) -> Option<CarCommand> {
+        match self.accept(now, from, data) {
+            Ok(cmd) => cmd,
+            Err(reason) => {
+                reason.count(&mut self.drops);
+                None
+            }
+        }
+    }
 
     /// The next datagram due at `now` (a Welcome, a heartbeat), and where it goes.
-    pub fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> Option<SocketAddr> {
+    fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> Option<SocketAddr> {
+        if self.closed {
+            return None;
+        }
         if let Some((to, i)) = self.welcome_due.take()
             && let Some(p) = &self.pending[i]
         {
@@ -363,10 +380,23 @@ impl CarSession {
     }
 
     /// When `poll_transmit` next has something to send.
-    pub fn poll_timeout(&self, now: Instant) -> Option<Instant> {
+    fn poll_timeout(&self, now: Instant) -> Option<Instant> {
+        if self.closed {
+            return None;
+        }
         if self.welcome_due.is_some() {
             return Some(now);
         }
         self.current.as_ref().map(|_| self.next_hb)
+    }
+
+    /// Say nothing more (the car has no last words: its own brakes act when commands stop).
+    fn close(&mut self, _now: Instant) {
+        self.closed = true;
+    }
+
+    /// Whether `close` was called.
+    fn is_closed(&self) -> bool {
+        self.closed
     }
 }

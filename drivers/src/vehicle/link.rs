@@ -4,13 +4,14 @@
 //! ```text
 //!  control loop                  vehicle-link thread                          car
 //!  ────────────                  ───────────────────                          ───
-//!  send(cmd) ──► Mutex<session> ◄── loop: recv_from → handle_datagram(now, from, bytes)
+//!  send(cmd) ──► Mutex<session> ◄── loop: recv_from → handle_input(now, (from, bytes))
 //!  latest()  ◄──                     poll_transmit(now) → send_to ─────────► :port
 //!  health()  ◄──                     park until poll_timeout (≤ 1 ms)
 //! ```
 //!
 //! All protocol rules live in the session; this file only moves bytes and
-//! reads the clock. The handle's calls and the thread share one mutex, each
+//! reads the clock, and the loop is [`crate::session::run`], the DDS
+//! adapter's too. The handle's calls and the thread share one mutex, each
 //! holding it for one session call (a datagram's tag check, about a
 //! microsecond); no system call is made while it is held. [`VehicleLink::shutdown`] (and dropping the handle) sends
 //! the session's last words, three e-stops 2 ms apart, before the socket closes.
@@ -19,6 +20,7 @@ use super::auth::Key;
 use super::session::{CarReading, GatewaySession, SessionConfig};
 use super::{CarCommand, MAX_PACKET};
 use crate::health::{LinkHealth, Received};
+use crate::session::{self, Session as _};
 use crate::slot::{Closing, lock};
 use control_core::VehicleCommand;
 use std::io;
@@ -191,23 +193,25 @@ impl Drop for VehicleLink {
     }
 }
 
-fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
-    let mut rx = [0u8; 2048];
-    // Datagrams polled under the lock and sent after it, so the handle's
-    // callers never wait on a system call (reused: no allocation per round).
-    let mut out: Vec<(SocketAddr, Vec<u8>)> = Vec::new();
-    let mut next_warning = Instant::now();
-    loop {
-        let now = Instant::now();
-        if insecure && now >= next_warning {
+/// The link's socket as [`session::run`] drives it.
+struct Udp<'a> {
+    sock: &'a UdpSocket,
+    rx: [u8; 2048],
+    insecure: bool,
+    next_warning: Instant,
+}
+
+impl session::Wire<GatewaySession> for Udp<'_> {
+    fn receive(&mut self, now: Instant, session: &Mutex<GatewaySession>) {
+        if self.insecure && now >= self.next_warning {
             tracing::warn!(
                 "vehicle.insecure = true: the vehicle link is NOT authenticated; anyone on the network can drive the car"
             );
-            next_warning = now + INSECURE_WARNING_EVERY;
+            self.next_warning = now + INSECURE_WARNING_EVERY;
         }
         loop {
-            match sock.recv_from(&mut rx) {
-                Ok((n, from)) => lock(&sh.session).handle_datagram(now, from, &rx[..n]),
+            match self.sock.recv_from(&mut self.rx) {
+                Ok((n, from)) => lock(session).handle_input(now, (from, &self.rx[..n])),
                 // e.g. ICMP port unreachable reported on the socket: the car is not there.
                 Err(e) if e.kind() != io::ErrorKind::WouldBlock => {
                     tracing::debug!(error = %e, "vehicle recv");
@@ -216,44 +220,23 @@ fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
                 Err(_) => break,
             }
         }
-        let (closed, wake, polled) = {
-            let mut s = lock(&sh.session);
-            if sh.closing.requested() {
-                s.close(now);
-            }
-            let mut polled = 0;
-            loop {
-                if out.len() == polled {
-                    out.push((s.peer(), Vec::with_capacity(MAX_PACKET)));
-                }
-                let Some(to) = s.poll_transmit(now, &mut out[polled].1) else {
-                    break;
-                };
-                out[polled].0 = to;
-                polled += 1;
-            }
-            (s.is_closed(), s.poll_timeout(now), polled)
-        };
-        let failed = out[..polled]
-            .iter()
-            .filter(|(to, d)| sock.send_to(d, to).is_err())
-            .count();
-        if failed > 0 {
-            lock(&sh.session).counters_mut().send_errors += failed as u64;
-        }
-        if closed {
-            break;
-        }
-        // Sleep to the next send, at most 1 ms so telemetry is read within a
-        // millisecond whatever the command rate.
-        let wait = wake
-            .map_or(Duration::from_millis(1), |w| {
-                w.saturating_duration_since(Instant::now())
-            })
-            .min(Duration::from_millis(1));
-        if !wait.is_zero() {
-            thread::park_timeout(wait);
-        }
     }
-    sh.closing.done();
+
+    fn buffer(&self) -> Vec<u8> {
+        Vec::with_capacity(MAX_PACKET)
+    }
+
+    fn send(&mut self, to: SocketAddr, datagram: &Vec<u8>) -> bool {
+        self.sock.send_to(datagram, to).is_ok()
+    }
+}
+
+fn run(sock: &UdpSocket, sh: &Shared, insecure: bool) {
+    let mut udp = Udp {
+        sock,
+        rx: [0u8; 2048],
+        insecure,
+        next_warning: Instant::now(),
+    };
+    session::run(&mut udp, &sh.session, &sh.closing);
 }

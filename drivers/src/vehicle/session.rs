@@ -23,6 +23,7 @@ use super::{
     seal,
 };
 use crate::health::{HealthTracker, LinkHealth, SeqFilter, SeqVerdict};
+use crate::session::{CountsSendErrors, Session};
 use control_core::VehicleCommand;
 use core::net::SocketAddr;
 use rand_chacha::ChaCha20Rng;
@@ -248,23 +249,6 @@ impl GatewaySession {
         self.session.is_some()
     }
 
-    /// Send the last words (three e-stops, 2 ms apart) and nothing else from now on.
-    pub fn close(&mut self, now: Instant) {
-        if self.closing.is_none() {
-            let n = if self.session.is_some() {
-                LAST_WORDS
-            } else {
-                0
-            };
-            self.closing = Some((n, now));
-        }
-    }
-
-    /// Whether `close` was called and the last words are all out.
-    pub fn is_closed(&self) -> bool {
-        matches!(self.closing, Some((0, _)))
-    }
-
     fn live(&self, now: Instant) -> bool {
         self.session
             .as_ref()
@@ -273,13 +257,6 @@ impl GatewaySession {
 
     fn time_us(&self, now: Instant) -> u64 {
         now.saturating_duration_since(self.epoch).as_micros() as u64
-    }
-
-    /// Take in one datagram from `from` that arrived at `now`.
-    pub fn handle_datagram(&mut self, now: Instant, from: SocketAddr, data: &[u8]) {
-        if let Err(reason) = self.accept(now, from, data) {
-            reason.count(self.tracker.counters_mut());
-        }
     }
 
     fn accept(&mut self, now: Instant, from: SocketAddr, data: &[u8]) -> Result<(), Refusal> {
@@ -376,8 +353,55 @@ impl GatewaySession {
         Ok(())
     }
 
+    fn send_command(
+        &mut self,
+        now: Instant,
+        cmd: CarCommand,
+        buf: &mut Vec<u8>,
+    ) -> Option<SocketAddr> {
+        let to = self.send_in_session(now, Body::Command(cmd), buf)?;
+        self.last_sent = Some(cmd);
+        Some(to)
+    }
+
+    fn send_in_session(
+        &mut self,
+        now: Instant,
+        body: Body,
+        buf: &mut Vec<u8>,
+    ) -> Option<SocketAddr> {
+        let time_us = self.time_us(now);
+        let s = self.session.as_mut()?;
+        seal(
+            (self.cfg.link_id, s.keys.id, time_us),
+            &mut s.seq_out,
+            body,
+            &s.keys.g2c,
+            buf,
+        );
+        self.tracker.counters_mut().sent += 1;
+        Some(self.peer)
+    }
+}
+
+impl Session for GatewaySession {
+    type Instant = Instant;
+    /// A datagram and its sender.
+    type Input<'a> = (SocketAddr, &'a [u8]);
+    type Event = ();
+    type Buf = Vec<u8>;
+    /// Where the datagram goes (always the car).
+    type Transmit = SocketAddr;
+
+    /// Take in one datagram from `from` that arrived at `now`.
+    fn handle_input(&mut self, now: Instant, (from, data): (SocketAddr, &[u8])) {
+        if let Err(reason) = self.accept(now, from, data) {
+            reason.count(self.tracker.counters_mut());
+        }
+    }
+
     /// The next datagram due at `now`, written into `buf`, and where it goes; `None`: nothing due.
-    pub fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> Option<SocketAddr> {
+    fn poll_transmit(&mut self, now: Instant, buf: &mut Vec<u8>) -> Option<SocketAddr> {
         if let Some((left, at)) = self.closing {
             if left == 0 || now < at {
                 return None;
@@ -436,38 +460,8 @@ impl GatewaySession {
         None
     }
 
-    fn send_command(
-        &mut self,
-        now: Instant,
-        cmd: CarCommand,
-        buf: &mut Vec<u8>,
-    ) -> Option<SocketAddr> {
-        let to = self.send_in_session(now, Body::Command(cmd), buf)?;
-        self.last_sent = Some(cmd);
-        Some(to)
-    }
-
-    fn send_in_session(
-        &mut self,
-        now: Instant,
-        body: Body,
-        buf: &mut Vec<u8>,
-    ) -> Option<SocketAddr> {
-        let time_us = self.time_us(now);
-        let s = self.session.as_mut()?;
-        seal(
-            (self.cfg.link_id, s.keys.id, time_us),
-            &mut s.seq_out,
-            body,
-            &s.keys.g2c,
-            buf,
-        );
-        self.tracker.counters_mut().sent += 1;
-        Some(self.peer)
-    }
-
     /// When `poll_transmit` next has something to send (`None`: only a datagram can change that).
-    pub fn poll_timeout(&self, now: Instant) -> Option<Instant> {
+    fn poll_timeout(&self, now: Instant) -> Option<Instant> {
         if let Some((left, at)) = self.closing {
             return (left > 0).then_some(at);
         }
@@ -488,6 +482,29 @@ impl GatewaySession {
             at(s.alive_at + self.cfg.silence_timeout + Duration::from_micros(1));
         }
         t
+    }
+
+    /// Send the last words (three e-stops, 2 ms apart) and nothing else from now on.
+    fn close(&mut self, now: Instant) {
+        if self.closing.is_none() {
+            let n = if self.session.is_some() {
+                LAST_WORDS
+            } else {
+                0
+            };
+            self.closing = Some((n, now));
+        }
+    }
+
+    /// Whether `close` was called and the last words are all out.
+    fn is_closed(&self) -> bool {
+        matches!(self.closing, Some((0, _)))
+    }
+}
+
+impl CountsSendErrors for GatewaySession {
+    fn send_errors(&mut self, n: u64) {
+        self.tracker.counters_mut().send_errors += n;
     }
 }
 

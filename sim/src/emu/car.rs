@@ -17,6 +17,7 @@
 use super::{Ticker, Worker, lock};
 use crate::plant::CarPlant;
 use control_core::params::MAX_SENSORS;
+use drivers::session::Session as _;
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::car::{CarLinkStats, CarSession, CarSessionConfig};
 use drivers::vehicle::{CarCommand, MAX_PACKET, Telemetry};
@@ -173,7 +174,7 @@ fn run(
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                 Err(_) => break,
             };
-            if let Some(c) = link.handle_datagram(now, from, &rx[..n]) {
+            if let Some(c) = link.handle_input(now, (from, &rx[..n])) {
                 estop_seen = c.flags & drivers::vehicle::CMD_ESTOP != 0;
                 plant.command(c.effective(), sim_time);
             }

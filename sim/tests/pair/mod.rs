@@ -3,7 +3,7 @@
 //! ```text
 //!  ArmSession ── poll_transmit ──► line (instant) ──► FirmwareSession::handle_bytes
 //!      ▲                                                    │ handle_timeout (1 kHz ticks)
-//!      └──── handle_bytes ◄── mangle? ◄── line ◄── poll_transmit
+//!      └──── handle_input ◄── mangle? ◄── line ◄── poll_transmit
 //! ```
 //!
 //! No ports, no threads, no sleeps: `advance` jumps from one side's
@@ -13,6 +13,7 @@
 
 use drivers::arm::MAX_WIRE_FRAME;
 use drivers::arm::session::{ArmSession, ArmSessionConfig};
+use drivers::session::Session as _;
 use sim::emu::firmware::{FirmwareSession, FirmwareTiming};
 use sim::plant::ArmPlant;
 use std::time::{Duration, Instant};
@@ -77,7 +78,7 @@ impl<P: ArmPlant> Pair<P> {
         let now = self.now();
         let mut buf = Vec::new();
         let mut dec = drivers::arm::Decoder::new();
-        while self.gw.poll_transmit(now, &mut buf) {
+        while self.gw.poll_transmit(now, &mut buf).is_some() {
             self.gw.on_write(true);
             dec.decode(&buf, |m| self.gw_sent.push(m));
             self.fw.handle_bytes(self.now_us, &buf);
@@ -90,7 +91,7 @@ impl<P: ArmPlant> Pair<P> {
             if let Some(m) = self.mangle.as_mut() {
                 m(&mut chunk);
             }
-            self.gw.handle_bytes(now, &chunk);
+            self.gw.handle_input(now, &chunk);
         }
     }
 
@@ -99,7 +100,10 @@ impl<P: ArmPlant> Pair<P> {
         let end = self.now_us + u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
         loop {
             self.exchange();
-            let gw = self.gw.poll_timeout().map_or(u64::MAX, |t| self.micros(t));
+            let gw = self
+                .gw
+                .poll_timeout(self.now())
+                .map_or(u64::MAX, |t| self.micros(t));
             // Something due now was just handled; what is left is in the future.
             let next = self.fw.poll_timeout().min(gw.max(self.now_us + 1)).min(end);
             if next <= self.now_us {

@@ -16,7 +16,9 @@
 //! plant under the test's hand).
 
 use crate::plant::ArmPlant;
-use arm_firmware::{Encoders, Firmware, Grip, Motors, Serial, Stats, Timing, Transmit};
+use arm_firmware::{
+    Encoders, Firmware, Grip, Motors, Serial, Session as _, Stats, Timing, Transmit,
+};
 use drivers::arm::{HelloAck, MAX_WIRE_FRAME, Message, duty_from_wire, encode_to_slice};
 use drivers::cobs;
 
@@ -270,12 +272,13 @@ impl<P: ArmPlant> FirmwareSession<P> {
 
     /// Feed bytes received at `now_us`.
     pub fn handle_bytes(&mut self, now_us: u64, bytes: &[u8]) {
-        self.fw.handle_bytes(now_us, bytes);
+        self.fw.handle_input(now_us, bytes);
     }
 
     /// The deadline of the next tick, µs.
     pub fn poll_timeout(&self) -> u64 {
-        self.fw.poll_timeout()
+        // The firmware always has a next tick; its `now` argument is unused.
+        self.fw.poll_timeout(0).unwrap_or(u64::MAX)
     }
 
     /// Run the tick if its deadline has come (missed deadlines are skipped and counted).
