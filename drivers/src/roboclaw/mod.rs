@@ -27,6 +27,7 @@
 
 pub mod client;
 pub mod motors;
+pub mod session;
 
 use crate::crc::{crc16_xmodem, crc16_xmodem_update};
 use thiserror::Error;

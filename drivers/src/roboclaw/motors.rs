@@ -1,4 +1,4 @@
-//! The arm's three motors on Roboclaws: a scheduler that shares one UART among them, and its serial adapter.
+//! The arm's three motors on Roboclaws: their mapping, a scheduler that shares one UART among them, and the serial adapter of [`super::session`].
 //!
 //! ```text
 //!  loop (1 kHz) ── send(duty, enable) ──► mailbox (newest only; never waits)
@@ -19,17 +19,21 @@
 //! [`Scheduler`] alternates them (and slips in a status read every
 //! `status_period`), and [`MotorsHealth::updates_per_s`] reports the rate
 //! each joint actually gets. `docs/protocols/roboclaw.md` has the wire math.
+//!
+//! The rules (start-up checks, bus health, last words) are the sans-IO
+//! [`RoboclawSession`]; the thread here only opens the port, moves bytes and
+//! reads the clock.
 
-use super::client::RoboclawClient;
+use super::session::RoboclawSession;
 use super::{
-    ADDR_MAX, ADDR_MIN, Reply, Request, RoboclawError, STATUS_ESTOP, STATUS_M1_OVERCURRENT,
-    STATUS_M2_OVERCURRENT, STATUS_MAIN_HIGH_ERROR, STATUS_MAIN_LOW_WARNING, STATUS_TEMP_ERROR,
-    duty,
+    ADDR_MAX, ADDR_MIN, Request, STATUS_ESTOP, STATUS_M1_OVERCURRENT, STATUS_M2_OVERCURRENT,
+    STATUS_MAIN_HIGH_ERROR, STATUS_MAIN_LOW_WARNING, STATUS_TEMP_ERROR, VERSION_MAX, duty,
 };
+use crate::session::Session as _;
 use crate::slot::lock;
 use control_core::{ArmMotorFault, MotorFault};
-use serialport::TTYPort;
-use std::io;
+use serialport::{ClearBuffer, SerialPort, TTYPort};
+use std::io::{self, Read, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -274,6 +278,11 @@ impl Scheduler {
     pub fn updates(&self) -> [u64; 3] {
         self.acks
     }
+
+    /// How many Roboclaws take duty packets (one per address).
+    pub(crate) fn groups(&self) -> usize {
+        self.groups.len()
+    }
 }
 
 /// The fault a status word names, if any (the first, in order of severity).
@@ -377,217 +386,86 @@ impl Drop for RoboclawMotors {
     }
 }
 
-fn open(config: &MotorsConfig) -> Option<RoboclawClient<TTYPort>> {
-    let port = serialport::new(config.path.to_string_lossy(), config.baud)
+fn open(config: &MotorsConfig) -> Option<TTYPort> {
+    serialport::new(config.path.to_string_lossy(), config.baud)
         .timeout(Duration::from_millis(1))
         .open_native()
-        .ok()?;
-    RoboclawClient::new(port, config.joints[0].address)
         .ok()
-        .map(|c| c.with_retries(0))
 }
 
-/// One exchange's result folded into the health; `Err` means the port is gone.
-struct Bus {
-    addresses: Vec<u8>,
-    status: Vec<Option<MotorFault>>,
-    silent: Vec<u32>,
-    /// Answered since the port was opened.
-    answered: Vec<bool>,
-    /// Took the serial timeout since the port was opened (it is volatile on the device).
-    timeout_set: Vec<bool>,
-    max_timeouts: u32,
-}
-
-impl Bus {
-    fn index(&self, address: u8) -> usize {
-        self.addresses
-            .iter()
-            .position(|&a| a == address)
-            .unwrap_or(0)
+/// One exchange on `port`: unread input dropped, the request written, its
+/// reply read until the session has it or its deadline; false when the port failed.
+fn exchange(port: &mut TTYPort, s: &mut RoboclawSession, request: &[u8]) -> bool {
+    // A late reply to an earlier request must not be read as this one's.
+    let _ = port.clear(ClearBuffer::Input);
+    let written = port.write_all(request).is_ok();
+    s.on_write(Instant::now(), written);
+    if !written {
+        return false;
     }
-
-    fn opened(&mut self) {
-        self.answered.iter_mut().for_each(|a| *a = false);
-        self.timeout_set.iter_mut().for_each(|a| *a = false);
-    }
-
-    /// Every Roboclaw answered and took its serial timeout since the port opened.
-    fn ready(&self) -> bool {
-        self.answered.iter().chain(&self.timeout_set).all(|&x| x)
-    }
-
-    fn fault(&self) -> Option<ArmMotorFault> {
-        self.addresses.iter().enumerate().find_map(|(i, &address)| {
-            let fault = if self.silent[i] >= self.max_timeouts {
-                Some(MotorFault::NotAnswering)
-            } else {
-                self.status[i]
-            };
-            fault.map(|fault| ArmMotorFault { address, fault })
-        })
-    }
-}
-
-fn exchange(
-    c: &mut RoboclawClient<TTYPort>,
-    config: &MotorsConfig,
-    bus: &mut Bus,
-    h: &mut MotorsHealth,
-    address: u8,
-    req: &Request,
-) -> Result<Option<Reply>, ()> {
-    let timeout = wire_time(req.wire_len() + req.reply_len(), config.baud) + config.reply_margin;
-    let i = bus.index(address);
-    match c.transact_at(address, req, timeout) {
-        Ok(r) => {
-            h.packets += 1;
-            bus.silent[i] = 0;
-            bus.answered[i] = true;
-            if matches!(req, Request::SetSerialTimeout(_)) {
-                bus.timeout_set[i] = true;
-            }
-            if let Reply::Status(bits) = r {
-                bus.status[i] = status_fault(bits);
-            }
-            Ok(Some(r))
+    let mut reply = [0u8; VERSION_MAX + 2];
+    while s.awaiting_reply() {
+        let now = Instant::now();
+        s.handle_timeout(now);
+        let Some(deadline) = s.poll_timeout(now).filter(|_| s.awaiting_reply()) else {
+            break;
+        };
+        let _ = port.set_timeout(deadline.saturating_duration_since(now));
+        let want = s.read_len().min(reply.len());
+        match port.read(&mut reply[..want]) {
+            Ok(0) => return false, // EOF: the device went away
+            Ok(n) => s.handle_input(Instant::now(), &reply[..n]),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+                ) => {}
+            Err(_) => return false,
         }
-        Err(RoboclawError::Timeout) => {
-            h.timeouts += 1;
-            bus.silent[i] = bus.silent[i].saturating_add(1);
-            Ok(None)
-        }
-        Err(RoboclawError::Crc | RoboclawError::Length) => {
-            h.crc_errors += 1;
-            Ok(None)
-        }
-        Err(RoboclawError::BadAck(_)) => {
-            h.bad_acks += 1;
-            Ok(None)
-        }
-        Err(_) => Err(()),
     }
+    true
 }
 
 fn run(config: &MotorsConfig, sh: &Shared) {
-    let addresses = config.addresses();
-    let n = addresses.len();
-    let mut bus = Bus {
-        addresses,
-        status: vec![None; n],
-        silent: vec![0; n],
-        answered: vec![false; n],
-        timeout_set: vec![false; n],
-        max_timeouts: config.max_timeouts.max(1),
-    };
-    let mut sched = Scheduler::new(config);
-    let mut client: Option<RoboclawClient<TTYPort>> = None;
-    let mut opened_once = false;
-    let tenths = (config.serial_timeout.as_millis() / 100).clamp(1, 255) as u8;
+    let mut session = RoboclawSession::new(config);
+    let mut port: Option<TTYPort> = None;
+    let mut request = Vec::with_capacity(16);
     loop {
-        let stopping = sh.stop.load(Ordering::SeqCst);
-        let mut h = *lock(&sh.health);
-        let Some(c) = client.as_mut() else {
-            if stopping {
-                return;
-            }
-            h.up = false;
-            h.fault = Some(ArmMotorFault {
-                address: 0,
-                fault: MotorFault::PortDown,
-            });
-            *lock(&sh.health) = h;
+        let now = Instant::now();
+        if sh.stop.load(Ordering::SeqCst) {
+            session.close(now);
+        }
+        if session.is_closed() {
+            *lock(&sh.health) = session.health();
+            return;
+        }
+        let Some(p) = port.as_mut() else {
+            *lock(&sh.health) = session.health();
             match open(config) {
-                Some(mut c) => {
-                    // Start-up checks: every Roboclaw answers its status and battery, and
-                    // takes the serial timeout (volatile: re-sent after every reopen). One
-                    // that misses a reply here is asked again before any duty is sent.
-                    bus.opened();
-                    for a in bus.addresses.clone() {
-                        for req in [
-                            Request::ReadVersion,
-                            Request::ReadStatus,
-                            Request::ReadMainBattery,
-                            Request::SetSerialTimeout(tenths),
-                        ] {
-                            let r = exchange(&mut c, config, &mut bus, &mut h, a, &req);
-                            match r {
-                                Ok(Some(Reply::MainBattery(v))) => tracing::info!(
-                                    address = format_args!("{a:#04x}"),
-                                    battery_v = f64::from(v) / 10.0,
-                                    "roboclaw battery"
-                                ),
-                                Ok(Some(Reply::Version { text, len })) => tracing::info!(
-                                    address = format_args!("{a:#04x}"),
-                                    version = %String::from_utf8_lossy(&text[..usize::from(len)]),
-                                    "roboclaw answers"
-                                ),
-                                _ => {}
-                            }
-                        }
-                    }
-                    if opened_once {
-                        h.reconnects += 1;
-                    }
-                    opened_once = true;
-                    h.up = bus.ready();
-                    h.fault = bus.fault();
-                    *lock(&sh.health) = h;
-                    if let Some(f) = h.fault {
-                        tracing::warn!(fault = %f, "roboclaw start-up check");
-                    }
-                    client = Some(c);
+                Some(p) => {
+                    port = Some(p);
+                    session.port_opened(Instant::now());
                 }
                 None => thread::sleep(config.reconnect_interval),
             }
             continue;
         };
-        let now = Instant::now();
-        let wanted = *lock(&sh.wanted);
-        let fresh = wanted.filter(|w| now.duration_since(w.at) <= config.fresh_for);
-        if stopping {
-            // Last words: zero every Roboclaw's duties, then close.
-            for _ in 0..sched.groups.len() {
-                let (a, req) = sched.next(now, [0.0; 3], false);
-                if !matches!(req, Request::ReadStatus) {
-                    let _ = exchange(c, config, &mut bus, &mut h, a, &req);
-                }
-            }
-            *lock(&sh.health) = h;
-            return;
+        if let Some(w) = *lock(&sh.wanted) {
+            session.set_command(w.at, w.duty, w.enable);
         }
-        let Some(w) = fresh else {
-            // Nothing new from the loop: send nothing, so the Roboclaws' own timeout acts.
-            thread::sleep(Duration::from_millis(1));
+        if session.poll_transmit(now, &mut request).is_none() {
+            if !session.is_closed() {
+                // Nothing fresh from the loop: send nothing, so the Roboclaws' own timeout acts.
+                thread::sleep(Duration::from_millis(1));
+            }
             continue;
-        };
-        let enable = w.enable && bus.fault().is_none() && bus.ready();
-        let (a, req) = match bus.timeout_set.iter().position(|s| !s) {
-            // Not every Roboclaw took its serial timeout yet: nothing moves before it does.
-            Some(i) => (bus.addresses[i], Request::SetSerialTimeout(tenths)),
-            None => sched.next(now, w.duty, enable),
-        };
-        match exchange(c, config, &mut bus, &mut h, a, &req) {
-            Ok(Some(Reply::Ack)) => sched.acked(Instant::now(), a, &req),
-            Ok(_) => {}
-            Err(()) => {
-                // The port is gone (unplugged): reopen it from the top.
-                client = None;
-                h.up = false;
-            }
         }
-        h.up = client.is_some() && bus.ready();
-        h.fault = if client.is_none() {
-            Some(ArmMotorFault {
-                address: 0,
-                fault: MotorFault::PortDown,
-            })
-        } else {
-            bus.fault()
-        };
-        h.updates = sched.updates();
-        h.updates_per_s = sched.updates_per_s();
-        *lock(&sh.health) = h;
+        if !exchange(p, &mut session, &request) {
+            // The port is gone (unplugged): reopen it from the top.
+            session.port_closed();
+            port = None;
+        }
+        *lock(&sh.health) = session.health();
     }
 }
 
