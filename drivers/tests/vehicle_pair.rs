@@ -1,5 +1,7 @@
 //! The vehicle link's two sans-IO sessions against each other in virtual time
 //! (quinn-proto's `Pair`): no sockets, no sleeps, every rule of the protocol.
+//! Time jumps to the next wake-up: a session's `poll_timeout`, a datagram's
+//! arrival, the car's next telemetry, or the control loop's next 1 ms tick.
 #![allow(clippy::unwrap_used)]
 
 use control_core::VehicleCommand;
@@ -15,7 +17,10 @@ use std::time::{Duration, Instant};
 const GW: &str = "10.0.0.1:5000";
 const CAR: &str = "10.0.0.2:6000";
 const EVIL: &str = "10.0.0.66:6000";
-const STEP: Duration = Duration::from_micros(100);
+/// How far a timing assertion may be off (the network delay is exact here).
+const SLACK: Duration = Duration::from_micros(100);
+/// The control loop's period while a test drives (`set_command` every tick).
+const LOOP_PERIOD: Duration = Duration::from_millis(1);
 
 fn ms(n: u64) -> Duration {
     Duration::from_millis(n)
@@ -97,8 +102,39 @@ impl Pair {
         });
     }
 
+    /// When something is next due on either end or on the wire.
+    fn next_wakeup(&self) -> Option<Instant> {
+        let now = self.now;
+        let car = self
+            .car_online
+            .then(|| self.car.poll_timeout(now))
+            .flatten();
+        let telemetry =
+            (self.car_online && self.car_sends_telemetry).then_some(self.next_telemetry);
+        [
+            self.gw.poll_timeout(now),
+            car,
+            telemetry,
+            self.wire.front().map(|f| f.at),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+    }
+
+    /// Jump to the next wake-up and handle everything due then.
     fn step(&mut self) {
-        self.now += STEP;
+        self.step_until(None);
+    }
+
+    /// As [`Self::step`], but not beyond `end`.
+    fn step_until(&mut self, end: Option<Instant>) {
+        // Something due now was just handled: what is left is in the future.
+        let soonest = self.now + Duration::from_nanos(1);
+        let next = self
+            .next_wakeup()
+            .map_or(soonest + LOOP_PERIOD, |t| t.max(soonest));
+        self.now = end.map_or(next, |e| next.min(e));
         let now = self.now;
         // Deliver what is due, in order.
         while self.wire.front().is_some_and(|f| f.at <= now) {
@@ -151,15 +187,19 @@ impl Pair {
     fn run(&mut self, d: Duration) {
         let end = self.now + d;
         while self.now < end {
-            self.step();
+            self.step_until(Some(end));
         }
     }
 
+    /// Run for `d` with the control loop setting `cmd` every millisecond.
     fn drive(&mut self, d: Duration, cmd: VehicleCommand) {
         let end = self.now + d;
         while self.now < end {
             self.gw.set_command(self.now, cmd, false);
-            self.step();
+            let tick = (self.now + LOOP_PERIOD).min(end);
+            while self.now < tick {
+                self.step_until(Some(tick));
+            }
         }
     }
 
@@ -243,7 +283,7 @@ fn an_estop_leaves_at_once_not_at_the_next_command_period() {
         p.gw.set_command(p.now, VehicleCommand::ZERO, true);
     }
     // One network delay, not a command period.
-    assert!(p.now - t0 <= p.delay + 2 * STEP, "{:?}", p.now - t0);
+    assert!(p.now - t0 <= p.delay + 2 * SLACK, "{:?}", p.now - t0);
     // And the e-stop is repeated at the command rate while it is held.
     p.run(ms(50));
     assert!(
@@ -281,7 +321,7 @@ fn the_round_trip_is_the_networks_not_the_heartbeat_period() {
     p.drive(ms(1000), GO);
     let rtt = p.gw.rtt().unwrap();
     // 2 × 5 ms, to the step: the car's hold time (up to 100 ms) is subtracted.
-    assert!(rtt >= ms(10) && rtt <= ms(10) + 2 * STEP, "{rtt:?}");
+    assert!(rtt >= ms(10) && rtt <= ms(10) + 2 * SLACK, "{rtt:?}");
 }
 
 #[test]
@@ -548,6 +588,6 @@ fn a_slow_link_completes_the_handshake_and_comes_up() {
         "one handshake, not a churn of them"
     );
     let rtt = p.gw.rtt().unwrap();
-    assert!(rtt >= ms(600) && rtt <= ms(600) + 2 * STEP, "{rtt:?}");
+    assert!(rtt >= ms(600) && rtt <= ms(600) + 2 * SLACK, "{rtt:?}");
     assert_eq!(p.last_applied().flags, 0);
 }
