@@ -25,6 +25,40 @@
 //! [`ArmSession::set_command`] replaces an unsent one, and nothing is ever
 //! repeated, so a stalled control loop lets the firmware's watchdog zero the
 //! motors.
+//!
+//! # Example
+//!
+//! The handshake and the first sample, the firmware's frames made by hand:
+//!
+//! ```
+//! use drivers::arm::session::{ArmSession, ArmSessionConfig};
+//! use drivers::arm::{HelloAck, Message, PROTOCOL_VERSION, Sample, encode};
+//! use drivers::session::Session;
+//! use std::time::{Duration, Instant};
+//!
+//! let t0 = Instant::now();
+//! let mut arm = ArmSession::new(ArmSessionConfig::default());
+//! arm.port_opened(t0);
+//! let mut frame = Vec::new();
+//! assert!(arm.poll_transmit(t0, &mut frame).is_some(), "Hello at once");
+//! arm.on_write(true);
+//!
+//! let mut from_firmware = Vec::new();
+//! let ack = HelloAck { version: PROTOCOL_VERSION, firmware: 2, rate_hz: 1000, watchdog_ms: 50 };
+//! encode(&Message::HelloAck(ack), &mut from_firmware);
+//! let sample = Sample { seq: 1, time_us: 1000, counts: [0; 3], grip: 800, status: 0, cmd_seq: 0 };
+//! encode(&Message::Sample(sample), &mut from_firmware);
+//! let t1 = t0 + Duration::from_millis(1);
+//! arm.handle_input(t1, &from_firmware);
+//! assert!(arm.health(t1).up);
+//! assert_eq!(arm.latest(t1).map(|r| r.value.sample.seq), Some(1));
+//!
+//! // A command is written once, at the next poll.
+//! arm.set_command(t1, [0.1, 0.0, 0.0], true);
+//! assert_eq!(arm.poll_timeout(t1), Some(t1));
+//! assert!(arm.poll_transmit(t1, &mut frame).is_some());
+//! assert!(arm.poll_transmit(t1, &mut frame).is_none());
+//! ```
 
 use super::joints::{JointConfig, JointDecoder, JointState};
 use super::{Command, Decoder, DecoderStats, Hello, HelloAck, Message, PROTOCOL_VERSION, Sample};

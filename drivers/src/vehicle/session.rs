@@ -16,6 +16,46 @@
 //! Everything dropped is counted by reason in [`LinkHealth`]; nothing dropped
 //! changes any state. [`GatewaySession::close`] queues the last words: three
 //! e-stop commands 2 ms apart, whatever the command rate.
+//!
+//! # Example
+//!
+//! Both ends exchanging datagrams in virtual time: the handshake, then a command.
+//!
+//! ```
+//! use control_core::VehicleCommand;
+//! use drivers::session::Session;
+//! use drivers::vehicle::auth::Key;
+//! use drivers::vehicle::car::{CarSession, CarSessionConfig};
+//! use drivers::vehicle::session::{GatewaySession, SessionConfig};
+//! use std::net::SocketAddr;
+//! use std::time::{Duration, Instant};
+//!
+//! let gateway: SocketAddr = "10.0.0.1:5000".parse()?;
+//! let car_at: SocketAddr = "10.0.0.2:6000".parse()?;
+//! let key = Key::from_bytes(&[7; 32]);
+//! let t0 = Instant::now();
+//! let mut gw = GatewaySession::new(SessionConfig::default(), key.clone(), car_at, [1; 32], t0);
+//! let mut car = CarSession::new(CarSessionConfig::default(), key, [2; 32], t0);
+//! let mut datagram = Vec::new();
+//!
+//! // Hello ─► car, 1 ms on the wire; Welcome ◄─ gateway, 1 ms back.
+//! assert_eq!(gw.poll_transmit(t0, &mut datagram), Some(car_at));
+//! let t1 = t0 + Duration::from_millis(1);
+//! assert_eq!(car.handle_input(t1, (gateway, &datagram)), None);
+//! assert_eq!(car.poll_timeout(t1), Some(t1), "the Welcome is due at once");
+//! assert_eq!(car.poll_transmit(t1, &mut datagram), Some(gateway));
+//! let t2 = t1 + Duration::from_millis(1);
+//! gw.handle_input(t2, (car_at, &datagram));
+//! assert!(gw.is_established());
+//!
+//! // The first command opens the session at the car, which applies it.
+//! gw.set_command(t2, VehicleCommand { v: 0.5, steer: 0.0 }, false);
+//! assert_eq!(gw.poll_timeout(t2), Some(t2));
+//! assert_eq!(gw.poll_transmit(t2, &mut datagram), Some(car_at));
+//! let applied = car.handle_input(t2 + Duration::from_millis(1), (gateway, &datagram));
+//! assert_eq!(applied.map(|c| c.speed), Some(0.5));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 use super::auth::{Key, NONCE_LEN, SessionKeys};
 use super::{
