@@ -14,7 +14,8 @@
 //! - [`health`]: link health tracking, sequence-number filter.
 //! - [`arm`]: the Teensy protocol ([`arm::joints`]: counts → angles; [`arm::session`]: the
 //!   gateway's sans-IO session; [`arm::link`]: its serial adapter).
-//! - [`roboclaw`]: Basicmicro packet serial codec and a blocking client.
+//! - [`roboclaw`]: Basicmicro packet serial codec, a blocking client, the motor bus's
+//!   sans-IO session ([`roboclaw::session`]) and its serial adapter ([`roboclaw::motors`]).
 //! - [`vehicle`]: the authenticated UDP protocol to the car: [`vehicle::auth`] (keys, tags),
 //!   [`vehicle::session`] and [`vehicle::car`] (the two ends, sans-IO), [`vehicle::link`] (the
 //!   gateway's UDP adapter).

@@ -11,7 +11,7 @@
 //! ```
 //!
 //! All rules live in the session; this file only moves messages and reads
-//! the clock, and the loop is [`crate::session::run`], the UDP adapter's too.
+//! the clock, and the loop is `crate::session::run`, the UDP adapter's too.
 //! No session lock is held while a message is published or the recorder's
 //! scan observer runs. A restarted car is a new DDS participant: discovery matches it
 //! to the same readers and writers, nothing here restarts. Dropping the

@@ -10,7 +10,7 @@
 //! ```
 //!
 //! All protocol rules live in the session; this file only moves bytes and
-//! reads the clock, and the loop is [`crate::session::run`], the DDS
+//! reads the clock, and the loop is `crate::session::run`, the DDS
 //! adapter's too. The handle's calls and the thread share one mutex, each
 //! holding it for one session call (a datagram's tag check, about a
 //! microsecond); no system call is made while it is held. [`VehicleLink::shutdown`] (and dropping the handle) sends
