@@ -16,6 +16,38 @@
 //! reason in [`LinkHealth`] and changes nothing. Up means fresh IMU data, as
 //! telemetry is for the UDP link; a sensor that goes silent is reported
 //! missing (`n_ranges` stops short of it), never as clear.
+//!
+//! # Example
+//!
+//! ```
+//! use control_core::{VehicleCommand, WriterGuid};
+//! use drivers::ros2::msgs::{Bool, Imu, Vector3};
+//! use drivers::ros2::session::{Outgoing, Ros2Input, Ros2Session, Ros2SessionConfig};
+//! use drivers::session::Session;
+//! use std::time::{Duration, Instant};
+//!
+//! let t0 = Instant::now();
+//! let mut s = Ros2Session::new(Ros2SessionConfig::default(), t0);
+//! // At start: "not e-stopped" on the e-stop topic, then a zero drive.
+//! let out: Vec<_> = std::iter::from_fn(|| s.poll_transmit(t0, &mut ())).collect();
+//! assert_eq!(out.len(), 2);
+//! assert_eq!(out[0], Outgoing::Estop(Bool { data: false }));
+//!
+//! // The car's IMU at rest keeps the link up.
+//! let car = WriterGuid([1; 16]);
+//! let at_rest = Imu {
+//!     linear_acceleration: Vector3 { x: 0.0, y: 0.0, z: 9.81 },
+//!     ..Imu::default()
+//! };
+//! let t1 = t0 + Duration::from_millis(1);
+//! assert!(s.handle_input(t1, Ros2Input::Imu(car, &at_rest)));
+//! assert!(s.health(t1).up);
+//!
+//! // An e-stop is published at once, not at the next command period.
+//! s.set_command(t1, VehicleCommand::ZERO, true);
+//! assert_eq!(s.poll_timeout(t1), Some(t1));
+//! assert_eq!(s.poll_transmit(t1, &mut ()), Some(Outgoing::Estop(Bool { data: true })));
+//! ```
 
 use super::msgs::{
     AckermannDrive, AckermannDriveStamped, Bool, Header, Imu, LaserScan, Odometry, Range,
