@@ -13,9 +13,10 @@
 //! All rules live in the session; this file only moves messages and reads
 //! the clock, and the loop is `crate::session::run`, the UDP adapter's too.
 //! No session lock is held while a message is published or the recorder's
-//! scan observer runs. A restarted car is a new DDS participant: discovery matches it
-//! to the same readers and writers, nothing here restarts. Dropping the
-//! handle (or [`Ros2VehicleLink::shutdown`]) sends the last words first.
+//! scan observer runs. A restarted car is a new DDS participant: discovery
+//! matches it to the same readers and writers, nothing here restarts.
+//! Dropping the handle (or [`Ros2VehicleLink::shutdown`]) sends the last
+//! words first.
 
 use super::msgs::{AckermannDriveStamped, Bool, Imu, LaserScan, Odometry, Range, Time};
 use super::session::{Outgoing, Ros2Input, Ros2Reading, Ros2Session, Ros2SessionConfig, Scan};
