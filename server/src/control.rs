@@ -36,7 +36,7 @@ use control_core::{
 use hdrhistogram::Histogram;
 use tokio::sync::oneshot;
 
-use crate::devices::{ArmLink, LinkHealth, VehicleLink};
+use crate::devices::{ArmPort, PortStatus, VehiclePort};
 use crate::metrics::Metrics;
 use crate::record::Item;
 
@@ -141,9 +141,9 @@ pub struct Snapshot {
     /// Mode in force.
     pub mode: Mode,
     /// Arm link.
-    pub arm: LinkHealth,
+    pub arm: PortStatus,
     /// Vehicle link.
-    pub vehicle: LinkHealth,
+    pub vehicle: PortStatus,
     /// Wheel speed reported by the car, m/s.
     pub wheel_speed: Option<f64>,
     /// Loop figures.
@@ -169,13 +169,13 @@ impl Snapshot {
             out,
             gains: *ctl.gains(),
             mode: *ctl.mode(),
-            arm: LinkHealth {
+            arm: PortStatus {
                 age_s: f64::INFINITY,
-                ..LinkHealth::default()
+                ..PortStatus::default()
             },
-            vehicle: LinkHealth {
+            vehicle: PortStatus {
                 age_s: f64::INFINITY,
-                ..LinkHealth::default()
+                ..PortStatus::default()
             },
             wheel_speed: None,
             stats: LoopStats::default(),
@@ -490,9 +490,9 @@ pub struct ControlLoop {
     /// The control law.
     pub controller: Controller,
     /// Arm link.
-    pub arm: Box<dyn ArmLink>,
+    pub arm: Box<dyn ArmPort>,
     /// Vehicle link.
-    pub vehicle: Box<dyn VehicleLink>,
+    pub vehicle: Box<dyn VehiclePort>,
     /// Timing.
     pub params: LoopParams,
     /// Flags.
@@ -563,8 +563,8 @@ struct Ticker {
 
 /// What `read_inputs` found besides the controller's inputs.
 struct Read {
-    arm: LinkHealth,
-    vehicle: LinkHealth,
+    arm: PortStatus,
+    vehicle: PortStatus,
     /// The reset this tick answers.
     reset: Option<ResetReply>,
 }
@@ -1034,7 +1034,7 @@ mod tests {
     /// An arm at home, gripped, link up; records what it is sent.
     struct FakeArm(Arc<Mutex<Wire>>);
 
-    impl ArmLink for FakeArm {
+    impl ArmPort for FakeArm {
         fn latest(&mut self) -> Option<ArmSample> {
             Some(ArmSample {
                 q: control_core::Config::default().q_home,
@@ -1043,11 +1043,11 @@ mod tests {
                 grip: Some(false),
             })
         }
-        fn health(&mut self) -> LinkHealth {
-            LinkHealth {
+        fn health(&mut self) -> PortStatus {
+            PortStatus {
                 up: true,
                 age_s: 0.0,
-                ..LinkHealth::default()
+                ..PortStatus::default()
             }
         }
         fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
@@ -1058,18 +1058,18 @@ mod tests {
     /// A car at rest with nothing near any sensor, link up unless told otherwise.
     struct FakeCar(Arc<Mutex<Wire>>, Arc<AtomicBool>);
 
-    impl VehicleLink for FakeCar {
+    impl VehiclePort for FakeCar {
         fn latest(&mut self) -> Option<CarSample> {
             Some(CarSample {
                 n_ranges: control_core::params::MAX_SENSORS,
                 ..CarSample::default()
             })
         }
-        fn health(&mut self) -> LinkHealth {
-            LinkHealth {
+        fn health(&mut self) -> PortStatus {
+            PortStatus {
                 up: self.1.load(Ordering::Relaxed),
                 age_s: 0.0,
-                ..LinkHealth::default()
+                ..PortStatus::default()
             }
         }
         fn send(&mut self, cmd: VehicleCommand, estop: bool) {

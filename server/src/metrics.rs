@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
-use crate::devices::LinkHealth;
+use crate::devices::PortStatus;
 
 /// Bucket upper bounds of the loop histograms, s.
 pub const BUCKETS_S: [f64; 13] = [
@@ -164,9 +164,9 @@ pub struct Metrics {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LinkFigures {
     /// The arm link.
-    pub arm: LinkHealth,
+    pub arm: PortStatus,
     /// The vehicle link.
-    pub vehicle: LinkHealth,
+    pub vehicle: PortStatus,
     /// E-stop latched.
     pub estop: bool,
     /// Supervisor state as a number (`Disarmed` 0 … `Fault` 4).
@@ -277,7 +277,7 @@ impl Metrics {
 }
 
 impl LinkFigures {
-    fn links(&self) -> [(&'static str, &LinkHealth); 2] {
+    fn links(&self) -> [(&'static str, &PortStatus); 2] {
         [("arm", &self.arm), ("vehicle", &self.vehicle)]
     }
 

@@ -52,7 +52,7 @@ struct LinkView {
 }
 
 impl LinkView {
-    fn new(h: &crate::devices::LinkHealth, frames_per_s: f64) -> Self {
+    fn new(h: &crate::devices::PortStatus, frames_per_s: f64) -> Self {
         Self {
             up: h.up,
             frames_per_s,

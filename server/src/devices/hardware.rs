@@ -1,4 +1,4 @@
-//! The real drivers behind the loop's [`ArmLink`] and [`VehicleLink`] traits.
+//! The real drivers behind the loop's [`ArmPort`] and [`VehiclePort`] traits.
 //!
 //! Both driver handles run their own I/O threads and answer every call at
 //! once; they are shared (`Arc`) between the loop and the [`Stopper`], which
@@ -15,13 +15,13 @@ use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
 use crate::config::{Config, Motors};
 use crate::devices::{
-    ArmLink, ArmSample, CarSample, Devices, LinkHealth, MotorFigures, ScanSource, Stopper,
-    VehicleLink,
+    ArmPort, ArmSample, CarSample, Devices, MotorFigures, PortStatus, ScanSource, Stopper,
+    VehiclePort,
 };
 use crate::metrics::{DropReason, RxDropped};
 use drivers::roboclaw::motors::{MotorsConfig, RoboclawMotors};
 
-pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
+pub(crate) fn health(h: &drivers::LinkHealth) -> PortStatus {
     let mut rx_dropped = RxDropped::default();
     for (reason, n) in [
         (DropReason::Crc, h.crc_errors),
@@ -38,7 +38,7 @@ pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
     ] {
         rx_dropped.set(reason, n);
     }
-    LinkHealth {
+    PortStatus {
         up: h.up,
         frames: h.frames,
         frames_per_s: h.frames_per_s,
@@ -54,7 +54,7 @@ pub(crate) fn health(h: &drivers::LinkHealth) -> LinkHealth {
 /// The arm over its serial adapter.
 pub struct SerialArm(pub Arc<SerialArmLink>);
 
-impl ArmLink for SerialArm {
+impl ArmPort for SerialArm {
     fn latest(&mut self) -> Option<ArmSample> {
         self.0.latest().map(|r| ArmSample {
             q: r.value.joints.q,
@@ -63,7 +63,7 @@ impl ArmLink for SerialArm {
             grip: r.value.joints.grip,
         })
     }
-    fn health(&mut self) -> LinkHealth {
+    fn health(&mut self) -> PortStatus {
         health(&self.0.health())
     }
     fn send_pwm(&mut self, pwm: [f64; 3], enable: bool) {
@@ -80,13 +80,13 @@ pub struct RoboclawArm {
     pub motors: Arc<RoboclawMotors>,
 }
 
-impl ArmLink for RoboclawArm {
+impl ArmPort for RoboclawArm {
     fn latest(&mut self) -> Option<ArmSample> {
         SerialArm(self.teensy.clone()).latest()
     }
-    fn health(&mut self) -> LinkHealth {
+    fn health(&mut self) -> PortStatus {
         let m = self.motors.health();
-        LinkHealth {
+        PortStatus {
             motors: Some(MotorFigures {
                 packets: m.packets,
                 timeouts: m.timeouts,
@@ -118,7 +118,7 @@ impl Drop for UdpCar {
     }
 }
 
-impl VehicleLink for UdpCar {
+impl VehiclePort for UdpCar {
     fn latest(&mut self) -> Option<CarSample> {
         self.0.latest().map(|r| {
             let t = r.value.telemetry;
@@ -131,7 +131,7 @@ impl VehicleLink for UdpCar {
             }
         })
     }
-    fn health(&mut self) -> LinkHealth {
+    fn health(&mut self) -> PortStatus {
         // One lock of the link per call: the round trip comes with the rest.
         health(&self.0.health())
     }
@@ -153,7 +153,7 @@ impl Drop for Ros2Car {
 }
 
 #[cfg(feature = "ros2")]
-impl VehicleLink for Ros2Car {
+impl VehiclePort for Ros2Car {
     fn latest(&mut self) -> Option<CarSample> {
         self.0.latest().map(|r| {
             let v = r.value;
@@ -166,7 +166,7 @@ impl VehicleLink for Ros2Car {
             }
         })
     }
-    fn health(&mut self) -> LinkHealth {
+    fn health(&mut self) -> PortStatus {
         health(&self.0.health())
     }
     fn send(&mut self, cmd: VehicleCommand, estop: bool) {
@@ -267,7 +267,7 @@ pub fn connect_with(
     // Only the ROS 2 link has a lidar to record.
     #[cfg_attr(not(feature = "ros2"), allow(unused_mut))]
     let mut scan_record = None;
-    let (vehicle, zero, scan): (Box<dyn VehicleLink>, Zero, Option<ScanSource>) = match car {
+    let (vehicle, zero, scan): (Box<dyn VehiclePort>, Zero, Option<ScanSource>) = match car {
         CarHandle::Udp(c) => {
             let z = c.clone();
             (
@@ -305,7 +305,7 @@ pub fn connect_with(
             m.send([0.0; 3], false);
         }
     });
-    let arm: Box<dyn ArmLink> = match motors {
+    let arm: Box<dyn ArmPort> = match motors {
         Some(motors) => Box::new(RoboclawArm { teensy, motors }),
         None => Box::new(SerialArm(teensy)),
     };

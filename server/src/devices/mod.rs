@@ -5,7 +5,7 @@
 //! sample and hand over the next output, so a tick never waits on I/O.
 //!
 //! # Layout
-//! - here: the loop's view of a link ([`ArmLink`], [`VehicleLink`], [`Devices`]),
+//! - here: the loop's view of a link ([`ArmPort`], [`VehiclePort`], [`Devices`]),
 //!   the API's view of a simulated rig ([`SimControl`]), and [`build`].
 //! - [`hardware`]: the real drivers behind those traits.
 //! - `sim` (feature `sim`, on by default): the emulators the drivers talk to in `--sim`.
@@ -65,9 +65,13 @@ impl Default for CarSample {
     }
 }
 
-/// How a link is doing.
+/// How a port is doing, as the loop, the telemetry and `/metrics` see it:
+/// a summary of the drivers' [`drivers::LinkHealth`] (its drop counters
+/// grouped by reason, its frame age in seconds) plus what only the server
+/// knows of (the Roboclaws behind the arm). Not named `LinkHealth`, so that
+/// one name means one thing in the workspace.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct LinkHealth {
+pub struct PortStatus {
     /// Valid frames arrive in time.
     pub up: bool,
     /// Valid frames received so far.
@@ -104,12 +108,13 @@ pub struct MotorFigures {
     pub updates_per_s: [f64; 3],
 }
 
-/// The arm link as the loop sees it.
-pub trait ArmLink: Send {
+/// The arm link as the loop sees it (a port of the loop; `drivers::arm::link::ArmLink`
+/// is one driver behind it).
+pub trait ArmPort: Send {
     /// The newest sample (the same one again if nothing new came).
     fn latest(&mut self) -> Option<ArmSample>;
     /// Link health now.
-    fn health(&mut self) -> LinkHealth;
+    fn health(&mut self) -> PortStatus;
     /// Hand over motor duties (−1…1) and whether the motors are enabled; never blocks.
     fn send_pwm(&mut self, pwm: [f64; 3], enable: bool);
     /// A fault the arm's motor controllers report (Roboclaws); `None` when they drive fine or
@@ -119,12 +124,13 @@ pub trait ArmLink: Send {
     }
 }
 
-/// The vehicle link as the loop sees it.
-pub trait VehicleLink: Send {
+/// The vehicle link as the loop sees it (a port of the loop; the drivers'
+/// `VehicleLink` and `Ros2VehicleLink` are drivers behind it).
+pub trait VehiclePort: Send {
     /// The newest telemetry (the same one again if nothing new came).
     fn latest(&mut self) -> Option<CarSample>;
     /// Link health now.
-    fn health(&mut self) -> LinkHealth;
+    fn health(&mut self) -> PortStatus;
     /// Hand over the command, flagged as an e-stop when latched; never blocks.
     fn send(&mut self, cmd: VehicleCommand, estop: bool);
     /// Another writer on a topic of the car's (the ROS 2 link); `None` on links that cannot have one.
@@ -161,9 +167,9 @@ pub fn decimate(points: &[(f32, f32)], max: usize) -> Vec<[f32; 2]> {
 /// The links the loop runs on, plus the out-of-band zeroing path.
 pub struct Devices {
     /// Arm link.
-    pub arm: Box<dyn ArmLink>,
+    pub arm: Box<dyn ArmPort>,
     /// Vehicle link.
-    pub vehicle: Box<dyn VehicleLink>,
+    pub vehicle: Box<dyn VehiclePort>,
     /// Zeroes both links from outside the loop.
     pub stopper: Stopper,
     /// The car's lidar, when its link has one (the ROS 2 link).
