@@ -162,7 +162,7 @@ fn start(
 ) -> Result<(Running, Arc<SimRig>)> {
     let config = config(video);
     let (devices, rig) = server::devices::sim::start_via(&config, human, None, via)?;
-    let g = rt.block_on(server::devices::sim::serve_loopback(
+    let g = rt.block_on(server::gateway::serve_loopback(
         devices,
         rig.clone(),
         config,

@@ -57,7 +57,7 @@ fn run(rt: &tokio::runtime::Runtime, secs: u64, record: bool, sweep: bool) -> Re
         config.record.dir = Some(dir.clone());
     }
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Script, None)?;
-    let g = rt.block_on(server::devices::sim::serve_loopback(devices, rig, config))?;
+    let g = rt.block_on(server::gateway::serve_loopback(devices, rig, config))?;
     let addr = g.addr;
     std::thread::sleep(Duration::from_secs(1));
     g.shared
@@ -143,7 +143,7 @@ fn main() -> Result<()> {
     server::devices::sim::align_sensors(&mut config);
     config.control.realtime = false;
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Script, None)?;
-    let g = rt.block_on(server::devices::sim::serve_loopback(devices, rig, config))?;
+    let g = rt.block_on(server::gateway::serve_loopback(devices, rig, config))?;
     std::thread::sleep(Duration::from_secs(2));
     let mut one = Histogram::<u64>::new(3)?;
     for i in 0..20 {

@@ -11,7 +11,7 @@ use control_core::params::{ArmGeometry, MAX_SENSORS};
 use control_core::{GainError, Gains, Mode};
 use serde::{Deserialize, Serialize};
 
-use crate::patch;
+use crate::core::patch;
 
 /// The whole file.
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -930,12 +930,12 @@ impl Config {
             return Err(bad("control.realtime_priority", "must be within [1, 99]"));
         }
         // Below the threads that carry a stop, so HTTP work never delays one.
-        if !(0..crate::control::ESTOP_PRIORITY).contains(&c.io_priority) {
+        if !(0..crate::core::control::ESTOP_PRIORITY).contains(&c.io_priority) {
             return Err(bad(
                 "control.io_priority",
                 format!(
                     "must be within [0, {}] (below the e-stop threads)",
-                    crate::control::ESTOP_PRIORITY - 1
+                    crate::core::control::ESTOP_PRIORITY - 1
                 ),
             ));
         }
@@ -1537,7 +1537,7 @@ mod tests {
 
     #[test]
     fn the_runtimes_priority_stays_below_the_estop_threads_and_only_with_realtime() {
-        let io = |text: &str| crate::control::io_priority(&Config::parse(text).unwrap());
+        let io = |text: &str| crate::core::control::io_priority(&Config::parse(text).unwrap());
         assert_eq!(io(""), Some(10));
         assert_eq!(io("[control]\nio_priority = 0\n"), None);
         assert_eq!(io("[control]\nrealtime = false\n"), None);

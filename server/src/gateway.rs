@@ -1,9 +1,11 @@
 //! Putting it together: the loop thread, the shared state, the telemetry
-//! task and the HTTP server, started and stopped as one.
+//! task and the HTTP server, started and stopped as one. The one module
+//! that names both layers: `crate::core` (the loop, the devices, the
+//! recorder) and `crate::http` (the routes and the accept loop).
 
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::mpsc::sync_channel;
+use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -13,12 +15,16 @@ use control_core::{Controller, Mode};
 use tokio::net::TcpListener;
 
 use crate::config::Config;
-use crate::control::{
+use crate::core::control::{
     COMMAND_QUEUE, ControlLoop, EVENT_QUEUE, LoopFlags, LoopParams, LoopReport, Snapshot,
 };
-use crate::devices::{Devices, SimControl};
-use crate::metrics::Metrics;
-use crate::state::{AppState, Settings, Shared, SharedParts};
+use crate::core::devices::{Devices, SimControl};
+use crate::core::lease::Lease;
+use crate::core::metrics::Metrics;
+use crate::core::ops::{Operations, Settings};
+use crate::http::auth::{Access, HostAllowList};
+use crate::http::state::{AppState, Clients, Shared, event_sink};
+use crate::http::telemetry::TelemetrySource;
 
 /// What to start.
 pub struct Options {
@@ -102,14 +108,14 @@ pub async fn start(
     let metrics = Arc::new(Metrics::default());
     let (cmd_tx, cmd_rx) = sync_channel(COMMAND_QUEUE);
     let (event_tx, event_rx) = sync_channel(EVENT_QUEUE);
-    crate::safety::register_stopper(devices.stopper.clone());
-    let recorder = crate::record::spawn(crate::record::Context {
+    crate::core::safety::register_stopper(devices.stopper.clone());
+    let recorder = crate::core::record::spawn(crate::core::record::Context {
         config: config.record.clone(),
         sensors: config.vehicle.sensors.clone(),
         config_toml: config.to_toml_redacted(),
         gains,
         mode,
-        epoch_unix_ns: crate::record::epoch_unix_ns(epoch),
+        epoch_unix_ns: crate::core::record::epoch_unix_ns(epoch),
     })
     .context("starting the recorder thread")?;
     devices.video.set_record(recorder.video);
@@ -141,42 +147,71 @@ pub async fn start(
     .context("starting the control loop thread")?;
 
     let limits = crate::http::Limits::default().fit(crate::http::raise_nofile_limit());
-    let shared = Arc::new(Shared::new(
-        SharedParts {
-            snapshot,
-            commands: cmd_tx,
-            flags,
+    // The shared ring only has to cover scheduling hiccups of the
+    // forwarders; each client's own bound is `ws_buffer_frames`.
+    let (outgoing, _) = tokio::sync::broadcast::channel(64);
+    let ops = Arc::new(Operations {
+        snapshot,
+        commands: cmd_tx,
+        flags,
+        metrics: metrics.clone(),
+        lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
+        settings: tokio::sync::Mutex::new(Settings { gains, mode }),
+        stopper: devices.stopper,
+        sensors: config.vehicle.sensors.clone(),
+        rate_hz: config.control.rate_hz,
+        q_home: config.arm.q_home,
+        signs: config.arm.signs(),
+        sim,
+        epoch,
+        record: recorder.status,
+        whatif: crate::core::whatif::WhatIf::new(
+            config.arm.force_limit,
+            usize::try_from(config.control.cpu).ok(),
+        ),
+        events: event_sink(outgoing.clone()),
+        hand_watch: Mutex::default(),
+    });
+    let shared = Arc::new(Shared {
+        ops: ops.clone(),
+        access: Access::new(
+            token,
+            config.server.allowed_origins.clone(),
+            HostAllowList::new(addr, &config.server.allowed_hosts),
             metrics,
-            stopper: devices.stopper,
+        ),
+        clients: Arc::new(Clients::new(
+            limits.max_ws_clients as u64,
+            config.server.ws_buffer_frames,
+            config.video.max_viewers,
+        )),
+        outgoing,
+        telemetry: TelemetrySource {
+            hz: config.server.telemetry_hz,
+            geometry: config.core_config().geometry,
+            rates: Mutex::default(),
             scan: devices.scan,
-            settings: Settings { gains, mode },
-            epoch,
-            sim,
-            listen: addr,
-            limits,
-            record: recorder.status,
-            video: devices.video,
         },
-        config,
-        token,
-    ));
+        video: devices.video,
+        estop_udp: OnceLock::new(),
+    });
     // The signal thread's e-stop (weak: it must not keep a stopped gateway alive).
-    let weak = Arc::downgrade(&shared);
-    crate::safety::register_estop(Arc::new(move || {
+    let weak = Arc::downgrade(&ops);
+    crate::core::safety::register_estop(Arc::new(move || {
         if let Some(s) = weak.upgrade() {
             s.estop();
         }
     }));
     if let Some(at) = config.server.estop_udp {
-        let bound = crate::estop::spawn(at, Arc::downgrade(&shared))
+        let bound = crate::core::estop::spawn(at, Arc::downgrade(&ops))
             .with_context(|| format!("cannot listen for e-stop datagrams on {at}"))?;
         let _ = shared.estop_udp.set(bound);
         tracing::info!(addr = %bound, "e-stop datagrams (ESTOP) latch the e-stop");
     }
-    let telemetry = tokio::spawn(crate::telemetry::run(shared.clone(), event_rx));
+    let telemetry = tokio::spawn(crate::http::telemetry::run(shared.clone(), event_rx));
     let dead_man = tokio::spawn(hand_dead_man(shared.clone()));
     let (shutdown, shutdown_rx) = tokio::sync::watch::channel(false);
-    let app = crate::api::app(shared.clone());
+    let app = crate::http::api::app(shared.clone());
     let server = tokio::spawn(crate::http::serve(
         listener,
         app,
@@ -198,7 +233,7 @@ pub async fn start(
 }
 
 /// Let go of the simulated hand when its client falls silent
-/// ([`crate::state::HAND_TIMEOUT`]); checked every 50 ms.
+/// ([`crate::core::ops::HAND_TIMEOUT`]); checked every 50 ms.
 async fn hand_dead_man(shared: AppState) {
     if shared.sim.as_ref().is_none_or(|s| !s.drives_hand()) {
         return;
@@ -248,4 +283,26 @@ impl Running {
     pub fn loop_alive(&self) -> bool {
         self.control.as_ref().is_some_and(|h| !h.is_finished())
     }
+}
+
+/// Serve `devices` and `rig` on a free loopback port with drive `full` and
+/// no token, as `--sim` does: the in-process gateway of tests and benchmarks.
+#[cfg(feature = "sim")]
+pub async fn serve_loopback(
+    devices: Devices,
+    rig: Arc<crate::core::devices::sim::SimRig>,
+    config: Config,
+) -> anyhow::Result<Running> {
+    let listener = TcpListener::bind("127.0.0.1:0").await?;
+    start(
+        Options {
+            config,
+            token: None,
+            base_mode: crate::core::devices::sim::mode(),
+        },
+        devices,
+        Some(rig),
+        listener,
+    )
+    .await
 }

@@ -47,7 +47,7 @@ async fn the_loop_does_not_allocate_per_tick() {
     config.record.dir = Some(dir.clone());
     // The scripted hand drives and releases: states change, forces act, events fire.
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Script, None).unwrap();
-    let g = server::devices::sim::serve_loopback(devices, rig, config)
+    let g = server::gateway::serve_loopback(devices, rig, config)
         .await
         .unwrap();
     let shared = g.shared.clone();

@@ -51,7 +51,7 @@ async fn full_throttle_at_the_wall(vehicle: SimVehicle) {
         0.0,
     )
     .unwrap();
-    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+    let g = server::gateway::serve_loopback(devices, rig.clone(), config)
         .await
         .unwrap();
     let shared = g.shared.clone();

@@ -18,7 +18,7 @@ async fn sim_gateway() -> (Running, Arc<SimRig>) {
     let mut config = Config::default();
     server::devices::sim::align_sensors(&mut config);
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Browser, None).unwrap();
-    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+    let g = server::gateway::serve_loopback(devices, rig.clone(), config)
         .await
         .unwrap();
     (g, rig)
@@ -159,7 +159,7 @@ async fn roboclaws_drive_the_arm_and_their_faults_are_named() {
     server::devices::sim::align_sensors(&mut config);
     config.arm.motors = server::config::Motors::Roboclaw;
     let (devices, rig) = server::devices::sim::start(&config, SimHuman::Browser, None).unwrap();
-    let g = server::devices::sim::serve_loopback(devices, rig.clone(), config)
+    let g = server::gateway::serve_loopback(devices, rig.clone(), config)
         .await
         .unwrap();
     let shared = g.shared.clone();

@@ -399,7 +399,7 @@ async fn a_forged_reset_cannot_release_a_latched_estop_that_a_real_one_can() {
     server::devices::sim::align_sensors(&mut config);
     let (devices, rig) =
         server::devices::sim::start(&config, server::cli::SimHuman::Idle, None).unwrap();
-    let g = server::devices::sim::serve_loopback(devices, rig, config)
+    let g = server::gateway::serve_loopback(devices, rig, config)
         .await
         .unwrap();
     let addr = g.addr;

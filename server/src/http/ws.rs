@@ -11,17 +11,17 @@ use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::http::HeaderMap;
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
 
-use crate::auth::{Peer, TokenRefusal, origin_allowed, verify_token};
-use crate::error::{ApiError, OpError};
-use crate::lease::Holder;
-use crate::state::{AppState, HandTarget, Outgoing};
+use crate::core::lease::Holder;
+use crate::http::admission::{Admission, Credential, Room};
+use crate::http::auth::TokenRefusal;
+use crate::http::error::{ApiError, OpError};
+use crate::http::state::{AppState, HandTarget, Outgoing};
 
 /// Largest message accepted from a client, bytes.
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
@@ -45,40 +45,38 @@ fn close_code(e: &axum::Error) -> (u16, &'static str) {
     }
 }
 
-/// `?token=` on the upgrade.
+/// `?token=` on the upgrade (read by [`Admission`]; parsed here first so
+/// that a malformed query is refused as before the admission).
 #[derive(Deserialize)]
 pub struct WsQuery {
+    #[allow(dead_code)]
     token: Option<String>,
 }
 
-/// The upgrade: Origin checked, optional `?token=`.
+/// `/ws`'s own cap: upgraded sockets have left the HTTP connection cap.
+pub struct WsRoom;
+
+impl Room<AppState> for WsRoom {
+    fn check(state: &AppState) -> Result<(), ApiError> {
+        if state.metrics.ws_clients.load(Ordering::Relaxed) >= state.clients.max_ws {
+            return Err(ApiError::Op(OpError::Unavailable(
+                "too many WebSocket clients; try again later",
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The upgrade: admitted by Origin, the cap and the optional `?token=`.
 pub async fn upgrade(
     State(state): State<AppState>,
-    peer: Option<axum::Extension<Peer>>,
-    headers: HeaderMap,
-    Query(q): Query<WsQuery>,
+    Query(_): Query<WsQuery>,
     ws: WebSocketUpgrade,
+    admitted: Admission<WsRoom>,
 ) -> Response {
-    let peer = peer.map(|p| p.0.0);
-    if let Err(why) = origin_allowed(&state, &headers) {
-        return ApiError::Forbidden(why).into_response();
-    }
-    // Upgraded sockets have left the HTTP connection cap: they have their own.
-    if state.metrics.ws_clients.load(Ordering::Relaxed) >= state.max_ws_clients {
-        return ApiError::Op(OpError::Unavailable(
-            "too many WebSocket clients; try again later",
-        ))
-        .into_response();
-    }
-    // No token: read-only until an `auth` message; a wrong one is refused.
-    let authed = match (&state.token, &q.token) {
-        (None, _) => true,
-        (Some(_), None) => false,
-        (Some(_), Some(given)) => match verify_token(&state, peer, Some(given)) {
-            Ok(()) => true,
-            Err(refused) => return ApiError::from(refused).into_response(),
-        },
-    };
+    // No token: read-only until an `auth` message; a wrong one was refused.
+    let authed = admitted.credential != Credential::Absent;
+    let peer = admitted.peer;
     ws.max_message_size(MESSAGE_LIMIT)
         .max_frame_size(MESSAGE_LIMIT)
         .on_upgrade(move |socket| client(socket, state, authed, peer))
@@ -111,7 +109,7 @@ pub(crate) fn text(v: Value) -> Message {
 
 /// A refused operation as `{"type":"error","of":...}`: the REST body, tagged.
 fn op_error(of: &str, e: &OpError) -> Value {
-    let (_, mut body) = crate::error::op_error(e);
+    let (_, mut body) = crate::http::error::op_error(e);
     if let Some(obj) = body.as_object_mut() {
         obj.insert("type".into(), json!("error"));
         obj.insert("of".into(), json!(of));
@@ -142,7 +140,7 @@ impl Session {
             }
         };
         if let ClientMsg::Auth { token } = &msg {
-            return match verify_token(&self.state, self.peer, Some(token)) {
+            return match self.state.access.verify_token(self.peer, Some(token)) {
                 Err(TokenRefusal::Wrong) => (
                     Some(json!({"type": "error", "of": "auth", "error": "wrong operator token"})),
                     true,
@@ -150,7 +148,7 @@ impl Session {
                 Err(TokenRefusal::Throttled(wait)) => (
                     Some(json!({"type": "error", "of": "auth",
                         "error": "too many wrong operator tokens from this address",
-                        "retry_after_s": crate::error::retry_after_s(wait)})),
+                        "retry_after_s": crate::http::error::retry_after_s(wait)})),
                     true,
                 ),
                 Ok(()) => {
@@ -227,7 +225,7 @@ impl Session {
 }
 
 async fn client(socket: WebSocket, state: AppState, authed: bool, peer: Option<std::net::IpAddr>) {
-    let id = state.next_client_id();
+    let id = state.clients.next_id();
     let me = Holder::Ws(id);
     let metrics = state.metrics.clone();
     metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
@@ -237,7 +235,7 @@ async fn client(socket: WebSocket, state: AppState, authed: bool, peer: Option<s
     let mut frames = state.outgoing.subscribe();
     // This client's own bounded queue: when its socket does not drain, new
     // frames are dropped here (and counted) instead of piling up anywhere.
-    let (out_tx, mut out_rx) = mpsc::channel::<Message>(state.ws_buffer_frames);
+    let (out_tx, mut out_rx) = mpsc::channel::<Message>(state.clients.ws_buffer_frames);
 
     let forwarding = async {
         loop {

@@ -40,7 +40,7 @@ use super::hardware;
 use super::{Devices, SimControl};
 use crate::cli::{SimHuman, SimVehicle};
 use crate::config::{Config, Motors, SensorConfig};
-use crate::state::HandTarget;
+use crate::core::ops::HandTarget;
 
 /// The simulated arm and car: owns the emulators the drivers talk to, and
 /// answers the API's [`SimControl`]. Dropping it stops them.
@@ -113,7 +113,7 @@ fn direct_camera(
     config: &Config,
     scene: &Scene,
     probe: &CarProbe,
-    hub: &Arc<crate::video::VideoHub>,
+    hub: &Arc<crate::core::video::VideoHub>,
 ) -> anyhow::Result<Option<CameraFeed>> {
     let Some((params, fps)) = camera_params(config) else {
         return Ok(None);
@@ -213,27 +213,6 @@ pub fn mode() -> Mode {
         drive: Drive::Full,
         ..Mode::default()
     }
-}
-
-/// Serve `devices` and `rig` on a free loopback port with drive `full` and
-/// no token, as `--sim` does: the in-process gateway of tests and benchmarks.
-pub async fn serve_loopback(
-    devices: Devices,
-    rig: Arc<SimRig>,
-    config: Config,
-) -> anyhow::Result<crate::gateway::Running> {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-    crate::gateway::start(
-        crate::gateway::Options {
-            config,
-            token: None,
-            base_mode: mode(),
-        },
-        devices,
-        Some(rig),
-        listener,
-    )
-    .await
 }
 
 /// Make the configured sensors those of the simulated car.

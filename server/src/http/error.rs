@@ -1,42 +1,17 @@
-//! Refusals: [`OpError`] (an operation the REST and WebSocket sides share
-//! was refused) and [`ApiError`] (an HTTP request was refused), with the one
-//! mapping of an operation's refusal to a status and a JSON body, used by
-//! both sides.
+//! Refusals: [`ApiError`] (an HTTP request was refused), with the one
+//! mapping of the core's [`OpError`] (an operation the REST and WebSocket
+//! sides share was refused) to a status and a JSON body, used by both sides.
 
 use axum::Json;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use control_core::{GainError, ResetRefusal};
+use control_core::GainError;
 use serde_json::{Value, json};
 
-use crate::lease::Busy;
+pub use crate::core::ops::OpError;
 
 /// Largest request body accepted, bytes.
 pub const BODY_LIMIT: usize = 16 * 1024;
-
-/// Why an operation was refused.
-#[derive(Debug)]
-pub enum OpError {
-    /// Someone else holds the lease.
-    Lease(Busy),
-    /// A field is bad; nothing changed.
-    Fields(Vec<GainError>),
-    /// The supervisor refused the reset.
-    Refused(ResetRefusal),
-    /// The loop did not answer (busy queue or stopped).
-    Unavailable(&'static str),
-    /// A shared worker is busy: 503 with `Retry-After`.
-    Busy {
-        /// What is busy.
-        why: &'static str,
-        /// When to try again, s.
-        retry_after_s: u64,
-    },
-    /// Not offered in this run mode.
-    NotHere(&'static str),
-    /// Not offered by this build (a feature left out).
-    NotImplemented(&'static str),
-}
 
 /// The status and `{"error": ...}` body of a refused operation: REST sends
 /// both, the WebSocket sends the body tagged `{"type":"error","of":...}`.
@@ -82,6 +57,8 @@ fn fields_body(errors: &[GainError]) -> (StatusCode, Value) {
 pub enum ApiError {
     /// 400: the body is not JSON.
     BadJson(String),
+    /// 400: a query parameter out of range, explained.
+    BadRequest(String),
     /// 413: the body is over [`BODY_LIMIT`].
     TooLarge,
     /// 408: the body did not arrive in time.
@@ -118,6 +95,7 @@ impl ApiError {
                 StatusCode::BAD_REQUEST,
                 json!({"error": format!("malformed JSON: {why}")}),
             ),
+            ApiError::BadRequest(why) => (StatusCode::BAD_REQUEST, json!({"error": why})),
             ApiError::TooLarge => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 json!({"error": format!("request body over the {BODY_LIMIT}-byte limit")}),

@@ -29,7 +29,7 @@ use control_core::{Gains, Mode};
 use serde::Serialize;
 use tokio::sync::oneshot;
 
-use crate::control::Snapshot;
+use crate::core::control::Snapshot;
 
 /// Predictions that may wait beside the one running; one more is refused.
 pub const QUEUE: usize = 2;
@@ -449,7 +449,7 @@ pub enum Refusal {
 /// wants the CPU (nice 19 where `SCHED_IDLE` is refused). A prediction then
 /// never delays the loop, the drivers, or the HTTP side serving an e-stop.
 fn lowest_priority(loop_cpu: Option<usize>) {
-    crate::control::avoid_loop_cpu(loop_cpu);
+    crate::core::control::avoid_loop_cpu(loop_cpu);
     #[cfg(target_os = "linux")]
     {
         let param = libc::sched_param { sched_priority: 0 };

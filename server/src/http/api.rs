@@ -4,7 +4,7 @@
 //! Every refusal is `{"error": ...}` with a 4xx code: malformed JSON 400,
 //! unknown field or bad value 422 (naming the field, nothing changed), body
 //! over 16 KiB 413, body too slow 408, missing or wrong token 401, lease held
-//! by another 409; and from [`crate::auth::guard`] in front of every route:
+//! by another 409; and from [`crate::http::auth::guard`] in front of every route:
 //! foreign `Host` 421, foreign `Origin` 403, state change not declared JSON
 //! 415, a method other than GET/HEAD on a static path 405.
 
@@ -19,10 +19,10 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde_json::{Value, json};
 
-use crate::auth::{Operator, rest_holder};
-pub use crate::error::{ApiError, BODY_LIMIT};
-use crate::state::AppState;
-use crate::telemetry::frame_value;
+use crate::http::auth::{Operator, rest_holder};
+pub use crate::http::error::{ApiError, BODY_LIMIT};
+use crate::http::state::AppState;
+use crate::http::telemetry::frame_value;
 
 /// A JSON body, with axum's rejections mapped to our codes (400, 413).
 pub struct JsonBody(pub Value);
@@ -71,20 +71,20 @@ pub fn app(state: AppState) -> Router {
         .route("/api/whatif", post(post_whatif))
         .route("/api/{*rest}", axum::routing::any(api_not_found))
         .route("/metrics", get(metrics))
-        .route("/api/video", get(crate::video::get_status))
-        .route("/ws", get(crate::ws::upgrade))
-        .route("/ws/video", get(crate::video::upgrade));
+        .route("/api/video", get(crate::http::video::get_status))
+        .route("/ws", get(crate::http::ws::upgrade))
+        .route("/ws/video", get(crate::http::video::upgrade));
     // The simulator's test hooks exist only in a build with it.
     #[cfg(feature = "sim")]
     let api = api
         .route("/api/sim/vehicle/kill", post(kill_vehicle))
         .route("/api/sim/panic", post(sim_panic));
     let api = api.method_not_allowed_fallback(|| async { ApiError::MethodNotAllowed });
-    api.fallback(crate::web::serve)
+    api.fallback(crate::http::web::serve)
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
         .layer(axum::middleware::from_fn_with_state(
-            state.clone(),
-            crate::auth::guard,
+            state.access.clone(),
+            crate::http::auth::guard,
         ))
         .with_state(state)
 }
@@ -108,7 +108,7 @@ async fn health(State(s): State<AppState>) -> Json<Value> {
         "vehicle_link": up(snap.vehicle.up),
         "loop_hz": hz,
         "state": snap.out.state,
-        "estop": crate::control::estop_latched(&snap, &s.flags),
+        "estop": crate::core::control::estop_latched(&snap, &s.flags),
         "estop_udp": s.estop_udp.get().map(|a| a.to_string()),
     }))
 }
@@ -118,7 +118,7 @@ async fn get_state(State(s): State<AppState>, headers: HeaderMap) -> Json<Value>
     let settings = *s.settings.lock().await;
     let snap = s.snapshot.load_full();
     Json(json!({
-        "estop": crate::control::estop_latched(&snap, &s.flags),
+        "estop": crate::core::control::estop_latched(&snap, &s.flags),
         "state": snap.out.state,
         "reason": snap.out.reason.to_string(),
         "mode": settings.mode,
@@ -198,7 +198,7 @@ async fn post_whatif(
     JsonBody(body): JsonBody,
 ) -> Result<Json<Value>, ApiError> {
     let field = |name: &str, reason: &str| {
-        ApiError::Op(crate::error::OpError::Fields(vec![
+        ApiError::Op(crate::http::error::OpError::Fields(vec![
             control_core::GainError {
                 field: name.into(),
                 reason: reason.into(),
@@ -229,7 +229,7 @@ async fn post_record(
     JsonBody(body): JsonBody,
 ) -> Result<Json<Value>, ApiError> {
     let field = |reason: &str| {
-        ApiError::Op(crate::error::OpError::Fields(vec![
+        ApiError::Op(crate::http::error::OpError::Fields(vec![
             control_core::GainError {
                 field: "on".into(),
                 reason: reason.into(),
@@ -240,7 +240,7 @@ async fn post_record(
         .as_object()
         .ok_or_else(|| field("the body must be {\"on\": true|false}"))?;
     if let Some(k) = obj.keys().find(|k| *k != "on") {
-        return Err(ApiError::Op(crate::error::OpError::Fields(vec![
+        return Err(ApiError::Op(crate::http::error::OpError::Fields(vec![
             control_core::GainError {
                 field: k.clone(),
                 reason: "unknown field".into(),
@@ -305,10 +305,10 @@ async fn sim_panic(
 
 async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     let snap = s.snapshot.load_full();
-    let figures = crate::metrics::LinkFigures {
+    let figures = crate::core::metrics::LinkFigures {
         arm: snap.arm,
         vehicle: snap.vehicle,
-        estop: crate::control::estop_latched(&snap, &s.flags),
+        estop: crate::core::control::estop_latched(&snap, &s.flags),
         state: snap.out.state as u8,
     };
     drop(snap);

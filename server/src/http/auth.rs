@@ -2,20 +2,21 @@
 //! `Host` allow-list, and [`guard`], the gate in front of every route.
 
 use std::net::{IpAddr, SocketAddr};
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use axum::extract::{FromRequestParts, Request, State};
+use axum::extract::{FromRef, FromRequestParts, Request, State};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, Method, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
-use crate::error::{ApiError, BODY_LIMIT};
-use crate::lease::Holder;
-use crate::state::AppState;
+use crate::core::lease::Holder;
+use crate::core::metrics::Metrics;
+use crate::http::error::{ApiError, BODY_LIMIT};
 
-/// The client's address, put on every request by [`crate::http::serve`]
+/// The client's address, put on every request by [`crate::http::accept::serve`]
 /// (absent in `oneshot` tests: those share one bucket of the throttle).
 #[derive(Clone, Copy, Debug)]
 pub struct Peer(pub IpAddr);
@@ -43,32 +44,93 @@ impl From<TokenRefusal> for ApiError {
     }
 }
 
-/// Check `given` against the operator token for a client at `peer`, under
-/// the per-address throttle (always fine without a token). A missing token
-/// is refused but is not a guess; a wrong one is counted.
-pub fn verify_token(
-    state: &AppState,
-    peer: Option<IpAddr>,
-    given: Option<&str>,
-) -> Result<(), TokenRefusal> {
-    let Some(token) = &state.token else {
-        return Ok(());
-    };
-    let Some(given) = given else {
-        return Err(TokenRefusal::Wrong);
-    };
-    let now = Instant::now();
-    if let Some(wait) = state.auth_throttle.blocked(peer, now) {
-        state.metrics.auth_throttled.fetch_add(1, Ordering::Relaxed);
-        return Err(TokenRefusal::Throttled(wait));
+/// Who may do what: the operator token with its per-address throttle, the
+/// origins allowed to command, and the `Host` names answered. A cheap
+/// handle (every part is shared), taken by [`guard`], [`Operator`] and the
+/// WebSocket admission through `FromRef`.
+#[derive(Clone)]
+pub struct Access {
+    token: Option<Arc<str>>,
+    throttle: Arc<AuthThrottle>,
+    allowed_origins: Arc<[String]>,
+    hosts: Arc<HostAllowList>,
+    /// Where refusals are counted.
+    pub metrics: Arc<Metrics>,
+}
+
+impl Access {
+    /// The rules: `token` (none: anyone may command), extra origins, the `Host` list.
+    pub fn new(
+        token: Option<String>,
+        allowed_origins: Vec<String>,
+        hosts: HostAllowList,
+        metrics: Arc<Metrics>,
+    ) -> Self {
+        Self {
+            token: token.map(Arc::from),
+            throttle: Arc::new(AuthThrottle::default()),
+            allowed_origins: allowed_origins.into(),
+            hosts: Arc::new(hosts),
+            metrics,
+        }
     }
-    if constant_time_eq(given.as_bytes(), token.as_bytes()) {
-        state.auth_throttle.succeeded(peer);
-        Ok(())
-    } else {
-        state.metrics.auth_failures.fetch_add(1, Ordering::Relaxed);
-        state.auth_throttle.failed(peer, now);
-        Err(TokenRefusal::Wrong)
+
+    /// Whether an operator token is set.
+    pub fn token_required(&self) -> bool {
+        self.token.is_some()
+    }
+
+    /// Check `given` against the operator token for a client at `peer`, under
+    /// the per-address throttle (always fine without a token). A missing token
+    /// is refused but is not a guess; a wrong one is counted.
+    pub fn verify_token(
+        &self,
+        peer: Option<IpAddr>,
+        given: Option<&str>,
+    ) -> Result<(), TokenRefusal> {
+        let Some(token) = &self.token else {
+            return Ok(());
+        };
+        let Some(given) = given else {
+            return Err(TokenRefusal::Wrong);
+        };
+        let now = Instant::now();
+        if let Some(wait) = self.throttle.blocked(peer, now) {
+            self.metrics.auth_throttled.fetch_add(1, Ordering::Relaxed);
+            return Err(TokenRefusal::Throttled(wait));
+        }
+        if constant_time_eq(given.as_bytes(), token.as_bytes()) {
+            self.throttle.succeeded(peer);
+            Ok(())
+        } else {
+            self.metrics.auth_failures.fetch_add(1, Ordering::Relaxed);
+            self.throttle.failed(peer, now);
+            Err(TokenRefusal::Wrong)
+        }
+    }
+
+    /// Refuse a browser request from another web page: an `Origin` that is
+    /// neither `http(s)://<Host>` nor listed in `server.allowed_origins`. No
+    /// `Origin` at all is not a browser (curl, scripts): nothing to forge.
+    pub fn origin_allowed(&self, headers: &HeaderMap) -> Result<(), String> {
+        let Some(origin) = headers.get(header::ORIGIN) else {
+            return Ok(());
+        };
+        let origin = origin
+            .to_str()
+            .map_err(|_| "unreadable Origin header".to_string())?;
+        let host = headers
+            .get(header::HOST)
+            .and_then(|h| h.to_str().ok())
+            .unwrap_or("");
+        let own = [format!("http://{host}"), format!("https://{host}")];
+        if own.iter().any(|o| o == origin) || self.allowed_origins.iter().any(|o| o == origin) {
+            Ok(())
+        } else {
+            Err(format!(
+                "origin {origin} may not command this gateway (allowed: its own origin and server.allowed_origins)"
+            ))
+        }
     }
 }
 
@@ -179,44 +241,22 @@ pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Refuse a browser request from another web page: an `Origin` that is
-/// neither `http(s)://<Host>` nor listed in `server.allowed_origins`. No
-/// `Origin` at all is not a browser (curl, scripts): nothing to forge.
-pub fn origin_allowed(state: &AppState, headers: &HeaderMap) -> Result<(), String> {
-    let Some(origin) = headers.get(header::ORIGIN) else {
-        return Ok(());
-    };
-    let origin = origin
-        .to_str()
-        .map_err(|_| "unreadable Origin header".to_string())?;
-    let host = headers
-        .get(header::HOST)
-        .and_then(|h| h.to_str().ok())
-        .unwrap_or("");
-    let own = [format!("http://{host}"), format!("https://{host}")];
-    if own.iter().any(|o| o == origin) || state.allowed_origins.iter().any(|o| o == origin) {
-        Ok(())
-    } else {
-        Err(format!(
-            "origin {origin} may not command this gateway (allowed: its own origin and server.allowed_origins)"
-        ))
-    }
-}
-
 /// An authorised REST operator (token checked), named by `X-Operator`.
 pub struct Operator(pub Holder);
 
-impl FromRequestParts<AppState> for Operator {
+impl<S> FromRequestParts<S> for Operator
+where
+    Access: FromRef<S>,
+    S: Send + Sync,
+{
     type Rejection = ApiError;
 
-    async fn from_request_parts(
-        parts: &mut Parts,
-        state: &AppState,
-    ) -> Result<Self, Self::Rejection> {
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        let access = Access::from_ref(state);
         if let Err(refused) =
-            verify_token(state, peer_of(&parts.extensions), bearer(&parts.headers))
+            access.verify_token(peer_of(&parts.extensions), bearer(&parts.headers))
         {
-            state
+            access
                 .metrics
                 .http_client_errors
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -323,7 +363,7 @@ fn is_api(path: &str) -> bool {
 /// 5. a state-changing request from a foreign `Origin` → 403, and one whose
 ///    `Content-Type` is not `application/json` → 415 (an HTML form can send
 ///    neither a JSON content type nor, cross-origin, an allowed `Origin`).
-pub async fn guard(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn guard(State(state): State<Access>, req: Request, next: Next) -> Response {
     let csp = content_security_policy(&state, req.headers());
     let mut response = match check(&state, &req) {
         Ok(()) => next.run(req).await,
@@ -355,7 +395,7 @@ pub async fn guard(State(state): State<AppState>, req: Request, next: Next) -> R
 /// WebSockets; nothing may frame it. The WebSocket source is the request's
 /// `Host` when the allow-list admits it (any other request is refused
 /// anyway), else only `'self'`.
-fn content_security_policy(state: &AppState, headers: &HeaderMap) -> HeaderValue {
+fn content_security_policy(state: &Access, headers: &HeaderMap) -> HeaderValue {
     const BASE: &str = "default-src 'self'; frame-ancestors 'none'; base-uri 'none'; \
                         form-action 'self'; object-src 'none'; connect-src 'self'";
     let host = headers
@@ -369,7 +409,7 @@ fn content_security_policy(state: &AppState, headers: &HeaderMap) -> HeaderValue
     HeaderValue::from_str(&text).unwrap_or_else(|_| HeaderValue::from_static(BASE))
 }
 
-fn check(state: &AppState, req: &Request) -> Result<(), ApiError> {
+fn check(state: &Access, req: &Request) -> Result<(), ApiError> {
     let (method, path, headers) = (req.method(), req.uri().path(), req.headers());
     if method == Method::POST && path == "/api/estop" {
         return Ok(());
@@ -396,7 +436,7 @@ fn check(state: &AppState, req: &Request) -> Result<(), ApiError> {
         return Err(ApiError::TooLarge);
     }
     if changes_state(method) {
-        origin_allowed(state, headers).map_err(ApiError::Forbidden)?;
+        state.origin_allowed(headers).map_err(ApiError::Forbidden)?;
         if !is_json(headers) {
             return Err(ApiError::NotJson);
         }

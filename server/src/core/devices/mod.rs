@@ -22,7 +22,7 @@ use serde_json::Value;
 
 use crate::cli::{Cli, SimHuman};
 use crate::config::Config;
-use crate::state::HandTarget;
+use crate::core::ops::HandTarget;
 
 /// The newest reading of the arm.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -79,7 +79,7 @@ pub struct PortStatus {
     /// Valid frames per second lately.
     pub frames_per_s: f64,
     /// Received frames dropped so far, per reason (their sum is the dashboard's figure).
-    pub rx_dropped: crate::metrics::RxDropped,
+    pub rx_dropped: crate::core::metrics::RxDropped,
     /// Outgoing frames the driver failed to send so far.
     pub send_errors: u64,
     /// Time since the last valid frame, s (`f64::INFINITY` before the first);
@@ -175,11 +175,11 @@ pub struct Devices {
     /// The car's lidar, when its link has one (the ROS 2 link).
     pub scan: Option<ScanSource>,
     /// The camera's frames (empty, "no camera", until a source is attached).
-    pub video: Arc<crate::video::VideoHub>,
+    pub video: Arc<crate::core::video::VideoHub>,
     /// What keeps the camera's source running (its thread stops when this is dropped).
     pub camera: Option<Box<dyn Send>>,
     /// Where the car's lidar scans go to be recorded, once the recorder runs (the ROS 2 link).
-    pub scan_record: Option<Arc<std::sync::OnceLock<crate::record::ScanTap>>>,
+    pub scan_record: Option<Arc<std::sync::OnceLock<crate::core::record::ScanTap>>>,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground

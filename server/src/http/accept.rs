@@ -10,7 +10,7 @@
 //! - **Body timeout** ([`BODY_TIMEOUT`]): the API's JSON extractor reads
 //!   the body within it or answers 408. Bodies declared over the limit, or of
 //!   unknown length, are refused with 413 before a byte is read
-//!   ([`crate::auth::guard`]).
+//!   ([`crate::http::auth::guard`]).
 //! - **Connection caps** ([`Limits::max_connections`] in all,
 //!   [`Limits::max_per_source`] from one address): at either cap the
 //!   newcomer is served and the connection that has gone longest without
@@ -36,8 +36,8 @@ use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
 use tokio::sync::{Notify, watch};
 
-use crate::auth::Peer;
-use crate::metrics::Metrics;
+use crate::core::metrics::Metrics;
+use crate::http::auth::Peer;
 
 /// How long a request body may take to arrive.
 pub const BODY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -249,7 +249,7 @@ pub async fn serve(
                 continue;
             }
         };
-        let source = crate::auth::source_key(Some(peer.ip()));
+        let source = crate::http::auth::source_key(Some(peer.ip()));
         let (id, progress, evict, evicted) = lock(&registry).admit(source, &limits);
         if evicted > 0 {
             metrics

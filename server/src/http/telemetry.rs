@@ -1,9 +1,9 @@
 //! The telemetry frame (`docs/telemetry.md`) built from a loop snapshot, and
 //! the task that broadcasts it and the loop's events.
 
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::Receiver;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::Utf8Bytes;
@@ -12,9 +12,31 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use serde_json::{Value, json};
 
-use crate::control::{Link, LoopEvent, Snapshot};
-use crate::lease::{Holder, LeaseView};
-use crate::state::{Outgoing, Rates, Shared};
+use crate::core::control::{Link, LoopEvent, Snapshot};
+use crate::core::devices::ScanSource;
+use crate::core::lease::{Holder, LeaseView};
+use crate::http::state::{Outgoing, Shared};
+
+/// Link rates computed by the telemetry task.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Rates {
+    /// Arm frames per second.
+    pub arm: f64,
+    /// Vehicle frames per second.
+    pub vehicle: f64,
+}
+
+/// What a frame is built from besides the loop's snapshot.
+pub struct TelemetrySource {
+    /// Configured telemetry rate, Hz.
+    pub hz: f64,
+    /// Link lengths (the handle's tip from its joints).
+    pub geometry: control_core::params::ArmGeometry,
+    /// Link rates, as the task last measured them.
+    pub rates: Mutex<Rates>,
+    /// The car's lidar, if its link has one (read at the telemetry rate).
+    pub scan: Option<ScanSource>,
+}
 
 #[derive(Serialize)]
 struct Home {
@@ -52,7 +74,7 @@ struct LinkView {
 }
 
 impl LinkView {
-    fn new(h: &crate::devices::PortStatus, frames_per_s: f64) -> Self {
+    fn new(h: &crate::core::devices::PortStatus, frames_per_s: f64) -> Self {
         Self {
             up: h.up,
             frames_per_s,
@@ -131,7 +153,7 @@ pub struct Frame {
     r#loop: LoopView,
     lease: LeaseBrief,
     /// The session recorder (`docs/recording.md`).
-    record: crate::record::StatusView,
+    record: crate::core::record::StatusView,
 }
 
 fn finite_or_none(v: f64) -> Option<f64> {
@@ -148,7 +170,8 @@ impl Frame {
         lease: &LeaseView,
     ) -> Self {
         let q_home = shared.q_home;
-        let x0: [f64; 3] = kinematics::forward(&shared.geometry, &Vector3::from(q_home)).into();
+        let x0: [f64; 3] =
+            kinematics::forward(&shared.telemetry.geometry, &Vector3::from(q_home)).into();
         let n = shared.sensors.len();
         // Ranges the JSON can carry: a sensor seeing nothing reports its max range.
         let ranges = snap.inputs.ranges[..n]
@@ -214,7 +237,7 @@ impl Frame {
                     distance: g.distance,
                 }),
             }),
-            scan: shared.scan.as_ref().and_then(|s| s()),
+            scan: shared.telemetry.scan.as_ref().and_then(|s| s()),
             grip: snap.inputs.grip == Some(true),
             grip_signal: snap.inputs.grip.is_some(),
             estop: out.state == State::EStopped,
@@ -253,7 +276,12 @@ impl Frame {
 /// The newest frame as a JSON value (for `/api/state`).
 pub fn frame_value(shared: &Shared, who: Option<&Holder>) -> Value {
     let snap = shared.snapshot.load_full();
-    let rates = shared.rates.lock().map(|r| *r).unwrap_or_default();
+    let rates = shared
+        .telemetry
+        .rates
+        .lock()
+        .map(|r| *r)
+        .unwrap_or_default();
     let lease = shared.lease.view(who, Instant::now());
     serde_json::to_value(Frame::build(shared, &snap, 0, rates, &lease)).unwrap_or(Value::Null)
 }
@@ -312,7 +340,7 @@ fn loop_event_json(e: &LoopEvent) -> Option<(String, String, Value)> {
 
 /// Broadcast telemetry at the configured rate and forward the loop's events.
 pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
-    let period = Duration::from_secs_f64(1.0 / shared.telemetry_hz);
+    let period = Duration::from_secs_f64(1.0 / shared.telemetry.hz);
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let (mut arm_rate, mut vehicle_rate) = (RateMeter::default(), RateMeter::default());
@@ -360,7 +388,7 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
                 vehicle_rate.update(now, snap.vehicle.frames)
             },
         };
-        if let Ok(mut r) = shared.rates.lock() {
+        if let Ok(mut r) = shared.telemetry.rates.lock() {
             *r = rates;
         }
         if shared.outgoing.receiver_count() == 0 {

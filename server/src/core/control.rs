@@ -36,9 +36,9 @@ use control_core::{
 use hdrhistogram::Histogram;
 use tokio::sync::oneshot;
 
-use crate::devices::{ArmPort, PortStatus, VehiclePort};
-use crate::metrics::Metrics;
-use crate::record::Item;
+use crate::core::devices::{ArmPort, PortStatus, VehiclePort};
+use crate::core::metrics::Metrics;
+use crate::core::record::Item;
 
 thread_local! {
     static ON_LOOP_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
@@ -508,7 +508,7 @@ pub struct ControlLoop {
     /// Time zero of `t`.
     pub epoch: Instant,
     /// The recorder's queue, if recording is configured at all.
-    pub record: Option<crate::record::Tap>,
+    pub record: Option<crate::core::record::Tap>,
 }
 
 impl ControlLoop {
@@ -592,7 +592,7 @@ impl Ticker {
     }
 
     fn stopping(&self) -> bool {
-        self.lp.flags.stop.load(Ordering::Relaxed) || crate::safety::halted()
+        self.lp.flags.stop.load(Ordering::Relaxed) || crate::core::safety::halted()
     }
 
     /// One tick at `wake`; false when the process is halting (nothing written).
@@ -605,7 +605,7 @@ impl Ticker {
         self.drain_commands();
         let mut read = self.read_inputs();
         let out = self.lp.controller.step(&self.inputs, dt);
-        if crate::safety::halted() {
+        if crate::core::safety::halted() {
             // The panic hook has zeroed the links; nothing may overwrite that.
             return false;
         }
@@ -623,9 +623,9 @@ impl Ticker {
             .lp
             .record
             .as_ref()
-            .is_some_and(crate::record::Tap::active)
+            .is_some_and(crate::core::record::Tap::active)
         {
-            self.record(Item::Tick(crate::record::Tick {
+            self.record(Item::Tick(crate::core::record::Tick {
                 t,
                 inputs: self.inputs,
                 out,
@@ -969,7 +969,7 @@ mod tests {
     use std::sync::mpsc::sync_channel;
 
     use super::*;
-    use crate::devices::{ArmSample, CarSample};
+    use crate::core::devices::{ArmSample, CarSample};
 
     const MS: Duration = Duration::from_millis(1);
 

@@ -14,11 +14,11 @@ use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
 use crate::config::{Config, Motors};
-use crate::devices::{
+use crate::core::devices::{
     ArmPort, ArmSample, CarSample, Devices, MotorFigures, PortStatus, ScanSource, Stopper,
     VehiclePort,
 };
-use crate::metrics::{DropReason, RxDropped};
+use crate::core::metrics::{DropReason, RxDropped};
 use drivers::roboclaw::motors::{MotorsConfig, RoboclawMotors};
 
 pub(crate) fn health(h: &drivers::LinkHealth) -> PortStatus {
@@ -279,7 +279,7 @@ pub fn connect_with(
         #[cfg(feature = "ros2")]
         CarHandle::Ros2(c) => {
             let (z, l) = (c.clone(), c.clone());
-            let slot: Arc<std::sync::OnceLock<crate::record::ScanTap>> = Arc::default();
+            let slot: Arc<std::sync::OnceLock<crate::core::record::ScanTap>> = Arc::default();
             let tap = slot.clone();
             c.observe_scans(Box::new(move |s| {
                 if let Some(t) = tap.get() {
@@ -288,8 +288,9 @@ pub fn connect_with(
             }));
             scan_record = Some(slot);
             let scan: ScanSource = Arc::new(move || {
-                l.scan()
-                    .map(|s| crate::devices::decimate(&s.points, crate::devices::SCAN_POINTS))
+                l.scan().map(|s| {
+                    crate::core::devices::decimate(&s.points, crate::core::devices::SCAN_POINTS)
+                })
             });
             (
                 Box::new(Ros2Car(c)),
@@ -314,7 +315,7 @@ pub fn connect_with(
         vehicle,
         stopper,
         scan,
-        video: crate::video::VideoHub::new(),
+        video: crate::core::video::VideoHub::new(),
         camera: None,
         scan_record,
     })
@@ -351,10 +352,10 @@ pub fn vehicle_config(config: &Config, car: std::net::SocketAddr, key: Key) -> V
 }
 
 /// The vehicle link's thread carries stops to the car: real-time when the
-/// loop is, at [`crate::control::ESTOP_PRIORITY`] (below the loop's).
+/// loop is, at [`crate::core::control::ESTOP_PRIORITY`] (below the loop's).
 pub fn link_priority(config: &Config) -> Option<i32> {
     config.control.realtime.then_some(
-        crate::control::ESTOP_PRIORITY
+        crate::core::control::ESTOP_PRIORITY
             .min(config.control.realtime_priority - 1)
             .max(1),
     )

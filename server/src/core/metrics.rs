@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
-use crate::devices::PortStatus;
+use crate::core::devices::PortStatus;
 
 /// Bucket upper bounds of the loop histograms, s.
 pub const BUCKETS_S: [f64; 13] = [
@@ -395,7 +395,7 @@ mod tests {
         let mut figures = LinkFigures::default();
         let text = Metrics::default().render(&figures);
         assert!(!text.contains("teleop_roboclaw_"));
-        figures.arm.motors = Some(crate::devices::MotorFigures {
+        figures.arm.motors = Some(crate::core::devices::MotorFigures {
             packets: 7,
             timeouts: 2,
             crc_errors: 1,

@@ -35,7 +35,7 @@ use drivers::video::{VideoFrame, unix_ns_now};
 pub const IMAGE_TOPIC: &str = "/camera/image_raw/compressed";
 /// The camera frames' `frame_id`.
 const CAMERA_FRAME: &str = "camera";
-use crate::control::LoopEvent;
+use crate::core::control::LoopEvent;
 
 /// One tick as the recorder needs it (a plain copy of the loop's values).
 #[derive(Clone, Copy, Debug)]

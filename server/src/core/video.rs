@@ -1,5 +1,7 @@
 //! Camera video: the newest frame, handed to each viewer when it is ready
-//! for one (`/ws/video`), to the recorder, and described at `/api/video`.
+//! for one (`/ws/video`, served by `crate::http::video`), to the recorder,
+//! and described at `/api/video`. Here: the hub, its viewer slots and the
+//! binary message format; no HTTP.
 //!
 //! ```text
 //!  camera thread (ROS 2 or the simulator) ──► VideoHub::offer ──► watch slot (newest only)
@@ -22,21 +24,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock, Weak};
 use std::time::{Duration, Instant};
 
-use axum::body::Bytes;
-use axum::extract::ws::{CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
-use axum::http::HeaderMap;
-use axum::response::{IntoResponse, Response};
 use drivers::video::{FrameSink, VideoError, VideoFrame};
-use futures_util::{SinkExt, StreamExt};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use serde_json::{Value, json};
 use tokio::sync::watch;
-
-use crate::auth::{Peer, origin_allowed, verify_token};
-use crate::error::{ApiError, OpError};
-use crate::state::AppState;
-use crate::ws::text;
 
 /// Frames a viewer may have been sent and not yet acknowledged, unless it asks for more:
 /// one, so each frame sent is the newest when the viewer is ready for it.
@@ -49,10 +40,6 @@ pub const HEADER_LEN: usize = 44;
 pub const MAGIC: &[u8; 4] = b"TVF1";
 /// A camera that sent nothing for this long is shown as absent.
 pub const CAMERA_TIMEOUT: Duration = Duration::from_secs(2);
-/// Largest message accepted from a viewer, bytes.
-const MESSAGE_LIMIT: usize = 1024;
-/// A viewer whose socket accepts nothing for this long is dropped.
-const SEND_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// A frame as the hub publishes it: numbered in arrival order.
 #[derive(Debug)]
@@ -135,7 +122,7 @@ pub struct VideoHub {
     ack_timeouts: AtomicU64,
     /// Whose frames are shown and who else publishes (a ROS 2 camera).
     publishers: OnceLock<PublisherProbe>,
-    record: OnceLock<crate::record::VideoTap>,
+    record: OnceLock<crate::core::record::VideoTap>,
 }
 
 /// The camera's publisher and another one seen on its topic, as text (a DDS writer GUID).
@@ -149,12 +136,24 @@ struct Slot {
     evict: Arc<tokio::sync::Notify>,
 }
 
-/// A viewer's place among [`crate::state::Shared::max_video_viewers`];
+/// A viewer's place among the configured `video.max_viewers`;
 /// given back when dropped (also when an upgrade never completes).
 pub struct ViewerSlot {
     hub: Arc<VideoHub>,
     id: u64,
     evict: Arc<tokio::sync::Notify>,
+}
+
+impl ViewerSlot {
+    /// The viewer's number.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// Resolves when the slot is taken away for a viewer with the operator token.
+    pub fn evicted(&self) -> tokio::sync::futures::Notified<'_> {
+        self.evict.notified()
+    }
 }
 
 impl Drop for ViewerSlot {
@@ -172,7 +171,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 /// Now as µs since the Unix epoch.
-fn unix_us_now() -> u64 {
+pub fn unix_us_now() -> u64 {
     drivers::video::unix_ns_now() / 1000
 }
 
@@ -211,7 +210,7 @@ impl VideoHub {
     }
 
     /// Also hand frames to the recorder (once, at start).
-    pub fn set_record(&self, tap: crate::record::VideoTap) {
+    pub fn set_record(&self, tap: crate::core::record::VideoTap) {
         let _ = self.record.set(tap);
     }
 
@@ -252,6 +251,40 @@ impl VideoHub {
             .send_replace(Some(Arc::new(Published { seq, frame })));
     }
 
+    /// The newest frame, for a viewer's task to wait on.
+    pub fn subscribe(&self) -> watch::Receiver<Option<Arc<Published>>> {
+        self.slot.subscribe()
+    }
+
+    /// A viewer connected: listed on `/api/video` from now on.
+    pub fn viewer_joined(&self, id: u64) {
+        lock(&self.viewers).insert(id, ViewerFigures::default());
+    }
+
+    /// A viewer's figures of the last second.
+    pub fn viewer_figures(&self, id: u64, figures: &ViewerFigures) {
+        if let Some(f) = lock(&self.viewers).get_mut(&id) {
+            *f = figures.clone();
+        }
+    }
+
+    /// A viewer left.
+    pub fn viewer_left(&self, id: u64) {
+        lock(&self.viewers).remove(&id);
+    }
+
+    /// A frame of `bytes` sent to a viewer that missed `skipped` before it.
+    pub fn count_sent(&self, bytes: u64, skipped: u64) {
+        self.sent_frames.fetch_add(1, Ordering::Relaxed);
+        self.sent_bytes.fetch_add(bytes, Ordering::Relaxed);
+        self.skipped.fetch_add(skipped, Ordering::Relaxed);
+    }
+
+    /// A viewer closed for acknowledging nothing for [`ACK_TIMEOUT`].
+    pub fn count_ack_timeout(&self) {
+        self.ack_timeouts.fetch_add(1, Ordering::Relaxed);
+    }
+
     /// Whether a frame came within [`CAMERA_TIMEOUT`].
     pub fn camera_up(&self) -> bool {
         lock(&self.arrivals)
@@ -287,7 +320,7 @@ impl VideoHub {
             "width": width,
             "height": height,
             "age_ms": age_ms.map(round2),
-            "record_hz": self.record.get().map(crate::record::VideoTap::rate_hz),
+            "record_hz": self.record.get().map(crate::core::record::VideoTap::rate_hz),
         });
         let (publisher, other) = self.publishers.get().map(|p| p()).unwrap_or_default();
         v["publisher"] = json!(publisher);
@@ -408,7 +441,7 @@ fn round2(x: f64) -> f64 {
 }
 
 /// One binary message: the header of `docs/video.md`, then the JPEG.
-pub fn encode(p: &Published, skipped: u32, sent_unix_us: u64) -> Bytes {
+pub fn encode(p: &Published, skipped: u32, sent_unix_us: u64) -> Vec<u8> {
     let f = &p.frame;
     let mut b = Vec::with_capacity(HEADER_LEN + f.jpeg.len());
     b.extend_from_slice(MAGIC);
@@ -420,7 +453,7 @@ pub fn encode(p: &Published, skipped: u32, sent_unix_us: u64) -> Bytes {
     b.extend_from_slice(&f.height.to_le_bytes());
     b.extend_from_slice(&skipped.to_le_bytes());
     b.extend_from_slice(&f.jpeg);
-    Bytes::from(b)
+    b
 }
 
 /// What a binary message's header says.
@@ -461,201 +494,6 @@ pub fn decode_header(b: &[u8]) -> Option<(Header, &[u8])> {
         },
         &b[HEADER_LEN..],
     ))
-}
-
-/// `?token=` and `?window=` on the upgrade.
-#[derive(Deserialize)]
-pub struct VideoQuery {
-    token: Option<String>,
-    window: Option<u32>,
-}
-
-/// The `/ws/video` upgrade: the Origin, Host and token rules of `/ws`
-/// (viewing, like telemetry, needs no token; a wrong one is refused).
-pub async fn upgrade(
-    State(state): State<AppState>,
-    peer: Option<axum::Extension<Peer>>,
-    headers: HeaderMap,
-    Query(q): Query<VideoQuery>,
-    ws: WebSocketUpgrade,
-) -> Response {
-    if let Err(why) = origin_allowed(&state, &headers) {
-        return ApiError::Forbidden(why).into_response();
-    }
-    if let (Some(_), Some(given)) = (&state.token, &q.token)
-        && let Err(refused) = verify_token(&state, peer.map(|p| p.0.0), Some(given))
-    {
-        return ApiError::from(refused).into_response();
-    }
-    let window = q.window.unwrap_or(DEFAULT_WINDOW);
-    if !(1..=MAX_WINDOW).contains(&window) {
-        return (
-            axum::http::StatusCode::BAD_REQUEST,
-            axum::Json(json!({"error": format!("window must be within [1, {MAX_WINDOW}] frames")})),
-        )
-            .into_response();
-    }
-    // With the operator token a viewer always gets a slot (the oldest
-    // token-less viewer makes room); without one, at the cap it is refused.
-    let operator = state.token.is_some() && q.token.is_some();
-    let id = state.next_client_id();
-    let Some(slot) = state.video.admit(id, operator, state.max_video_viewers) else {
-        return ApiError::Op(OpError::Unavailable(
-            "too many video viewers; try again later",
-        ))
-        .into_response();
-    };
-    ws.max_message_size(MESSAGE_LIMIT)
-        .max_frame_size(MESSAGE_LIMIT)
-        .on_upgrade(move |socket| viewer(socket, state, window, slot))
-}
-
-#[derive(Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
-enum ViewerMsg {
-    /// The browser displayed a frame: one more may come.
-    /// (Its `seq` is the client's bookkeeping; credit is counted, not matched.)
-    Shown,
-    /// From now on allow this many frames unacknowledged (1 to [`MAX_WINDOW`]).
-    Window { frames: u32 },
-}
-
-/// Per-viewer counters and their one-second rates.
-#[derive(Default)]
-struct Tally {
-    figures: ViewerFigures,
-    mark: (u64, u64),
-}
-
-impl Tally {
-    fn second(&mut self) {
-        let f = &mut self.figures;
-        f.fps = (f.frames - self.mark.0) as f64;
-        f.bytes_per_s = (f.bytes - self.mark.1) as f64;
-        self.mark = (f.frames, f.bytes);
-    }
-}
-
-async fn viewer(socket: WebSocket, state: AppState, mut window: u32, slot: ViewerSlot) {
-    let id = slot.id;
-    let hub = state.video.clone();
-    lock(&hub.viewers).insert(id, ViewerFigures::default());
-    tracing::debug!(viewer = id, "video viewer connected");
-    let (mut sink, mut stream) = socket.split();
-    let mut newest = hub.slot.subscribe();
-    // The frame already there goes out at once.
-    newest.mark_changed();
-    let mut credit = window;
-    // Since when the oldest frame in flight has waited for its "shown".
-    let mut unacked_since: Option<Instant> = None;
-    let mut last_seq: Option<u64> = None;
-    let mut tally = Tally::default();
-    let mut every_second = tokio::time::interval(Duration::from_secs(1));
-    every_second.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-
-    loop {
-        let msg = tokio::select! {
-            changed = newest.changed(), if credit > 0 => {
-                if changed.is_err() {
-                    break;
-                }
-                let Some(p) = newest.borrow_and_update().clone() else { continue };
-                // A camera that went silent long ago left its last frame in the
-                // slot: a viewer joining now is told "no camera", not shown it.
-                let age_us = unix_us_now().saturating_sub(p.frame.received_unix_ns / 1000);
-                if age_us > CAMERA_TIMEOUT.as_micros() as u64 {
-                    continue;
-                }
-                let skipped = last_seq.map_or(0, |s| p.seq.saturating_sub(s + 1));
-                last_seq = Some(p.seq);
-                credit -= 1;
-                unacked_since.get_or_insert_with(Instant::now);
-                let bytes = encode(&p, u32::try_from(skipped).unwrap_or(u32::MAX), unix_us_now());
-                let f = &mut tally.figures;
-                f.frames += 1;
-                f.bytes += bytes.len() as u64;
-                f.skipped += skipped;
-                hub.sent_frames.fetch_add(1, Ordering::Relaxed);
-                hub.sent_bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
-                hub.skipped.fetch_add(skipped, Ordering::Relaxed);
-                Message::Binary(bytes)
-            }
-            read = stream.next() => match read {
-                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ViewerMsg>(t.as_str()) {
-                    Ok(ViewerMsg::Shown) => {
-                        credit = (credit + 1).min(window);
-                        unacked_since = (credit < window).then(Instant::now);
-                        continue;
-                    }
-                    Ok(ViewerMsg::Window { frames }) if (1..=MAX_WINDOW).contains(&frames) => {
-                        let in_flight = window - credit;
-                        window = frames;
-                        credit = window.saturating_sub(in_flight);
-                        continue;
-                    }
-                    Ok(ViewerMsg::Window { frames }) => text(json!({"type": "error",
-                        "error": format!("window {frames}: must be within [1, {MAX_WINDOW}] frames")})),
-                    Err(e) => text(json!({"type": "error", "error": format!("bad message: {e}; send {{\"type\":\"shown\"}} after displaying a frame")})),
-                },
-                Some(Ok(Message::Binary(_))) => text(json!({"type": "error", "error": "binary messages are not understood"})),
-                Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
-                Some(Ok(Message::Close(_))) | None => break,
-                Some(Err(e)) => {
-                    tracing::debug!(viewer = id, error = %e, "video viewer protocol error");
-                    let _ = sink.send(Message::Close(Some(CloseFrame {
-                        code: 1009,
-                        reason: Utf8Bytes::from_static("messages to /ws/video are small JSON"),
-                    }))).await;
-                    break;
-                }
-            },
-            () = slot.evict.notified() => {
-                tracing::info!(viewer = id, "video viewer closed to make room for the operator's");
-                let _ = sink.send(Message::Close(Some(CloseFrame {
-                    code: 1008,
-                    reason: Utf8Bytes::from_static("slot taken by a viewer with the operator token"),
-                }))).await;
-                break;
-            }
-            _ = every_second.tick() => {
-                if unacked_since.is_some_and(|t| t.elapsed() >= ACK_TIMEOUT) {
-                    tracing::info!(viewer = id, "video viewer acknowledged no frame for {ACK_TIMEOUT:?}; closed");
-                    hub.ack_timeouts.fetch_add(1, Ordering::Relaxed);
-                    let _ = tokio::time::timeout(Duration::from_millis(100), sink.send(Message::Close(Some(CloseFrame {
-                        code: 1008,
-                        reason: Utf8Bytes::from_static("no frame acknowledged for 5 s"),
-                    })))).await;
-                    break;
-                }
-                tally.second();
-                if let Some(f) = lock(&hub.viewers).get_mut(&id) {
-                    *f = tally.figures.clone();
-                }
-                let mut s = hub.status(false);
-                s["type"] = json!("status");
-                text(s)
-            }
-        };
-        match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
-            Ok(Ok(())) => {}
-            Ok(Err(_)) => break,
-            Err(_) => {
-                tracing::info!(
-                    viewer = id,
-                    "video viewer accepted nothing for {SEND_TIMEOUT:?}; dropped"
-                );
-                break;
-            }
-        }
-    }
-    lock(&hub.viewers).remove(&id);
-    drop(slot);
-    tracing::debug!(viewer = id, "video viewer gone");
-}
-
-/// `GET /api/video`.
-pub async fn get_status(State(state): State<AppState>) -> axum::Json<Value> {
-    axum::Json(state.video.status(true))
 }
 
 #[cfg(test)]

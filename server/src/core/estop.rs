@@ -3,7 +3,7 @@
 //! A datagram whose payload starts with `ESTOP` latches the e-stop (anyone
 //! may stop, as over REST); nothing sent here can release it. The socket is
 //! served by a thread of its own at real-time priority
-//! ([`crate::control::ESTOP_PRIORITY`]), so neither a flood of TCP
+//! ([`crate::core::control::ESTOP_PRIORITY`]), so neither a flood of TCP
 //! connections nor a busy machine stands between the datagram and the car.
 //! Each accepted datagram is answered `OK\n` (shorter than the request, so
 //! the port amplifies nothing); anything else is counted and ignored. At
@@ -15,13 +15,13 @@ use std::sync::Weak;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use crate::state::Shared;
+use crate::core::ops::Operations;
 
 /// What a datagram must start with to stop the car.
 pub const ESTOP_WORD: &[u8] = b"ESTOP";
 
 /// Bind `addr` and serve it until the gateway is gone or stopping; the bound address.
-pub fn spawn(addr: SocketAddr, shared: Weak<Shared>) -> std::io::Result<SocketAddr> {
+pub fn spawn(addr: SocketAddr, shared: Weak<Operations>) -> std::io::Result<SocketAddr> {
     let sock = UdpSocket::bind(addr)?;
     let local = sock.local_addr()?;
     // Woken now and then to notice that the gateway has stopped.
@@ -29,7 +29,7 @@ pub fn spawn(addr: SocketAddr, shared: Weak<Shared>) -> std::io::Result<SocketAd
     std::thread::Builder::new()
         .name("estop-udp".into())
         .spawn(move || {
-            drivers::rt::set_fifo(crate::control::ESTOP_PRIORITY);
+            drivers::rt::set_fifo(crate::core::control::ESTOP_PRIORITY);
             serve(&sock, &shared);
         })?;
     Ok(local)
@@ -42,7 +42,7 @@ const PER_WINDOW: u32 = 64;
 /// See [`PER_WINDOW`].
 const WINDOW: Duration = Duration::from_millis(10);
 
-fn serve(sock: &UdpSocket, shared: &Weak<Shared>) {
+fn serve(sock: &UdpSocket, shared: &Weak<Operations>) {
     let mut buf = [0u8; 64];
     let (mut window_start, mut taken) = (std::time::Instant::now(), 0u32);
     loop {

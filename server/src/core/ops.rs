@@ -1,39 +1,48 @@
-//! State shared by the HTTP and WebSocket handlers, and the operations both
-//! offer (e-stop, reset, gains, mode, hand), with the lease and the events.
+//! The operations on the loop that every outside side offers (e-stop, reset,
+//! gains, mode, the simulated hand, what-if), under the operator lease, with
+//! their events. REST, `/ws` and the e-stop datagram all call these; none
+//! of it knows HTTP exists: events leave through an [`EventSink`] that the
+//! HTTP side provides.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::{SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use arc_swap::ArcSwap;
-use axum::extract::ws::Utf8Bytes;
-use control_core::{Gains, Mode};
+use control_core::{GainError, Gains, Mode, ResetRefusal};
 use serde_json::{Value, json};
-use tokio::sync::{broadcast, oneshot};
+use tokio::sync::oneshot;
 
 use crate::config::SensorConfig;
-use crate::control::{Command, LoopFlags, Snapshot};
-use crate::devices::{SimControl, Stopper};
-pub use crate::error::OpError;
-use crate::lease::{Change, Holder, Lease};
-use crate::metrics::Metrics;
-use crate::patch;
+use crate::core::control::{Command, LoopFlags, Snapshot};
+use crate::core::devices::{SimControl, Stopper};
+use crate::core::lease::{Busy, Change, Holder, Lease};
+use crate::core::metrics::Metrics;
+use crate::core::patch;
 
-/// A frame for every WebSocket client, serialised once.
-#[derive(Clone, Debug)]
-pub enum Outgoing {
-    /// Telemetry in two versions: for the lease holder and for everyone else.
-    Telemetry {
-        /// Who holds the lease (gets `yours`).
-        holder: Option<Holder>,
-        /// The frame with `"lease": {"yours": true}`.
-        yours: Utf8Bytes,
-        /// The frame for everyone else.
-        others: Utf8Bytes,
+/// Why an operation was refused (the HTTP side maps each to a status).
+#[derive(Debug)]
+pub enum OpError {
+    /// Someone else holds the lease.
+    Lease(Busy),
+    /// A field is bad; nothing changed.
+    Fields(Vec<GainError>),
+    /// The supervisor refused the reset.
+    Refused(ResetRefusal),
+    /// The loop did not answer (busy queue or stopped).
+    Unavailable(&'static str),
+    /// A shared worker is busy: 503 with `Retry-After`.
+    Busy {
+        /// What is busy.
+        why: &'static str,
+        /// When to try again, s.
+        retry_after_s: u64,
     },
-    /// An event, the same for all.
-    Event(Utf8Bytes),
+    /// Not offered in this run mode.
+    NotHere(&'static str),
+    /// Not offered by this build (a feature left out).
+    NotImplemented(&'static str),
 }
 
 /// Where the simulated handle should go (`--sim-human browser`).
@@ -51,7 +60,7 @@ pub const HAND_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// Who last moved the simulated hand, and when: the dead-man's memory.
 #[derive(Debug, Default)]
-struct HandWatch {
+pub struct HandWatch {
     /// The client whose target the hand holds.
     sender: Option<Holder>,
     /// When that target arrived.
@@ -78,17 +87,13 @@ pub struct Settings {
     pub mode: Mode,
 }
 
-/// Link rates computed by the telemetry task.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Rates {
-    /// Arm frames per second.
-    pub arm: f64,
-    /// Vehicle frames per second.
-    pub vehicle: f64,
-}
+/// Where the events of [`Operations::event`] go: the HTTP side's fan-out
+/// to WebSocket clients (a JSON value, serialised there once for all).
+pub type EventSink = Box<dyn Fn(Value) + Send + Sync>;
 
-/// Everything the handlers share.
-pub struct Shared {
+/// The loop as everything outside it sees it: its snapshot, its command
+/// queue and flags, the settings it holds, and the operations on it.
+pub struct Operations {
     /// The loop's newest snapshot.
     pub snapshot: Arc<ArcSwap<Snapshot>>,
     /// Commands to the loop.
@@ -99,28 +104,10 @@ pub struct Shared {
     pub metrics: Arc<Metrics>,
     /// The operator lease.
     pub lease: Lease,
-    /// Operator token, if any.
-    pub token: Option<String>,
-    /// Wrong-token backoff per client address.
-    pub auth_throttle: crate::auth::AuthThrottle,
-    /// Where `server.estop_udp` listens, once bound.
-    pub estop_udp: std::sync::OnceLock<std::net::SocketAddr>,
-    /// Extra origins allowed to command and open `/ws`.
-    pub allowed_origins: Vec<String>,
-    /// The `Host` names answered.
-    pub hosts: crate::auth::HostAllowList,
-    /// WebSocket clients served at once.
-    pub max_ws_clients: u64,
-    /// Fan-out to WebSocket clients.
-    pub outgoing: broadcast::Sender<Outgoing>,
-    /// Frames each WebSocket client may have queued before it loses some.
-    pub ws_buffer_frames: usize,
     /// Gains and mode, serialising updates.
     pub settings: tokio::sync::Mutex<Settings>,
     /// Zeroes the car and the arm from outside the loop.
     pub stopper: Stopper,
-    /// The car's lidar, if its link has one (read at the telemetry rate).
-    pub scan: Option<crate::devices::ScanSource>,
     /// The car's sensors.
     pub sensors: Vec<SensorConfig>,
     /// Configured loop rate, Hz.
@@ -129,110 +116,21 @@ pub struct Shared {
     pub q_home: [f64; 3],
     /// Which way the handle drives forward and steers left.
     pub signs: control_core::MappingSigns,
-    /// Link lengths.
-    pub geometry: control_core::params::ArmGeometry,
-    /// Configured telemetry rate, Hz.
-    pub telemetry_hz: f64,
     /// The simulated rig (`--sim`).
     pub sim: Option<Arc<dyn SimControl>>,
     /// Time zero of `t`.
     pub epoch: Instant,
-    /// Link rates.
-    pub rates: Mutex<Rates>,
     /// The session recorder.
-    pub record: Arc<crate::record::Status>,
+    pub record: Arc<crate::core::record::Status>,
     /// Predictions of candidate gains.
-    pub whatif: crate::whatif::WhatIf,
-    /// The camera's newest frame and its viewers.
-    pub video: Arc<crate::video::VideoHub>,
-    /// Video viewers served at once.
-    pub max_video_viewers: usize,
-    hand_watch: Mutex<HandWatch>,
-    next_client: AtomicU64,
+    pub whatif: crate::core::whatif::WhatIf,
+    /// Where events go.
+    pub events: EventSink,
+    /// The simulated hand's dead-man.
+    pub hand_watch: Mutex<HandWatch>,
 }
 
-/// The gateway's shared state, as handed to axum.
-pub type AppState = Arc<Shared>;
-
-/// Parts needed to build [`Shared`].
-pub struct SharedParts {
-    /// Snapshot cell.
-    pub snapshot: Arc<ArcSwap<Snapshot>>,
-    /// Command queue.
-    pub commands: SyncSender<Command>,
-    /// Loop flags.
-    pub flags: Arc<LoopFlags>,
-    /// Counters.
-    pub metrics: Arc<Metrics>,
-    /// Zeroing path.
-    pub stopper: Stopper,
-    /// Initial gains and mode (what the loop's controller holds).
-    pub settings: Settings,
-    /// Time zero.
-    pub epoch: Instant,
-    /// The simulated rig (`--sim`).
-    pub sim: Option<Arc<dyn SimControl>>,
-    /// The car's lidar, if its link has one.
-    pub scan: Option<crate::devices::ScanSource>,
-    /// The address the HTTP server is bound to.
-    pub listen: std::net::SocketAddr,
-    /// What the HTTP server tolerates (the WebSocket cap among it).
-    pub limits: crate::http::Limits,
-    /// The session recorder.
-    pub record: Arc<crate::record::Status>,
-    /// The camera's hub.
-    pub video: Arc<crate::video::VideoHub>,
-}
-
-impl Shared {
-    /// Build the shared state from the loop's parts and the configuration.
-    pub fn new(parts: SharedParts, config: &crate::config::Config, token: Option<String>) -> Self {
-        // The shared ring only has to cover scheduling hiccups of the
-        // forwarders; each client's own bound is `ws_buffer_frames`.
-        let (outgoing, _) = broadcast::channel(64);
-        Self {
-            snapshot: parts.snapshot,
-            commands: parts.commands,
-            flags: parts.flags,
-            metrics: parts.metrics,
-            lease: Lease::new(Duration::from_secs_f64(config.server.lease_timeout_s)),
-            token,
-            auth_throttle: crate::auth::AuthThrottle::default(),
-            estop_udp: std::sync::OnceLock::new(),
-            allowed_origins: config.server.allowed_origins.clone(),
-            hosts: crate::auth::HostAllowList::new(parts.listen, &config.server.allowed_hosts),
-            max_ws_clients: parts.limits.max_ws_clients as u64,
-            outgoing,
-            ws_buffer_frames: config.server.ws_buffer_frames,
-            settings: tokio::sync::Mutex::new(parts.settings),
-            stopper: parts.stopper,
-            sensors: config.vehicle.sensors.clone(),
-            rate_hz: config.control.rate_hz,
-            q_home: config.arm.q_home,
-            signs: config.arm.signs(),
-            geometry: config.core_config().geometry,
-            telemetry_hz: config.server.telemetry_hz,
-            sim: parts.sim,
-            scan: parts.scan,
-            epoch: parts.epoch,
-            rates: Mutex::new(Rates::default()),
-            record: parts.record,
-            whatif: crate::whatif::WhatIf::new(
-                config.arm.force_limit,
-                usize::try_from(config.control.cpu).ok(),
-            ),
-            video: parts.video,
-            max_video_viewers: config.video.max_viewers,
-            hand_watch: Mutex::new(HandWatch::default()),
-            next_client: AtomicU64::new(1),
-        }
-    }
-
-    /// A fresh WebSocket client number.
-    pub fn next_client_id(&self) -> u64 {
-        self.next_client.fetch_add(1, Ordering::Relaxed)
-    }
-
+impl Operations {
     /// Seconds since start.
     pub fn now_t(&self) -> f64 {
         self.epoch.elapsed().as_secs_f64()
@@ -244,9 +142,7 @@ impl Shared {
         if let (Some(obj), Value::Object(more)) = (v.as_object_mut(), extra) {
             obj.extend(more);
         }
-        let _ = self
-            .outgoing
-            .send(Outgoing::Event(Utf8Bytes::from(v.to_string())));
+        (self.events)(v);
     }
 
     fn lease_event(&self, change: Change) {
@@ -289,7 +185,7 @@ impl Shared {
     }
 
     /// Latch the e-stop: zero goes out now, and the loop latches it at its
-    /// next tick; from now on it is reported latched ([`crate::control::estop_latched`]).
+    /// next tick; from now on it is reported latched ([`crate::core::control::estop_latched`]).
     pub fn estop(&self) {
         self.flags.estop.store(true, Ordering::Release);
         // After the flag: a tick that counts this request also takes the
@@ -482,22 +378,22 @@ impl Shared {
         let settings = *self.settings.lock().await;
         let candidate =
             patch::gains(&settings.gains, self.sensors.len(), patch).map_err(OpError::Fields)?;
-        let busy = |crate::whatif::Full| OpError::Busy {
+        let busy = |crate::core::whatif::Full| OpError::Busy {
             why: "the what-if worker is busy: try again shortly",
-            retry_after_s: crate::whatif::RETRY_AFTER_S,
+            retry_after_s: crate::core::whatif::RETRY_AFTER_S,
         };
         self.whatif.room().map_err(busy)?;
         // The live state as the request is accepted: the worker thread
         // touches nothing the loop or the telemetry task lock.
         let snap = self.snapshot.load_full();
         let pose = self.sim.as_ref().map(|s| s.truth().0);
-        let req = crate::whatif::Request {
+        let req = crate::core::whatif::Request {
             candidate,
             current: settings.gains,
             mode: settings.mode,
             signs: self.signs,
             force_limit: self.whatif.force_limit,
-            live: crate::whatif::live(&snap, self.q_home, &self.sensors, pose),
+            live: crate::core::whatif::live(&snap, self.q_home, &self.sensors, pose),
             history: self.whatif.history(),
             scene: self.sim.as_ref().map(|s| s.scene().clone()),
         };
@@ -512,14 +408,18 @@ impl Shared {
             .await
             .map_err(|_| OpError::Unavailable("the what-if worker has stopped"))?;
         let mut v = answer.map_err(|r| match r {
-            crate::whatif::Refusal::NoSimulator => OpError::NotImplemented(
+            crate::core::whatif::Refusal::NoSimulator => OpError::NotImplemented(
                 "what-if needs the simulator: this gateway was built without the `sim` feature",
             ),
-            crate::whatif::Refusal::Sim(why) => OpError::Fields(vec![control_core::GainError {
-                field: "gains".into(),
-                reason: why,
-            }]),
-            crate::whatif::Refusal::Stopped => OpError::Unavailable("the prediction was stopped"),
+            crate::core::whatif::Refusal::Sim(why) => {
+                OpError::Fields(vec![control_core::GainError {
+                    field: "gains".into(),
+                    reason: why,
+                }])
+            }
+            crate::core::whatif::Refusal::Stopped => {
+                OpError::Unavailable("the prediction was stopped")
+            }
         })?;
         if let Some(obj) = v.as_object_mut() {
             obj.insert("gains".into(), self.gains_json(&candidate));
