@@ -11,10 +11,11 @@
 //!     │    /
 //!   core          the loop, devices, recorder, video hub, what-if, safety, metrics
 //!     │
-//!   config, cli   gateway.toml and the command line
+//!   config, cli, patch   gateway.toml, the command line, partial gain/mode updates
 //! ```
 //!
-//! - [`cli`], [`config`]: the command line and `gateway.toml`.
+//! - [`cli`], [`config`]: the command line and `gateway.toml`; [`patch`]:
+//!   partial gain/mode updates (of `[gains]` and of the API).
 //! - [`core`]: the loop side, no HTTP.
 //! - [`http`]: the HTTP side.
 //! - [`gateway`]: start and stop it all.
@@ -24,9 +25,8 @@ pub mod config;
 pub mod core;
 pub mod gateway;
 pub mod http;
+pub mod patch;
 
 // The paths the binary, tests and benches have used since before the layers.
-pub use crate::core::{
-    control, devices, estop, lease, metrics, patch, record, safety, video, whatif,
-};
+pub use crate::core::{control, devices, estop, lease, metrics, record, safety, video, whatif};
 pub use crate::http::{api, auth, error, state, telemetry, web, ws};

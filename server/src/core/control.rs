@@ -855,13 +855,9 @@ fn tune_thread(params: &LoopParams) {
     }
 }
 
-/// `SCHED_FIFO` priority of the threads that carry a stop to the car: the
-/// signal thread, the `server.estop_udp` thread and the vehicle link's
-/// thread. Above everything but the control loop (whose default is 50), so
-/// ordinary load never stands between a stop and the car.
-pub const ESTOP_PRIORITY: i32 = 45;
-/// The signal thread's priority.
-pub const SIGNAL_PRIORITY: i32 = ESTOP_PRIORITY;
+/// The e-stop threads' and the signal thread's `SCHED_FIFO` priorities
+/// (kept in `config`, beside the `control.io_priority` they bound).
+pub use crate::config::{ESTOP_PRIORITY, SIGNAL_PRIORITY};
 
 /// `SCHED_FIFO` priority of the async runtime's threads, `None` for normal:
 /// `control.io_priority` while the loop is real-time, kept below the
@@ -1371,5 +1367,25 @@ mod tests {
         assert_eq!((report.ticks, report.missed, report.overruns), (1001, 2, 1));
         assert_eq!(report.lateness_ns.len(), 1001);
         assert_eq!(report.compute_ns.len(), 1001);
+    }
+
+    #[test]
+    fn the_runtimes_priority_stays_below_the_estop_threads_and_only_with_realtime() {
+        let io = |text: &str| io_priority(&crate::config::Config::parse(text).unwrap());
+        assert_eq!(io(""), Some(10));
+        assert_eq!(io("[control]\nio_priority = 0\n"), None);
+        assert_eq!(io("[control]\nrealtime = false\n"), None);
+        assert_eq!(io("[control]\nio_priority = 44\n"), Some(44));
+        // A loop set below the e-stop threads keeps them, and then this, below it.
+        assert_eq!(
+            io("[control]\nrealtime_priority = 20\nio_priority = 30\n"),
+            Some(18)
+        );
+        assert_eq!(io("[control]\nrealtime_priority = 2\n"), None);
+        for bad in ["45", "99", "-1"] {
+            let e = crate::config::Config::parse(&format!("[control]\nio_priority = {bad}\n"))
+                .unwrap_err();
+            assert!(e.to_string().contains("control.io_priority"), "{e}");
+        }
     }
 }

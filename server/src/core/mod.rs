@@ -15,8 +15,7 @@
 //! - [`whatif`]: predictions of candidate gains on the simulator.
 //! - [`safety`]: zero on panic and the signal thread; [`estop`]: the
 //!   e-stop over UDP (`server.estop_udp`).
-//! - [`metrics`]: counters and the Prometheus text; [`patch`]: partial
-//!   gain/mode updates.
+//! - [`metrics`]: counters and the Prometheus text.
 
 pub mod control;
 pub mod devices;
@@ -24,7 +23,6 @@ pub mod estop;
 pub mod lease;
 pub mod metrics;
 pub mod ops;
-pub mod patch;
 pub mod record;
 pub mod safety;
 pub mod video;

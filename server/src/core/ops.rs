@@ -19,7 +19,7 @@ use crate::core::control::{Command, LoopFlags, Snapshot};
 use crate::core::devices::{SimControl, Stopper};
 use crate::core::lease::{Busy, Change, Holder, Lease};
 use crate::core::metrics::Metrics;
-use crate::core::patch;
+use crate::patch;
 
 /// Why an operation was refused (the HTTP side maps each to a status).
 #[derive(Debug)]
