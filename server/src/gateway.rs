@@ -23,8 +23,7 @@ use crate::core::lease::Lease;
 use crate::core::metrics::Metrics;
 use crate::core::ops::{Operations, Settings};
 use crate::http::auth::{Access, HostAllowList};
-use crate::http::state::{AppState, Clients, Shared, event_sink};
-use crate::http::telemetry::TelemetrySource;
+use crate::http::state::{AppState, Clients, Shared, TelemetrySource, event_sink};
 
 /// What to start.
 pub struct Options {

@@ -3,7 +3,7 @@
 //! A datagram whose payload starts with `ESTOP` latches the e-stop (anyone
 //! may stop, as over REST); nothing sent here can release it. The socket is
 //! served by a thread of its own at real-time priority
-//! ([`crate::core::control::ESTOP_PRIORITY`]), so neither a flood of TCP
+//! ([`crate::config::ESTOP_PRIORITY`]), so neither a flood of TCP
 //! connections nor a busy machine stands between the datagram and the car.
 //! Each accepted datagram is answered `OK\n` (shorter than the request, so
 //! the port amplifies nothing); anything else is counted and ignored. At
@@ -29,7 +29,7 @@ pub fn spawn(addr: SocketAddr, shared: Weak<Operations>) -> std::io::Result<Sock
     std::thread::Builder::new()
         .name("estop-udp".into())
         .spawn(move || {
-            drivers::rt::set_fifo(crate::core::control::ESTOP_PRIORITY);
+            drivers::rt::set_fifo(crate::config::ESTOP_PRIORITY);
             serve(&sock, &shared);
         })?;
     Ok(local)

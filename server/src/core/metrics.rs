@@ -5,85 +5,12 @@ use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 use crate::core::devices::PortStatus;
+pub use crate::core::devices::{DROP_REASONS, DropReason, RxDropped};
 
 /// Bucket upper bounds of the loop histograms, s.
 pub const BUCKETS_S: [f64; 13] = [
     5e-6, 10e-6, 25e-6, 50e-6, 100e-6, 250e-6, 500e-6, 1e-3, 2.5e-3, 5e-3, 10e-3, 25e-3, 100e-3,
 ];
-
-/// Declares [`DropReason`]: adding a reason is one line here (plus the line
-/// in the driver adapter that fills it in).
-macro_rules! drop_reasons {
-    ($($(#[doc = $doc:literal])* $variant:ident = $name:literal,)*) => {
-        /// Why a received frame or datagram was dropped: the `reason` label of
-        /// `teleop_link_rx_dropped_total`.
-        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-        pub enum DropReason {
-            $($(#[doc = $doc])* $variant,)*
-        }
-
-        impl DropReason {
-            /// Every reason, in label order.
-            pub const ALL: &'static [DropReason] = &[$(DropReason::$variant,)*];
-
-            /// Its label value.
-            pub fn name(self) -> &'static str {
-                match self {
-                    $(DropReason::$variant => $name,)*
-                }
-            }
-        }
-    };
-}
-
-drop_reasons! {
-    /// Bad CRC.
-    Crc = "crc",
-    /// Bad framing, truncated, or too long.
-    Framing = "framing",
-    /// Unknown type, wrong length or an out-of-range value.
-    Malformed = "malformed",
-    /// Wrong magic or version, or an unexpected sender.
-    Foreign = "foreign",
-    /// Duplicated, reordered or replayed within the session (sequence number not newer).
-    Stale = "stale",
-    /// Authentication tag does not verify: forged, corrupted, or another key.
-    Forged = "forged",
-    /// Authentic but of an earlier session, or an answer to no pending handshake: a replay.
-    Replayed = "replayed",
-    /// Of no session the handshake admitted, or unsigned (protocol version 1).
-    Unauthenticated = "unauthenticated",
-    /// Values no real sensor reports (beyond an IMU's full scale).
-    Implausible = "implausible",
-    /// Beyond a topic's rate limit: a flood (the ROS 2 link).
-    Flooded = "flooded",
-    /// Stamped with a time that does not advance past the last accepted sample's (the arm).
-    Clock = "clock",
-}
-
-/// How many [`DropReason`]s there are.
-pub const DROP_REASONS: usize = DropReason::ALL.len();
-
-/// Received frames dropped so far, per [`DropReason`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct RxDropped([u64; DROP_REASONS]);
-
-impl RxDropped {
-    /// Set the count for `reason`.
-    pub fn set(&mut self, reason: DropReason, n: u64) {
-        self.0[reason as usize] = n;
-    }
-
-    /// The count for `reason`.
-    pub fn get(&self, reason: DropReason) -> u64 {
-        self.0[reason as usize]
-    }
-
-    /// All reasons together.
-    pub fn total(&self) -> u64 {
-        self.0.iter().sum()
-    }
-}
 
 /// A Prometheus histogram over [`BUCKETS_S`], lock-free.
 #[derive(Debug, Default)]

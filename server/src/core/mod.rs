@@ -4,7 +4,8 @@
 //! the snapshot, the video hub, the recorder's status and the counters.
 //!
 //! # Layout
-//! - [`control`]: the loop thread, its pacing, snapshots and self-measurement.
+//! - [`control`]: the loop thread, its pacing, snapshots and self-measurement;
+//!   [`events`]: what it reports when a state or a link changes.
 //! - [`devices`]: what the loop needs from a link ([`devices::ArmPort`],
 //!   [`devices::VehiclePort`]), the real drivers behind it and, with the
 //!   `sim` feature, the simulator.
@@ -20,6 +21,7 @@
 pub mod control;
 pub mod devices;
 pub mod estop;
+pub mod events;
 pub mod lease;
 pub mod metrics;
 pub mod ops;

@@ -16,6 +16,7 @@ use tokio::sync::oneshot;
 
 use crate::config::SensorConfig;
 use crate::core::control::{Command, LoopFlags, Snapshot};
+pub use crate::core::devices::HandTarget;
 use crate::core::devices::{SimControl, Stopper};
 use crate::core::lease::{Busy, Change, Holder, Lease};
 use crate::core::metrics::Metrics;
@@ -43,15 +44,6 @@ pub enum OpError {
     NotHere(&'static str),
     /// Not offered by this build (a feature left out).
     NotImplemented(&'static str),
-}
-
-/// Where the simulated handle should go (`--sim-human browser`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HandTarget {
-    /// Joint offsets from home, rad.
-    pub target: [f64; 3],
-    /// Whether the simulated hand grips.
-    pub grip: bool,
 }
 
 /// A simulated hand that hears nothing for this long lets go (the page

@@ -132,7 +132,7 @@ impl SignalThread {
                 #[allow(clippy::useless_conversion)] // pthread_t is u64 on Linux, not everywhere
                 SIGNAL_THREAD.store(u64::from(me), Ordering::SeqCst);
                 // Above the link threads and below the loop (see docs/safety.md).
-                drivers::rt::set_fifo(crate::core::control::SIGNAL_PRIORITY);
+                drivers::rt::set_fifo(crate::config::SIGNAL_PRIORITY);
                 loop {
                     let mut sig: libc::c_int = 0;
                     // SAFETY: sigwait reads the set and writes the signal number into `sig`.

@@ -5,18 +5,18 @@
 use std::net::SocketAddr;
 use std::ops::Deref;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use axum::extract::FromRef;
 use axum::extract::ws::Utf8Bytes;
 use serde_json::Value;
 use tokio::sync::broadcast;
 
+use crate::core::devices::ScanSource;
 use crate::core::lease::Holder;
 pub use crate::core::ops::{EventSink, HAND_TIMEOUT, HandTarget, LetGo, Operations, Settings};
 use crate::core::video::VideoHub;
 use crate::http::auth::Access;
-use crate::http::telemetry::TelemetrySource;
 
 /// A frame for every WebSocket client, serialised once.
 #[derive(Clone, Debug)]
@@ -39,6 +39,27 @@ pub fn event_sink(outgoing: broadcast::Sender<Outgoing>) -> EventSink {
     Box::new(move |v: Value| {
         let _ = outgoing.send(Outgoing::Event(Utf8Bytes::from(v.to_string())));
     })
+}
+
+/// Link rates computed by the telemetry task.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Rates {
+    /// Arm frames per second.
+    pub arm: f64,
+    /// Vehicle frames per second.
+    pub vehicle: f64,
+}
+
+/// What a frame is built from besides the loop's snapshot.
+pub struct TelemetrySource {
+    /// Configured telemetry rate, Hz.
+    pub hz: f64,
+    /// Link lengths (the handle's tip from its joints).
+    pub geometry: control_core::params::ArmGeometry,
+    /// Link rates, as the task last measured them.
+    pub rates: Mutex<Rates>,
+    /// The car's lidar, if its link has one (read at the telemetry rate).
+    pub scan: Option<ScanSource>,
 }
 
 /// The WebSocket clients' numbers and caps (`/ws` and `/ws/video` share the numbering).

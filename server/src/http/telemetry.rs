@@ -1,9 +1,9 @@
 //! The telemetry frame (`docs/telemetry.md`) built from a loop snapshot, and
 //! the task that broadcasts it and the loop's events.
 
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::Receiver;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::Utf8Bytes;
@@ -13,30 +13,9 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 use crate::core::control::{Link, LoopEvent, Snapshot};
-use crate::core::devices::ScanSource;
+
 use crate::core::lease::{Holder, LeaseView};
-use crate::http::state::{Outgoing, Shared};
-
-/// Link rates computed by the telemetry task.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct Rates {
-    /// Arm frames per second.
-    pub arm: f64,
-    /// Vehicle frames per second.
-    pub vehicle: f64,
-}
-
-/// What a frame is built from besides the loop's snapshot.
-pub struct TelemetrySource {
-    /// Configured telemetry rate, Hz.
-    pub hz: f64,
-    /// Link lengths (the handle's tip from its joints).
-    pub geometry: control_core::params::ArmGeometry,
-    /// Link rates, as the task last measured them.
-    pub rates: Mutex<Rates>,
-    /// The car's lidar, if its link has one (read at the telemetry rate).
-    pub scan: Option<ScanSource>,
-}
+use crate::http::state::{Outgoing, Rates, Shared};
 
 #[derive(Serialize)]
 struct Home {

@@ -44,12 +44,13 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use arc_swap::ArcSwap;
-use control_core::{Controller, GainError, Gains, Mode, Outputs, Reason, ResetRefusal, State};
+use control_core::{Controller, GainError, Gains, Mode, Outputs, ResetRefusal, State};
 use tokio::sync::oneshot;
 
 use crate::core::devices::{ArmPort, VehiclePort};
 use crate::core::metrics::Metrics;
 
+pub use crate::core::events::{Link, LoopEvent};
 pub use pacer::{Pacer, Wake};
 pub use publish::{Publisher, Snapshot};
 use threads::tune_thread;
@@ -81,48 +82,6 @@ pub enum Command {
     SetGains(Gains, oneshot::Sender<Result<(), Vec<GainError>>>),
     /// Replace the mode.
     SetMode(Mode, oneshot::Sender<()>),
-}
-
-/// Something the telemetry side turns into a `{"type":"event"}`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum LoopEvent {
-    /// The supervisor changed state.
-    State {
-        /// Loop time, s.
-        t: f64,
-        /// New state.
-        state: State,
-        /// Why.
-        reason: Reason,
-    },
-    /// A link went down or came back.
-    Link {
-        /// Loop time, s.
-        t: f64,
-        /// Which link.
-        link: Link,
-        /// Up now.
-        up: bool,
-    },
-}
-
-/// Which link.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Link {
-    /// The arm's serial link.
-    Arm,
-    /// The car's UDP link.
-    Vehicle,
-}
-
-impl Link {
-    /// Its name in the API.
-    pub fn name(self) -> &'static str {
-        match self {
-            Link::Arm => "arm",
-            Link::Vehicle => "vehicle",
-        }
-    }
 }
 
 /// Loop timing parameters.

@@ -297,6 +297,8 @@ mod tests {
     use std::sync::Mutex;
     use std::sync::mpsc::sync_channel;
 
+    use control_core::Reason;
+
     use super::*;
     use crate::core::devices::{ArmPort, ArmSample, CarSample, VehiclePort};
 

@@ -18,7 +18,7 @@ use crate::core::devices::{
     ArmPort, ArmSample, CarSample, Devices, MotorFigures, PortStatus, ScanSource, Stopper,
     VehiclePort,
 };
-use crate::core::metrics::{DropReason, RxDropped};
+use crate::core::devices::{DropReason, RxDropped};
 use drivers::roboclaw::motors::{MotorsConfig, RoboclawMotors};
 
 pub(crate) fn health(h: &drivers::LinkHealth) -> PortStatus {
@@ -352,10 +352,10 @@ pub fn vehicle_config(config: &Config, car: std::net::SocketAddr, key: Key) -> V
 }
 
 /// The vehicle link's thread carries stops to the car: real-time when the
-/// loop is, at [`crate::core::control::ESTOP_PRIORITY`] (below the loop's).
+/// loop is, at [`crate::config::ESTOP_PRIORITY`] (below the loop's).
 pub fn link_priority(config: &Config) -> Option<i32> {
     config.control.realtime.then_some(
-        crate::core::control::ESTOP_PRIORITY
+        crate::config::ESTOP_PRIORITY
             .min(config.control.realtime_priority - 1)
             .max(1),
     )

@@ -13,6 +13,7 @@
 pub mod hardware;
 #[cfg(feature = "sim")]
 pub mod sim;
+mod status;
 
 use std::sync::Arc;
 
@@ -22,7 +23,7 @@ use serde_json::Value;
 
 use crate::cli::{Cli, SimHuman};
 use crate::config::Config;
-use crate::core::ops::HandTarget;
+pub use status::{DROP_REASONS, DropReason, MotorFigures, PortStatus, RxDropped};
 
 /// The newest reading of the arm.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -63,49 +64,6 @@ impl Default for CarSample {
             wheel_speed: None,
         }
     }
-}
-
-/// How a port is doing, as the loop, the telemetry and `/metrics` see it:
-/// a summary of the drivers' [`drivers::LinkHealth`] (its drop counters
-/// grouped by reason, its frame age in seconds) plus what only the server
-/// knows of (the Roboclaws behind the arm). Not named `LinkHealth`, so that
-/// one name means one thing in the workspace.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct PortStatus {
-    /// Valid frames arrive in time.
-    pub up: bool,
-    /// Valid frames received so far.
-    pub frames: u64,
-    /// Valid frames per second lately.
-    pub frames_per_s: f64,
-    /// Received frames dropped so far, per reason (their sum is the dashboard's figure).
-    pub rx_dropped: crate::core::metrics::RxDropped,
-    /// Outgoing frames the driver failed to send so far.
-    pub send_errors: u64,
-    /// Time since the last valid frame, s (`f64::INFINITY` before the first);
-    /// for the vehicle, the last valid telemetry.
-    pub age_s: f64,
-    /// The network's round trip, s, where the link measures one (`None` before the first).
-    pub rtt_s: Option<f64>,
-    /// The arm's samples are being refused for a time that does not advance.
-    pub clock_stalled: bool,
-    /// The arm's motor controllers, when Roboclaws drive its motors.
-    pub motors: Option<MotorFigures>,
-}
-
-/// The Roboclaws' line (`[arm] motors = "roboclaw"`), for `/metrics`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MotorFigures {
-    /// Exchanges completed (request and reply).
-    pub packets: u64,
-    /// Requests that got no reply in time.
-    pub timeouts: u64,
-    /// Replies with a bad CRC (or of the wrong length).
-    pub crc_errors: u64,
-    /// Times their port was reopened.
-    pub reconnects: u64,
-    /// Duty updates each joint got per second, over the last full second.
-    pub updates_per_s: [f64; 3],
 }
 
 /// The arm link as the loop sees it (a port of the loop; `drivers::arm::link::ArmLink`
@@ -180,6 +138,15 @@ pub struct Devices {
     pub camera: Option<Box<dyn Send>>,
     /// Where the car's lidar scans go to be recorded, once the recorder runs (the ROS 2 link).
     pub scan_record: Option<Arc<std::sync::OnceLock<crate::core::record::ScanTap>>>,
+}
+
+/// Where the simulated handle should go (`--sim-human browser`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandTarget {
+    /// Joint offsets from home, rad.
+    pub target: [f64; 3],
+    /// Whether the simulated hand grips.
+    pub grip: bool,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground

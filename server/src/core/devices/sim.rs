@@ -40,7 +40,7 @@ use super::hardware;
 use super::{Devices, SimControl};
 use crate::cli::{SimHuman, SimVehicle};
 use crate::config::{Config, Motors, SensorConfig};
-use crate::core::ops::HandTarget;
+use crate::core::devices::HandTarget;
 
 /// The simulated arm and car: owns the emulators the drivers talk to, and
 /// answers the API's [`SimControl`]. Dropping it stops them.

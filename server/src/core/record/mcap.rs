@@ -21,7 +21,7 @@ use drivers::video::{VideoFrame, unix_ns_now};
 
 use super::tap::Tick;
 use super::{Context, Status};
-use crate::core::control::LoopEvent;
+use crate::core::events::LoopEvent;
 
 /// The recording's camera topic (image_transport's name for JPEG frames).
 pub const IMAGE_TOPIC: &str = "/camera/image_raw/compressed";

@@ -10,7 +10,7 @@ use ros_msgs::LaserScan;
 use drivers::video::{VideoFrame, unix_ns_now};
 
 use super::Status;
-use crate::core::control::LoopEvent;
+use crate::core::events::LoopEvent;
 
 /// One tick as the recorder needs it (a plain copy of the loop's values).
 #[derive(Clone, Copy, Debug)]

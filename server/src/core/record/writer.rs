@@ -14,7 +14,7 @@ use drivers::video::{VideoFrame, unix_ns_now};
 use super::mcap::{Session, json};
 use super::tap::{Item, SCAN_QUEUE, ScanTap, Tap, VIDEO_QUEUE, VideoTap};
 use super::{Context, Recorder, Status, lock};
-use crate::core::control::LoopEvent;
+use crate::core::events::LoopEvent;
 
 /// Start the writer thread; it records at once when `record.dir` is set.
 pub fn spawn(ctx: Context) -> std::io::Result<Recorder> {
