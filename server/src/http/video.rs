@@ -30,7 +30,7 @@ const SEND_TIMEOUT: Duration = Duration::from_secs(10);
 /// `?token=` (read by [`Admission`]) and `?window=` on the upgrade.
 #[derive(Deserialize)]
 pub struct VideoQuery {
-    #[allow(dead_code)]
+    #[expect(dead_code, reason = "read by `Admission`, from the same query")]
     token: Option<String>,
     window: Option<u32>,
 }

@@ -49,7 +49,7 @@ fn close_code(e: &axum::Error) -> (u16, &'static str) {
 /// that a malformed query is refused as before the admission).
 #[derive(Deserialize)]
 pub struct WsQuery {
-    #[allow(dead_code)]
+    #[expect(dead_code, reason = "read by `Admission`, from the same query")]
     token: Option<String>,
 }
 
