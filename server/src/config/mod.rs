@@ -6,9 +6,9 @@
 
 //!
 //! # Layout
-//! - [`schema`]: every section as a serde type, with its defaults.
-//! - [`validate`]: one check per section, naming the bad key.
-//! - [`file`]: reading small regular files only; [`cpu`]: the loop's CPU
+//! - `schema`: every section as a serde type, with its defaults.
+//! - `validate`: one check per section, naming the bad key.
+//! - `file`: reading small regular files only; `cpu`: the loop's CPU
 //!   against the ones this process may use.
 
 mod cpu;

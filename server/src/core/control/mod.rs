@@ -25,11 +25,11 @@
 //!
 //! # Layout
 //! - here: the loop's types (commands, events, flags, params) and [`ControlLoop`].
-//! - [`tick`]: one tick, read → update → write → events → record → publish.
-//! - [`pacer`]: absolute deadlines, sleep then spin.
-//! - [`timing`]: the loop's self-measurement, recorded once, read three ways.
-//! - [`publish`]: the snapshot and its preallocated buffers.
-//! - [`threads`]: priorities, CPU affinity and the runtime's threads.
+//! - `tick`: one tick, read → update → write → events → record → publish.
+//! - `pacer`: absolute deadlines, sleep then spin.
+//! - `timing`: the loop's self-measurement, recorded once, read three ways.
+//! - `publish`: the snapshot and its preallocated buffers.
+//! - `threads`: priorities, CPU affinity and the runtime's threads.
 
 mod pacer;
 mod publish;

@@ -13,9 +13,9 @@
 //!
 //! # Layout
 //! - here: the [`Status`] the loop, the writer and the API share, and [`spawn`]'s parts.
-//! - [`tap`]: the loop's, the camera's and the lidar's ends of the queues.
-//! - [`mcap`]: one open file: its channels and the mapping of each item to ROS 2 messages.
-//! - [`writer`]: the thread, rotation, file names.
+//! - `tap`: the loop's, the camera's and the lidar's ends of the queues.
+//! - `mcap`: one open file: its channels and the mapping of each item to ROS 2 messages.
+//! - `writer`: the thread, rotation, file names.
 
 mod mcap;
 mod tap;
