@@ -5,7 +5,7 @@
 //! sample and hand over the next output, so a tick never waits on I/O.
 //!
 //! # Layout
-//! - here: the loop's view of a link ([`ArmLink`], [`VehicleLink`], [`Devices`]),
+//! - here: the loop's view of a link ([`ArmPort`], [`VehiclePort`], [`Devices`]),
 //!   the API's view of a simulated rig ([`SimControl`]), and [`build`].
 //! - [`hardware`]: the real drivers behind those traits.
 //! - `sim` (feature `sim`, on by default): the emulators the drivers talk to in `--sim`.
@@ -13,6 +13,7 @@
 pub mod hardware;
 #[cfg(feature = "sim")]
 pub mod sim;
+mod status;
 
 use std::sync::Arc;
 
@@ -22,7 +23,7 @@ use serde_json::Value;
 
 use crate::cli::{Cli, SimHuman};
 use crate::config::Config;
-use crate::state::HandTarget;
+pub use status::{DROP_REASONS, DropReason, MotorFigures, PortStatus, RxDropped};
 
 /// The newest reading of the arm.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -65,51 +66,13 @@ impl Default for CarSample {
     }
 }
 
-/// How a link is doing.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct LinkHealth {
-    /// Valid frames arrive in time.
-    pub up: bool,
-    /// Valid frames received so far.
-    pub frames: u64,
-    /// Valid frames per second lately.
-    pub frames_per_s: f64,
-    /// Received frames dropped so far, per reason (their sum is the dashboard's figure).
-    pub rx_dropped: crate::metrics::RxDropped,
-    /// Outgoing frames the driver failed to send so far.
-    pub send_errors: u64,
-    /// Time since the last valid frame, s (`f64::INFINITY` before the first);
-    /// for the vehicle, the last valid telemetry.
-    pub age_s: f64,
-    /// The network's round trip, s, where the link measures one (`None` before the first).
-    pub rtt_s: Option<f64>,
-    /// The arm's samples are being refused for a time that does not advance.
-    pub clock_stalled: bool,
-    /// The arm's motor controllers, when Roboclaws drive its motors.
-    pub motors: Option<MotorFigures>,
-}
-
-/// The Roboclaws' line (`[arm] motors = "roboclaw"`), for `/metrics`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MotorFigures {
-    /// Exchanges completed (request and reply).
-    pub packets: u64,
-    /// Requests that got no reply in time.
-    pub timeouts: u64,
-    /// Replies with a bad CRC (or of the wrong length).
-    pub crc_errors: u64,
-    /// Times their port was reopened.
-    pub reconnects: u64,
-    /// Duty updates each joint got per second, over the last full second.
-    pub updates_per_s: [f64; 3],
-}
-
-/// The arm link as the loop sees it.
-pub trait ArmLink: Send {
+/// The arm link as the loop sees it (a port of the loop; `drivers::arm::link::ArmLink`
+/// is one driver behind it).
+pub trait ArmPort: Send {
     /// The newest sample (the same one again if nothing new came).
     fn latest(&mut self) -> Option<ArmSample>;
     /// Link health now.
-    fn health(&mut self) -> LinkHealth;
+    fn health(&mut self) -> PortStatus;
     /// Hand over motor duties (−1…1) and whether the motors are enabled; never blocks.
     fn send_pwm(&mut self, pwm: [f64; 3], enable: bool);
     /// A fault the arm's motor controllers report (Roboclaws); `None` when they drive fine or
@@ -119,12 +82,13 @@ pub trait ArmLink: Send {
     }
 }
 
-/// The vehicle link as the loop sees it.
-pub trait VehicleLink: Send {
+/// The vehicle link as the loop sees it (a port of the loop; the drivers'
+/// `VehicleLink` and `Ros2VehicleLink` are drivers behind it).
+pub trait VehiclePort: Send {
     /// The newest telemetry (the same one again if nothing new came).
     fn latest(&mut self) -> Option<CarSample>;
     /// Link health now.
-    fn health(&mut self) -> LinkHealth;
+    fn health(&mut self) -> PortStatus;
     /// Hand over the command, flagged as an e-stop when latched; never blocks.
     fn send(&mut self, cmd: VehicleCommand, estop: bool);
     /// Another writer on a topic of the car's (the ROS 2 link); `None` on links that cannot have one.
@@ -161,19 +125,28 @@ pub fn decimate(points: &[(f32, f32)], max: usize) -> Vec<[f32; 2]> {
 /// The links the loop runs on, plus the out-of-band zeroing path.
 pub struct Devices {
     /// Arm link.
-    pub arm: Box<dyn ArmLink>,
+    pub arm: Box<dyn ArmPort>,
     /// Vehicle link.
-    pub vehicle: Box<dyn VehicleLink>,
+    pub vehicle: Box<dyn VehiclePort>,
     /// Zeroes both links from outside the loop.
     pub stopper: Stopper,
     /// The car's lidar, when its link has one (the ROS 2 link).
     pub scan: Option<ScanSource>,
     /// The camera's frames (empty, "no camera", until a source is attached).
-    pub video: Arc<crate::video::VideoHub>,
+    pub video: Arc<crate::core::video::VideoHub>,
     /// What keeps the camera's source running (its thread stops when this is dropped).
     pub camera: Option<Box<dyn Send>>,
     /// Where the car's lidar scans go to be recorded, once the recorder runs (the ROS 2 link).
-    pub scan_record: Option<Arc<std::sync::OnceLock<crate::record::ScanTap>>>,
+    pub scan_record: Option<Arc<std::sync::OnceLock<crate::core::record::ScanTap>>>,
+}
+
+/// Where the simulated handle should go (`--sim-human browser`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandTarget {
+    /// Joint offsets from home, rad.
+    pub target: [f64; 3],
+    /// Whether the simulated hand grips.
+    pub grip: bool,
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground

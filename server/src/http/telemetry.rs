@@ -12,9 +12,10 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use serde_json::{Value, json};
 
-use crate::control::{Link, LoopEvent, Snapshot};
-use crate::lease::{Holder, LeaseView};
-use crate::state::{Outgoing, Rates, Shared};
+use crate::core::control::{Link, LoopEvent, Snapshot};
+
+use crate::core::lease::{Holder, LeaseView};
+use crate::http::state::{Outgoing, Rates, Shared};
 
 #[derive(Serialize)]
 struct Home {
@@ -52,7 +53,7 @@ struct LinkView {
 }
 
 impl LinkView {
-    fn new(h: &crate::devices::LinkHealth, frames_per_s: f64) -> Self {
+    fn new(h: &crate::core::devices::PortStatus, frames_per_s: f64) -> Self {
         Self {
             up: h.up,
             frames_per_s,
@@ -131,7 +132,7 @@ pub struct Frame {
     r#loop: LoopView,
     lease: LeaseBrief,
     /// The session recorder (`docs/recording.md`).
-    record: crate::record::StatusView,
+    record: crate::core::record::StatusView,
 }
 
 fn finite_or_none(v: f64) -> Option<f64> {
@@ -148,7 +149,8 @@ impl Frame {
         lease: &LeaseView,
     ) -> Self {
         let q_home = shared.q_home;
-        let x0: [f64; 3] = kinematics::forward(&shared.geometry, &Vector3::from(q_home)).into();
+        let x0: [f64; 3] =
+            kinematics::forward(&shared.telemetry.geometry, &Vector3::from(q_home)).into();
         let n = shared.sensors.len();
         // Ranges the JSON can carry: a sensor seeing nothing reports its max range.
         let ranges = snap.inputs.ranges[..n]
@@ -214,7 +216,7 @@ impl Frame {
                     distance: g.distance,
                 }),
             }),
-            scan: shared.scan.as_ref().and_then(|s| s()),
+            scan: shared.telemetry.scan.as_ref().and_then(|s| s()),
             grip: snap.inputs.grip == Some(true),
             grip_signal: snap.inputs.grip.is_some(),
             estop: out.state == State::EStopped,
@@ -253,7 +255,12 @@ impl Frame {
 /// The newest frame as a JSON value (for `/api/state`).
 pub fn frame_value(shared: &Shared, who: Option<&Holder>) -> Value {
     let snap = shared.snapshot.load_full();
-    let rates = shared.rates.lock().map(|r| *r).unwrap_or_default();
+    let rates = shared
+        .telemetry
+        .rates
+        .lock()
+        .map(|r| *r)
+        .unwrap_or_default();
     let lease = shared.lease.view(who, Instant::now());
     serde_json::to_value(Frame::build(shared, &snap, 0, rates, &lease)).unwrap_or(Value::Null)
 }
@@ -312,7 +319,7 @@ fn loop_event_json(e: &LoopEvent) -> Option<(String, String, Value)> {
 
 /// Broadcast telemetry at the configured rate and forward the loop's events.
 pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
-    let period = Duration::from_secs_f64(1.0 / shared.telemetry_hz);
+    let period = Duration::from_secs_f64(1.0 / shared.telemetry.hz);
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let (mut arm_rate, mut vehicle_rate) = (RateMeter::default(), RateMeter::default());
@@ -360,7 +367,7 @@ pub async fn run(shared: Arc<Shared>, events: Receiver<LoopEvent>) {
                 vehicle_rate.update(now, snap.vehicle.frames)
             },
         };
-        if let Ok(mut r) = shared.rates.lock() {
+        if let Ok(mut r) = shared.telemetry.rates.lock() {
             *r = rates;
         }
         if shared.outgoing.receiver_count() == 0 {
