@@ -1,4 +1,4 @@
-//! The ROS 2 link against the Cyclone DDS car (`tests/ros2/car_peer.py`),
+//! The ROS 2 link against the Cyclone DDS car (`tests/peers/ros2/car_peer.py`),
 //! with the UDP link beside it in the same run:
 //!
 //! - e-stop latency: `send(estop)` → the peer has a zero drive (ROS 2), or the
@@ -11,8 +11,7 @@
 //!
 //!     cargo bench -p drivers --features ros2 --bench ros2_link -- --estops 300 --secs 5
 
-#[path = "../tests/ros2/support.rs"]
-mod support;
+use e2e::ros2 as support;
 
 use control_core::VehicleCommand;
 use drivers::ros2::link::{Ros2LinkConfig, Ros2VehicleLink};

@@ -1,35 +1,16 @@
 //! The vendor's Python library (`basicmicro` 2.0.10, pip) as a test peer: it drives two emulated Roboclaws multi-dropped on one pty.
 //!
-//! The interpreter is `$BASICMICRO_PYTHON`, else `target/py-venv/bin/python`
-//! (`.ci/run` creates it and installs the pinned library). Without it the test
-//! says so and passes, except under `CI=true`, where a missing peer fails.
+//! The interpreter is `$BASICMICRO_PYTHON` or `$TELEOP_PYTHON`, else
+//! `target/py-venv/bin/python`, made on first use with the pinned library
+//! (`e2e::peers`). Without it the test fails, unless `TELEOP_SKIP_PEERS=1`,
+//! where it says so and passes.
 #![allow(clippy::unwrap_used)]
 
 use sim::emu::roboclaw::{RoboclawBusConfig, RoboclawConfig, RoboclawEmu};
-use std::path::PathBuf;
 use std::process::Command;
 
-fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("BASICMICRO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/py-venv/bin/python")
-        });
-    let ok = Command::new(&p)
-        .args(["-c", "import basicmicro"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(p);
-    }
-    let msg = format!(
-        "the vendor library peer is missing: {} cannot import basicmicro \
-         (python3 -m venv target/py-venv && target/py-venv/bin/pip install basicmicro==2.0.10)",
-        p.display()
-    );
-    assert!(std::env::var("CI").as_deref() != Ok("true"), "{msg}");
-    eprintln!("SKIPPED: {msg}");
-    None
+fn python() -> Option<std::path::PathBuf> {
+    e2e::peers::python(&["BASICMICRO_PYTHON", "TELEOP_PYTHON"], &["basicmicro"])
 }
 
 #[test]
@@ -48,7 +29,7 @@ fn the_vendor_library_drives_two_roboclaws_on_one_line_and_none_answers_for_the_
         link_path: None,
     })
     .unwrap();
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/peers/basicmicro_peer.py");
+    let script = e2e::peers::dir().join("basicmicro_peer.py");
     let out = Command::new(py)
         .arg(script)
         .arg(emu.path())

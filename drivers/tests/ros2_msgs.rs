@@ -1,9 +1,8 @@
 //! The message types against an independent encoder: Eclipse Cyclone DDS's
-//! Python IDL serializer (`tests/ros2/fixtures.py`) encodes the same values;
+//! Python IDL serializer (`tests/peers/ros2/fixtures.py`) encodes the same values;
 //! our CDR must be the same bytes, and decode back to the same values.
 
-#[path = "ros2/support.rs"]
-mod support;
+use e2e::ros2 as support;
 
 use drivers::ros2::msgs::*;
 use std::collections::HashMap;

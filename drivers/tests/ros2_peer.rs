@@ -1,13 +1,12 @@
 //! The ROS 2 link against a car played by Eclipse Cyclone DDS's Python
-//! binding (`tests/ros2/car_peer.py`), inside a private network namespace
+//! binding (`tests/peers/ros2/car_peer.py`), inside a private network namespace
 //! with only loopback: discovery multicast never leaves the machine.
 //!
 //! One test, in phases (each DDS participant takes a moment to discover):
 //! values and rate, e-stop latency, bad input refused and counted,
 //! silence → down, a restarted car (new participant) → up again.
 
-#[path = "ros2/support.rs"]
-mod support;
+use e2e::ros2 as support;
 
 use control_core::VehicleCommand;
 use drivers::ros2::link::{Ros2LinkConfig, Ros2VehicleLink};

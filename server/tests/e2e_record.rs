@@ -1,11 +1,11 @@
 //! End-to-end: the real `teleop-gateway --sim --record DIR`, its files read
 //! back by the MCAP project's own Python reader (pip `mcap` and
-//! `mcap-ros2-support`, installed by `.ci/run` into `target/py-venv`),
-//! record by record, every message decoded.
+//! `mcap-ros2-support`, pinned in `tests/peers/requirements.txt`), record by
+//! record, every message decoded.
 //!
-//! The interpreter is `$TELEOP_PYTHON`, else `target/py-venv/bin/python`.
-//! Without it these tests say so and pass, except under `CI=true`, where
-//! they fail.
+//! The interpreter is `$TELEOP_PYTHON`, else `target/py-venv/bin/python`,
+//! made on first use (`e2e::peers`). Without it these tests fail, unless
+//! `TELEOP_SKIP_PEERS=1`, where they say so and pass.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};

@@ -4,8 +4,7 @@
 //! so DDS discovery never leaves the machine.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../../drivers/tests/ros2/support.rs"]
-mod support;
+use e2e::ros2 as support;
 
 use e2e::gateway::{Gateway, Ws};
 use serde_json::Value;
@@ -39,12 +38,14 @@ fn outside(name: &str) -> bool {
 
 #[tokio::test]
 async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
-    if outside("the_ros2_car_drives_stops_on_estop_and_faults_when_killed") {
-        return;
-    }
+    // The reader first: its venv is made (if need be) outside the namespace,
+    // where the package registry can be reached.
     let Some(py) = e2e::mcap::python() else {
         return;
     };
+    if outside("the_ros2_car_drives_stops_on_estop_and_faults_when_killed") {
+        return;
+    }
     let dir = std::env::temp_dir().join(format!("e2e-ros2-record-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let record = dir.to_str().unwrap().to_string();
@@ -189,12 +190,13 @@ fn frozen_jpeg() -> std::path::PathBuf {
 
 /// Inside the namespace, with the Cyclone DDS peer's Python: the gateway on
 /// `--sim --sim-vehicle ros2` plus `args`, its vehicle link up. `None`: the
-/// test ran elsewhere (re-run in a namespace) or is skipped.
+/// test ran elsewhere (re-run in a namespace) or is skipped (`TELEOP_SKIP_PEERS=1`).
 async fn ros2_gateway(name: &str, args: &[&str]) -> Option<(std::path::PathBuf, Gateway, Ws)> {
+    // The peer's Python first: outside the namespace, where its venv can be made.
+    let py = support::python()?;
     if outside(name) {
         return None;
     }
-    let py = support::python()?;
     let mut all = vec!["--sim", "--sim-vehicle", "ros2"];
     all.extend_from_slice(args);
     let gw = Gateway::start(GATEWAY, &all).await.unwrap();

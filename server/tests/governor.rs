@@ -4,8 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
-#[path = "../../drivers/tests/ros2/support.rs"]
-mod support;
+use e2e::ros2 as support;
 
 use std::path::Path;
 use std::sync::Arc;

@@ -1,6 +1,6 @@
-//! Shared by the ROS 2 tests: where the Cyclone DDS Python peer is, and how
-//! a test re-runs itself inside a private network namespace.
-#![allow(dead_code)]
+//! The ROS 2 tests' Cyclone DDS peers (`tests/peers/ros2/`): the car, the
+//! attacker, the serializer's fixtures; and how a test re-runs itself inside
+//! a private network namespace.
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -8,42 +8,15 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 /// The directory of the Python peer scripts.
 pub fn peer_dir() -> PathBuf {
-    let here = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let own = here.join("tests/ros2");
-    // Included from another crate's tests (the server's e2e): the drivers' folder.
-    if own.is_dir() {
-        own
-    } else {
-        here.join("../drivers/tests/ros2")
-    }
+    crate::peers::dir().join("ros2")
 }
 
-/// The interpreter with `cyclonedds`: `$TELEOP_PYTHON`, else the venv `.ci/run`
-/// makes (`target/py-venv`). `None` (the test is skipped) only outside CI:
-/// under `CI=true` a missing peer fails the test.
+/// The interpreter with `cyclonedds` ([`crate::peers::python`]: `$TELEOP_PYTHON`,
+/// else the venv, made on first use). Call it before [`rerun_in_netns`]: inside
+/// the namespace there is no network to install from. `None`: skipped under
+/// `TELEOP_SKIP_PEERS=1`.
 pub fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("TELEOP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/py-venv/bin/python")
-        });
-    let ok = Command::new(&p)
-        .args(["-c", "import cyclonedds.idl"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(p);
-    }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "CI=true but no Python with cyclonedds at {} (set TELEOP_PYTHON, or run .ci/run, which installs it)",
-        p.display()
-    );
-    eprintln!(
-        "skipped: no Python with cyclonedds at {} (run .ci/run or set TELEOP_PYTHON)",
-        p.display()
-    );
-    None
+    crate::peers::python(&["TELEOP_PYTHON"], &["cyclonedds.idl"])
 }
 
 /// The variable that says "already inside the namespace".
@@ -57,7 +30,8 @@ pub fn in_netns() -> bool {
 /// Run test `name` of this test binary again inside a new network namespace
 /// with only loopback up (multicast on, 224.0.0.0/4 routed to it), so DDS
 /// discovery never leaves the machine. Returns `false` (skipped) where
-/// namespaces cannot be made outside CI; panics if the inner run fails.
+/// namespaces cannot be made and `TELEOP_SKIP_PEERS=1`; panics if the inner
+/// run fails, or if it could not start without that variable.
 pub fn rerun_in_netns(name: &str) -> bool {
     // One at a time: each inner run is a gateway at 1 kHz, a car and DDS
     // peers; several at once on two cores measure the machine, not the link.
@@ -74,14 +48,11 @@ pub fn rerun_in_netns(name: &str) -> bool {
         .status();
     match out {
         Ok(s) if s.success() => true,
-        Ok(s)
-            if s.code() == Some(1)
-                && !is_root()
-                && std::env::var("CI").as_deref() != Ok("true") =>
-        {
-            eprintln!("skipped: unshare --net needs root");
-            false
-        }
+        Ok(s) if s.code() == Some(1) && !is_root() => crate::peers::missing::<()>(
+            "unshare --net needs root",
+            "run the tests as root (sudo -E cargo test ...)",
+        )
+        .is_some(),
         Ok(s) => panic!("{name} inside the network namespace failed: {s}"),
         Err(e) => panic!("cannot run unshare: {e}"),
     }
