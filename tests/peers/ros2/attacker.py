@@ -6,7 +6,6 @@ drives, and a frozen camera picture; it also watches the e-stop topic.
 Driven line by line on stdin by the Rust tests; answers one JSON line per
 command on stdout.
 """
-import json
 import math
 import os
 import sys
@@ -20,12 +19,8 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
+from dds_peer import BEST_EFFORT, LATCHED, RELIABLE, answer, header, paced
 from ros2_types import *
-
-BEST_EFFORT = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(16))
-RELIABLE = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(64))
-LATCHED = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(1),
-              Policy.Durability.TransientLocal)
 
 dp = DomainParticipant(int(os.environ.get("ROS_DOMAIN_ID", "0")))
 writers = {}
@@ -39,11 +34,6 @@ def writer(name, kind, qos):
     return writers[name]
 
 
-def header(frame):
-    t = time.time()
-    return Header_(stamp=Time_(sec=int(t), nanosec=int((t % 1) * 1e9)), frame_id=frame)
-
-
 def clear_scan(n=360):
     inc = 2 * math.pi / n
     return LaserScan_(header=header("laser"), angle_min=-math.pi, angle_max=-math.pi + inc * (n - 1),
@@ -54,18 +44,6 @@ def clear_scan(n=360):
 def clear_range():
     return Range_(header=header("sonar"), radiation_type=0, field_of_view=0.5,
                   min_range=0.02, max_range=4.0, range=math.inf)
-
-
-def paced(hz, seconds, send):
-    n, t, end = 0, time.monotonic(), time.monotonic() + seconds
-    while time.monotonic() < end:
-        send()
-        n += 1
-        t += 1.0 / hz
-        d = t - time.monotonic()
-        if d > 0:
-            time.sleep(d)
-    return n
 
 
 def stamp(s):
@@ -93,11 +71,6 @@ def watcher():
             time.sleep(0.0005)
 
 
-def answer(**kw):
-    sys.stdout.write(json.dumps(kw) + "\n")
-    sys.stdout.flush()
-
-
 threading.Thread(target=watcher, daemon=True).start()
 answer(ready=True, pid=os.getpid())
 
@@ -117,7 +90,7 @@ for line in sys.stdin:
             scan_w.write(scan)
             for w in range_ws:
                 w.write(clear_range())
-        n = paced(hz, secs, send)
+        n = paced(hz, send, seconds=secs)
         answer(sent=n)
     elif op == "release":
         # release SPEED SECONDS: one Bool(false) on the e-stop topic, then drives at SPEED for SECONDS.
@@ -126,8 +99,8 @@ for line in sys.stdin:
         drive_w = writer("rt/drive", AckermannDriveStamped_, RELIABLE)
         t_false = time.time()
         estop_w.write(Bool_(data=False))
-        n = paced(100.0, secs, lambda: drive_w.write(
-            AckermannDriveStamped_(header=header("base_link"), drive=AckermannDrive_(speed=speed))))
+        n = paced(100.0, lambda: drive_w.write(
+            AckermannDriveStamped_(header=header("base_link"), drive=AckermannDrive_(speed=speed))), seconds=secs)
         time.sleep(0.2)
         with lock:
             after = [t for t, d in estops if d and t > t_false]
@@ -139,7 +112,8 @@ for line in sys.stdin:
             data = list(f.read())
         w = writer("rt/camera/image_raw/compressed", CompressedImage_,
                    Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1)))
-        n = paced(hz, secs, lambda: w.write(CompressedImage_(header=header("camera"), format="jpeg", data=data)))
+        n = paced(hz, lambda: w.write(CompressedImage_(header=header("camera"), format="jpeg", data=data)),
+                  seconds=secs)
         answer(sent=n)
     elif op == "seen":
         # seen SECONDS: wait (at most SECONDS) until the e-stop topic has been heard at all (discovery done).

@@ -6,7 +6,6 @@ Driven line by line on stdin by the Rust tests; answers one JSON line per
 command on stdout. Every topic is a rosidl one (`rt/drive`, ...); QoS as the
 F1TENTH stack uses: sensors best effort, commands reliable.
 """
-import json
 import math
 import os
 import sys
@@ -18,14 +17,9 @@ from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
-from cyclonedds.util import duration
 
+from dds_peer import BEST_EFFORT, LATCHED, RELIABLE, answer, header, paced
 from ros2_types import *
-
-BEST_EFFORT = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(16))
-RELIABLE = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(64))
-LATCHED = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)), Policy.History.KeepLast(1),
-              Policy.Durability.TransientLocal)
 
 if os.environ.get("PEER_REALTIME"):
     # For the latency bench: the measuring end at SCHED_FIFO 20 (before the
@@ -50,11 +44,6 @@ estops = []          # (monotonic t, data)
 mark = None          # monotonic t of the last "mark"
 state = {"imu_hz": 0.0, "acc": [0.1, 0.2, 9.81], "scan": False, "wall": 2.0,
          "camera_hz": 0.0, "jpeg": [], "frames": 0}
-
-
-def header(frame):
-    t = time.time()
-    return Header_(stamp=Time_(sec=int(t), nanosec=int((t % 1) * 1e9)), frame_id=frame)
 
 
 def imu(acc, frame="imu", gyro=(0.0, 0.0, 0.05)):
@@ -135,11 +124,6 @@ def reader():
             time.sleep(0.0005)
 
 
-def answer(**kw):
-    sys.stdout.write(json.dumps(kw) + "\n")
-    sys.stdout.flush()
-
-
 def stats(seconds):
     t0 = time.monotonic()
     time.sleep(seconds)
@@ -168,15 +152,7 @@ def bad(flood_hz, flood_s):
     s.intensities = [1.0] * 7             # intensities of another size
     scan_w.write(s)
     # A flood: flood_hz for flood_s seconds.
-    n = int(flood_hz * flood_s)
-    t = time.monotonic()
-    for i in range(n):
-        imu_w.write(imu(state["acc"]))
-        t += 1.0 / flood_hz
-        d = t - time.monotonic()
-        if d > 0:
-            time.sleep(d)
-    return n
+    return paced(flood_hz, lambda: imu_w.write(imu(state["acc"])), count=int(flood_hz * flood_s))
 
 
 threading.Thread(target=publisher, daemon=True).start()
