@@ -292,71 +292,60 @@ impl std::fmt::Display for Reason {
 }
 
 /// Why a reset of the e-stop was refused.
+///
+/// The faults that block it are [`Reason`]'s own (wrapped, not repeated); in
+/// JSON each is just that reason, `{"kind": "arm_link_down"}`, beside
+/// `{"kind": "handle_off_home"}` and `{"kind": "e_stop_requested"}`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ResetRefusal {
     /// The handle is outside the home dead band.
     HandleOffHome,
-    /// The arm link is down.
-    ArmLinkDown,
-    /// The vehicle link is down.
-    VehicleLinkDown,
-    /// An input is not finite.
-    NonFinite {
-        /// Which one.
-        input: Input,
-    },
-    /// The arm's clock is stalled.
-    ArmClockStalled,
-    /// The arm's reading is implausible.
-    ArmImplausible {
-        /// Which joint (0…2).
-        joint: u8,
-        /// Which check it failed.
-        check: Implausible,
-    },
-    /// A configured range sensor is not reported.
-    SensorMissing {
-        /// The first one missing.
-        sensor: usize,
-    },
-    /// A motor controller of the arm reports a fault.
-    ArmMotorFault {
-        /// Which, and what.
-        fault: ArmMotorFault,
-    },
-    /// Someone else writes on a topic of the car's.
-    VehicleIntrusion {
-        /// Which topic, and who.
-        intrusion: VehicleIntrusion,
-    },
     /// An e-stop was requested in the same tick.
     EStopRequested,
+    /// A fault holds: one of the reasons that put the supervisor in
+    /// [`State::Fault`] (a link down, a non-finite input, a stalled clock, an
+    /// implausible reading, a missing sensor, a motor fault, an intrusion).
+    #[serde(untagged)]
+    Fault(Reason),
+}
+
+#[allow(non_upper_case_globals)]
+impl ResetRefusal {
+    /// The vehicle link is down: `Fault(Reason::VehicleLinkDown)`, under the
+    /// name it had before the faults were wrapped (the server's tests use it).
+    pub const VehicleLinkDown: ResetRefusal = ResetRefusal::Fault(Reason::VehicleLinkDown);
 }
 
 impl std::fmt::Display for ResetRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The refusal's words for each fault, not the fault's own: the
+        // operator reads them after "reset refused: ".
         match self {
             ResetRefusal::HandleOffHome => write!(
                 f,
                 "the handle is away from home: bring it inside the dead band first"
             ),
-            ResetRefusal::ArmLinkDown => write!(f, "the arm link is down"),
-            ResetRefusal::VehicleLinkDown => write!(f, "the vehicle link is down"),
-            ResetRefusal::NonFinite { input } => write!(f, "an input is not finite: {input}"),
-            ResetRefusal::ArmClockStalled => write!(
-                f,
-                "the arm's clock is stalled: its samples' time does not advance"
-            ),
-            ResetRefusal::ArmImplausible { joint, check } => {
-                write!(f, "the arm's reading is implausible: joint {joint} {check}")
-            }
-            ResetRefusal::SensorMissing { sensor } => {
-                write!(f, "range sensor {sensor} is not reported by the car")
-            }
-            ResetRefusal::ArmMotorFault { fault } => write!(f, "an arm motor fault: {fault}"),
-            ResetRefusal::VehicleIntrusion { intrusion } => write!(f, "{intrusion}"),
             ResetRefusal::EStopRequested => write!(f, "an e-stop was requested at the same time"),
+            ResetRefusal::Fault(reason) => match reason {
+                Reason::ArmLinkDown => write!(f, "the arm link is down"),
+                Reason::VehicleLinkDown => write!(f, "the vehicle link is down"),
+                Reason::NonFinite { input } => write!(f, "an input is not finite: {input}"),
+                Reason::ArmClockStalled => write!(
+                    f,
+                    "the arm's clock is stalled: its samples' time does not advance"
+                ),
+                Reason::ArmImplausible { joint, check } => {
+                    write!(f, "the arm's reading is implausible: joint {joint} {check}")
+                }
+                Reason::SensorMissing { sensor } => {
+                    write!(f, "range sensor {sensor} is not reported by the car")
+                }
+                Reason::ArmMotorFault { fault } => write!(f, "an arm motor fault: {fault}"),
+                Reason::VehicleIntrusion { intrusion } => write!(f, "{intrusion}"),
+                // The supervisor wraps faults only; any other reason says itself.
+                other => write!(f, "{other}"),
+            },
         }
     }
 }
@@ -434,22 +423,8 @@ impl Supervisor {
     fn refusal(o: &Observation) -> Option<ResetRefusal> {
         if o.estop {
             Some(ResetRefusal::EStopRequested)
-        } else if let Some(input) = o.non_finite {
-            Some(ResetRefusal::NonFinite { input })
-        } else if o.arm_clock_stalled {
-            Some(ResetRefusal::ArmClockStalled)
-        } else if let Some((joint, check)) = o.arm_implausible {
-            Some(ResetRefusal::ArmImplausible { joint, check })
-        } else if let Some(sensor) = o.sensor_missing {
-            Some(ResetRefusal::SensorMissing { sensor })
-        } else if let Some(fault) = o.arm_motor_fault {
-            Some(ResetRefusal::ArmMotorFault { fault })
-        } else if let Some(intrusion) = o.vehicle_intrusion {
-            Some(ResetRefusal::VehicleIntrusion { intrusion })
-        } else if !o.arm_link_up {
-            Some(ResetRefusal::ArmLinkDown)
-        } else if !o.vehicle_link_up {
-            Some(ResetRefusal::VehicleLinkDown)
+        } else if let Some(fault) = Self::fault(o) {
+            Some(ResetRefusal::Fault(fault))
         } else if !o.at_home {
             Some(ResetRefusal::HandleOffHome)
         } else {
@@ -457,7 +432,53 @@ impl Supervisor {
         }
     }
 
+    /// The first fault `o` shows, in the order they are named: the same for
+    /// the state and for a refused reset.
+    fn fault(o: &Observation) -> Option<Reason> {
+        if let Some(input) = o.non_finite {
+            Some(Reason::NonFinite { input })
+        } else if o.arm_clock_stalled {
+            // Named before the link: a stall refuses samples, so the link goes silent too.
+            Some(Reason::ArmClockStalled)
+        } else if let Some((joint, check)) = o.arm_implausible {
+            Some(Reason::ArmImplausible { joint, check })
+        } else if let Some(sensor) = o.sensor_missing {
+            Some(Reason::SensorMissing { sensor })
+        } else if let Some(fault) = o.arm_motor_fault {
+            Some(Reason::ArmMotorFault { fault })
+        } else if let Some(intrusion) = o.vehicle_intrusion {
+            Some(Reason::VehicleIntrusion { intrusion })
+        } else if !o.arm_link_up {
+            Some(Reason::ArmLinkDown)
+        } else if !o.vehicle_link_up {
+            Some(Reason::VehicleLinkDown)
+        } else {
+            None
+        }
+    }
+
     /// Decide this tick's state.
+    ///
+    /// ```
+    /// use control_core::supervisor::{Observation, Supervisor};
+    /// use control_core::{Drive, GripMode, Reason, ResetRefusal, State};
+    ///
+    /// let ok = Observation {
+    ///     estop: false, reset: false, arm_link_up: true, vehicle_link_up: true,
+    ///     non_finite: None, arm_clock_stalled: false, arm_implausible: None,
+    ///     sensor_missing: None, arm_motor_fault: None, vehicle_intrusion: None,
+    ///     drive: Drive::Full, grip_mode: GripMode::Sensor, grip: Some(true), at_home: true,
+    /// };
+    /// let mut s = Supervisor::default();
+    /// assert_eq!(s.step(&ok).state, State::Driving);
+    /// assert_eq!(s.step(&Observation { estop: true, ..ok }).state, State::EStopped);
+    /// // Latched: a reset while the car's link is down is refused, naming why.
+    /// let d = s.step(&Observation { reset: true, vehicle_link_up: false, ..ok });
+    /// assert_eq!(d.reset, Some(Err(ResetRefusal::Fault(Reason::VehicleLinkDown))));
+    /// assert_eq!(d.state, State::EStopped);
+    /// let d = s.step(&Observation { reset: true, ..ok });
+    /// assert_eq!((d.state, d.reset), (State::Disarmed, Some(Ok(()))));
+    /// ```
     pub fn step(&mut self, o: &Observation) -> Decision {
         let mut reset = None;
         if o.reset {
@@ -498,30 +519,8 @@ impl Supervisor {
         if self.state == State::EStopped {
             return (State::EStopped, self.reason);
         }
-        if let Some(input) = o.non_finite {
-            return (State::Fault, Reason::NonFinite { input });
-        }
-        if o.arm_clock_stalled {
-            // Named before the link: a stall refuses samples, so the link goes silent too.
-            return (State::Fault, Reason::ArmClockStalled);
-        }
-        if let Some((joint, check)) = o.arm_implausible {
-            return (State::Fault, Reason::ArmImplausible { joint, check });
-        }
-        if let Some(sensor) = o.sensor_missing {
-            return (State::Fault, Reason::SensorMissing { sensor });
-        }
-        if let Some(fault) = o.arm_motor_fault {
-            return (State::Fault, Reason::ArmMotorFault { fault });
-        }
-        if let Some(intrusion) = o.vehicle_intrusion {
-            return (State::Fault, Reason::VehicleIntrusion { intrusion });
-        }
-        if !o.arm_link_up {
-            return (State::Fault, Reason::ArmLinkDown);
-        }
-        if !o.vehicle_link_up {
-            return (State::Fault, Reason::VehicleLinkDown);
+        if let Some(fault) = Self::fault(o) {
+            return (State::Fault, fault);
         }
         if o.drive == Drive::Disabled {
             return (State::Disarmed, Reason::DriveDisabled);

@@ -168,7 +168,10 @@ fn estop_latches_and_reset_is_refused_off_home_then_accepted_at_home() {
         },
         DT,
     );
-    assert_eq!(out.reset, Some(Err(ResetRefusal::VehicleLinkDown)));
+    assert_eq!(
+        out.reset,
+        Some(Err(ResetRefusal::Fault(Reason::VehicleLinkDown)))
+    );
     let out = c.step(
         &Inputs {
             reset: true,
@@ -331,7 +334,10 @@ fn an_implausible_arm_reading_faults_names_the_joint_and_commands_zero() {
         );
         assert_eq!(
             out.reset,
-            Some(Err(ResetRefusal::ArmImplausible { joint, check }))
+            Some(Err(ResetRefusal::Fault(Reason::ArmImplausible {
+                joint,
+                check
+            })))
         );
     }
     // Like any fault it clears with the reading, and driving resumes only through home.
@@ -405,7 +411,10 @@ fn a_stalled_arm_clock_faults_commands_zero_and_refuses_reset_while_it_lasts() {
         },
         DT,
     );
-    assert_eq!(out.reset, Some(Err(ResetRefusal::ArmClockStalled)));
+    assert_eq!(
+        out.reset,
+        Some(Err(ResetRefusal::Fault(Reason::ArmClockStalled)))
+    );
     assert_eq!(out.state, State::EStopped);
     let out = c.step(
         &Inputs {
@@ -720,7 +729,9 @@ fn a_range_sensor_the_car_stops_reporting_is_a_fault_never_a_clear_road() {
     );
     assert_eq!(
         out.reset,
-        Some(Err(ResetRefusal::SensorMissing { sensor: 3 }))
+        Some(Err(ResetRefusal::Fault(Reason::SensorMissing {
+            sensor: 3
+        })))
     );
     // Every sensor back: the fault clears to Disarmed; the handle must come home.
     let out = c.step(&Inputs::default(), DT);

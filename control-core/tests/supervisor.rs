@@ -390,7 +390,7 @@ fn table() -> Vec<Row> {
                 arm_link_up: false,
                 ..ok()
             },
-            ResetRefusal::ArmLinkDown,
+            ResetRefusal::Fault(Reason::ArmLinkDown),
         ),
         (
             "reset refused, vehicle link down",
@@ -398,7 +398,7 @@ fn table() -> Vec<Row> {
                 vehicle_link_up: false,
                 ..ok()
             },
-            ResetRefusal::VehicleLinkDown,
+            ResetRefusal::Fault(Reason::VehicleLinkDown),
         ),
         (
             "reset refused on NaN",
@@ -406,9 +406,9 @@ fn table() -> Vec<Row> {
                 non_finite: nan,
                 ..ok()
             },
-            ResetRefusal::NonFinite {
+            ResetRefusal::Fault(Reason::NonFinite {
                 input: Input::Gyro(2),
-            },
+            }),
         ),
         (
             "reset refused, arm clock stalled",
@@ -416,7 +416,7 @@ fn table() -> Vec<Row> {
                 arm_clock_stalled: true,
                 ..ok()
             },
-            ResetRefusal::ArmClockStalled,
+            ResetRefusal::Fault(Reason::ArmClockStalled),
         ),
         (
             "reset refused on an implausible arm reading",
@@ -424,10 +424,10 @@ fn table() -> Vec<Row> {
                 arm_implausible: Some((2, Implausible::OutOfRange)),
                 ..ok()
             },
-            ResetRefusal::ArmImplausible {
+            ResetRefusal::Fault(Reason::ArmImplausible {
                 joint: 2,
                 check: Implausible::OutOfRange,
-            },
+            }),
         ),
         (
             "reset refused with e-stop",
@@ -533,7 +533,10 @@ fn an_arm_motor_controller_fault_is_a_named_fault_and_refuses_reset() {
         arm_motor_fault: Some(fault),
         ..ok()
     });
-    assert_eq!(d.reset, Some(Err(ResetRefusal::ArmMotorFault { fault })));
+    assert_eq!(
+        d.reset,
+        Some(Err(ResetRefusal::Fault(Reason::ArmMotorFault { fault })))
+    );
     // Cleared: back through Disarmed, never straight to driving.
     let mut s = supervisor_in(State::Driving);
     s.step(&Observation {
@@ -574,7 +577,9 @@ fn another_writer_on_a_car_topic_is_a_named_fault_that_refuses_reset() {
     });
     assert_eq!(
         d.reset,
-        Some(Err(ResetRefusal::VehicleIntrusion { intrusion }))
+        Some(Err(ResetRefusal::Fault(Reason::VehicleIntrusion {
+            intrusion
+        })))
     );
     assert_eq!(d.state, State::EStopped);
 }
@@ -597,7 +602,10 @@ fn a_stalled_arm_clock_is_a_named_fault_refuses_reset_and_drives_again_only_from
         reset: true,
         ..stalled
     });
-    assert_eq!(d.reset, Some(Err(ResetRefusal::ArmClockStalled)));
+    assert_eq!(
+        d.reset,
+        Some(Err(ResetRefusal::Fault(Reason::ArmClockStalled)))
+    );
     assert_eq!(d.state, State::EStopped);
     // The clock advances again with the handle away from home: disarmed until it is home.
     let d = s.step(&Observation {
@@ -609,4 +617,44 @@ fn a_stalled_arm_clock_is_a_named_fault_refuses_reset_and_drives_again_only_from
         (State::Disarmed, Reason::WaitingForHome)
     );
     assert_eq!(s.step(&ok()).state, State::Driving);
+}
+
+/// The refusals as the API sends them (`"reason"` of a refused reset): a
+/// wrapped fault is the fault's own JSON, as before the wrapping; the words
+/// are the refusal's.
+#[test]
+fn a_refusal_reads_and_serialises_as_it_did() {
+    let cases = [
+        (
+            ResetRefusal::Fault(Reason::VehicleLinkDown),
+            r#"{"kind":"vehicle_link_down"}"#,
+            "the vehicle link is down",
+        ),
+        (
+            ResetRefusal::Fault(Reason::ArmImplausible {
+                joint: 2,
+                check: Implausible::OutOfRange,
+            }),
+            r#"{"kind":"arm_implausible","joint":2,"check":"out_of_range"}"#,
+            "the arm's reading is implausible: joint 2 ",
+        ),
+        (
+            ResetRefusal::HandleOffHome,
+            r#"{"kind":"handle_off_home"}"#,
+            "the handle is away from home: bring it inside the dead band first",
+        ),
+        (
+            ResetRefusal::EStopRequested,
+            r#"{"kind":"e_stop_requested"}"#,
+            "an e-stop was requested at the same time",
+        ),
+    ];
+    for (refusal, json, words) in cases {
+        assert_eq!(serde_json::to_string(&refusal).expect("serialises"), json);
+        assert!(refusal.to_string().starts_with(words), "{refusal}");
+    }
+    assert_eq!(
+        ResetRefusal::VehicleLinkDown,
+        ResetRefusal::Fault(Reason::VehicleLinkDown)
+    );
 }
