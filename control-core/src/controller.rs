@@ -94,6 +94,20 @@ const GOVERNOR_COS: f64 = 0.173_648_18;
 
 /// The governor's limit for travel in direction `dir` (+1 forward, −1 reverse)
 /// at speed `v`, from the nearest sensor facing that way.
+///
+/// ```
+/// use control_core::controller::{governor_limit, GovernorParams};
+/// use control_core::params::RangeSensor;
+///
+/// let p = GovernorParams::default(); // 2 m/s², 0.3 m margin, 0.25 s
+/// let sensors = [RangeSensor { bearing: 0.0 }, RangeSensor { bearing: std::f64::consts::PI }];
+/// // A wall 1.3 m ahead, nothing behind, standing still: sqrt(2·2·1.0) = 2 m/s.
+/// let g = governor_limit(&p, &sensors, &[1.3, f64::MAX], 1.0, 0.0, 0.0).unwrap();
+/// assert_eq!(g.sensor, 0);
+/// assert!((g.limit - 2.0).abs() < 1e-12);
+/// // Reversing, nothing in reach: no limit.
+/// assert!(governor_limit(&p, &sensors, &[1.3, f64::MAX], -1.0, 0.0, 0.0).is_none());
+/// ```
 pub fn governor_limit(
     p: &GovernorParams,
     sensors: &[RangeSensor],
@@ -310,6 +324,16 @@ impl Controller {
 
     /// Replace the gains; refused whole, changing nothing, if any field is invalid.
     /// Allocates only to describe a refusal, so it may be called from the loop.
+    ///
+    /// ```
+    /// use control_core::{Config, Controller, Gains};
+    ///
+    /// let mut c = Controller::new(Config::default());
+    /// let bad = Gains { kp: f64::NAN, ..Gains::default() };
+    /// let refused = c.set_gains(bad).unwrap_err();
+    /// assert_eq!(refused[0].field, "kp");
+    /// assert_eq!(c.gains(), &Gains::default(), "nothing changed");
+    /// ```
     pub fn set_gains(&mut self, gains: Gains) -> Result<(), Vec<GainError>> {
         if !gains.is_valid() {
             return gains.validate();
@@ -349,14 +373,49 @@ impl Controller {
     }
 
     /// One control tick of length `dt` seconds. Allocation-free.
+    ///
+    /// ```
+    /// use control_core::{Config, Controller, Inputs, Reason, State};
+    ///
+    /// let mut c = Controller::new(Config::default());
+    /// // Drive is disabled until the mode says otherwise: zero to the car.
+    /// let out = c.step(&Inputs::default(), 0.001);
+    /// assert_eq!((out.state, out.reason), (State::Disarmed, Reason::DriveDisabled));
+    /// assert_eq!(out.command.v, 0.0);
+    /// // A lost link is a fault, whatever the mode.
+    /// let out = c.step(&Inputs { vehicle_link_up: false, ..Inputs::default() }, 0.001);
+    /// assert_eq!((out.state, out.reason), (State::Fault, Reason::VehicleLinkDown));
+    /// ```
+    ///
+    /// Three stages: [`observe`](Self::observe) the inputs and let the
+    /// supervisor decide the state; [`forces_on_handle`](Self::forces_on_handle) the forces it allows
+    /// on the handle; [`command`](Self::command) the car.
     pub fn step(&mut self, inputs: &Inputs, dt: f64) -> Outputs {
+        let (mut out, non_finite) = self.observe(inputs, dt);
+        if non_finite.is_some() {
+            // Nothing derived from a NaN may leave the tick.
+            self.v_cmd = 0.0;
+            return out;
+        }
+        let acc_raw = Vector3::from(inputs.acc);
+        // The rest estimate before this tick's update refines it.
+        let acc_body = self.estimator.body_acceleration(&acc_raw);
+        if inputs.vehicle_link_up {
+            out.estimate = self
+                .estimator
+                .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
+        }
+        self.forces_on_handle(inputs, dt, &acc_body, &mut out);
+        self.command(inputs, dt, &mut out);
+        out
+    }
+
+    /// The supervisor's decision on `inputs`, in an [`Outputs`] that commands
+    /// zero and applies no force; and the first non-finite input, if any.
+    fn observe(&mut self, inputs: &Inputs, dt: f64) -> (Outputs, Option<Input>) {
         let cfg = &self.config;
         let n = cfg.n_sensors.min(MAX_SENSORS);
-        let ranges = &inputs.ranges[..n];
         let non_finite = first_non_finite(inputs, n, dt);
-        let q = Vector3::from(inputs.q);
-        let qd = Vector3::from(inputs.qd);
-        let q_home = Vector3::from(cfg.q_home);
         let q_ok = inputs.q.iter().all(|v| v.is_finite());
         // A stale reading is the link's (or the stalled clock's) fault, reported
         // as such; a NaN is named first.
@@ -367,8 +426,14 @@ impl Controller {
                         .check(&inputs.q, &inputs.qd, &inputs.step_rate)
                 })
                 .flatten();
-        let at_home =
-            q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+        let at_home = q_ok
+            && mapping::at_home(
+                self.mode.mapping,
+                &self.gains,
+                &cfg.geometry,
+                &Vector3::from(inputs.q),
+                &Vector3::from(cfg.q_home),
+            );
 
         let decision: Decision = self.supervisor.step(&Observation {
             estop: inputs.estop,
@@ -389,7 +454,7 @@ impl Controller {
             at_home,
         });
 
-        let mut out = Outputs {
+        let out = Outputs {
             state: decision.state,
             reason: decision.reason,
             reset: decision.reset,
@@ -407,20 +472,24 @@ impl Controller {
             passivity: PassivityReport::default(),
             governor: None,
         };
+        (out, non_finite)
+    }
 
-        if non_finite.is_some() {
-            // Nothing derived from a NaN may leave the tick.
-            self.v_cmd = 0.0;
-            return out;
-        }
-
-        let acc_raw = Vector3::from(inputs.acc);
-        let acc_body = self.estimator.body_acceleration(&acc_raw);
-        if inputs.vehicle_link_up {
-            out.estimate = self
-                .estimator
-                .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
-        }
+    /// The handle's pose and the forces on it (eq 15 while driving, the pure
+    /// PD homing of eq 21 while disarmed or homing, nothing once stopped or
+    /// faulted), as torques and duties; also the nearest obstacle's warning.
+    fn forces_on_handle(
+        &mut self,
+        inputs: &Inputs,
+        dt: f64,
+        acc_body: &Vector3<f64>,
+        out: &mut Outputs,
+    ) {
+        let cfg = &self.config;
+        let n = cfg.n_sensors.min(MAX_SENSORS);
+        let ranges = &inputs.ranges[..n];
+        let q = Vector3::from(inputs.q);
+        let qd = Vector3::from(inputs.qd);
         out.obstacle_warning = forces::nearest(ranges)
             .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
             .map(|(i, d)| ObstacleWarning {
@@ -435,10 +504,8 @@ impl Controller {
         out.x = x.into();
         out.xd = xd.into();
 
-        // Which terms act: eq 15 while driving, pure PD homing (eq 21) while
-        // disarmed or homing, nothing once stopped or faulted.
         let fb = self.mode.feedback;
-        let (use_home, use_accel, use_obstacle) = match decision.state {
+        let (use_home, use_accel, use_obstacle) = match out.state {
             State::Driving => (fb.homing, fb.acceleration, fb.obstacle),
             State::Disarmed | State::Homing => (true, false, false),
             State::EStopped | State::Fault => (false, false, false),
@@ -451,35 +518,12 @@ impl Controller {
             zero
         };
         let f_accel = if use_accel {
-            forces::acceleration(&self.gains.accel, &acc_body)
+            forces::acceleration(&self.gains.accel, acc_body)
         } else {
             zero
         };
         let f_obstacle = if use_obstacle {
-            match fb.obstacle_law {
-                ObstacleLaw::Distance => forces::obstacle(
-                    self.gains.obstacle_k,
-                    &self.gains.obstacle_threshold_m,
-                    &cfg.sensors[..n],
-                    ranges,
-                ),
-                ObstacleLaw::Ttc => {
-                    let mut felt = [f64::MAX; MAX_SENSORS];
-                    for (i, (s, &d)) in cfg.sensors[..n].iter().zip(ranges).enumerate() {
-                        felt[i] = forces::ttc_distance(
-                            d,
-                            self.v_cmd * s.bearing.cos(),
-                            cfg.governor.ttc_ref_speed,
-                        );
-                    }
-                    forces::obstacle(
-                        self.gains.obstacle_k,
-                        &self.gains.obstacle_threshold_m,
-                        &cfg.sensors[..n],
-                        &felt[..n],
-                    )
-                }
-            }
+            self.obstacle_force(ranges)
         } else {
             zero
         };
@@ -516,52 +560,88 @@ impl Controller {
         out.tau_ff = tau_ff.into();
         out.pwm = pwm;
         out.pwm_saturated = pwm_saturated;
+    }
 
-        if decision.state == State::Driving {
-            let mut target = mapping::map_handle(
-                self.mode.mapping,
-                cfg.signs,
-                &self.gains,
-                &cfg.geometry,
-                &q,
-                &q_home,
-            );
-            if self.mode.drive == Drive::SteerOnly {
-                target.v = 0.0;
-            }
-            self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
-            let dir = if target.v > 0.0 {
-                1.0
-            } else if target.v < 0.0 {
-                -1.0
-            } else {
-                0.0
-            };
-            if self.mode.governor && dir != 0.0 {
-                out.governor = governor_limit(
-                    &cfg.governor,
-                    &cfg.sensors[..n],
-                    ranges,
-                    dir,
-                    self.v_cmd,
-                    inputs.vehicle_age_s,
-                );
-                // Only ever toward zero, and at once: stopping is never rate limited.
-                if let Some(g) = out.governor
-                    && self.v_cmd * dir > g.limit
-                {
-                    self.v_cmd = dir * g.limit;
+    /// The obstacle spring by the configured law: on the distances, or on
+    /// the distances the closing speed makes them feel like (`ttc`).
+    fn obstacle_force(&self, ranges: &[f64]) -> Vector3<f64> {
+        let cfg = &self.config;
+        let sensors = &cfg.sensors[..ranges.len()];
+        match self.mode.feedback.obstacle_law {
+            ObstacleLaw::Distance => forces::obstacle(
+                self.gains.obstacle_k,
+                &self.gains.obstacle_threshold_m,
+                sensors,
+                ranges,
+            ),
+            ObstacleLaw::Ttc => {
+                let mut felt = [f64::MAX; MAX_SENSORS];
+                for (i, (s, &d)) in sensors.iter().zip(ranges).enumerate() {
+                    felt[i] = forces::ttc_distance(
+                        d,
+                        self.v_cmd * s.bearing.cos(),
+                        cfg.governor.ttc_ref_speed,
+                    );
                 }
+                forces::obstacle(
+                    self.gains.obstacle_k,
+                    &self.gains.obstacle_threshold_m,
+                    sensors,
+                    &felt[..ranges.len()],
+                )
             }
-            out.command = VehicleCommand {
-                v: self.v_cmd,
-                steer: target.steer,
-            };
-        } else {
+        }
+    }
+
+    /// What the car is told: while driving, the handle's mapping, rate
+    /// limited, then held under the speed governor's limit; else zero.
+    fn command(&mut self, inputs: &Inputs, dt: f64, out: &mut Outputs) {
+        if out.state != State::Driving {
             // Stopping is never rate limited.
             self.v_cmd = 0.0;
+            return;
         }
-        out
+        let cfg = &self.config;
+        let n = cfg.n_sensors.min(MAX_SENSORS);
+        let mut target = mapping::map_handle(
+            self.mode.mapping,
+            cfg.signs,
+            &self.gains,
+            &cfg.geometry,
+            &Vector3::from(inputs.q),
+            &Vector3::from(cfg.q_home),
+        );
+        if self.mode.drive == Drive::SteerOnly {
+            target.v = 0.0;
+        }
+        self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
+        let dir = if target.v > 0.0 {
+            1.0
+        } else if target.v < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        if self.mode.governor && dir != 0.0 {
+            out.governor = governor_limit(
+                &cfg.governor,
+                &cfg.sensors[..n],
+                &inputs.ranges[..n],
+                dir,
+                self.v_cmd,
+                inputs.vehicle_age_s,
+            );
+            // Only ever toward zero, and at once: stopping is never rate limited.
+            if let Some(g) = out.governor
+                && self.v_cmd * dir > g.limit
+            {
+                self.v_cmd = dir * g.limit;
+            }
+        }
+        out.command = VehicleCommand {
+            v: self.v_cmd,
+            steer: target.steer,
+        };
     }
 }
 

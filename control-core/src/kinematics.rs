@@ -5,6 +5,16 @@ use nalgebra::{Matrix3, Vector3};
 use crate::params::ArmGeometry;
 
 /// Handle position `x(q)` in the Phantom frame, m (eq 22).
+///
+/// ```
+/// use control_core::{kinematics, params::ArmGeometry};
+/// use nalgebra::Vector3;
+///
+/// let geom = ArmGeometry::default();
+/// // At q = 0 the handle is `a` ahead of the base and `b` below it.
+/// let x = kinematics::forward(&geom, &Vector3::zeros());
+/// assert!((x - Vector3::new(0.0, geom.a, -geom.b)).norm() < 1e-12);
+/// ```
 pub fn forward(geom: &ArmGeometry, q: &Vector3<f64>) -> Vector3<f64> {
     let (s1, c1) = q.x.sin_cos();
     let (s2, c2) = q.y.sin_cos();

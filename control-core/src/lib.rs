@@ -15,6 +15,35 @@
 //! - [`plausibility`]: joint ranges and speeds an arm reading must stay within.
 //! - [`supervisor`]: the safety state machine.
 //! - [`controller`]: one tick of all of the above.
+//!
+//! # Example
+//!
+//! One controller, ticked at 1 kHz: it arms once the handle, held, is at
+//! home, drives when the handle is pushed, and commands zero the tick an
+//! e-stop is asked for.
+//!
+//! ```
+//! use control_core::{Config, Controller, Drive, Inputs, Mode, Reason, State};
+//!
+//! let config = Config::default();
+//! let mut c = Controller::new(config);
+//! c.set_mode(Mode { drive: Drive::Full, ..Mode::default() });
+//! let home = Inputs::default(); // at home, held, links up, nothing near
+//! assert_eq!(c.step(&home, 0.001).state, State::Driving);
+//!
+//! let pushed = Inputs { q: [0.0, 0.0, config.signs.speed * 0.3], ..home };
+//! let mut out = c.step(&pushed, 0.001);
+//! for _ in 0..500 {
+//!     out = c.step(&pushed, 0.001);
+//! }
+//! assert!(out.command.v > 0.0, "driving forward");
+//!
+//! let out = c.step(&Inputs { estop: true, ..pushed }, 0.001);
+//! assert_eq!((out.state, out.reason), (State::EStopped, Reason::EStop));
+//! assert_eq!(out.command.v, 0.0);
+//! ```
+
+#![forbid(unsafe_code)]
 
 pub mod controller;
 pub mod estimator;

@@ -57,6 +57,14 @@ impl MappingSigns {
 
 /// Zero inside `±band`, continuous outside it (the band is subtracted, so
 /// leaving it does not jump).
+///
+/// ```
+/// use control_core::mapping::dead_band;
+///
+/// assert_eq!(dead_band(0.04, 0.05), 0.0);
+/// assert!((dead_band(0.15, 0.05) - 0.10).abs() < 1e-12);
+/// assert!((dead_band(-0.15, 0.05) + 0.10).abs() < 1e-12);
+/// ```
 pub fn dead_band(x: f64, band: f64) -> f64 {
     if x.abs() <= band {
         0.0
@@ -117,6 +125,13 @@ pub fn at_home(
 }
 
 /// Move `current` toward `target` by at most `rate·dt`.
+///
+/// ```
+/// use control_core::mapping::rate_limit;
+///
+/// assert_eq!(rate_limit(0.0, 1.0, 2.0, 0.1), 0.2); // 2 m/s² for 0.1 s
+/// assert_eq!(rate_limit(0.9, 1.0, 2.0, 0.1), 1.0); // not past the target
+/// ```
 pub fn rate_limit(current: f64, target: f64, rate: f64, dt: f64) -> f64 {
     let step = rate * dt;
     current + (target - current).clamp(-step, step)

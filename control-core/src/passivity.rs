@@ -110,6 +110,21 @@ impl PassivityController {
     /// (both Phantom frame), `dt` seconds; returns the force to render and
     /// the damping added. A non-finite input leaves the state unchanged and
     /// the force as asked (the controller's own NaN guard runs first).
+    ///
+    /// ```
+    /// use control_core::passivity::{PassivityController, PassivityParams};
+    /// use nalgebra::Vector3;
+    ///
+    /// let mut c = PassivityController::new(PassivityParams::default());
+    /// let v = Vector3::new(0.1, 0.0, 0.0);
+    /// // A force against the motion takes energy out of the handle: passed
+    /// // on as asked, and banked.
+    /// let (f, alpha) = c.step(&Vector3::new(-1.0, 0.0, 0.0), &v, 0.001);
+    /// assert_eq!((f.x, alpha), (-1.0, 0.0));
+    /// // One pushing the handle along, twice as hard as the banked credit, is damped.
+    /// let (f, alpha) = c.step(&Vector3::new(2.0, 0.0, 0.0), &v, 0.001);
+    /// assert!(alpha > 0.0 && f.x < 2.0);
+    /// ```
     pub fn step(&mut self, f: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> (Vector3<f64>, f64) {
         let p = &self.params;
         let finite = f.iter().chain(v.iter()).all(|x| x.is_finite());
