@@ -147,13 +147,37 @@ pub fn setup_enc<const N: u8>(enc: &ral::enc::Instance<N>) {
     ral::write_reg!(ral::enc, enc, CTRL, SWIP: 1);
 }
 
-/// Route XBAR1 input `input` to XBAR1 output `output`.
+/// An XBAR1 output that has a select field: 0..=131, the outputs SEL0..SEL65
+/// choose for (the i.MX RT1060's XBARA1). Only [`XbarOutput::new`] makes one,
+/// so [`xbar_connect`] never addresses past the block.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct XbarOutput(u8);
+
+impl XbarOutput {
+    /// The highest output with a select field.
+    pub const LAST: u8 = 131;
+
+    /// `output`, if it has a select field. `const`: a table of outputs is
+    /// checked when the firmware is compiled.
+    pub const fn new(output: u8) -> Option<Self> {
+        if output <= Self::LAST {
+            Some(Self(output))
+        } else {
+            None
+        }
+    }
+}
+
+/// Route XBAR1 input `input` (its low 7 bits, the select field's width) to
+/// XBAR1 output `output`.
 ///
 /// SELn holds the selections of outputs 2n (bits 0..6) and 2n+1 (bits 8..14);
 /// the registers are consecutive 16-bit words from the block's base.
-pub fn xbar_connect(input: u8, output: u8) {
+pub fn xbar_connect(input: u8, output: XbarOutput) {
     let base = ral::xbara1::XBARA1 as *mut u16;
-    // SAFETY: output ≤ 131 addresses SEL0..SEL65 inside XBARA1's register block;
+    let output = output.0;
+    // SAFETY: an XbarOutput is ≤ 131 (its only constructor checks), so
+    // output / 2 ≤ 65 addresses SEL0..SEL65 inside XBARA1's register block;
     // volatile read-modify-write of a peripheral register we own (init, single core).
     unsafe {
         let reg = base.add(usize::from(output / 2));

@@ -29,14 +29,22 @@ const VID_PID: UsbVidPid = UsbVidPid(0x16C0, 0x0483);
 const WATCHDOG_MS: u32 = 100;
 
 /// XBAR1 inputs of the encoder pads (XBAR1_INOUTnn) and the ENC phase outputs they feed.
-const XBAR_ENC: [(u8, u8); 6] = [
-    (6, 66),  // pin 2  GPIO_EMC_04 → ENC1 PHASE A
-    (7, 67),  // pin 3  GPIO_EMC_05 → ENC1 PHASE B
-    (8, 71),  // pin 4  GPIO_EMC_06 → ENC2 PHASE A
-    (9, 72),  // pin 33 GPIO_EMC_07 → ENC2 PHASE B
-    (15, 76), // pin 7  GPIO_B1_01  → ENC3 PHASE A
-    (14, 77), // pin 8  GPIO_B1_00  → ENC3 PHASE B
+const XBAR_ENC: [(u8, hw::XbarOutput); 6] = [
+    (6, xbar_out(66)),  // pin 2  GPIO_EMC_04 → ENC1 PHASE A
+    (7, xbar_out(67)),  // pin 3  GPIO_EMC_05 → ENC1 PHASE B
+    (8, xbar_out(71)),  // pin 4  GPIO_EMC_06 → ENC2 PHASE A
+    (9, xbar_out(72)),  // pin 33 GPIO_EMC_07 → ENC2 PHASE B
+    (15, xbar_out(76)), // pin 7  GPIO_B1_01  → ENC3 PHASE A
+    (14, xbar_out(77)), // pin 8  GPIO_B1_00  → ENC3 PHASE B
 ];
+
+/// An XBAR1 output of the table above; one without a select field fails the build.
+const fn xbar_out(n: u8) -> hw::XbarOutput {
+    match hw::XbarOutput::new(n) {
+        Some(o) => o,
+        None => panic!("no such XBAR1 output"),
+    }
+}
 
 /// Bit of pin 20 (GPIO_AD_B1_10, the drivers' enable) in GPIO1, for the panic handler.
 const ENABLE_BIT: u32 = 1 << 26;
