@@ -108,34 +108,41 @@ pub fn generate(
         for &d in &ds {
             let off = release(exp, d, false)?;
             let on = release(exp, d, true)?;
-            let conv = |c: &Cell| if c.r.converged { "yes" } else { "**no**" };
+            let conv = |c: &Cell| {
+                if c.r.released.converged {
+                    "yes"
+                } else {
+                    "**no**"
+                }
+            };
             let _ = writeln!(
                 md,
                 "| {name} | {d} | {:.2} | {} | {:.1} | {:.2} | {} | {:.1} | {:.3} |",
-                off.r.stop_distance_m,
+                off.r.released.stop_distance_m,
                 conv(&off),
-                off.r.max_force_n,
-                on.r.stop_distance_m,
+                off.r.released.max_force_n,
+                on.r.released.stop_distance_m,
                 conv(&on),
-                on.r.max_force_n,
+                on.r.released.max_force_n,
                 on.dissipated_j
             );
             for (c, p) in [(&off, false), (&on, true)] {
                 let _ = writeln!(
                     csv,
                     "{name},{d},{p},{},{:.4},{},{:.4},{:.5}",
-                    c.r.converged,
-                    c.r.stop_distance_m,
-                    c.r.settle_time_s
+                    c.r.released.converged,
+                    c.r.released.stop_distance_m,
+                    c.r.released
+                        .settle_time_s
                         .map_or(String::new(), |t| format!("{t:.3}")),
-                    c.r.max_force_n,
+                    c.r.released.max_force_n,
                     c.dissipated_j
                 );
             }
-            lines[0].push((d, off.r.stop_distance_m));
-            lines[1].push((d, on.r.stop_distance_m));
-            lines[2].push((d, off.r.max_force_n));
-            lines[3].push((d, on.r.max_force_n));
+            lines[0].push((d, off.r.released.stop_distance_m));
+            lines[1].push((d, on.r.released.stop_distance_m));
+            lines[2].push((d, off.r.released.max_force_n));
+            lines[3].push((d, on.r.released.max_force_n));
         }
         let [s_off, s_on, f_off, f_on] = lines;
         stop.push(Series::new(format!("{name}, passivity off"), s_off).dashed());

@@ -30,7 +30,7 @@ use sim::human::{PaperScript, Script};
 use sim::scene::Scene;
 use sim::simulation::{Sample, SimConfig, SimError, Simulation};
 
-use sim::letgo::ReleaseMetrics;
+use sim::letgo::{ReleaseMetrics, Released};
 
 /// One let-go experiment.
 #[derive(Clone, Debug)]
@@ -113,26 +113,11 @@ pub struct LetGoResult {
     pub force_limit_n: f64,
     /// Release time, s.
     pub release_at_s: f64,
-    /// Car speed at the release, m/s.
-    pub release_speed_mps: f64,
-    /// Car steering angle at the release, rad.
-    pub release_steer_rad: f64,
-    /// Distance driven from the release until stopped for good, m.
-    pub stop_distance_m: f64,
-    /// Time from the release until stopped for good, s (`null` if never).
-    pub settle_time_s: Option<f64>,
-    /// Time from the release until the handle stays inside the dead band, s.
-    pub handle_settle_time_s: Option<f64>,
-    /// The car stopped and the handle is home.
-    pub converged: bool,
-    /// Largest haptic force after the release, N.
-    pub max_force_n: f64,
-    /// Largest car speed after the release, m/s (reverse included, as magnitude).
-    pub max_speed_after_release_mps: f64,
+    /// What the run did from the release on (its fields inline in JSON).
+    #[serde(flatten)]
+    pub released: Released,
     /// Simulated seconds.
     pub duration_s: f64,
-    /// Times the car touched a wall.
-    pub collisions: u64,
 }
 
 impl LetGo {
@@ -188,7 +173,6 @@ impl LetGo {
             m.observe(s);
             each(s);
         });
-        let r = m.finish(self.settle_margin);
         Ok(LetGoResult {
             kp: self.kp,
             kd: self.kd,
@@ -198,16 +182,8 @@ impl LetGo {
             signs: self.signs,
             force_limit_n: self.force_limit,
             release_at_s: self.release_at,
-            release_speed_mps: r.release_speed_mps,
-            release_steer_rad: r.release_steer_rad,
-            stop_distance_m: r.stop_distance_m,
-            settle_time_s: r.settle_time_s,
-            handle_settle_time_s: r.handle_settle_time_s,
-            converged: r.converged,
-            max_force_n: r.max_force_n,
-            max_speed_after_release_mps: r.max_speed_after_release_mps,
+            released: m.finish(self.settle_margin),
             duration_s: self.duration,
-            collisions: r.collisions,
         })
     }
 
@@ -364,19 +340,19 @@ mod tests {
     #[test]
     fn released_while_moving_and_turning() {
         let r = short(15.0, 5.0, 0.0, true);
-        assert!(r.release_speed_mps > 0.3, "{r:?}");
-        assert!(r.release_steer_rad.abs() > 0.1, "{r:?}");
+        assert!(r.released.release_speed_mps > 0.3, "{r:?}");
+        assert!(r.released.release_steer_rad.abs() > 0.1, "{r:?}");
     }
 
     #[test]
     fn grip_sensor_stops_within_the_esc_lag() {
         let r = short(15.0, 0.5, 20.0, true);
-        assert!(r.converged, "{r:?}");
+        assert!(r.released.converged, "{r:?}");
         // Zero is commanded at once: the car coasts down its speed lag,
         // v0·τ_v, a little less for the stop-speed cut.
-        let coast = r.release_speed_mps * 0.25;
-        assert!(r.stop_distance_m <= coast + 0.02, "{r:?}");
-        assert!(r.stop_distance_m > 0.5 * coast, "{r:?}");
+        let coast = r.released.release_speed_mps * 0.25;
+        assert!(r.released.stop_distance_m <= coast + 0.02, "{r:?}");
+        assert!(r.released.stop_distance_m > 0.5 * coast, "{r:?}");
     }
 
     #[test]
@@ -421,19 +397,19 @@ mod tests {
             .unwrap()
         };
         let r = run(MappingSigns::CONSISTENT_WITH_R);
-        assert!(r.converged, "{r:?}");
-        assert!(r.stop_distance_m < 1.0, "{r:?}");
+        assert!(r.released.converged, "{r:?}");
+        assert!(r.released.stop_distance_m < 1.0, "{r:?}");
         assert_eq!(r.signs, MappingSigns::CONSISTENT_WITH_R);
         // With eq 5 as printed it does not (the negative damping of §II.F).
         let r = run(MappingSigns::PAPER);
-        assert!(!r.converged, "{r:?}");
+        assert!(!r.released.converged, "{r:?}");
     }
 
     #[test]
     fn pd_without_grip_sensor_converges() {
         let r = short(15.0, 5.0, 0.0, false);
-        assert!(r.converged, "{r:?}");
-        assert!(r.settle_time_s.unwrap() < 5.0);
+        assert!(r.released.converged, "{r:?}");
+        assert!(r.released.settle_time_s.unwrap() < 5.0);
     }
 
     /// Fig 7 held (consistent signs): eq 12, the time-to-collision law, and

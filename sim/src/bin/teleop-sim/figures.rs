@@ -316,12 +316,17 @@ fn after(samples: &[Sample], t0: f64) -> &[Sample] {
 
 fn result_cells(r: &LetGoResult) -> String {
     let settle = r
+        .released
         .settle_time_s
         .map_or("never".to_string(), |t| format!("{t:.2}"));
-    let conv = if r.converged { "yes" } else { "**no**" };
+    let conv = if r.released.converged {
+        "yes"
+    } else {
+        "**no**"
+    };
     format!(
         "{:.2} | {settle} | {conv} | {:.1}",
-        r.stop_distance_m, r.max_force_n
+        r.released.stop_distance_m, r.released.max_force_n
     )
 }
 
@@ -604,9 +609,13 @@ fn fig8_9(dir: &Path, suffix: &str, base: &LetGo, scale: f64) -> Result<(), Stri
         panels: vec![Panel {
             title: format!(
                 "from release: PD {:.2} m, PD + A 20{u} {:.2} m{}",
-                r8a.stop_distance_m,
-                r8b.stop_distance_m,
-                if r8b.converged { "" } else { " (not stopped)" }
+                r8a.released.stop_distance_m,
+                r8b.released.stop_distance_m,
+                if r8b.released.converged {
+                    ""
+                } else {
+                    " (not stopped)"
+                }
             ),
             x_label: "x (m)".into(),
             y_label: "y (m)".into(),
@@ -699,8 +708,8 @@ fn sweep(
         let mut row = Vec::new();
         for &x in xs {
             let r = exp(x, a).run().map_err(|e| e.to_string())?;
-            converged += usize::from(r.converged);
-            row.push(r.converged.then_some(r.stop_distance_m));
+            converged += usize::from(r.released.converged);
+            row.push(r.released.converged.then_some(r.released.stop_distance_m));
         }
         cells.push(row);
     }

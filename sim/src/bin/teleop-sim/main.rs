@@ -317,16 +317,19 @@ fn print_table(r: &LetGoResult) {
     );
     println!(
         "released at        {:.3} s at {:.3} m/s, steering {:.3} rad",
-        r.release_at_s, r.release_speed_mps, r.release_steer_rad
+        r.release_at_s, r.released.release_speed_mps, r.released.release_steer_rad
     );
-    println!("stop distance      {:.3} m", r.stop_distance_m);
-    println!("settle time        {}", settle(r.settle_time_s));
-    println!("handle home after  {}", settle(r.handle_settle_time_s));
-    println!("converged          {}", r.converged);
-    println!("max force          {:.3} N", r.max_force_n);
+    println!("stop distance      {:.3} m", r.released.stop_distance_m);
+    println!("settle time        {}", settle(r.released.settle_time_s));
+    println!(
+        "handle home after  {}",
+        settle(r.released.handle_settle_time_s)
+    );
+    println!("converged          {}", r.released.converged);
+    println!("max force          {:.3} N", r.released.max_force_n);
     println!(
         "max speed after    {:.3} m/s",
-        r.max_speed_after_release_mps
+        r.released.max_speed_after_release_mps
     );
     println!("duration           {:.3} s (simulated)", r.duration_s);
 }
