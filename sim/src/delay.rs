@@ -104,6 +104,12 @@ impl<T> DelayLine<T> {
         self.receive(now).last()
     }
 
+    /// Whether the line has no latency at all: a value sent at `t` arrives
+    /// at `t`, nothing is ever in flight.
+    pub fn is_wire(&self) -> bool {
+        self.params.delay_s == 0.0 && self.params.jitter_s == 0.0
+    }
+
     /// Values sent and not yet arrived.
     pub fn in_flight(&self) -> usize {
         self.queue.len()

@@ -64,7 +64,30 @@ pub struct ReleaseMetrics {
     last_off_home: Option<f64>,
     max_force: f64,
     max_speed: f64,
-    end: Option<Sample>,
+    end: Option<End>,
+}
+
+/// What [`ReleaseMetrics::finish`] needs of the last sample (the whole
+/// sample, copied every tick, cost the let-go runs more than this struct).
+#[derive(Clone, Copy, Debug)]
+struct End {
+    t: f64,
+    odometer: f64,
+    at_home: bool,
+    state: State,
+    collisions: u64,
+}
+
+impl End {
+    fn of(s: &Sample) -> Self {
+        Self {
+            t: s.t,
+            odometer: s.car.odometer,
+            at_home: s.at_home,
+            state: s.state,
+            collisions: s.car.collisions,
+        }
+    }
 }
 
 impl ReleaseMetrics {
@@ -89,7 +112,7 @@ impl ReleaseMetrics {
         let t_end = s.t;
         if !self.released {
             if s.t + 1e-9 < self.release_at {
-                self.end = Some(*s);
+                self.end = Some(End::of(s));
                 return;
             }
             self.released = true;
@@ -105,14 +128,14 @@ impl ReleaseMetrics {
         }
         self.max_force = self.max_force.max(norm(s.forces.total));
         self.max_speed = self.max_speed.max(s.car.v.abs());
-        self.end = Some(*s);
+        self.end = Some(End::of(s));
     }
 
     /// The figures, the car counting as settled only `settle_margin` s before the end.
     pub fn finish(&self, settle_margin: f64) -> Released {
         let end = self.end;
         let t_end = end.map_or(0.0, |s| s.t);
-        let odo_end = end.map_or(0.0, |s| s.car.odometer);
+        let odo_end = end.map_or(0.0, |s| s.odometer);
         let r = self.release_at;
         let (settle, stop_odo) = match self.last_moving {
             None => (Some(0.0), self.odometer_at_release),
@@ -135,7 +158,7 @@ impl ReleaseMetrics {
             converged: settle.is_some() && handle_home && stopped_state && self.released,
             max_force_n: self.max_force,
             max_speed_after_release_mps: self.max_speed,
-            collisions: end.map_or(0, |s| s.car.collisions),
+            collisions: end.map_or(0, |s| s.collisions),
         }
     }
 }

@@ -498,9 +498,15 @@ impl Simulation {
             ranges,
             n_ranges,
         } = now;
-        self.telemetry.send(t, now);
-        if let Some((_, seen)) = self.telemetry.latest(t) {
-            self.received = seen;
+        // Without latency the line would queue the reading and hand it
+        // straight back: skip the round trip (most runs, and the let-go bench).
+        if self.telemetry.is_wire() {
+            self.received = now;
+        } else {
+            self.telemetry.send(t, now);
+            if let Some((_, seen)) = self.telemetry.latest(t) {
+                self.received = seen;
+            }
         }
         let inputs = Inputs {
             q: q_sensed,
@@ -516,9 +522,13 @@ impl Simulation {
         if let Some(rc) = &self.rc_throttle {
             command.v = rc.at(t);
         }
-        self.commands.send(t, command);
-        for (at, c) in self.commands.receive(t) {
-            self.car.command(c, at);
+        if self.commands.is_wire() {
+            self.car.command(command, t);
+        } else {
+            self.commands.send(t, command);
+            for (at, c) in self.commands.receive(t) {
+                self.car.command(c, at);
+            }
         }
         let arm = self.arm.arm();
         let (q, qd) = (arm.q(), arm.qd());
