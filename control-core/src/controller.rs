@@ -388,31 +388,67 @@ impl Controller {
     /// ```
     ///
     /// Three stages: [`observe`](Self::observe) the inputs and let the
-    /// supervisor decide the state; [`forces_on_handle`](Self::forces_on_handle) the forces it allows
-    /// on the handle; [`command`](Self::command) the car.
+    /// supervisor decide the state; [`forces_on_handle`](Self::forces_on_handle)
+    /// the forces it allows on the handle; [`command`](Self::command) the car.
     pub fn step(&mut self, inputs: &Inputs, dt: f64) -> Outputs {
-        let (mut out, non_finite) = self.observe(inputs, dt);
+        let (decision, at_home, non_finite) = self.observe(inputs, dt);
+        let mut estimate = self.estimator.estimate();
         if non_finite.is_some() {
             // Nothing derived from a NaN may leave the tick.
             self.v_cmd = 0.0;
-            return out;
+            return Outputs {
+                state: decision.state,
+                reason: decision.reason,
+                reset: decision.reset,
+                command: VehicleCommand::ZERO,
+                tau: [0.0; 3],
+                tau_ff: [0.0; 3],
+                pwm: [0.0; 3],
+                pwm_saturated: [false; 3],
+                forces: ForceTerms::default(),
+                x: [0.0; 3],
+                xd: [0.0; 3],
+                at_home,
+                obstacle_warning: None,
+                estimate,
+                passivity: PassivityReport::default(),
+                governor: None,
+            };
         }
         let acc_raw = Vector3::from(inputs.acc);
         // The rest estimate before this tick's update refines it.
         let acc_body = self.estimator.body_acceleration(&acc_raw);
         if inputs.vehicle_link_up {
-            out.estimate = self
+            estimate = self
                 .estimator
                 .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
         }
-        self.forces_on_handle(inputs, dt, &acc_body, &mut out);
-        self.command(inputs, dt, &mut out);
-        out
+        let felt = self.forces_on_handle(inputs, dt, &acc_body, decision.state);
+        let (command, governor) = self.command(inputs, dt, decision.state);
+        // Built whole, here: the stages hand back values, not a half-filled struct.
+        Outputs {
+            state: decision.state,
+            reason: decision.reason,
+            reset: decision.reset,
+            command,
+            tau: felt.tau,
+            tau_ff: felt.tau_ff,
+            pwm: felt.pwm,
+            pwm_saturated: felt.pwm_saturated,
+            forces: felt.forces,
+            x: felt.x,
+            xd: felt.xd,
+            at_home,
+            obstacle_warning: felt.obstacle_warning,
+            estimate,
+            passivity: felt.passivity,
+            governor,
+        }
     }
 
-    /// The supervisor's decision on `inputs`, in an [`Outputs`] that commands
-    /// zero and applies no force; and the first non-finite input, if any.
-    fn observe(&mut self, inputs: &Inputs, dt: f64) -> (Outputs, Option<Input>) {
+    /// The supervisor's decision on `inputs`, whether the handle is at home,
+    /// and the first non-finite input, if any.
+    fn observe(&mut self, inputs: &Inputs, dt: f64) -> (Decision, bool, Option<Input>) {
         let cfg = &self.config;
         let n = cfg.n_sensors.min(MAX_SENSORS);
         let non_finite = first_non_finite(inputs, n, dt);
@@ -454,25 +490,7 @@ impl Controller {
             at_home,
         });
 
-        let out = Outputs {
-            state: decision.state,
-            reason: decision.reason,
-            reset: decision.reset,
-            command: VehicleCommand::ZERO,
-            tau: [0.0; 3],
-            tau_ff: [0.0; 3],
-            pwm: [0.0; 3],
-            pwm_saturated: [false; 3],
-            forces: ForceTerms::default(),
-            x: [0.0; 3],
-            xd: [0.0; 3],
-            at_home,
-            obstacle_warning: None,
-            estimate: self.estimator.estimate(),
-            passivity: PassivityReport::default(),
-            governor: None,
-        };
-        (out, non_finite)
+        (decision, at_home, non_finite)
     }
 
     /// The handle's pose and the forces on it (eq 15 while driving, the pure
@@ -483,29 +501,19 @@ impl Controller {
         inputs: &Inputs,
         dt: f64,
         acc_body: &Vector3<f64>,
-        out: &mut Outputs,
-    ) {
+        state: State,
+    ) -> Felt {
         let cfg = &self.config;
         let n = cfg.n_sensors.min(MAX_SENSORS);
         let ranges = &inputs.ranges[..n];
         let q = Vector3::from(inputs.q);
         let qd = Vector3::from(inputs.qd);
-        out.obstacle_warning = forces::nearest(ranges)
-            .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
-            .map(|(i, d)| ObstacleWarning {
-                sensor: i,
-                distance: d,
-                threshold: self.gains.obstacle_threshold_m[i],
-            });
-
         let x = kinematics::forward(&cfg.geometry, &q);
         let jac = kinematics::jacobian(&cfg.geometry, &q);
         let xd = jac * qd;
-        out.x = x.into();
-        out.xd = xd.into();
 
         let fb = self.mode.feedback;
-        let (use_home, use_accel, use_obstacle) = match out.state {
+        let (use_home, use_accel, use_obstacle) = match state {
             State::Driving => (fb.homing, fb.acceleration, fb.obstacle),
             State::Disarmed | State::Homing => (true, false, false),
             State::EStopped | State::Fault => (false, false, false),
@@ -533,13 +541,12 @@ impl Controller {
             .vehicle_rtt_s
             .is_some_and(|rtt| rtt > cfg.passivity_rtt_s);
         let f_car = f_accel + f_obstacle;
-        let f_car = if (fb.passivity || slow_link) && (use_accel || use_obstacle) {
+        let (f_car, passivity) = if (fb.passivity || slow_link) && (use_accel || use_obstacle) {
             let (f, alpha) = self.passivity.step(&f_car, &xd, dt);
-            out.passivity = self.passivity.report(true, alpha, &xd);
-            f
+            (f, self.passivity.report(true, alpha, &xd))
         } else {
             self.passivity.reset();
-            f_car
+            (f_car, PassivityReport::default())
         };
         let (f_total, clamped) = forces::clamp_norm(f_home + f_car, cfg.force_limit);
         let tau_ff = if motors_on && fb.gravity {
@@ -549,17 +556,34 @@ impl Controller {
         };
         let tau = tau_ff + jac.transpose() * f_total;
         let (pwm, pwm_saturated) = forces::pwm(&tau, &cfg.arm.gear, &cfg.arm.motor);
-        out.forces = ForceTerms {
-            accel: f_accel.into(),
-            obstacle: f_obstacle.into(),
-            home: f_home.into(),
-            total: f_total.into(),
-            clamped,
-        };
-        out.tau = tau.into();
-        out.tau_ff = tau_ff.into();
-        out.pwm = pwm;
-        out.pwm_saturated = pwm_saturated;
+        Felt {
+            x: x.into(),
+            xd: xd.into(),
+            forces: ForceTerms {
+                accel: f_accel.into(),
+                obstacle: f_obstacle.into(),
+                home: f_home.into(),
+                total: f_total.into(),
+                clamped,
+            },
+            tau: tau.into(),
+            tau_ff: tau_ff.into(),
+            pwm,
+            pwm_saturated,
+            passivity,
+            obstacle_warning: self.obstacle_warning(ranges),
+        }
+    }
+
+    /// The nearest obstacle under its sensor's threshold, if any.
+    fn obstacle_warning(&self, ranges: &[f64]) -> Option<ObstacleWarning> {
+        forces::nearest(ranges)
+            .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
+            .map(|(i, d)| ObstacleWarning {
+                sensor: i,
+                distance: d,
+                threshold: self.gains.obstacle_threshold_m[i],
+            })
     }
 
     /// The obstacle spring by the configured law: on the distances, or on
@@ -594,12 +618,18 @@ impl Controller {
     }
 
     /// What the car is told: while driving, the handle's mapping, rate
-    /// limited, then held under the speed governor's limit; else zero.
-    fn command(&mut self, inputs: &Inputs, dt: f64, out: &mut Outputs) {
-        if out.state != State::Driving {
+    /// limited, then held under the speed governor's limit (also returned,
+    /// when an obstacle faces the direction of travel); else zero.
+    fn command(
+        &mut self,
+        inputs: &Inputs,
+        dt: f64,
+        state: State,
+    ) -> (VehicleCommand, Option<Governor>) {
+        if state != State::Driving {
             // Stopping is never rate limited.
             self.v_cmd = 0.0;
-            return;
+            return (VehicleCommand::ZERO, None);
         }
         let cfg = &self.config;
         let n = cfg.n_sensors.min(MAX_SENSORS);
@@ -622,8 +652,9 @@ impl Controller {
         } else {
             0.0
         };
+        let mut governor = None;
         if self.mode.governor && dir != 0.0 {
-            out.governor = governor_limit(
+            governor = governor_limit(
                 &cfg.governor,
                 &cfg.sensors[..n],
                 &inputs.ranges[..n],
@@ -632,17 +663,32 @@ impl Controller {
                 inputs.vehicle_age_s,
             );
             // Only ever toward zero, and at once: stopping is never rate limited.
-            if let Some(g) = out.governor
+            if let Some(g) = governor
                 && self.v_cmd * dir > g.limit
             {
                 self.v_cmd = dir * g.limit;
             }
         }
-        out.command = VehicleCommand {
+        let command = VehicleCommand {
             v: self.v_cmd,
             steer: target.steer,
         };
+        (command, governor)
     }
+}
+
+/// What the handle feels in one tick: its pose, the forces on it, and the
+/// torques and duties that render them.
+struct Felt {
+    x: [f64; 3],
+    xd: [f64; 3],
+    forces: ForceTerms,
+    tau: [f64; 3],
+    tau_ff: [f64; 3],
+    pwm: [f64; 3],
+    pwm_saturated: [bool; 3],
+    passivity: PassivityReport,
+    obstacle_warning: Option<ObstacleWarning>,
 }
 
 /// The first NaN or infinite input of a tick, in a fixed order.
