@@ -94,6 +94,20 @@ const GOVERNOR_COS: f64 = 0.173_648_18;
 
 /// The governor's limit for travel in direction `dir` (+1 forward, −1 reverse)
 /// at speed `v`, from the nearest sensor facing that way.
+///
+/// ```
+/// use control_core::controller::{governor_limit, GovernorParams};
+/// use control_core::params::RangeSensor;
+///
+/// let p = GovernorParams::default(); // 2 m/s², 0.3 m margin, 0.25 s
+/// let sensors = [RangeSensor { bearing: 0.0 }, RangeSensor { bearing: std::f64::consts::PI }];
+/// // A wall 1.3 m ahead, nothing behind, standing still: sqrt(2·2·1.0) = 2 m/s.
+/// let g = governor_limit(&p, &sensors, &[1.3, f64::MAX], 1.0, 0.0, 0.0).unwrap();
+/// assert_eq!(g.sensor, 0);
+/// assert!((g.limit - 2.0).abs() < 1e-12);
+/// // Reversing, nothing in reach: no limit.
+/// assert!(governor_limit(&p, &sensors, &[1.3, f64::MAX], -1.0, 0.0, 0.0).is_none());
+/// ```
 pub fn governor_limit(
     p: &GovernorParams,
     sensors: &[RangeSensor],
@@ -310,6 +324,16 @@ impl Controller {
 
     /// Replace the gains; refused whole, changing nothing, if any field is invalid.
     /// Allocates only to describe a refusal, so it may be called from the loop.
+    ///
+    /// ```
+    /// use control_core::{Config, Controller, Gains};
+    ///
+    /// let mut c = Controller::new(Config::default());
+    /// let bad = Gains { kp: f64::NAN, ..Gains::default() };
+    /// let refused = c.set_gains(bad).unwrap_err();
+    /// assert_eq!(refused[0].field, "kp");
+    /// assert_eq!(c.gains(), &Gains::default(), "nothing changed");
+    /// ```
     pub fn set_gains(&mut self, gains: Gains) -> Result<(), Vec<GainError>> {
         if !gains.is_valid() {
             return gains.validate();
@@ -349,14 +373,85 @@ impl Controller {
     }
 
     /// One control tick of length `dt` seconds. Allocation-free.
+    ///
+    /// ```
+    /// use control_core::{Config, Controller, Inputs, Reason, State};
+    ///
+    /// let mut c = Controller::new(Config::default());
+    /// // Drive is disabled until the mode says otherwise: zero to the car.
+    /// let out = c.step(&Inputs::default(), 0.001);
+    /// assert_eq!((out.state, out.reason), (State::Disarmed, Reason::DriveDisabled));
+    /// assert_eq!(out.command.v, 0.0);
+    /// // A lost link is a fault, whatever the mode.
+    /// let out = c.step(&Inputs { vehicle_link_up: false, ..Inputs::default() }, 0.001);
+    /// assert_eq!((out.state, out.reason), (State::Fault, Reason::VehicleLinkDown));
+    /// ```
+    ///
+    /// Three stages: [`observe`](Self::observe) the inputs and let the
+    /// supervisor decide the state; [`forces_on_handle`](Self::forces_on_handle)
+    /// the forces it allows on the handle; [`command`](Self::command) the car.
     pub fn step(&mut self, inputs: &Inputs, dt: f64) -> Outputs {
+        let (decision, at_home, non_finite) = self.observe(inputs, dt);
+        let mut estimate = self.estimator.estimate();
+        if non_finite.is_some() {
+            // Nothing derived from a NaN may leave the tick.
+            self.v_cmd = 0.0;
+            return Outputs {
+                state: decision.state,
+                reason: decision.reason,
+                reset: decision.reset,
+                command: VehicleCommand::ZERO,
+                tau: [0.0; 3],
+                tau_ff: [0.0; 3],
+                pwm: [0.0; 3],
+                pwm_saturated: [false; 3],
+                forces: ForceTerms::default(),
+                x: [0.0; 3],
+                xd: [0.0; 3],
+                at_home,
+                obstacle_warning: None,
+                estimate,
+                passivity: PassivityReport::default(),
+                governor: None,
+            };
+        }
+        let acc_raw = Vector3::from(inputs.acc);
+        // The rest estimate before this tick's update refines it.
+        let acc_body = self.estimator.body_acceleration(&acc_raw);
+        if inputs.vehicle_link_up {
+            estimate = self
+                .estimator
+                .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
+        }
+        let felt = self.forces_on_handle(inputs, dt, &acc_body, decision.state);
+        let (command, governor) = self.command(inputs, dt, decision.state);
+        // Built whole, here: the stages hand back values, not a half-filled struct.
+        Outputs {
+            state: decision.state,
+            reason: decision.reason,
+            reset: decision.reset,
+            command,
+            tau: felt.tau,
+            tau_ff: felt.tau_ff,
+            pwm: felt.pwm,
+            pwm_saturated: felt.pwm_saturated,
+            forces: felt.forces,
+            x: felt.x,
+            xd: felt.xd,
+            at_home,
+            obstacle_warning: felt.obstacle_warning,
+            estimate,
+            passivity: felt.passivity,
+            governor,
+        }
+    }
+
+    /// The supervisor's decision on `inputs`, whether the handle is at home,
+    /// and the first non-finite input, if any.
+    fn observe(&mut self, inputs: &Inputs, dt: f64) -> (Decision, bool, Option<Input>) {
         let cfg = &self.config;
         let n = cfg.n_sensors.min(MAX_SENSORS);
-        let ranges = &inputs.ranges[..n];
         let non_finite = first_non_finite(inputs, n, dt);
-        let q = Vector3::from(inputs.q);
-        let qd = Vector3::from(inputs.qd);
-        let q_home = Vector3::from(cfg.q_home);
         let q_ok = inputs.q.iter().all(|v| v.is_finite());
         // A stale reading is the link's (or the stalled clock's) fault, reported
         // as such; a NaN is named first.
@@ -367,8 +462,14 @@ impl Controller {
                         .check(&inputs.q, &inputs.qd, &inputs.step_rate)
                 })
                 .flatten();
-        let at_home =
-            q_ok && mapping::at_home(self.mode.mapping, &self.gains, &cfg.geometry, &q, &q_home);
+        let at_home = q_ok
+            && mapping::at_home(
+                self.mode.mapping,
+                &self.gains,
+                &cfg.geometry,
+                &Vector3::from(inputs.q),
+                &Vector3::from(cfg.q_home),
+            );
 
         let decision: Decision = self.supervisor.step(&Observation {
             estop: inputs.estop,
@@ -389,56 +490,30 @@ impl Controller {
             at_home,
         });
 
-        let mut out = Outputs {
-            state: decision.state,
-            reason: decision.reason,
-            reset: decision.reset,
-            command: VehicleCommand::ZERO,
-            tau: [0.0; 3],
-            tau_ff: [0.0; 3],
-            pwm: [0.0; 3],
-            pwm_saturated: [false; 3],
-            forces: ForceTerms::default(),
-            x: [0.0; 3],
-            xd: [0.0; 3],
-            at_home,
-            obstacle_warning: None,
-            estimate: self.estimator.estimate(),
-            passivity: PassivityReport::default(),
-            governor: None,
-        };
+        (decision, at_home, non_finite)
+    }
 
-        if non_finite.is_some() {
-            // Nothing derived from a NaN may leave the tick.
-            self.v_cmd = 0.0;
-            return out;
-        }
-
-        let acc_raw = Vector3::from(inputs.acc);
-        let acc_body = self.estimator.body_acceleration(&acc_raw);
-        if inputs.vehicle_link_up {
-            out.estimate = self
-                .estimator
-                .update(&acc_raw, inputs.gyro[2], self.v_cmd, dt);
-        }
-        out.obstacle_warning = forces::nearest(ranges)
-            .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
-            .map(|(i, d)| ObstacleWarning {
-                sensor: i,
-                distance: d,
-                threshold: self.gains.obstacle_threshold_m[i],
-            });
-
+    /// The handle's pose and the forces on it (eq 15 while driving, the pure
+    /// PD homing of eq 21 while disarmed or homing, nothing once stopped or
+    /// faulted), as torques and duties; also the nearest obstacle's warning.
+    fn forces_on_handle(
+        &mut self,
+        inputs: &Inputs,
+        dt: f64,
+        acc_body: &Vector3<f64>,
+        state: State,
+    ) -> Felt {
+        let cfg = &self.config;
+        let n = cfg.n_sensors.min(MAX_SENSORS);
+        let ranges = &inputs.ranges[..n];
+        let q = Vector3::from(inputs.q);
+        let qd = Vector3::from(inputs.qd);
         let x = kinematics::forward(&cfg.geometry, &q);
         let jac = kinematics::jacobian(&cfg.geometry, &q);
         let xd = jac * qd;
-        out.x = x.into();
-        out.xd = xd.into();
 
-        // Which terms act: eq 15 while driving, pure PD homing (eq 21) while
-        // disarmed or homing, nothing once stopped or faulted.
         let fb = self.mode.feedback;
-        let (use_home, use_accel, use_obstacle) = match decision.state {
+        let (use_home, use_accel, use_obstacle) = match state {
             State::Driving => (fb.homing, fb.acceleration, fb.obstacle),
             State::Disarmed | State::Homing => (true, false, false),
             State::EStopped | State::Fault => (false, false, false),
@@ -451,35 +526,12 @@ impl Controller {
             zero
         };
         let f_accel = if use_accel {
-            forces::acceleration(&self.gains.accel, &acc_body)
+            forces::acceleration(&self.gains.accel, acc_body)
         } else {
             zero
         };
         let f_obstacle = if use_obstacle {
-            match fb.obstacle_law {
-                ObstacleLaw::Distance => forces::obstacle(
-                    self.gains.obstacle_k,
-                    &self.gains.obstacle_threshold_m,
-                    &cfg.sensors[..n],
-                    ranges,
-                ),
-                ObstacleLaw::Ttc => {
-                    let mut felt = [f64::MAX; MAX_SENSORS];
-                    for (i, (s, &d)) in cfg.sensors[..n].iter().zip(ranges).enumerate() {
-                        felt[i] = forces::ttc_distance(
-                            d,
-                            self.v_cmd * s.bearing.cos(),
-                            cfg.governor.ttc_ref_speed,
-                        );
-                    }
-                    forces::obstacle(
-                        self.gains.obstacle_k,
-                        &self.gains.obstacle_threshold_m,
-                        &cfg.sensors[..n],
-                        &felt[..n],
-                    )
-                }
-            }
+            self.obstacle_force(ranges)
         } else {
             zero
         };
@@ -489,13 +541,12 @@ impl Controller {
             .vehicle_rtt_s
             .is_some_and(|rtt| rtt > cfg.passivity_rtt_s);
         let f_car = f_accel + f_obstacle;
-        let f_car = if (fb.passivity || slow_link) && (use_accel || use_obstacle) {
+        let (f_car, passivity) = if (fb.passivity || slow_link) && (use_accel || use_obstacle) {
             let (f, alpha) = self.passivity.step(&f_car, &xd, dt);
-            out.passivity = self.passivity.report(true, alpha, &xd);
-            f
+            (f, self.passivity.report(true, alpha, &xd))
         } else {
             self.passivity.reset();
-            f_car
+            (f_car, PassivityReport::default())
         };
         let (f_total, clamped) = forces::clamp_norm(f_home + f_car, cfg.force_limit);
         let tau_ff = if motors_on && fb.gravity {
@@ -505,64 +556,139 @@ impl Controller {
         };
         let tau = tau_ff + jac.transpose() * f_total;
         let (pwm, pwm_saturated) = forces::pwm(&tau, &cfg.arm.gear, &cfg.arm.motor);
-        out.forces = ForceTerms {
-            accel: f_accel.into(),
-            obstacle: f_obstacle.into(),
-            home: f_home.into(),
-            total: f_total.into(),
-            clamped,
-        };
-        out.tau = tau.into();
-        out.tau_ff = tau_ff.into();
-        out.pwm = pwm;
-        out.pwm_saturated = pwm_saturated;
+        Felt {
+            x: x.into(),
+            xd: xd.into(),
+            forces: ForceTerms {
+                accel: f_accel.into(),
+                obstacle: f_obstacle.into(),
+                home: f_home.into(),
+                total: f_total.into(),
+                clamped,
+            },
+            tau: tau.into(),
+            tau_ff: tau_ff.into(),
+            pwm,
+            pwm_saturated,
+            passivity,
+            obstacle_warning: self.obstacle_warning(ranges),
+        }
+    }
 
-        if decision.state == State::Driving {
-            let mut target = mapping::map_handle(
-                self.mode.mapping,
-                cfg.signs,
-                &self.gains,
-                &cfg.geometry,
-                &q,
-                &q_home,
-            );
-            if self.mode.drive == Drive::SteerOnly {
-                target.v = 0.0;
-            }
-            self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
-            let dir = if target.v > 0.0 {
-                1.0
-            } else if target.v < 0.0 {
-                -1.0
-            } else {
-                0.0
-            };
-            if self.mode.governor && dir != 0.0 {
-                out.governor = governor_limit(
-                    &cfg.governor,
-                    &cfg.sensors[..n],
-                    ranges,
-                    dir,
-                    self.v_cmd,
-                    inputs.vehicle_age_s,
-                );
-                // Only ever toward zero, and at once: stopping is never rate limited.
-                if let Some(g) = out.governor
-                    && self.v_cmd * dir > g.limit
-                {
-                    self.v_cmd = dir * g.limit;
+    /// The nearest obstacle under its sensor's threshold, if any.
+    fn obstacle_warning(&self, ranges: &[f64]) -> Option<ObstacleWarning> {
+        forces::nearest(ranges)
+            .filter(|&(i, d)| d < self.gains.obstacle_threshold_m[i])
+            .map(|(i, d)| ObstacleWarning {
+                sensor: i,
+                distance: d,
+                threshold: self.gains.obstacle_threshold_m[i],
+            })
+    }
+
+    /// The obstacle spring by the configured law: on the distances, or on
+    /// the distances the closing speed makes them feel like (`ttc`).
+    fn obstacle_force(&self, ranges: &[f64]) -> Vector3<f64> {
+        let cfg = &self.config;
+        let sensors = &cfg.sensors[..ranges.len()];
+        match self.mode.feedback.obstacle_law {
+            ObstacleLaw::Distance => forces::obstacle(
+                self.gains.obstacle_k,
+                &self.gains.obstacle_threshold_m,
+                sensors,
+                ranges,
+            ),
+            ObstacleLaw::Ttc => {
+                let mut felt = [f64::MAX; MAX_SENSORS];
+                for (i, (s, &d)) in sensors.iter().zip(ranges).enumerate() {
+                    felt[i] = forces::ttc_distance(
+                        d,
+                        self.v_cmd * s.bearing.cos(),
+                        cfg.governor.ttc_ref_speed,
+                    );
                 }
+                forces::obstacle(
+                    self.gains.obstacle_k,
+                    &self.gains.obstacle_threshold_m,
+                    sensors,
+                    &felt[..ranges.len()],
+                )
             }
-            out.command = VehicleCommand {
-                v: self.v_cmd,
-                steer: target.steer,
-            };
-        } else {
+        }
+    }
+
+    /// What the car is told: while driving, the handle's mapping, rate
+    /// limited, then held under the speed governor's limit (also returned,
+    /// when an obstacle faces the direction of travel); else zero.
+    fn command(
+        &mut self,
+        inputs: &Inputs,
+        dt: f64,
+        state: State,
+    ) -> (VehicleCommand, Option<Governor>) {
+        if state != State::Driving {
             // Stopping is never rate limited.
             self.v_cmd = 0.0;
+            return (VehicleCommand::ZERO, None);
         }
-        out
+        let cfg = &self.config;
+        let n = cfg.n_sensors.min(MAX_SENSORS);
+        let mut target = mapping::map_handle(
+            self.mode.mapping,
+            cfg.signs,
+            &self.gains,
+            &cfg.geometry,
+            &Vector3::from(inputs.q),
+            &Vector3::from(cfg.q_home),
+        );
+        if self.mode.drive == Drive::SteerOnly {
+            target.v = 0.0;
+        }
+        self.v_cmd = mapping::rate_limit(self.v_cmd, target.v, self.gains.v_rate, dt);
+        let dir = if target.v > 0.0 {
+            1.0
+        } else if target.v < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        let mut governor = None;
+        if self.mode.governor && dir != 0.0 {
+            governor = governor_limit(
+                &cfg.governor,
+                &cfg.sensors[..n],
+                &inputs.ranges[..n],
+                dir,
+                self.v_cmd,
+                inputs.vehicle_age_s,
+            );
+            // Only ever toward zero, and at once: stopping is never rate limited.
+            if let Some(g) = governor
+                && self.v_cmd * dir > g.limit
+            {
+                self.v_cmd = dir * g.limit;
+            }
+        }
+        let command = VehicleCommand {
+            v: self.v_cmd,
+            steer: target.steer,
+        };
+        (command, governor)
     }
+}
+
+/// What the handle feels in one tick: its pose, the forces on it, and the
+/// torques and duties that render them.
+struct Felt {
+    x: [f64; 3],
+    xd: [f64; 3],
+    forces: ForceTerms,
+    tau: [f64; 3],
+    tau_ff: [f64; 3],
+    pwm: [f64; 3],
+    pwm_saturated: [bool; 3],
+    passivity: PassivityReport,
+    obstacle_warning: Option<ObstacleWarning>,
 }
 
 /// The first NaN or infinite input of a tick, in a fixed order.
