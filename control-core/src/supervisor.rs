@@ -310,13 +310,6 @@ pub enum ResetRefusal {
     Fault(Reason),
 }
 
-#[allow(non_upper_case_globals)]
-impl ResetRefusal {
-    /// The vehicle link is down: `Fault(Reason::VehicleLinkDown)`, under the
-    /// name it had before the faults were wrapped (the server's tests use it).
-    pub const VehicleLinkDown: ResetRefusal = ResetRefusal::Fault(Reason::VehicleLinkDown);
-}
-
 impl std::fmt::Display for ResetRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         // The refusal's words for each fault, not the fault's own: the

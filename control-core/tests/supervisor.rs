@@ -653,8 +653,4 @@ fn a_refusal_reads_and_serialises_as_it_did() {
         assert_eq!(serde_json::to_string(&refusal).expect("serialises"), json);
         assert!(refusal.to_string().starts_with(words), "{refusal}");
     }
-    assert_eq!(
-        ResetRefusal::VehicleLinkDown,
-        ResetRefusal::Fault(Reason::VehicleLinkDown)
-    );
 }

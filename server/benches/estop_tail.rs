@@ -56,6 +56,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
+use drivers::session::Session as _;
 use hdrhistogram::Histogram;
 use server::control::{LoopReport, Pacer};
 
@@ -207,7 +208,7 @@ fn car_main() -> Result<()> {
         }
         let now = Instant::now();
         while let Some((n, from, at)) = recv_stamped(&sock, &mut rx)? {
-            let Some(c) = s.handle_datagram(now, from, &rx[..n]) else {
+            let Some(c) = s.handle_input(now, (from, &rx[..n])) else {
                 continue;
             };
             let e = c.flags & CMD_ESTOP != 0;

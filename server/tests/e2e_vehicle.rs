@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use drivers::session::Session as _;
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::car::{CarLinkStats, CarSession, CarSessionConfig};
 use drivers::vehicle::session::{GatewaySession, SessionConfig};
@@ -101,7 +102,7 @@ impl TestCar {
                     };
                     while let Ok((n, from)) = sock.recv_from(&mut rx) {
                         st.received.push(rx[..n].to_vec());
-                        if let Some(c) = s.handle_datagram(now, from, &rx[..n]) {
+                        if let Some(c) = s.handle_input(now, (from, &rx[..n])) {
                             st.applied.push(c);
                         }
                     }
@@ -315,7 +316,7 @@ async fn an_attacker_cannot_drive_the_car_while_the_estop_is_latched() {
         let now = Instant::now();
         evil.set_command(now, go, false);
         while let Ok((n, from)) = attacker.recv_from(&mut rx) {
-            evil.handle_datagram(now, from, &rx[..n]);
+            evil.handle_input(now, (from, &rx[..n]));
         }
         while let Some(to) = evil.poll_transmit(now, &mut buf) {
             attacker.send_to(&buf, to).unwrap();

@@ -159,23 +159,16 @@ where
     }
 }
 
-/// The browser, or `None` (after a loud notice) when it is not installed.
-/// Under `CI=true` a missing browser fails the test.
+/// The browser; when it is not installed, a failure naming the fix (a
+/// passing test that did not run would be a wrong answer), or `None` with a
+/// notice under `TELEOP_SKIP_PEERS=1`.
 pub fn browser_or_skip() -> Option<PathBuf> {
-    let found = Browser::find();
-    if found.is_none() {
-        let msg = "\n\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-                   !!  chromium NOT FOUND: the dashboard browser tests DID NOT RUN.    !!\n\
-                   !!  Install it (apt-get install chromium) or set CHROMIUM=/path.    !!\n\
-                   !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n";
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("{msg}under CI=true a missing browser is a failure");
-        }
-        // Straight to stderr: the test harness captures eprintln! of passing tests.
-        use std::io::Write;
-        let _ = std::io::stderr().write_all(msg.as_bytes());
-    }
-    found
+    Browser::find().or_else(|| {
+        crate::peers::missing(
+            "chromium not found (the dashboard's browser tests)",
+            "apt-get install chromium (or CHROMIUM=/path/to/chromium)",
+        )
+    })
 }
 
 /// A headless Chromium process with its own throw-away profile; killed on drop.

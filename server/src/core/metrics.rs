@@ -276,6 +276,11 @@ impl LinkFigures {
                     m.crc_errors,
                 ),
                 (
+                    "teleop_roboclaw_bad_acks_total",
+                    "Writes to the arm's Roboclaws answered by another byte than the ack.",
+                    m.bad_acks,
+                ),
+                (
                     "teleop_roboclaw_reconnects_total",
                     "Times the Roboclaws' serial port was reopened.",
                     m.reconnects,
@@ -326,6 +331,7 @@ mod tests {
             packets: 7,
             timeouts: 2,
             crc_errors: 1,
+            bad_acks: 3,
             reconnects: 0,
             updates_per_s: [700.0, 700.0, 699.0],
         });
@@ -333,6 +339,7 @@ mod tests {
         assert!(text.contains("teleop_roboclaw_packets_total 7\n"));
         assert!(text.contains("teleop_roboclaw_timeouts_total 2\n"));
         assert!(text.contains("teleop_roboclaw_crc_errors_total 1\n"));
+        assert!(text.contains("teleop_roboclaw_bad_acks_total 3\n"));
         assert!(text.contains("teleop_roboclaw_updates_per_second{joint=\"2\"} 699\n"));
     }
 

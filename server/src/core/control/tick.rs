@@ -541,7 +541,7 @@ mod tests {
         let snap = rig.tick();
         assert_eq!(
             reply.try_recv().unwrap(),
-            Err(ResetRefusal::VehicleLinkDown)
+            Err(ResetRefusal::Fault(control_core::Reason::VehicleLinkDown))
         );
         assert_eq!(snap.out.state, State::EStopped);
     }

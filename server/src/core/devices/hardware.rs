@@ -91,6 +91,7 @@ impl ArmPort for RoboclawArm {
                 packets: m.packets,
                 timeouts: m.timeouts,
                 crc_errors: m.crc_errors,
+                bad_acks: m.bad_acks,
                 reconnects: m.reconnects,
                 updates_per_s: m.updates_per_s,
             }),

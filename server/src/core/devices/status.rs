@@ -112,6 +112,8 @@ pub struct MotorFigures {
     pub timeouts: u64,
     /// Replies with a bad CRC (or of the wrong length).
     pub crc_errors: u64,
+    /// Writes answered by another byte than the ack.
+    pub bad_acks: u64,
     /// Times their port was reopened.
     pub reconnects: u64,
     /// Duty updates each joint got per second, over the last full second.
