@@ -292,7 +292,7 @@ pub async fn serve_loopback(
     rig: Arc<crate::core::devices::sim::SimRig>,
     config: Config,
 ) -> anyhow::Result<Running> {
-    let listener = TcpListener::bind("127.0.0.1:0").await?;
+    let listener = crate::http::accept::listen(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
     start(
         Options {
             config,

@@ -92,8 +92,7 @@ fn run(cli: Cli, signals: server::safety::SignalThread) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(async move {
-        let listener = tokio::net::TcpListener::bind(config.server.bind)
-            .await
+        let listener = server::http::accept::listen(config.server.bind)
             .with_context(|| format!("cannot listen on {}", config.server.bind))?;
         let rig = server::devices::build(&cli, &mut config)?;
         let running = gateway::start(

@@ -212,6 +212,26 @@ impl Registry {
     }
 }
 
+/// Connections the kernel may hold complete but not yet accepted. Tokio's
+/// default (1024) overflowed when the runtime was starved for a moment under
+/// a connect-and-hang-up flood: the kernel then drops a SYN, and that client
+/// (an e-stop, say) waits a whole second for its retransmission. As many as
+/// the registry admits at most; the kernel caps it at `somaxconn`.
+pub const LISTEN_BACKLOG: u32 = 4096;
+
+/// A listener on `addr` with [`LISTEN_BACKLOG`] (and `SO_REUSEADDR`, as
+/// tokio's own `bind` sets it, so a restart can listen at once).
+pub fn listen(addr: std::net::SocketAddr) -> std::io::Result<TcpListener> {
+    let socket = if addr.is_ipv4() {
+        tokio::net::TcpSocket::new_v4()?
+    } else {
+        tokio::net::TcpSocket::new_v6()?
+    };
+    socket.set_reuseaddr(true)?;
+    socket.bind(addr)?;
+    socket.listen(LISTEN_BACKLOG)
+}
+
 /// Serve `app` on `listener` until `shutdown` turns true, then let the
 /// connections finish their requests and return.
 pub async fn serve(
