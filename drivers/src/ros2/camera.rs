@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use super::session::WriterGate;
+use super::writers::WriterGate;
 use control_core::{VehicleTopic, WriterGuid};
 
 /// How often the thread looks for a new frame (a sample waits at most this long).

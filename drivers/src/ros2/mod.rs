@@ -16,11 +16,14 @@
 //! # Layout
 //! - [`msgs`]: the message types (serde, plain CDR as rmw puts on the wire).
 //! - [`session`]: the protocol rules, sans-IO: checks, staleness, rates, e-stop.
+//! - `writers`: who may write a topic the gateway reads (one writer, per-writer
+//!   rate limits, the intruder); the session and the camera keep gates of it.
 //! - `link` (feature `ros2`): the DDS adapter (ros2-client over RustDDS) on its own thread.
 //! - `camera` (feature `ros2`): the camera's CompressedImage frames, on a participant of their own.
 
 pub mod msgs;
 pub mod session;
+mod writers;
 
 #[cfg(feature = "ros2")]
 pub mod camera;
