@@ -1,15 +1,19 @@
-//! The ROS 2 link against a car played by Eclipse Cyclone DDS's Python
-//! binding (`tests/peers/ros2/car_peer.py`), inside a private network namespace
+//! The ROS 2 link against real peers, inside a private network namespace
 //! with only loopback: discovery multicast never leaves the machine.
 //!
-//! One test, in phases (each DDS participant takes a moment to discover):
-//! values and rate, e-stop latency, bad input refused and counted,
-//! silence → down, a restarted car (new participant) → up again.
+//! - A car as its users run it, an rclpy node (ROS 2 Jazzy over Fast DDS,
+//!   `tests/peers/ros2/rclpy_car.py`): values, the gateway's node and topics
+//!   in the ROS graph, e-stop latency, silence → down, a restarted node → up.
+//! - A car played by Eclipse Cyclone DDS's Python binding (`car_peer.py`),
+//!   for what rclpy will not send: NaN and absurd IMU, bad scans, a flood.
+//!
+//! Each test runs in phases (each DDS participant takes a moment to discover).
 
 use e2e::ros2 as support;
 
 use control_core::VehicleCommand;
-use drivers::ros2::link::{Ros2LinkConfig, Ros2VehicleLink};
+use drivers::ros2::link::{Ros2LinkConfig, Ros2VehicleLink, RosDistro, built_distro};
+use serde_json::{Value, json};
 use std::net::{IpAddr, Ipv4Addr};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -189,6 +193,133 @@ fn link_against_a_cyclone_dds_car() {
     drop(lp);
     link.shutdown();
     peer.kill();
+}
+
+/// Whether the rclpy node's graph shows the gateway: its node, and its
+/// node's name on the topics it writes and reads (else `ros2 topic info`
+/// says `_NODE_NAME_UNKNOWN_`).
+fn gateway_in_graph(g: &Value) -> bool {
+    let ours = |list: &Value, ty: &str| {
+        list.as_array().is_some_and(|l| {
+            l.iter()
+                .any(|e| e["node"] == "teleop_gateway" && e["namespace"] == "/" && e["type"] == ty)
+        })
+    };
+    g["nodes"]
+        .as_array()
+        .is_some_and(|n| n.contains(&json!(["teleop_gateway", "/"])))
+        && ours(&g["drive"], "ackermann_msgs/msg/AckermannDriveStamped")
+        && ours(&g["estop"], "std_msgs/msg/Bool")
+        && ours(&g["imu"], "sensor_msgs/msg/Imu")
+        && ours(&g["scan"], "sensor_msgs/msg/LaserScan")
+}
+
+#[test]
+fn link_against_an_rclpy_car() {
+    let Some(python) = support::rclpy() else {
+        return;
+    };
+    if !support::in_netns() {
+        support::rerun_in_netns("link_against_an_rclpy_car");
+        return;
+    }
+    // Jazzy's discovery info has 16-byte GIDs; a Humble build's 24 are not
+    // parsed by it (data still flows, the node is missing from the graph).
+    let graph_readable = built_distro() >= RosDistro::Iron;
+    let mut car = support::Peer::start_script(&python, "rclpy_car.py");
+    let mut cfg = Ros2LinkConfig {
+        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+        ..Ros2LinkConfig::default()
+    };
+    // 5 Hz: an e-stop seen well within one period was sent at once.
+    cfg.session.command_rate_hz = 5.0;
+    cfg.session.silence_timeout = Duration::from_millis(300);
+    cfg.session.imu_max_hz = 400.0;
+    cfg.session.imu_frame_id = "imu".into();
+    let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
+    let lp = Loop::start(link.clone());
+
+    // Values: rclpy's IMU at 100 Hz and its lidar's wall at 2 m ahead.
+    car.ask("imu 100 0.1 0.2 9.81");
+    car.ask("scan on 2.0");
+    wait_for("link up", UP_WITHIN, || link.health().up);
+    wait_for("a scan", UP_WITHIN, || link.scan().is_some());
+    let r = link.latest().expect("a reading").value;
+    assert_eq!(r.acc, [0.1, 0.2, 9.81]);
+    assert!((r.ranges[0] - 2.0).abs() < 1e-6, "the wall ahead: {r:?}");
+    assert!((r.ranges[1] - 8.0).abs() < 1e-6, "clear to the left: {r:?}");
+    let before = link.health();
+    std::thread::sleep(Duration::from_secs(1));
+    let h = link.health();
+    assert_eq!(
+        (h.implausible, h.malformed, h.flooded, h.foreign),
+        (
+            before.implausible,
+            before.malformed,
+            before.flooded,
+            before.foreign
+        ),
+        "rclpy's own messages all taken: {h:?}"
+    );
+
+    // The ROS graph as `ros2 node list` and `ros2 topic info -v` show it.
+    if graph_readable {
+        wait_for("the gateway in rclpy's graph", UP_WITHIN, || {
+            gateway_in_graph(&car.ask("graph"))
+        });
+    } else {
+        eprintln!(
+            "built for {}: rclpy (Jazzy) cannot read its node's discovery info; graph not checked",
+            built_distro()
+        );
+    }
+
+    // E-stop: Bool(true) at once, not at the next drive period (200 ms).
+    wait_for("rclpy's e-stop reader matched", UP_WITHIN, || {
+        car.ask("estops")["values"]
+            .as_array()
+            .is_some_and(|v| !v.is_empty())
+    });
+    car.say("mark 2.0");
+    assert_eq!(car.read()["marked"], true);
+    lp.set(VehicleCommand { v: 1.0, steer: 0.0 }, true);
+    let m = car.read();
+    let flag = m["estop_after"].as_f64().expect("the e-stop flag arrived");
+    assert!(flag < 0.15, "e-stop not immediate: {m}");
+    if m["zero_after"].is_number() {
+        assert!(m["zero_after"].as_f64() < Some(0.15), "{m}");
+    }
+    lp.set(VehicleCommand::ZERO, false);
+    wait_for("e-stop released", UP_WITHIN, || {
+        car.ask("estops")["values"]
+            .as_array()
+            .is_some_and(|v| v.last() == Some(&Value::Bool(false)))
+    });
+
+    // Silence: down.
+    car.ask("imu 0");
+    wait_for("link down", Duration::from_secs(5), || !link.health().up);
+
+    // A restarted node is a new participant: up again, nothing restarted here.
+    car.kill();
+    let mut car = support::Peer::start_script(&python, "rclpy_car.py");
+    car.ask("imu 100 0.0 0.0 9.81");
+    wait_for("link up after the node restarted", UP_WITHIN, || {
+        link.health().up && link.latest().is_some_and(|r| r.value.acc[0] == 0.0)
+    });
+    assert!(link.health().reconnects >= 1);
+    if graph_readable {
+        wait_for("the gateway in the new node's graph", UP_WITHIN, || {
+            let g = car.ask("graph");
+            g["nodes"]
+                .as_array()
+                .is_some_and(|n| n.contains(&json!(["teleop_gateway", "/"])))
+        });
+    }
+    drop(lp);
+    link.shutdown();
+    car.ask("quit");
+    car.kill();
 }
 
 /// The camera subscription against Cyclone DDS publishing CompressedImage:

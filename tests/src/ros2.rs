@@ -1,6 +1,7 @@
-//! The ROS 2 tests' Cyclone DDS peers (`tests/peers/ros2/`): the car, the
-//! attacker, the serializer's fixtures; and how a test re-runs itself inside
-//! a private network namespace.
+//! The ROS 2 tests' peers (`tests/peers/ros2/`): the car as an rclpy node
+//! (`rclpy_car.py`) and as a bare Cyclone DDS participant, the attacker, the
+//! serializer's fixtures; and how a test re-runs itself inside a private
+//! network namespace.
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -17,6 +18,16 @@ pub fn peer_dir() -> PathBuf {
 /// `TELEOP_SKIP_PEERS=1`.
 pub fn python() -> Option<PathBuf> {
     crate::peers::python(&["TELEOP_PYTHON"], &["cyclonedds.idl"])
+}
+
+/// The interpreter with ROS 2 Jazzy's rclpy and message packages (the same
+/// venv, from the PyPI wheels), for `rclpy_car.py`. Call it before
+/// [`rerun_in_netns`], as [`python`].
+pub fn rclpy() -> Option<PathBuf> {
+    crate::peers::python(
+        &["TELEOP_PYTHON"],
+        &["rclpy", "std_msgs.msg", "sensor_msgs.msg"],
+    )
 }
 
 /// The variable that says "already inside the namespace".
@@ -69,7 +80,8 @@ fn is_root() -> bool {
         .unwrap_or(false)
 }
 
-/// The Cyclone DDS car (`car_peer.py`), driven line by line.
+/// A peer script (the Cyclone DDS car `car_peer.py`, the rclpy car, the
+/// attacker), driven line by line.
 pub struct Peer {
     child: Child,
     stdin: ChildStdin,
@@ -92,7 +104,7 @@ impl Peer {
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
-            .expect("start the Cyclone peer");
+            .expect("start the peer");
         let stdin = child.stdin.take().expect("stdin");
         let stdout = BufReader::new(child.stdout.take().expect("stdout"));
         let mut p = Self {

@@ -27,7 +27,7 @@ use control_core::{VehicleCommand, VehicleIntrusion, WriterGuid};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{Context, MessageTypeName, Name, NodeName, NodeOptions};
-pub use ros2_client::{Node, Publisher, Subscription};
+pub use ros2_client::{Node, Publisher, RosDistro, Subscription};
 use std::net::IpAddr;
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::{self, JoinHandle};
@@ -164,6 +164,38 @@ pub enum Ros2Error {
     /// The thread could not start.
     #[error("starting the ros2-link thread: {0}")]
     Thread(#[from] std::io::Error),
+}
+
+/// The ROS 2 distribution this build's discovery info is for
+/// (`ros_discovery_info`, what `ros2 node list` reads). Its GIDs are 24
+/// bytes up to Humble and 16 from Iron on; ros2-client fixes the length at
+/// build time, so a build speaks to one side of that line only.
+pub fn built_distro() -> ros2_client::RosDistro {
+    ros2_client::COMPILED_ROS_DISTRO
+}
+
+/// Whether this build can be the node of a car running `distro`
+/// (`humble`, `jazzy` or `kilted`); the error says which build can.
+/// A mismatch still moves data, but the car's tools no longer see the
+/// gateway's node, so it is refused at start-up rather than found later.
+pub fn check_distro(distro: &str) -> Result<(), String> {
+    use ros2_client::RosDistro as D;
+    let built = built_distro();
+    let new_gids = built >= D::Iron;
+    match distro {
+        "humble" if new_gids => Err(format!(
+            "humble: this teleop-gateway was built for {built} \
+             (16-byte GIDs, cargo feature `ros2-jazzy`); a Humble car needs a build \
+             without that feature: cargo build -p server --no-default-features --features sim,ros2"
+        )),
+        "jazzy" | "kilted" if !new_gids => Err(format!(
+            "{distro}: this teleop-gateway was built for {built} \
+             (24-byte GIDs, without cargo feature `ros2-jazzy`); rebuild with \
+             --features ros2-jazzy (the default)"
+        )),
+        "humble" | "jazzy" | "kilted" => Ok(()),
+        other => Err(format!("{other:?}: not one of humble, jazzy, kilted")),
+    }
 }
 
 /// The QoS of a topic with `delivery`: keep-last, volatile (`latched` for

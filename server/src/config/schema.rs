@@ -458,10 +458,38 @@ impl Default for Ros2Qos {
     }
 }
 
+/// The car's ROS 2 distribution (`[vehicle.ros2] distro`): which discovery
+/// info the gateway's node publishes (GIDs of 24 bytes up to Humble, 16
+/// from Iron on), so that the car's `ros2 node list` sees it.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Ros2Distro {
+    /// Humble Hawksbill (LTS to 2027): a build without feature `ros2-jazzy`.
+    Humble,
+    /// Jazzy Jalisco, the current LTS.
+    #[default]
+    Jazzy,
+    /// Kilted Kaiju: Jazzy's discovery info.
+    Kilted,
+}
+
+impl Ros2Distro {
+    /// Its name, as `ROS_DISTRO` says it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Humble => "humble",
+            Self::Jazzy => "jazzy",
+            Self::Kilted => "kilted",
+        }
+    }
+}
+
 /// `[vehicle.ros2]`: the ROS 2 link's domain, topics, frames and limits.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct Ros2Config {
+    /// The car's ROS 2 distribution; the binary must be built for it.
+    pub distro: Ros2Distro,
     /// DDS domain (the car's `ROS_DOMAIN_ID`).
     pub domain_id: u16,
     /// Local addresses DDS may use for discovery and data (empty: every interface).
@@ -517,6 +545,7 @@ pub struct Ros2Config {
 impl Default for Ros2Config {
     fn default() -> Self {
         Self {
+            distro: Ros2Distro::default(),
             domain_id: 0,
             interfaces: Vec::new(),
             node_name: "teleop_gateway".into(),

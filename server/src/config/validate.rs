@@ -356,6 +356,12 @@ impl VehicleConfig {
         check_range("vehicle.ros2.imu_max_hz", r.imu_max_hz, 1.0, 100_000.0)?;
         check_range("vehicle.ros2.scan_max_hz", r.scan_max_hz, 1.0, 10_000.0)?;
         check_range("vehicle.ros2.other_max_hz", r.other_max_hz, 1.0, 100_000.0)?;
+        // Only for a real car: `--sim-vehicle ros2`'s car is this build too.
+        #[cfg(feature = "ros2")]
+        if self.link == VehicleLinkKind::Ros2 {
+            drivers::ros2::link::check_distro(r.distro.as_str())
+                .map_err(|e| bad("vehicle.ros2.distro", e))?;
+        }
         if self.link == VehicleLinkKind::Ros2
             && r.scan_topic.is_empty()
             && r.range_topics.len() < self.sensors.len()
@@ -525,6 +531,36 @@ mod tests {
         assert_eq!(c.vehicle.ros2.scan_topic, "/scan");
         assert_eq!(c.vehicle.ros2.qos.imu, Ros2Delivery::Reliable);
         assert_eq!(Config::default().vehicle.link, VehicleLinkKind::Udp);
+    }
+
+    #[test]
+    fn the_distro_must_be_the_builds_and_defaults_to_jazzy() {
+        assert_eq!(Config::default().vehicle.ros2.distro.as_str(), "jazzy");
+        let with = |d: &str| {
+            Config::parse(&format!(
+                "[vehicle]\nlink = \"ros2\"\n[vehicle.ros2]\ndistro = \"{d}\"\n"
+            ))
+        };
+        assert!(matches!(with("rolling"), Err(ConfigError::Parse { .. })));
+        let (fits, other) = if cfg!(feature = "ros2-jazzy") {
+            (["jazzy", "kilted"].as_slice(), "humble")
+        } else {
+            (["humble"].as_slice(), "jazzy")
+        };
+        for d in fits {
+            assert!(with(d).is_ok(), "{d}");
+        }
+        // Only a real car is held to it: the simulated one is this build.
+        assert!(Config::parse(&format!("[vehicle.ros2]\ndistro = \"{other}\"\n")).is_ok());
+        if cfg!(feature = "ros2") {
+            match with(other) {
+                Err(ConfigError::Value { key, reason }) => {
+                    assert_eq!(key, "vehicle.ros2.distro");
+                    assert!(reason.contains("ros2-jazzy"), "{reason}");
+                }
+                r => panic!("{other} on this build: {r:?}"),
+            }
+        }
     }
 
     #[test]
