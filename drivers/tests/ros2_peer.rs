@@ -2,8 +2,9 @@
 //! with only loopback: discovery multicast never leaves the machine.
 //!
 //! - A car as its users run it, an rclpy node (ROS 2 Jazzy over Fast DDS,
-//!   `tests/peers/ros2/rclpy_car.py`): values, the gateway's node and topics
-//!   in the ROS graph, e-stop latency, silence → down, a restarted node → up.
+//!   `tests/peers/ros2/rclpy_car.py`): values both ways, drive rate, the
+//!   gateway's node and topics in the ROS graph, e-stop latency, silence →
+//!   down, a restarted node → up.
 //! - A car played by Eclipse Cyclone DDS's Python binding (`car_peer.py`),
 //!   for what rclpy will not send: NaN and absurd IMU, bad scans, a flood.
 //!
@@ -308,6 +309,9 @@ fn link_against_an_rclpy_car() {
         link.health().up && link.latest().is_some_and(|r| r.value.acc[0] == 0.0)
     });
     assert!(link.health().reconnects >= 1);
+    wait_for("drive reaches the new node", UP_WITHIN, || {
+        car.ask("stats 0.5")["count"].as_u64() > Some(0)
+    });
     if graph_readable {
         wait_for("the gateway in the new node's graph", UP_WITHIN, || {
             let g = car.ask("graph");

@@ -73,6 +73,39 @@ pub fn python(overrides: &[&str], modules: &[&str]) -> Option<PathBuf> {
     )
 }
 
+/// Make `module` importable by `py` with `script` (run by `py`), once for
+/// every process that asks at the same time, under the venv's lock: what no
+/// wheel ships and the tests build from source (`ackermann_msgs`).
+pub fn build_once(py: &Path, module: &str, script: &Path) -> Result<(), String> {
+    if imports(py, &[module]) {
+        return Ok(());
+    }
+    let target = venv().join("..");
+    std::fs::create_dir_all(&target).map_err(|e| format!("creating {}: {e}", target.display()))?;
+    let lock_path = target.join("py-venv.lock");
+    let lock = File::create(&lock_path).map_err(|e| format!("{}: {e}", lock_path.display()))?;
+    lock.lock()
+        .map_err(|e| format!("locking {}: {e}", lock_path.display()))?;
+    if imports(py, &[module]) {
+        return Ok(());
+    }
+    let _ = writeln!(
+        std::io::stderr(),
+        "building {module} for {} (once; {})",
+        py.display(),
+        script.display()
+    );
+    run(Command::new(py).arg(script))?;
+    if imports(py, &[module]) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{} built, yet {module} does not import",
+            script.display()
+        ))
+    }
+}
+
 /// Whether `TELEOP_SKIP_PEERS=1` asks to skip what cannot run.
 pub fn skipping() -> bool {
     std::env::var(SKIP_VAR).as_deref() == Ok("1")

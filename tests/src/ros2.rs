@@ -21,13 +21,26 @@ pub fn python() -> Option<PathBuf> {
 }
 
 /// The interpreter with ROS 2 Jazzy's rclpy and message packages (the same
-/// venv, from the PyPI wheels), for `rclpy_car.py`. Call it before
-/// [`rerun_in_netns`], as [`python`].
+/// venv, from the PyPI wheels) and `ackermann_msgs`, which no wheel ships:
+/// built once into the venv from `ackermann_msgs/msg/*.msg` by
+/// `make_ackermann.py` (the wheels' rosidl generators and the C compiler).
+/// For `rclpy_car.py`. Call it before [`rerun_in_netns`], as [`python`].
 pub fn rclpy() -> Option<PathBuf> {
-    crate::peers::python(
+    let py = crate::peers::python(
         &["TELEOP_PYTHON"],
         &["rclpy", "std_msgs.msg", "sensor_msgs.msg"],
-    )
+    )?;
+    match crate::peers::build_once(
+        &py,
+        "ackermann_msgs.msg",
+        &peer_dir().join("make_ackermann.py"),
+    ) {
+        Ok(()) => Some(py),
+        Err(e) => crate::peers::missing(
+            &format!("ackermann_msgs could not be built: {e}"),
+            "a C and C++ compiler (gcc, g++) and Python's headers (python3-dev)",
+        ),
+    }
 }
 
 /// The variable that says "already inside the namespace".
