@@ -174,6 +174,86 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The gateway as a ROS 2 Jazzy user sees it: an rclpy node on the domain
+/// (`rclpy_car.py observer`, beside the simulated car, publishing nothing)
+/// finds the `teleop_gateway` node and its topics in the graph, decodes
+/// its drives at the command rate, and sees a REST e-stop as a zero drive
+/// and `Bool(true)`. Multi-threaded: the node is asked synchronously, and
+/// the gateway's log must still be drained meanwhile (a full pipe stalls it).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_rclpy_node_sees_the_gateway_in_the_graph_and_its_estop() {
+    let Some(py) = support::rclpy() else {
+        return;
+    };
+    if outside("an_rclpy_node_sees_the_gateway_in_the_graph_and_its_estop") {
+        return;
+    }
+    let mut gw = Gateway::start(
+        GATEWAY,
+        &["--sim", "--sim-vehicle", "ros2", "--sim-human", "browser"],
+    )
+    .await
+    .unwrap();
+    let mut ws = gw.ws("").await.unwrap();
+    ws.until("the ROS 2 vehicle link up", |f| {
+        f["links"]["vehicle"]["up"] == true
+    })
+    .await
+    .unwrap();
+    let mut node = support::Peer::start_args(&py, "rclpy_car.py", &["observer"]);
+    // `ros2 node list` and `ros2 topic info -v /drive`: the gateway by name.
+    let t0 = std::time::Instant::now();
+    loop {
+        let g = node.ask("graph");
+        let named = g["drive"].as_array().is_some_and(|l| {
+            l.iter().any(|e| {
+                e["node"] == "teleop_gateway"
+                    && e["type"] == "ackermann_msgs/msg/AckermannDriveStamped"
+            })
+        });
+        let listed = g["nodes"]
+            .as_array()
+            .is_some_and(|n| n.contains(&serde_json::json!(["teleop_gateway", "/"])));
+        if named && listed {
+            break;
+        }
+        assert!(
+            t0.elapsed() < e2e::gateway::WAIT * 2,
+            "not in the graph: {g}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    // Drives at the 1 kHz command rate; on two shared cores a Python
+    // subscriber counts fewer: a lower bound only.
+    let t0 = std::time::Instant::now();
+    let s = loop {
+        let s = node.ask("stats 1.0");
+        if s["count"].as_u64() > Some(0) || t0.elapsed() > e2e::gateway::WAIT * 2 {
+            break node.ask("stats 2.0");
+        }
+    };
+    assert!(s["rate"].as_f64() > Some(200.0), "{s}");
+    assert_eq!(s["frame_id"], "base_link", "{s}");
+
+    node.say("mark 5.0");
+    assert_eq!(node.read()["marked"], true);
+    let (status, _) = gw.request("POST", "/api/estop", &[], None).await.unwrap();
+    assert_eq!(status, 200);
+    let m = node.read();
+    let zero = m["zero_after"]
+        .as_f64()
+        .expect("a zero drive seen by rclpy");
+    let flag = m["estop_after"].as_f64().expect("Bool(true) seen by rclpy");
+    // The REST round trip and two processes' wake-ups on a busy machine:
+    // generous; the bench measures it (`cargo bench -p drivers --bench ros2_link`).
+    assert!(zero < 2.0 && flag < 2.0, "{m}");
+    eprintln!("rclpy saw: drives {s}; after the REST e-stop {m}");
+    node.ask("quit");
+    node.kill();
+    let status = gw.terminate().await.unwrap();
+    assert!(status.success(), "{status}");
+}
+
 /// The attacker's JPEG: the simulator's own picture with counter 4242
 /// frozen in (a viewer can tell it from the live camera's frames).
 fn frozen_jpeg() -> std::path::PathBuf {

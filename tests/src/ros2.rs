@@ -110,9 +110,16 @@ impl Peer {
     /// Start `script` (of [`peer_dir`]) and wait for `ready`: `attacker.py`
     /// is a third participant on the domain.
     pub fn start_script(python: &std::path::Path, script: &str) -> Self {
+        Self::start_args(python, script, &[])
+    }
+
+    /// As [`Self::start_script`], with command-line `args` for the script
+    /// (`rclpy_car.py observer`: a node that publishes nothing).
+    pub fn start_args(python: &std::path::Path, script: &str, args: &[&str]) -> Self {
         let mut child = Command::new(python)
             .arg("-u")
             .arg(peer_dir().join(script))
+            .args(args)
             .current_dir(peer_dir())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())

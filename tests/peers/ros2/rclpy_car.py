@@ -4,7 +4,9 @@ from the PyPI wheels), not our code and not a bare DDS participant.
 Publishes Imu and LaserScan with rclpy's sensor-data QoS, subscribes to the
 drive topic (`ackermann_msgs`, built into the venv by the test support) and
 the e-stop Bool (reliable, transient local, as a safety node would). Reads
-the ROS graph as `ros2 node list` / `ros2 topic info` do.
+the ROS graph as `ros2 node list` / `ros2 topic info` do. With the argument
+`observer` it publishes nothing (a third node beside another car: a
+writer on the car's topics would be a second writer to the gateway).
 
 Driven line by line on stdin by the Rust tests; one JSON line per command.
 """
@@ -25,10 +27,12 @@ from ackermann_msgs.msg import AckermannDriveStamped
 
 from dds_peer import answer
 
+OBSERVER = sys.argv[1:] == ["observer"]
 rclpy.init()
-node = rclpy.create_node(os.environ.get("CAR_NODE", "car"))
-imu_pub = node.create_publisher(Imu, "/sensors/imu/raw", qos_profile_sensor_data)
-scan_pub = node.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
+node = rclpy.create_node("observer" if OBSERVER else "car")
+if not OBSERVER:
+    imu_pub = node.create_publisher(Imu, "/sensors/imu/raw", qos_profile_sensor_data)
+    scan_pub = node.create_publisher(LaserScan, "/scan", qos_profile_sensor_data)
 
 lock = threading.Lock()
 drives = []          # (monotonic t, speed, steer, frame_id)
@@ -128,7 +132,8 @@ def graph():
 executor = SingleThreadedExecutor()
 executor.add_node(node)
 threading.Thread(target=executor.spin, daemon=True).start()
-threading.Thread(target=publisher, daemon=True).start()
+if not OBSERVER:
+    threading.Thread(target=publisher, daemon=True).start()
 answer(ready=True, pid=os.getpid())
 
 for line in sys.stdin:
