@@ -1,5 +1,6 @@
-//! The ROS 2 link against the Cyclone DDS car (`tests/peers/ros2/car_peer.py`),
-//! with the UDP link beside it in the same run:
+//! The ROS 2 link against the Cyclone DDS car (`tests/peers/ros2/car_peer.py`)
+//! and the rclpy (ROS 2 Jazzy) car (`rclpy_car.py`), with the UDP link beside
+//! them in the same run:
 //!
 //! - e-stop latency: `send(estop)` → the peer has a zero drive (ROS 2), or the
 //!   car endpoint has the e-stop command (UDP), p50/p99 over `--estops` stops;
@@ -9,7 +10,7 @@
 //! Runs inside a private network namespace (re-executes itself under
 //! `unshare --net`; root). Not run in CI:
 //!
-//!     cargo bench -p drivers --features ros2 --bench ros2_link -- --estops 300 --secs 5
+//!     cargo bench -p drivers --features ros2-jazzy --bench ros2_link -- --estops 300 --secs 5
 
 use e2e::ros2 as support;
 
@@ -80,8 +81,14 @@ fn feeder(
     })
 }
 
-fn ros2_run(python: &std::path::Path, rate_hz: f64, secs: f64, estops: usize) {
-    let mut peer = support::Peer::start(python);
+/// One ROS 2 run against `script`'s car (`peer` names it in the output).
+fn ros2_run(
+    (python, script, peer_name): (&std::path::Path, &str, &str),
+    rate_hz: f64,
+    secs: f64,
+    estops: usize,
+) {
+    let mut peer = support::Peer::start_script(python, script);
     peer.ask("imu 100 0.0 0.0 9.81");
     let mut cfg = Ros2LinkConfig {
         interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
@@ -109,7 +116,7 @@ fn ros2_run(python: &std::path::Path, rate_hz: f64, secs: f64, estops: usize) {
     let s = peer.ask(&format!("stats {secs}"));
     let cpu = (thread_cpu(&["RustDDS", "ros2-link"]) - cpu0) / w0.elapsed().as_secs_f64();
     println!(
-        "ros2 {rate_hz:>6.0} Hz: received {:.1} msg/s, inter-arrival p99 {:.3} ms, DDS + link threads {:.1}% of a core",
+        "ros2 {rate_hz:>6.0} Hz, {peer_name}: received {:.1} msg/s, inter-arrival p99 {:.3} ms, DDS + link threads {:.1}% of a core",
         s["rate"].as_f64().unwrap_or(f64::NAN),
         s["p99_gap"].as_f64().unwrap_or(f64::NAN) * 1e3,
         cpu * 100.0
@@ -128,7 +135,7 @@ fn ros2_run(python: &std::path::Path, rate_hz: f64, secs: f64, estops: usize) {
             std::thread::sleep(Duration::from_millis(20));
         }
         println!(
-            "ros2 e-stop → zero drive at the Cyclone peer: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} of {estops})",
+            "ros2 e-stop → zero drive at the {peer_name}: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} of {estops})",
             percentile(lat.clone(), 0.5),
             percentile(lat.clone(), 0.99),
             percentile(lat.clone(), 1.0),
@@ -209,6 +216,8 @@ fn main() {
     let Some(python) = support::python() else {
         return;
     };
+    // Outside the namespace: it may build ackermann_msgs into the venv.
+    let rclpy = support::rclpy();
     if !support::in_netns() {
         let exe = std::env::current_exe().expect("bench path");
         let script = "ip link set lo up && ip link set lo multicast on && \
@@ -224,7 +233,13 @@ fn main() {
     }
     let secs = arg("--secs", 5.0);
     let estops = arg("--estops", 300.0) as usize;
-    ros2_run(&python, 1000.0, secs, estops);
-    ros2_run(&python, 100.0, secs, 0);
+    let cyclone = (python.as_path(), "car_peer.py", "Cyclone peer");
+    ros2_run(cyclone, 1000.0, secs, estops);
+    ros2_run(cyclone, 100.0, secs, 0);
+    if let Some(rclpy) = rclpy {
+        let rclpy = (rclpy.as_path(), "rclpy_car.py", "rclpy node");
+        ros2_run(rclpy, 1000.0, secs, estops);
+        ros2_run(rclpy, 100.0, secs, 0);
+    }
     udp_run(estops);
 }

@@ -108,7 +108,8 @@ def stats(seconds):
         got = [d for d in drives if d[0] >= t0]
     gaps = sorted(b[0] - a[0] for a, b in zip(got, got[1:]))
     last = got[-1] if got else None
-    return dict(count=len(got), rate=len(got) / seconds, max_gap=gaps[-1] if gaps else None,
+    p99 = gaps[min(len(gaps) - 1, int(len(gaps) * 0.99))] if gaps else None
+    return dict(count=len(got), rate=len(got) / seconds, p99_gap=p99, max_gap=gaps[-1] if gaps else None,
                 speed=last[1] if last else None, steer=last[2] if last else None,
                 frame_id=last[3] if last else None)
 
