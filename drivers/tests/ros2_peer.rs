@@ -5,6 +5,7 @@
 //!   `tests/peers/ros2/rclpy_car.py`): values both ways, drive rate, the
 //!   gateway's node and topics in the ROS graph, e-stop latency, silence →
 //!   down, a restarted node → up.
+//! - The same rclpy car on ROS 2 Kilted: the gateway in its graph, data both ways.
 //! - A car played by Eclipse Cyclone DDS's Python binding (`car_peer.py`),
 //!   for what rclpy will not send: NaN and absurd IMU, bad scans, a flood.
 //!
@@ -320,6 +321,56 @@ fn link_against_an_rclpy_car() {
                 .is_some_and(|n| n.contains(&json!(["teleop_gateway", "/"])))
         });
     }
+    drop(lp);
+    link.shutdown();
+    car.ask("quit");
+    car.kill();
+}
+
+/// ROS 2 Kilted (its rclpy wheels, a venv of their own): the same
+/// discovery info as Jazzy's, so the same build's node is in its graph;
+/// data both ways.
+#[test]
+fn the_gateway_in_a_kilted_nodes_graph() {
+    let Some(python) = support::rclpy_kilted() else {
+        return;
+    };
+    if !support::in_netns() {
+        support::rerun_in_netns("the_gateway_in_a_kilted_nodes_graph");
+        return;
+    }
+    let mut car = support::Peer::start_script(&python, "rclpy_car.py");
+    let mut cfg = Ros2LinkConfig {
+        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+        ..Ros2LinkConfig::default()
+    };
+    cfg.session.command_rate_hz = 20.0;
+    cfg.session.imu_frame_id = "imu".into();
+    let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
+    let lp = Loop::start(link.clone());
+    car.ask("imu 100 0.1 0.2 9.81");
+    car.ask("scan on 2.0");
+    wait_for("link up", UP_WITHIN, || link.health().up);
+    assert_eq!(
+        link.latest().expect("a reading").value.acc,
+        [0.1, 0.2, 9.81]
+    );
+    if built_distro() >= RosDistro::Iron {
+        wait_for("the gateway in Kilted's graph", UP_WITHIN, || {
+            gateway_in_graph(&car.ask("graph"))
+        });
+    }
+    lp.set(
+        VehicleCommand {
+            v: 0.5,
+            steer: -0.25,
+        },
+        false,
+    );
+    wait_for("drives decoded by Kilted's rclpy", UP_WITHIN, || {
+        let s = car.ask("stats 0.3");
+        s["speed"] == 0.5 && s["steer"] == -0.25
+    });
     drop(lp);
     link.shutdown();
     car.ask("quit");

@@ -45,6 +45,17 @@ pub fn install_command() -> &'static str {
 /// (after a notice on stderr); otherwise a missing peer panics with the
 /// command that fixes it.
 pub fn python(overrides: &[&str], modules: &[&str]) -> Option<PathBuf> {
+    python_in(&venv(), &requirements(), overrides, modules)
+}
+
+/// As [`python`], from the venv `venv` made from `requirements` (a peer
+/// whose packages cannot share the main venv: another ROS 2 distribution's).
+pub fn python_in(
+    venv: &Path,
+    requirements: &Path,
+    overrides: &[&str],
+    modules: &[&str],
+) -> Option<PathBuf> {
     let skip = skipping();
     let (py, fix) = match overrides
         .iter()
@@ -55,13 +66,15 @@ pub fn python(overrides: &[&str], modules: &[&str]) -> Option<PathBuf> {
             format!("unset {var}, or point it at a Python that imports them"),
         ),
         None => {
-            if !skip && let Err(e) = ensure_venv() {
-                return missing(
-                    &format!("the peers' venv could not be made: {e}"),
-                    install_command(),
-                );
+            let fix = format!(
+                "python3 -m venv {v} && {v}/bin/pip install -r {r}",
+                v = venv.display(),
+                r = requirements.display()
+            );
+            if !skip && let Err(e) = ensure_venv(venv, requirements) {
+                return missing(&format!("the peers' venv could not be made: {e}"), &fix);
             }
-            (venv_python(), install_command().to_string())
+            (venv.join("bin/python"), fix)
         }
     };
     if imports(&py, modules) {
@@ -74,18 +87,13 @@ pub fn python(overrides: &[&str], modules: &[&str]) -> Option<PathBuf> {
 }
 
 /// Make `module` importable by `py` with `script` (run by `py`), once for
-/// every process that asks at the same time, under the venv's lock: what no
+/// every process that asks at the same time, under the venvs' lock: what no
 /// wheel ships and the tests build from source (`ackermann_msgs`).
 pub fn build_once(py: &Path, module: &str, script: &Path) -> Result<(), String> {
     if imports(py, &[module]) {
         return Ok(());
     }
-    let target = venv().join("..");
-    std::fs::create_dir_all(&target).map_err(|e| format!("creating {}: {e}", target.display()))?;
-    let lock_path = target.join("py-venv.lock");
-    let lock = File::create(&lock_path).map_err(|e| format!("{}: {e}", lock_path.display()))?;
-    lock.lock()
-        .map_err(|e| format!("locking {}: {e}", lock_path.display()))?;
+    let _lock = lock()?;
     if imports(py, &[module]) {
         return Ok(());
     }
@@ -125,10 +133,6 @@ pub fn missing<T>(why: &str, fix: &str) -> Option<T> {
     panic!("this test's real peer cannot run: {why}\nfix: {fix}\n(or set {SKIP_VAR}=1 to skip it)");
 }
 
-fn venv_python() -> PathBuf {
-    venv().join("bin/python")
-}
-
 fn imports(py: &Path, modules: &[&str]) -> bool {
     let code = modules
         .iter()
@@ -146,21 +150,16 @@ fn imports(py: &Path, modules: &[&str]) -> bool {
 /// Make the venv, or bring it up to the pins, once for every process that
 /// asks at the same time. A copy of the requirements in the venv marks it
 /// done; a changed list installs again.
-fn ensure_venv() -> Result<(), String> {
-    let want = std::fs::read_to_string(requirements())
-        .map_err(|e| format!("reading {}: {e}", requirements().display()))?;
-    let stamp = venv().join("requirements.txt");
-    let ready =
-        || venv_python().is_file() && std::fs::read_to_string(&stamp).ok() == Some(want.clone());
+fn ensure_venv(venv: &Path, requirements: &Path) -> Result<(), String> {
+    let want = std::fs::read_to_string(requirements)
+        .map_err(|e| format!("reading {}: {e}", requirements.display()))?;
+    let python = venv.join("bin/python");
+    let stamp = venv.join("requirements.txt");
+    let ready = || python.is_file() && std::fs::read_to_string(&stamp).ok() == Some(want.clone());
     if ready() {
         return Ok(());
     }
-    let target = venv().join("..");
-    std::fs::create_dir_all(&target).map_err(|e| format!("creating {}: {e}", target.display()))?;
-    let lock_path = target.join("py-venv.lock");
-    let lock = File::create(&lock_path).map_err(|e| format!("{}: {e}", lock_path.display()))?;
-    lock.lock()
-        .map_err(|e| format!("locking {}: {e}", lock_path.display()))?;
+    let _lock = lock()?;
     // Another process may have made it while this one waited.
     if ready() {
         return Ok(());
@@ -168,17 +167,29 @@ fn ensure_venv() -> Result<(), String> {
     let _ = writeln!(
         std::io::stderr(),
         "installing the tests' Python peers into {} (once; {})",
-        venv().display(),
-        requirements().display()
+        venv.display(),
+        requirements.display()
     );
     // An existing venv is kept: re-running `venv` would rewrite its scripts.
-    if !venv_python().is_file() {
-        run(Command::new("python3").arg("-m").arg("venv").arg(venv()))?;
+    if !python.is_file() {
+        run(Command::new("python3").arg("-m").arg("venv").arg(venv))?;
     }
-    run(Command::new(venv().join("bin/pip"))
+    run(Command::new(venv.join("bin/pip"))
         .args(["install", "-q", "--disable-pip-version-check", "-r"])
-        .arg(requirements()))?;
+        .arg(requirements))?;
     std::fs::write(&stamp, want).map_err(|e| format!("writing {}: {e}", stamp.display()))
+}
+
+/// The one lock of every venv's making and building (`target/py-venv.lock`),
+/// held until dropped: test binaries and their threads run in parallel.
+fn lock() -> Result<File, String> {
+    let target = venv().join("..");
+    std::fs::create_dir_all(&target).map_err(|e| format!("creating {}: {e}", target.display()))?;
+    let lock_path = target.join("py-venv.lock");
+    let lock = File::create(&lock_path).map_err(|e| format!("{}: {e}", lock_path.display()))?;
+    lock.lock()
+        .map_err(|e| format!("locking {}: {e}", lock_path.display()))?;
+    Ok(lock)
 }
 
 fn run(cmd: &mut Command) -> Result<(), String> {

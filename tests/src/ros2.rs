@@ -26,10 +26,26 @@ pub fn python() -> Option<PathBuf> {
 /// `make_ackermann.py` (the wheels' rosidl generators and the C compiler).
 /// For `rclpy_car.py`. Call it before [`rerun_in_netns`], as [`python`].
 pub fn rclpy() -> Option<PathBuf> {
-    let py = crate::peers::python(
-        &["TELEOP_PYTHON"],
-        &["rclpy", "std_msgs.msg", "sensor_msgs.msg"],
-    )?;
+    with_ackermann(crate::peers::python(&["TELEOP_PYTHON"], RCLPY_MODULES)?)
+}
+
+/// As [`rclpy`], ROS 2 Kilted's, from a venv of its own
+/// (`target/py-venv-kilted`, `tests/peers/requirements-kilted.txt`: the
+/// same module names as Jazzy's); `$TELEOP_PYTHON_KILTED` overrides it.
+pub fn rclpy_kilted() -> Option<PathBuf> {
+    let venv = crate::peers::venv().with_file_name("py-venv-kilted");
+    let requirements = crate::peers::dir().join("requirements-kilted.txt");
+    with_ackermann(crate::peers::python_in(
+        &venv,
+        &requirements,
+        &["TELEOP_PYTHON_KILTED"],
+        RCLPY_MODULES,
+    )?)
+}
+
+const RCLPY_MODULES: &[&str] = &["rclpy", "std_msgs.msg", "sensor_msgs.msg"];
+
+fn with_ackermann(py: PathBuf) -> Option<PathBuf> {
     match crate::peers::build_once(
         &py,
         "ackermann_msgs.msg",

@@ -10,6 +10,7 @@ writer on the car's topics would be a second writer to the gateway).
 
 Driven line by line on stdin by the Rust tests; one JSON line per command.
 """
+import json
 import math
 import os
 import sys
@@ -25,7 +26,12 @@ from std_msgs.msg import Bool
 
 from ackermann_msgs.msg import AckermannDriveStamped
 
-from dds_peer import answer
+
+def answer(**kw):
+    # As dds_peer's, which needs Cyclone DDS: a Kilted venv has none.
+    sys.stdout.write(json.dumps(kw) + "\n")
+    sys.stdout.flush()
+
 
 OBSERVER = sys.argv[1:] == ["observer"]
 rclpy.init()
