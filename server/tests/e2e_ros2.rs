@@ -224,7 +224,8 @@ async fn an_rclpy_node_sees_the_gateway_in_the_graph_and_its_estop() {
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     // Drives at the 1 kHz command rate; on two shared cores a Python
-    // subscriber counts fewer: a lower bound only.
+    // subscriber counts fewer (1,000/s idle, 222/s at load 5.7): a lower
+    // bound only, well above the e-stop's 20 Hz repeats.
     let t0 = std::time::Instant::now();
     let s = loop {
         let s = node.ask("stats 1.0");
@@ -232,7 +233,7 @@ async fn an_rclpy_node_sees_the_gateway_in_the_graph_and_its_estop() {
             break node.ask("stats 2.0");
         }
     };
-    assert!(s["rate"].as_f64() > Some(200.0), "{s}");
+    assert!(s["rate"].as_f64() > Some(50.0), "{s}");
     assert_eq!(s["frame_id"], "base_link", "{s}");
 
     node.say("mark 5.0");
