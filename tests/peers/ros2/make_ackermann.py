@@ -80,16 +80,26 @@ cc(f"{PKG}__rosidl_generator_py", srcs(roots["py"], "*_s.c"),
    [f"-l{PKG}__rosidl_generator_c", f"-l{PKG}__rosidl_typesupport_c",
     "-lstd_msgs__rosidl_generator_py", "-lbuiltin_interfaces__rosidl_generator_py", *deps_c])
 
-pkg = SITE / PKG
-shutil.rmtree(pkg, ignore_errors=True)
-shutil.copytree(roots["py"] / PKG, pkg, ignore=shutil.ignore_patterns("*.c", "tmp"))
-(pkg / "__init__.py").touch()
 suffix = sysconfig.get_config_var("EXT_SUFFIX")
 # The extension rclpy imports (rosidl_generator_py.import_type_support):
 # the C type support, which finds the Fast DDS one by name at run time.
 ep = roots["py"] / PKG / "_ackermann_msgs_s.ep.rosidl_typesupport_c.c"
-cc(str(pkg / f"{PKG}_s__rosidl_typesupport_c{suffix}"), [ep],
+cc(str(roots["py"] / PKG / f"{PKG}_s__rosidl_typesupport_c{suffix}"), [ep],
    [f"-l{PKG}__rosidl_generator_py", f"-l{PKG}__rosidl_typesupport_c", f"-l{PKG}__rosidl_generator_c",
     "-lrosidl_runtime_c", "-lrcutils"])
+# Into site-packages only once everything compiled.
+pkg = SITE / PKG
+shutil.rmtree(pkg, ignore_errors=True)
+shutil.copytree(roots["py"] / PKG, pkg, ignore=shutil.ignore_patterns("*.c", "tmp"))
+(pkg / "__init__.py").touch()
 shutil.rmtree(work, ignore_errors=True)
+# A fresh interpreter (the wheels' bootstrapper sets the library path) loads
+# the type support as rclpy will; a package that cannot is taken out again,
+# so that the test support never takes a broken one as built.
+probe = ("from ackermann_msgs.msg import AckermannDriveStamped as M; "
+         "type(M).__import_type_support__(); assert M._TYPE_SUPPORT is not None")
+r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd="/")
+if r.returncode != 0:
+    shutil.rmtree(pkg, ignore_errors=True)
+    sys.exit(f"the built ackermann_msgs does not load:\n{r.stderr}")
 print("built")
