@@ -1,6 +1,7 @@
-//! The ROS 2 tests' Cyclone DDS peers (`tests/peers/ros2/`): the car, the
-//! attacker, the serializer's fixtures; and how a test re-runs itself inside
-//! a private network namespace.
+//! The ROS 2 tests' peers (`tests/peers/ros2/`): the car as an rclpy node
+//! (`rclpy_car.py`) and as a bare Cyclone DDS participant, the attacker, the
+//! serializer's fixtures; and how a test re-runs itself inside a private
+//! network namespace.
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -17,6 +18,45 @@ pub fn peer_dir() -> PathBuf {
 /// `TELEOP_SKIP_PEERS=1`.
 pub fn python() -> Option<PathBuf> {
     crate::peers::python(&["TELEOP_PYTHON"], &["cyclonedds.idl"])
+}
+
+/// The interpreter with ROS 2 Jazzy's rclpy and message packages (the same
+/// venv, from the PyPI wheels) and `ackermann_msgs`, which no wheel ships:
+/// built once into the venv from `ackermann_msgs/msg/*.msg` by
+/// `make_ackermann.py` (the wheels' rosidl generators and the C compiler).
+/// For `rclpy_car.py`. Call it before [`rerun_in_netns`], as [`python`].
+pub fn rclpy() -> Option<PathBuf> {
+    with_ackermann(crate::peers::python(&["TELEOP_PYTHON"], RCLPY_MODULES)?)
+}
+
+/// As [`rclpy`], ROS 2 Kilted's, from a venv of its own
+/// (`target/py-venv-kilted`, `tests/peers/requirements-kilted.txt`: the
+/// same module names as Jazzy's); `$TELEOP_PYTHON_KILTED` overrides it.
+pub fn rclpy_kilted() -> Option<PathBuf> {
+    let venv = crate::peers::venv().with_file_name("py-venv-kilted");
+    let requirements = crate::peers::dir().join("requirements-kilted.txt");
+    with_ackermann(crate::peers::python_in(
+        &venv,
+        &requirements,
+        &["TELEOP_PYTHON_KILTED"],
+        RCLPY_MODULES,
+    )?)
+}
+
+const RCLPY_MODULES: &[&str] = &["rclpy", "std_msgs.msg", "sensor_msgs.msg"];
+
+fn with_ackermann(py: PathBuf) -> Option<PathBuf> {
+    match crate::peers::build_once(
+        &py,
+        "ackermann_msgs.msg",
+        &peer_dir().join("make_ackermann.py"),
+    ) {
+        Ok(()) => Some(py),
+        Err(e) => crate::peers::missing(
+            &format!("ackermann_msgs could not be built: {e}"),
+            "a C and C++ compiler (gcc, g++) and Python's headers (python3-dev)",
+        ),
+    }
 }
 
 /// The variable that says "already inside the namespace".
@@ -69,7 +109,8 @@ fn is_root() -> bool {
         .unwrap_or(false)
 }
 
-/// The Cyclone DDS car (`car_peer.py`), driven line by line.
+/// A peer script (the Cyclone DDS car `car_peer.py`, the rclpy car, the
+/// attacker), driven line by line.
 pub struct Peer {
     child: Child,
     stdin: ChildStdin,
@@ -85,14 +126,21 @@ impl Peer {
     /// Start `script` (of [`peer_dir`]) and wait for `ready`: `attacker.py`
     /// is a third participant on the domain.
     pub fn start_script(python: &std::path::Path, script: &str) -> Self {
+        Self::start_args(python, script, &[])
+    }
+
+    /// As [`Self::start_script`], with command-line `args` for the script
+    /// (`rclpy_car.py observer`: a node that publishes nothing).
+    pub fn start_args(python: &std::path::Path, script: &str, args: &[&str]) -> Self {
         let mut child = Command::new(python)
             .arg("-u")
             .arg(peer_dir().join(script))
+            .args(args)
             .current_dir(peer_dir())
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
-            .expect("start the Cyclone peer");
+            .expect("start the peer");
         let stdin = child.stdin.take().expect("stdin");
         let stdout = BufReader::new(child.stdout.take().expect("stdout"));
         let mut p = Self {
