@@ -18,7 +18,7 @@ use crate::config::Config;
 use crate::core::control::{
     COMMAND_QUEUE, ControlLoop, EVENT_QUEUE, LoopFlags, LoopParams, LoopReport, Snapshot,
 };
-use crate::core::devices::{Devices, SimControl};
+use crate::core::devices::{Devices, HandSink, SimControl, SimHand};
 use crate::core::lease::Lease;
 use crate::core::metrics::Metrics;
 use crate::core::ops::{Operations, Settings};
@@ -89,6 +89,12 @@ pub async fn start(
     listener: TcpListener,
 ) -> anyhow::Result<Running> {
     let config = &opts.config;
+    // What `hand` messages move: the virtual handle, else the simulated hand.
+    let hand_sink = devices.hand.clone().or_else(|| {
+        sim.clone()
+            .filter(|s| s.drives_hand())
+            .map(|s| Arc::new(SimHand(s)) as Arc<dyn HandSink>)
+    });
     let token = opts.token.clone().filter(|t| !t.is_empty());
     let addr = listener.local_addr().context("listener address")?;
     check_bind(&addr, token.as_deref())?;
@@ -169,6 +175,8 @@ pub async fn start(
             usize::try_from(config.control.cpu).ok(),
         ),
         events: event_sink(outgoing.clone()),
+        hand_sink,
+        input: config.input.device,
         hand_watch: Mutex::default(),
     });
     let shared = Arc::new(Shared {
@@ -231,10 +239,10 @@ pub async fn start(
     })
 }
 
-/// Let go of the simulated hand when its client falls silent
+/// Let go of the hand (simulated or virtual) when its client falls silent
 /// ([`crate::core::ops::HAND_TIMEOUT`]); checked every 50 ms.
 async fn hand_dead_man(shared: AppState) {
-    if shared.sim.as_ref().is_none_or(|s| !s.drives_hand()) {
+    if shared.hand_sink.is_none() {
         return;
     }
     let mut tick = tokio::time::interval(Duration::from_millis(50));

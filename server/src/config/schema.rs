@@ -13,6 +13,8 @@ pub struct Config {
     pub server: ServerConfig,
     /// The control loop's timing.
     pub control: ControlConfig,
+    /// What drives the handle: the haptic arm or the dashboard.
+    pub input: InputConfig,
     /// The haptic arm and its serial link.
     pub arm: ArmConfig,
     /// The car and its UDP link.
@@ -223,6 +225,36 @@ pub struct ArmConfig {
     pub motors: Motors,
     /// `[arm.roboclaw]`: the Roboclaws, when `motors = "roboclaw"`.
     pub roboclaw: RoboclawKeys,
+}
+
+/// `[input]`: what the operator holds (`docs/config.md`).
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputConfig {
+    /// The device whose pose is the handle's.
+    pub device: InputDevice,
+}
+
+/// `[input] device`.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum InputDevice {
+    /// The PHANToM arm over its serial link (`[arm]`).
+    #[default]
+    Arm,
+    /// The lease holder's dashboard (joystick, keyboard, gamepad) moves a
+    /// virtual handle; no serial port is opened.
+    Browser,
+}
+
+impl InputDevice {
+    /// The name in the configuration and the telemetry.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            InputDevice::Arm => "arm",
+            InputDevice::Browser => "browser",
+        }
+    }
 }
 
 /// `[arm] motors`.

@@ -71,6 +71,8 @@ pub struct Metrics {
     pub ws_frames_sent: AtomicU64,
     /// Telemetry frames a slow client lost.
     pub ws_frames_dropped: AtomicU64,
+    /// `hand` messages dropped over a client's rate (`http::ws::HAND_RATE_HZ`).
+    pub ws_hand_dropped: AtomicU64,
     /// Telemetry frames built.
     pub telemetry_frames: AtomicU64,
     /// HTTP requests refused with 4xx.
@@ -140,6 +142,11 @@ impl Metrics {
                 "teleop_ws_frames_dropped_total",
                 "Telemetry frames slow WebSocket clients lost.",
                 &self.ws_frames_dropped,
+            ),
+            (
+                "teleop_ws_hand_dropped_total",
+                "Hand messages dropped over a WebSocket client's rate.",
+                &self.ws_hand_dropped,
             ),
             (
                 "teleop_telemetry_frames_total",

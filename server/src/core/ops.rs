@@ -17,7 +17,7 @@ use tokio::sync::oneshot;
 use crate::config::SensorConfig;
 use crate::core::control::{Command, LoopFlags, Snapshot};
 pub use crate::core::devices::HandTarget;
-use crate::core::devices::{SimControl, Stopper};
+use crate::core::devices::{HandSink, SimControl, Stopper};
 use crate::core::lease::{Busy, Change, Holder, Lease};
 use crate::core::metrics::Metrics;
 use crate::patch;
@@ -46,9 +46,7 @@ pub enum OpError {
     NotImplemented(&'static str),
 }
 
-/// A simulated hand that hears nothing for this long lets go (the page
-/// streams its target at 30 Hz while it grips).
-pub const HAND_TIMEOUT: Duration = Duration::from_millis(500);
+pub use crate::core::devices::HAND_TIMEOUT;
 
 /// Who last moved the simulated hand, and when: the dead-man's memory.
 #[derive(Debug, Default)]
@@ -118,7 +116,12 @@ pub struct Operations {
     pub whatif: crate::core::whatif::WhatIf,
     /// Where events go.
     pub events: EventSink,
-    /// The simulated hand's dead-man.
+    /// What `hand` messages move: the virtual handle (`[input] device =
+    /// "browser"`) or the simulated hand (`--sim-human browser`); `None` otherwise.
+    pub hand_sink: Option<Arc<dyn HandSink>>,
+    /// What holds the handle (`[input] device`).
+    pub input: crate::config::InputDevice,
+    /// The hand's dead-man.
     pub hand_watch: Mutex<HandWatch>,
 }
 
@@ -283,15 +286,14 @@ impl Operations {
         Ok(mode)
     }
 
-    /// Move the simulated hand (`--sim-human browser` only).
+    /// Move the handle: the virtual one (`[input] device = "browser"`) or
+    /// the simulated hand (`--sim --sim-human browser`). A bad target is
+    /// refused before anything changes, the lease before it moves.
     pub fn hand(&self, who: &Holder, target: HandTarget) -> Result<(), OpError> {
-        let sim = self
-            .sim
-            .as_ref()
-            .filter(|s| s.drives_hand())
-            .ok_or(OpError::NotHere(
-                "the simulated hand is only driven in --sim --sim-human browser",
-            ))?;
+        let sink = self.hand_sink.as_ref().ok_or(OpError::NotHere(
+            "hand targets move the handle only with [input] device = \"browser\" \
+             or in --sim --sim-human browser; here the arm holds it",
+        ))?;
         if !target
             .target
             .iter()
@@ -305,7 +307,7 @@ impl Operations {
         self.acquire(who)?;
         // Under the watch's lock, so the dead-man never interleaves with a target.
         let mut watch = lock(&self.hand_watch);
-        sim.set_hand(target);
+        sink.set_hand(target);
         *watch = HandWatch {
             sender: Some(who.clone()),
             at: Some(Instant::now()),
@@ -314,12 +316,14 @@ impl Operations {
         Ok(())
     }
 
-    /// The dead-man of the simulated hand: let go of the grip and send the
-    /// target home when `gone` (a closed WebSocket) is the client that last
-    /// moved it, or, with `gone = None`, when its last target is older than
-    /// [`HAND_TIMEOUT`] at `now`. Whether it let go.
+    /// The dead-man of the hand (simulated or virtual): let go of the grip
+    /// and send the target home when `gone` (a closed WebSocket) is the
+    /// client that last moved it, or, with `gone = None`, when its last
+    /// target is older than [`HAND_TIMEOUT`] at `now`. Whether it let go.
+    /// (The virtual handle also lets go by itself after that long, whether
+    /// or not this runs: `devices::virtual_handle`.)
     pub fn hand_dead_man(&self, gone: Option<&Holder>, now: Instant) -> Option<LetGo> {
-        let sim = self.sim.as_ref().filter(|s| s.drives_hand())?;
+        let sink = self.hand_sink.as_ref()?;
         let mut watch = lock(&self.hand_watch);
         if !watch.active {
             return None;
@@ -335,7 +339,7 @@ impl Operations {
             }
             None => return None,
         };
-        sim.set_hand(HandTarget {
+        sink.set_hand(HandTarget {
             target: [0.0; 3],
             grip: false,
         });
@@ -345,10 +349,14 @@ impl Operations {
             .as_ref()
             .map_or_else(|| "?".to_string(), |h| h.to_string());
         drop(watch);
+        let what = match self.input {
+            crate::config::InputDevice::Browser => "virtual handle",
+            crate::config::InputDevice::Arm => "simulated hand",
+        };
         let detail = match why {
-            LetGo::Closed => format!("simulated hand let go: {who} closed its WebSocket"),
+            LetGo::Closed => format!("{what} let go: {who} closed its WebSocket"),
             LetGo::Silent => format!(
-                "simulated hand let go: no target from {who} for {} ms",
+                "{what} let go: no target from {who} for {} ms",
                 HAND_TIMEOUT.as_millis()
             ),
         };

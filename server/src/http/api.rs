@@ -125,6 +125,7 @@ async fn get_state(State(s): State<AppState>, headers: HeaderMap) -> Json<Value>
         "gains": s.gains_json(&settings.gains),
         "lease": s.lease.view(Some(&who), Instant::now()),
         "sim_human": s.sim.as_ref().map(|sim| sim.human().as_str()),
+        "input": s.input.as_str(),
         "telemetry": frame_value(&s, Some(&who)),
     }))
 }

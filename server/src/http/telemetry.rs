@@ -104,6 +104,10 @@ pub struct Frame {
     v: f64,
     steer: f64,
     force: control_core::forces::ForceTerms,
+    /// The clamp on |F| (eq 17), N: what the dashboard scales the rumble by.
+    force_limit: f64,
+    /// What holds the handle: `"arm"` or `"browser"` (`[input] device`).
+    input: &'static str,
     /// What time-domain passivity did to F_a + F_c (α, energy, dissipated).
     passivity: control_core::passivity::PassivityReport,
     pwm: [f64; 3],
@@ -195,6 +199,8 @@ impl Frame {
             v: out.command.v,
             steer: out.command.steer,
             force: out.forces,
+            force_limit: shared.whatif.force_limit,
+            input: shared.input.as_str(),
             passivity: out.passivity,
             pwm: out.pwm,
             tau: out.tau,

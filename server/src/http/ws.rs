@@ -27,6 +27,13 @@ use crate::http::state::{AppState, HandTarget, Outgoing};
 pub const MESSAGE_LIMIT: usize = 64 * 1024;
 /// A client whose socket accepts nothing for this long is dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+/// Most `hand` messages one client may send per second, sustained (the
+/// page sends 30): a flood from one client must not crowd the lease, the
+/// hand's lock and the runtime that every client shares. Beyond it they are
+/// dropped, which is safe: a hand that hears too little lets go.
+pub const HAND_RATE_HZ: f64 = 60.0;
+/// How many `hand` messages may come at once (a page's timers bunch up after a stall).
+const HAND_BURST: f64 = 30.0;
 /// How long a closing client's writer gets to flush the last reply and the close frame.
 const CLOSE_GRACE: Duration = Duration::from_millis(200);
 
@@ -123,6 +130,50 @@ struct Session {
     authed: bool,
     /// The client's address, for the wrong-token backoff.
     peer: Option<std::net::IpAddr>,
+    /// This client's allowance of `hand` messages.
+    hand_rate: Bucket,
+}
+
+/// A token bucket: `rate` per second, at most `burst` at once.
+struct Bucket {
+    tokens: f64,
+    at: std::time::Instant,
+    /// When the client was last told it is over the rate (once a second at most).
+    warned: Option<std::time::Instant>,
+}
+
+impl Bucket {
+    fn new(now: std::time::Instant) -> Self {
+        Self {
+            tokens: HAND_BURST,
+            at: now,
+            warned: None,
+        }
+    }
+
+    /// Whether one more message fits at `now`.
+    fn take(&mut self, now: std::time::Instant) -> bool {
+        let dt = now.saturating_duration_since(self.at).as_secs_f64();
+        self.at = now;
+        self.tokens = (self.tokens + dt * HAND_RATE_HZ).min(HAND_BURST);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Whether to say so this time (at most once a second, so the refusal is no flood of its own).
+    fn warn(&mut self, now: std::time::Instant) -> bool {
+        let due = self
+            .warned
+            .is_none_or(|w| now.saturating_duration_since(w) >= Duration::from_secs(1));
+        if due {
+            self.warned = Some(now);
+        }
+        due
+    }
 }
 
 impl Session {
@@ -169,6 +220,20 @@ impl Session {
                 Some(json!({"type": "ack", "of": "estop", "estop": true})),
                 false,
             );
+        }
+        if let ClientMsg::Hand { .. } = msg {
+            let now = std::time::Instant::now();
+            if !self.hand_rate.take(now) {
+                self.state
+                    .metrics
+                    .ws_hand_dropped
+                    .fetch_add(1, Ordering::Relaxed);
+                let say = self.hand_rate.warn(now).then(|| {
+                    json!({"type": "error", "of": "hand", "error": format!(
+                        "too many hand messages: at most {HAND_RATE_HZ} per second; the rest are dropped")})
+                });
+                return (say, false);
+            }
         }
         let of = match &msg {
             ClientMsg::Reset => "reset",
@@ -291,6 +356,7 @@ async fn client(socket: WebSocket, state: AppState, authed: bool, peer: Option<s
             me: me.clone(),
             authed,
             peer,
+            hand_rate: Bucket::new(std::time::Instant::now()),
         };
         while let Some(read) = stream.next().await {
             let msg = match read {

@@ -13,10 +13,10 @@ use drivers::arm::link::{ArmLink as SerialArmLink, ArmLinkConfig};
 use drivers::vehicle::auth::Key;
 use drivers::vehicle::link::{VehicleLink as UdpVehicleLink, VehicleLinkConfig};
 
-use crate::config::{Config, Motors};
+use crate::config::{Config, InputDevice, Motors};
 use crate::core::devices::{
-    ArmPort, ArmSample, CarSample, Devices, MotorFigures, PortStatus, ScanSource, Stopper,
-    VehiclePort,
+    ArmPort, ArmSample, CarSample, Devices, HandSink, MotorFigures, PortStatus, ScanSource,
+    Stopper, VehiclePort,
 };
 use crate::core::devices::{DropReason, RxDropped};
 use drivers::roboclaw::motors::{MotorsConfig, RoboclawMotors};
@@ -254,17 +254,51 @@ pub enum CarHandle {
     Ros2(Arc<drivers::ros2::link::Ros2VehicleLink>),
 }
 
-/// Start the arm's adapters (the Teensy, and the Roboclaws when they drive
-/// the motors) and wrap them with the started car link for the loop.
-pub fn connect_with(
-    arm: ArmLinkConfig,
-    motors: Option<MotorsConfig>,
-    car: CarHandle,
-) -> std::io::Result<Devices> {
-    let teensy = Arc::new(SerialArmLink::spawn(arm)?);
-    let motors = motors.map(RoboclawMotors::spawn).transpose()?.map(Arc::new);
-    let (a, m) = (teensy.clone(), motors.clone());
+/// What holds the handle: the arm's adapters, or the virtual handle.
+pub enum ArmSide {
+    /// The Teensy's serial link, and the Roboclaws when they drive the motors.
+    Serial(Box<(ArmLinkConfig, Option<MotorsConfig>)>),
+    /// `[input] device = "browser"`: no port; the dashboard moves it.
+    Virtual(Box<dyn ArmPort>, Arc<dyn HandSink>),
+}
+
+/// The arm as `[input]` says: on `path` (its motors as `[arm] motors` says),
+/// or the virtual handle, which opens nothing.
+pub fn arm_side(config: &Config, path: &str, motors: Option<MotorsConfig>) -> ArmSide {
+    match config.input.device {
+        InputDevice::Arm => ArmSide::Serial(Box::new((arm_config(config, path), motors))),
+        InputDevice::Browser => {
+            let (port, hand) = crate::core::devices::virtual_handle(config);
+            ArmSide::Virtual(port, hand)
+        }
+    }
+}
+
+/// Start the arm's side (the Teensy, and the Roboclaws when they drive the
+/// motors, or the virtual handle) and wrap it with the started car link for the loop.
+pub fn connect_with(arm: ArmSide, car: CarHandle) -> std::io::Result<Devices> {
     type Zero = Box<dyn Fn() + Send + Sync>;
+    let (arm, arm_zero, hand): (Box<dyn ArmPort>, Option<Zero>, _) = match arm {
+        ArmSide::Serial(serial) => {
+            let (config, motors) = *serial;
+            let teensy = Arc::new(SerialArmLink::spawn(config)?);
+            let motors = motors.map(RoboclawMotors::spawn).transpose()?.map(Arc::new);
+            let (a, m) = (teensy.clone(), motors.clone());
+            let zero: Zero = Box::new(move || {
+                a.send([0.0; 3], false);
+                if let Some(m) = &m {
+                    m.send([0.0; 3], false);
+                }
+            });
+            let port: Box<dyn ArmPort> = match motors {
+                Some(motors) => Box::new(RoboclawArm { teensy, motors }),
+                None => Box::new(SerialArm(teensy)),
+            };
+            (port, Some(zero), None)
+        }
+        // No motors to zero: the virtual handle pushes nothing back.
+        ArmSide::Virtual(port, hand) => (port, None, Some(hand)),
+    };
     // Only the ROS 2 link has a lidar to record.
     #[cfg_attr(not(feature = "ros2"), allow(unused_mut))]
     let mut scan_record = None;
@@ -302,15 +336,10 @@ pub fn connect_with(
     };
     let stopper: Stopper = Arc::new(move || {
         zero();
-        a.send([0.0; 3], false);
-        if let Some(m) = &m {
-            m.send([0.0; 3], false);
+        if let Some(z) = &arm_zero {
+            z();
         }
     });
-    let arm: Box<dyn ArmPort> = match motors {
-        Some(motors) => Box::new(RoboclawArm { teensy, motors }),
-        None => Box::new(SerialArm(teensy)),
-    };
     Ok(Devices {
         arm,
         vehicle,
@@ -319,6 +348,7 @@ pub fn connect_with(
         video: crate::core::video::VideoHub::new(),
         camera: None,
         scan_record,
+        hand,
     })
 }
 
@@ -390,7 +420,7 @@ pub fn connect_vehicle(vehicle: VehicleLinkConfig) -> std::io::Result<Arc<UdpVeh
 /// Start both adapters and wrap them for the loop.
 pub fn connect(arm: ArmLinkConfig, vehicle: VehicleLinkConfig) -> std::io::Result<Devices> {
     let car = connect_vehicle(vehicle)?;
-    connect_with(arm, None, CarHandle::Udp(car))
+    connect_with(ArmSide::Serial(Box::new((arm, None))), CarHandle::Udp(car))
 }
 
 /// Start the ROS 2 link as configured.
@@ -447,7 +477,7 @@ fn ros2_devices(config: &Config) -> anyhow::Result<Devices> {
     let car = connect_ros2(ros2_config(config))?;
     let motors = (config.arm.motors == Motors::Roboclaw)
         .then(|| config.arm.roboclaw.motors_config(&config.arm.roboclaw.port));
-    let mut devices = connect_with(arm_config(config, &config.arm.port), motors, car)?;
+    let mut devices = connect_with(arm_side(config, &config.arm.port, motors), car)?;
     attach_ros2_camera(config, &mut devices)?;
     tracing::info!(
         arm = %config.arm.port,
@@ -480,8 +510,9 @@ pub fn devices(config: &Config) -> anyhow::Result<Devices> {
         config.vehicle.address,
         key,
     ))?);
-    let devices = connect_with(arm_config(config, &config.arm.port), motors, car)?;
+    let devices = connect_with(arm_side(config, &config.arm.port, motors), car)?;
     tracing::info!(
+        input = config.input.device.as_str(),
         arm = %config.arm.port,
         motors = ?config.arm.motors,
         vehicle = %config.vehicle.address,

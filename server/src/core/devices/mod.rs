@@ -8,12 +8,14 @@
 //! - here: the loop's view of a link ([`ArmPort`], [`VehiclePort`], [`Devices`]),
 //!   the API's view of a simulated rig ([`SimControl`]), and [`build`].
 //! - [`hardware`]: the real drivers behind those traits.
+//! - [`virtual_handle`]: `[input] device = "browser"`, the handle the dashboard moves.
 //! - `sim` (feature `sim`, on by default): the emulators the drivers talk to in `--sim`.
 
 pub mod hardware;
 #[cfg(feature = "sim")]
 pub mod sim;
 mod status;
+pub mod virtual_handle;
 
 use std::sync::Arc;
 
@@ -22,7 +24,7 @@ use control_core::{Mode, VehicleCommand};
 use serde_json::Value;
 
 use crate::cli::{Cli, SimHuman};
-use crate::config::Config;
+use crate::config::{Config, InputDevice};
 pub use status::{DROP_REASONS, DropReason, MotorFigures, PortStatus, RxDropped};
 
 /// The newest reading of the arm.
@@ -138,15 +140,39 @@ pub struct Devices {
     pub camera: Option<Box<dyn Send>>,
     /// Where the car's lidar scans go to be recorded, once the recorder runs (the ROS 2 link).
     pub scan_record: Option<Arc<std::sync::OnceLock<crate::core::record::ScanTap>>>,
+    /// What the dashboard's hand targets move: the virtual handle
+    /// (`[input] device = "browser"`); `None` with the arm (the simulated
+    /// hand of `--sim-human browser` is reached through [`SimControl`]).
+    pub hand: Option<Arc<dyn HandSink>>,
 }
 
-/// Where the simulated handle should go (`--sim-human browser`).
+/// Where the handle should go: the simulated hand's target
+/// (`--sim-human browser`) or the virtual handle's (`[input] device = "browser"`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HandTarget {
     /// Joint offsets from home, rad.
     pub target: [f64; 3],
-    /// Whether the simulated hand grips.
+    /// Whether the hand grips (the dead-man: held button, key or on-screen hold).
     pub grip: bool,
+}
+
+/// A hand that hears nothing for this long lets go (the page streams its
+/// target at 30 Hz while it grips).
+pub const HAND_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Something the dashboard's `{"type":"hand"}` messages move.
+pub trait HandSink: Send + Sync {
+    /// The newest target, already checked finite and in range.
+    fn set_hand(&self, target: HandTarget);
+}
+
+/// The simulated hand of `--sim-human browser`, as a [`HandSink`].
+pub struct SimHand(pub Arc<dyn SimControl>);
+
+impl HandSink for SimHand {
+    fn set_hand(&self, target: HandTarget) {
+        self.0.set_hand(target);
+    }
 }
 
 /// What the API offers of a simulated rig (`--sim`): the world, its ground
@@ -185,6 +211,7 @@ pub struct Rig {
 /// enables it with `PUT /api/mode`. The configured sensors are replaced by
 /// the simulated car's (same order and bearings as the defaults).
 pub fn build(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
+    check_input(cli, config)?;
     if cli.sim {
         return build_sim(cli, config);
     }
@@ -193,6 +220,30 @@ pub fn build(cli: &Cli, config: &mut Config) -> anyhow::Result<Rig> {
         sim: None,
         base_mode: Mode::default(),
     })
+}
+
+/// Refuse what cannot go together with `[input] device = "browser"`: a
+/// scripted simulated hand would hold an arm that is not there.
+pub fn check_input(cli: &Cli, config: &Config) -> anyhow::Result<()> {
+    if config.input.device == InputDevice::Browser && cli.sim_human == SimHuman::Script {
+        anyhow::bail!(
+            "--sim-human script cannot drive with [input] device = \"browser\": \
+             the dashboard holds the handle in browser mode, and there is no simulated arm for a script to hold. \
+             Drop --sim-human script, or set [input] device = \"arm\""
+        );
+    }
+    Ok(())
+}
+
+/// The virtual handle of `[input] device = "browser"`, and the sink the API moves it through.
+pub fn virtual_handle(config: &Config) -> (Box<dyn ArmPort>, Arc<dyn HandSink>) {
+    let input = virtual_handle::HandInput::default();
+    let handle = virtual_handle::VirtualHandle::new(
+        input.clone(),
+        config.arm.q_home,
+        config.arm.joint_limits_rad,
+    );
+    (Box::new(handle), Arc::new(input))
 }
 
 #[cfg(feature = "sim")]

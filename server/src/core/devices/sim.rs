@@ -39,7 +39,7 @@ use sim::simulation::HeldArm;
 use super::hardware;
 use super::{Devices, SimControl};
 use crate::cli::{SimHuman, SimVehicle};
-use crate::config::{Config, Motors, SensorConfig};
+use crate::config::{Config, InputDevice, Motors, SensorConfig};
 use crate::core::devices::HandTarget;
 
 /// The simulated arm and car: owns the emulators the drivers talk to, and
@@ -52,8 +52,9 @@ pub struct SimRig {
     hand: Option<ExternalHand>,
     /// `None` once killed through [`SimControl::kill_vehicle`].
     endpoint: Mutex<Option<CarEmu>>,
-    /// Serves the pty the arm driver reads; kept for as long as the rig.
-    _firmware: Firmware,
+    /// Serves the pty the arm driver reads; kept for as long as the rig
+    /// (`None` with `[input] device = "browser"`: no simulated arm).
+    _firmware: Option<Firmware>,
     /// The emulated Roboclaws, when they drive the arm (`--sim-arm roboclaw`).
     roboclaws: Option<RoboclawEmu>,
     /// The slow network to the car (`--sim-delay-ms`), if any.
@@ -323,7 +324,7 @@ fn start_ros2(
     let config = ros2_sim_config(config);
     let link = hardware::ros2_config(&config);
     let (car, scene, probe) = sim_car(scene)?;
-    let (firmware, pty, external, roboclaws) = sim_arm(&config, human, &probe)?;
+    let (arm_emu, arm_side) = sim_arm_side(&config, human, &probe)?;
     let emu = Ros2Car::spawn(
         car,
         Ros2CarConfig {
@@ -354,22 +355,20 @@ fn start_ros2(
         _ => None,
     };
     let handle = hardware::connect_ros2(link)?;
-    let motors = roboclaws
-        .as_ref()
-        .map(|e| config.arm.roboclaw.motors_config(e.path()));
-    let mut devices = hardware::connect_with(hardware::arm_config(&config, &pty), motors, handle)
+    let mut devices = hardware::connect_with(arm_side, handle)
         .context("connecting the drivers to the emulators")?;
     hardware::attach_ros2_camera(&config, &mut devices)?;
-    tracing::info!(pty = %pty.display(), domain = config.vehicle.ros2.domain_id, scene = %scene.name,
+    tracing::info!(pty = ?arm_emu.as_ref().map(|a| a.pty.display().to_string()), domain = config.vehicle.ros2.domain_id, scene = %scene.name,
         "simulated arm and ROS 2 car started (DDS on loopback only)");
+    let (hand, roboclaws, firmware) = ArmEmu::parts(arm_emu, human);
     let rig = SimRig {
         human,
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         probe,
-        hand: matches!(human, SimHuman::Browser).then_some(external),
+        hand,
         endpoint: Mutex::new(Some(CarEmu::Ros2(emu, camera))),
-        _firmware: firmware,
         roboclaws,
+        _firmware: firmware,
         _relay: None,
     };
     Ok((devices, Arc::new(rig)))
@@ -384,6 +383,59 @@ fn sim_car(scene: Option<&Path>) -> anyhow::Result<(Car, Scene, CarProbe)> {
     let mut car = Car::new(CarParams::default(), scene.clone(), 1);
     let probe = car.probe();
     Ok((car, scene, probe))
+}
+
+/// The simulated arm's emulators.
+struct ArmEmu {
+    firmware: Firmware,
+    pty: std::path::PathBuf,
+    external: ExternalHand,
+    roboclaws: Option<RoboclawEmu>,
+}
+
+impl ArmEmu {
+    /// What the rig keeps: the hand the API moves (`--sim-human browser`),
+    /// the Roboclaws, the firmware.
+    fn parts(
+        emu: Option<Self>,
+        human: SimHuman,
+    ) -> (Option<ExternalHand>, Option<RoboclawEmu>, Option<Firmware>) {
+        match emu {
+            Some(a) => (
+                matches!(human, SimHuman::Browser).then_some(a.external),
+                a.roboclaws,
+                Some(a.firmware),
+            ),
+            None => (None, None, None),
+        }
+    }
+}
+
+/// The simulated arm and the side the drivers connect to; with `[input]
+/// device = "browser"` no arm at all, the virtual handle instead.
+fn sim_arm_side(
+    config: &Config,
+    human: SimHuman,
+    probe: &CarProbe,
+) -> anyhow::Result<(Option<ArmEmu>, hardware::ArmSide)> {
+    if config.input.device == InputDevice::Browser {
+        let (port, hand) = super::virtual_handle(config);
+        return Ok((None, hardware::ArmSide::Virtual(port, hand)));
+    }
+    let (firmware, pty, external, roboclaws) = sim_arm(config, human, probe)?;
+    let motors = roboclaws
+        .as_ref()
+        .map(|e| config.arm.roboclaw.motors_config(e.path()));
+    let side = hardware::ArmSide::Serial(Box::new((hardware::arm_config(config, &pty), motors)));
+    Ok((
+        Some(ArmEmu {
+            firmware,
+            pty,
+            external,
+            roboclaws,
+        }),
+        side,
+    ))
 }
 
 /// The simulated arm held by `human`, served on a pty: the firmware, its
@@ -476,7 +528,7 @@ fn start_inner(
     delay_ms: f64,
 ) -> anyhow::Result<(Devices, Arc<SimRig>)> {
     let (car, scene, probe) = sim_car(scene)?;
-    let (firmware, pty, external, roboclaws) = sim_arm(config, human, &probe)?;
+    let (arm_emu, arm_side) = sim_arm_side(config, human, &probe)?;
 
     // A fresh key every run, shared by the simulated car and the gateway only.
     let (_, key) = Key::generate().context("no randomness for the vehicle key")?;
@@ -504,31 +556,30 @@ fn start_inner(
 
     let mut vehicle = hardware::vehicle_config(config, car_addr, key);
     vehicle.bind = SocketAddr::from(([127, 0, 0, 1], 0));
-    let motors = roboclaws
-        .as_ref()
-        .map(|e| config.arm.roboclaw.motors_config(e.path()));
     let car = hardware::CarHandle::Udp(
         hardware::connect_vehicle(vehicle).context("starting the vehicle link")?,
     );
-    let devices = hardware::connect_with(hardware::arm_config(config, &pty), motors, car)
-        .context("connecting the drivers to the emulators")?;
+    let devices =
+        hardware::connect_with(arm_side, car).context("connecting the drivers to the emulators")?;
     let camera = direct_camera(config, &scene, &probe, &devices.video)?;
     tracing::info!(
-        pty = %pty.display(),
-        roboclaws = ?roboclaws.as_ref().map(RoboclawEmu::path),
+        input = config.input.device.as_str(),
+        pty = ?arm_emu.as_ref().map(|a| a.pty.display().to_string()),
+        roboclaws = ?arm_emu.as_ref().and_then(|a| a.roboclaws.as_ref()).map(RoboclawEmu::path),
         car = %car_addr,
         scene = %scene.name,
         "simulated arm and car started"
     );
 
+    let (hand, roboclaws, firmware) = ArmEmu::parts(arm_emu, human);
     let rig = SimRig {
         human,
         scene: serde_json::to_value(&scene).unwrap_or_default(),
         probe,
-        hand: matches!(human, SimHuman::Browser).then_some(external),
+        hand,
         endpoint: Mutex::new(Some(CarEmu::Udp(endpoint, camera))),
-        _firmware: firmware,
         roboclaws,
+        _firmware: firmware,
         _relay: relay,
     };
     Ok((devices, Arc::new(rig)))
