@@ -21,6 +21,10 @@
 //! - released (grip off), or no message for [`HAND_TIMEOUT`]: the offset goes
 //!   back to zero, i.e. the handle returns to centre, so the supervisor
 //!   sees the grip let go and a handle at home (command zero);
+//! - gripped again, the handle first travels to the page's target and only
+//!   then reports the grip held: a stick held forward while the grip goes
+//!   on is a handle held off-centre, which the supervisor refuses to arm on
+//!   until it has been back at home, as with the arm;
 //! - the offset moves toward its target at most [`SLEW_RAD_S`], so a jump
 //!   in the target is a plausible hand motion (well under the plausibility
 //!   check's joint speed) and q̇, taken from differences, stays finite;
@@ -39,6 +43,9 @@ pub const SLEW_RAD_S: f64 = 8.0;
 /// Largest step of time the handle integrates at once, s (a loop that
 /// stalled does not make the handle jump).
 const MAX_DT_S: f64 = 0.05;
+
+/// How close to its target the handle must be for a new grip to count, rad.
+const ENGAGE_RAD: f64 = 0.01;
 
 /// The newest target the page sent, and when.
 #[derive(Clone, Copy, Debug, Default)]
@@ -79,6 +86,8 @@ pub struct VirtualHandle {
     offset: [f64; 3],
     qd: [f64; 3],
     last: Option<Instant>,
+    /// Gripped and at the page's target since: the grip it reports.
+    engaged: bool,
     samples: u64,
 }
 
@@ -92,6 +101,7 @@ impl VirtualHandle {
             offset: [0.0; 3],
             qd: [0.0; 3],
             last: None,
+            engaged: false,
             samples: 0,
         }
     }
@@ -122,6 +132,15 @@ impl VirtualHandle {
             // Within the joint's range, measured from home.
             *o = moved.clamp(lo - self.q_home[i], hi - self.q_home[i]);
         }
+        if !grip {
+            self.engaged = false;
+        } else if !self.engaged {
+            self.engaged = self
+                .offset
+                .iter()
+                .zip(&goal)
+                .all(|(o, g)| (o - g).abs() <= ENGAGE_RAD);
+        }
         if dt > 0.0 {
             self.qd = std::array::from_fn(|i| (self.offset[i] - before[i]) / dt);
         }
@@ -133,7 +152,7 @@ impl VirtualHandle {
             q: std::array::from_fn(|i| self.q_home[i] + self.offset[i]),
             qd: self.qd,
             step_rate: self.qd.map(f64::abs),
-            grip: Some(grip),
+            grip: Some(self.engaged),
         }
     }
 }
@@ -203,17 +222,46 @@ mod tests {
             },
             t0,
         );
-        // After 10 ms: 0.08 rad at most, moving at the slew rate.
+        // After 10 ms: 0.08 rad at most, moving at the slew rate; the
+        // grip counts only once the handle is where the page holds it.
         let s = run(&mut h, t0, 1, 10);
         assert!((s.q[0] - 0.08).abs() < 1e-9, "{:?}", s.q);
         assert!((s.qd[0] - SLEW_RAD_S).abs() < 1e-6, "{:?}", s.qd);
         assert!((s.qd[2] + SLEW_RAD_S).abs() < 1e-6, "{:?}", s.qd);
-        assert_eq!(s.grip, Some(true));
-        // Within 0.1 s it is there and still.
+        assert_eq!(s.grip, Some(false), "gripped off-centre: not yet held");
+        // Within 0.1 s it is there, still, and held (off-centre: the
+        // supervisor waits for home before it drives).
         let s = run(&mut h, t0, 11, 100);
         assert!((s.q[0] - 0.4).abs() < 1e-9 && (s.q[2] - 0.4).abs() < 1e-9);
         assert_eq!(s.qd, [0.0; 3]);
         assert!(s.step_rate.iter().all(|r| *r == 0.0));
+        assert_eq!(s.grip, Some(true));
+        // Moved while held, it stays held.
+        input.set(
+            HandTarget {
+                target: [-0.4, 0.0, 0.2],
+                grip: true,
+            },
+            t0 + Duration::from_millis(100),
+        );
+        let s = run(&mut h, t0, 101, 120);
+        assert_eq!(s.grip, Some(true));
+    }
+
+    #[test]
+    fn gripped_at_centre_it_is_held_at_once() {
+        let (input, mut h, t0) = rig();
+        h.sample_at(t0);
+        input.set(
+            HandTarget {
+                target: [0.0; 3],
+                grip: true,
+            },
+            t0,
+        );
+        let s = h.sample_at(t0 + Duration::from_millis(1));
+        assert_eq!(s.grip, Some(true));
+        assert_eq!(s.q, HOME);
     }
 
     #[test]
