@@ -1,6 +1,12 @@
-// The simulated hand (--sim-human browser): an on-screen joystick (mouse and
-// touch), the keyboard (arrows / WASD) and a gamepad move the handle's target,
-// sent as {"type":"hand"} joint offsets from home, with a grip toggle.
+// The dashboard's hand: an on-screen joystick (mouse and touch), the keyboard
+// (arrows / WASD) and a gamepad move the handle's target, sent as
+// {"type":"hand"} joint offsets from home. Two modes:
+// - the simulated hand (--sim-human browser): the grip is a toggle (G, the
+//   Grip button, gamepad A), as a hand resting on the simulated arm;
+// - the browser input ([input] device = "browser"), where this page IS the
+//   handle on a real car: the grip is a dead-man, held only while G or Shift,
+//   the on-screen Grip button, or gamepad A / right trigger is held down.
+//   While someone else holds the operator lease the page sends nothing.
 
 const SEND_HZ = 30;
 const KEY_RATE = 2.5;   // full deflection per second while a key is held
@@ -66,6 +72,11 @@ const KEYS = {
   ArrowRight: [1, 0], KeyD: [1, 0],
 };
 
+// Gamepad buttons (standard mapping) that hold the grip in browser input:
+// A (bottom face button) and the right trigger.
+const PAD_GRIP = [0, 7];
+const HOLD_KEYS = new Set(['KeyG', 'ShiftLeft', 'ShiftRight']);
+
 function isTyping(el) {
   return el && (el.tagName === 'INPUT' || el.tagName === 'SELECT' || el.tagName === 'TEXTAREA');
 }
@@ -93,13 +104,25 @@ export class Hand {
     this.keys = new Set();
     this.keyStick = { x: 0, y: 0 };
     this.padButton = false;
+    this.deadMan = false;      // browser input: grip held only while a hold is down
+    this.holds = new Set();    // what holds the grip now (keys, 'button', 'pad')
+    this.readOnly = false;
+    this.gamepads = [];
     this.source = 'none';
     this.last = performance.now();
     this.timer = 0;
     this.idleSent = true; // nothing to say until the hand first moves
     this.refusedAt = -Infinity;
 
-    this.gripBtn.addEventListener('click', () => this.setGrip(!this.grip));
+    this.gripBtn.addEventListener('click', () => { if (!this.deadMan) this.setGrip(!this.grip); });
+    // Browser input: the on-screen Grip is held while pressed (a finger or the mouse).
+    const hold = (on) => (e) => {
+      if (!this.deadMan) return;
+      e.preventDefault();
+      this.setHold('button', on);
+    };
+    this.gripBtn.addEventListener('pointerdown', hold(true));
+    for (const ev of ['pointerup', 'pointercancel', 'pointerleave']) this.gripBtn.addEventListener(ev, hold(false));
     this.pad.addEventListener('pointerdown', (e) => {
       e.preventDefault();
       this.pad.setPointerCapture(e.pointerId);
@@ -113,18 +136,24 @@ export class Hand {
     window.addEventListener('keydown', (e) => {
       if (!this.enabled || isTyping(document.activeElement) || e.ctrlKey || e.metaKey || e.altKey) return;
       if (KEYS[e.code]) { this.keys.add(e.code); e.preventDefault(); }
+      else if (this.deadMan && HOLD_KEYS.has(e.code)) this.setHold(e.code, true);
       else if (e.code === 'KeyG' && !e.repeat) this.setGrip(!this.grip);
     });
-    window.addEventListener('keyup', (e) => this.keys.delete(e.code));
+    window.addEventListener('keyup', (e) => {
+      this.keys.delete(e.code);
+      if (this.deadMan && HOLD_KEYS.has(e.code)) this.setHold(e.code, false);
+    });
     // Letting go of the page is letting go of the handle.
-    const release = () => { this.keys.clear(); this.drag = null; this.stick = { x: 0, y: 0 }; this.setGrip(false); };
+    const release = () => {
+      this.keys.clear(); this.holds.clear(); this.drag = null; this.stick = { x: 0, y: 0 }; this.setGrip(false);
+    };
     window.addEventListener('blur', release);
     document.addEventListener('visibilitychange', () => { if (document.hidden) release(); });
   }
 
   /** The gateway refused a hand target: hide the panel if it is not ours to drive. */
   refused(why) {
-    if (/only driven|not simulated|--sim-human/.test(why)) {
+    if (/only driven|only with|not simulated|--sim-human/.test(why)) {
       this.setGrip(false);
       this.setEnabled(false);
     } else {
@@ -139,6 +168,30 @@ export class Hand {
     this.root.hidden = !on;
     clearInterval(this.timer);
     if (on) this.timer = setInterval(() => this.tick(), 1000 / SEND_HZ);
+  }
+
+  /**
+   * Browser input ([input] device = "browser"): the grip becomes a dead-man
+   * (held only while something holds it) and the panel's title says so.
+   */
+  setDeadMan(on) {
+    this.deadMan = on;
+    this.holds.clear();
+    this.setGrip(false);
+    const title = this.root.querySelector('#hand-title');
+    if (title) title.textContent = on ? 'Browser input' : 'Simulated hand';
+    const hint = this.root.querySelector('#hand-hint');
+    if (hint) {
+      hint.textContent = on
+        ? 'mouse / touch · arrows / WASD · gamepad left stick · hold G or Shift, Grip, or pad A / RT to drive'
+        : 'mouse / touch · arrows / WASD · gamepad · G grip';
+    }
+  }
+
+  /** One hold of the dead-man grip on or off; the grip is held while any is. */
+  setHold(what, on) {
+    if (on) this.holds.add(what); else this.holds.delete(what);
+    this.setGrip(this.holds.size > 0);
   }
 
   setGrip(on) {
@@ -163,12 +216,20 @@ export class Hand {
     // LAN address); localhost counts as secure.
     let pads = [];
     try { pads = navigator.getGamepads ? navigator.getGamepads() : []; } catch { pads = []; }
+    // Kept for the rumble (one read of the pads per tick: the call is not free).
+    this.gamepads = Array.from(pads || []).filter((p) => p && p.connected);
     for (const p of pads) {
       if (!p || !p.connected || p.axes.length < 2) continue;
       const dz = (v) => (Math.abs(v) < PAD_DEADZONE ? 0 : v);
-      const pressed = !!(p.buttons[0] && p.buttons[0].pressed);
-      if (pressed && !this.padButton) this.setGrip(!this.grip);
-      this.padButton = pressed;
+      const down = (i) => !!(p.buttons[i] && (p.buttons[i].pressed || p.buttons[i].value > 0.5));
+      if (this.deadMan) {
+        const held = PAD_GRIP.some(down);
+        if (held !== this.holds.has('pad')) this.setHold('pad', held);
+      } else {
+        const pressed = down(0);
+        if (pressed && !this.padButton) this.setGrip(!this.grip);
+        this.padButton = pressed;
+      }
       return { x: dz(p.axes[0]), y: -dz(p.axes[1]) };
     }
     return null;
@@ -206,6 +267,15 @@ export class Hand {
     }
     const target = aim.target;
     this.target = aim.view;
+    // Browser input: someone else's lease makes this page read-only (the
+    // gateway would refuse its targets anyway).
+    const lease = frame && frame.lease;
+    this.readOnly = this.deadMan && !!(lease && lease.held && !lease.yours);
+    if (this.readOnly) {
+      this.idleSent = true;
+      this.targetEl.textContent = `read-only: ${lease.holder || 'another client'} holds the operator lease`;
+      return;
+    }
     // Stream while the hand does something (every tick, also while a key is
     // held still: the gateway lets go of a hand silent for 0.5 s); once it
     // rests (released and centred) send one last target and go quiet, so an

@@ -9,6 +9,7 @@ import { MapView } from './map.js';
 import { HandleView, mappedAxes } from './handle.js';
 import { Tuning } from './tuning.js';
 import { Hand } from './hand.js';
+import { Rumble } from './rumble.js';
 import { fmt, rangeColour, Surface } from './canvas.js';
 import { VideoView } from './video.js';
 
@@ -83,6 +84,17 @@ const hand = new Hand($('hand'), (msg) => link.send(msg), () => ({
   frame: connected && frame && frameAt >= connectedAt ? frame : null,
   gains: tuning.gains,
 }));
+// What holds the handle ([input] device), from the state and every frame.
+let input = null;
+function setInput(mode, simHuman) {
+  if (!mode || mode === input) return;
+  input = mode;
+  hand.setDeadMan(mode === 'browser');
+  if (mode === 'browser') hand.setEnabled(true);
+  else if (simHuman !== undefined) hand.setEnabled(simHuman === 'browser');
+}
+// The force as rumble, while this page's hand is in use.
+const rumble = new Rumble($('rumble'), () => ({ frame, at: frameAt, active: hand.enabled, pads: hand.gamepads }));
 
 // ---------- telemetry ----------
 function onMessage(msg, now) {
@@ -125,6 +137,7 @@ function onTelemetry(f, now) {
   map.push(f);
   handle.push(f);
   if (f.mode) tuning.showMode(f.mode);
+  setInput(f.input);
   dirty = true;
 }
 
@@ -186,9 +199,12 @@ async function loadState() {
   const res = await api('GET', '/api/state');
   if (!res.ok || !res.body) return;
   const b = res.body;
-  // The hand panel is for --sim-human browser only (the gateway says who
-  // holds the simulated handle; null when not simulated).
-  hand.setEnabled(b.sim_human === 'browser');
+  // The hand panel is for --sim-human browser (the gateway says who holds
+  // the simulated handle; null when not simulated) and for the browser
+  // input ([input] device = "browser"), where this page is the handle.
+  input = null;
+  setInput(b.input || 'arm', b.sim_human);
+  if (b.input !== 'browser') hand.setEnabled(b.sim_human === 'browser');
 }
 
 // Round trips: the WebSocket's (ping → pong, the path commands take) every
@@ -276,6 +292,9 @@ function renderStatus() {
   $('st-reason').textContent = f.reason || '';
   $('st-reason').title = f.reason || '';
 
+  const browserInput = f.input === 'browser';
+  setChip('input', browserInput ? 'warn' : 'ok', browserInput ? 'browser' : 'arm');
+  $('chip-arm').title = browserInput ? 'The virtual handle this dashboard moves (no serial port)' : 'Haptic arm serial link';
   const links = f.links || {};
   const arm = links.arm || {}, veh = links.vehicle || {};
   setChip('arm', arm.up ? 'ok' : 'bad', arm.up ? 'up' : 'DOWN',
@@ -382,7 +401,7 @@ setInterval(renderStatus, DOM_EVERY_MS);
 // ---------- drawing (requestAnimationFrame) ----------
 // Figures for diagnostics and the soak measurement (docs/benchmarks.md).
 const stats = { frames: 0, draws: 0, drawMsTotal: 0, drawMsMax: 0 };
-window.dashboard = { stats, hand, video };
+window.dashboard = { stats, hand, video, rumble, frame: () => frame };
 
 function draw() {
   if (dirty) {
