@@ -1,9 +1,9 @@
 // The force the arm's motors would render, as a gamepad's rumble: the
 // obstacle spring F_c (eq 12) on the strong (low-frequency) motor, the
 // acceleration term F_a (eq 9) on the weak (high-frequency) one, each as a
-// share of the force clamp |F| ≤ F_max (eq 17; telemetry `force_limit`), so
-// full rumble is what would saturate the arm. A level meter shows the same
-// two numbers for keyboards and touch screens. Sent at 20 Hz as effects of
+// share of the limit the felt force F (eq 17) is clamped to (spec §4;
+// telemetry `force_limit`), so full rumble is what would saturate the arm.
+// A level meter shows the same two numbers for keyboards and touch screens. Sent at 20 Hz as effects of
 // 100 ms, so a page that stops (closed tab, stalled script) goes quiet by
 // itself within 0.1 s.
 

@@ -229,10 +229,26 @@ mod tests {
     }
 
     #[test]
+    fn the_input_device_is_arm_by_default_browser_when_asked_and_nothing_else() {
+        assert_eq!(Config::parse("").unwrap().input.device, InputDevice::Arm);
+        let c = Config::parse("[input]\ndevice = \"browser\"\n").unwrap();
+        assert_eq!(c.input.device, InputDevice::Browser);
+        let e = Config::parse("[input]\ndevice = \"joystick\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("joystick") && e.contains("browser"), "{e}");
+        let e = Config::parse("[input]\nkind = \"arm\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("kind"), "{e}");
+    }
+
+    #[test]
     fn sample_file_in_docs_parses() {
         let text = include_str!("../../../docs/gateway.toml");
         let c = Config::parse(text).unwrap();
         assert_eq!(c.control.rate_hz, 1000.0);
+        assert_eq!(c.input.device, InputDevice::Arm);
         // Its [arm.roboclaw] block is valid once in use.
         let rc = text.replace("motors = \"teensy\"", "motors = \"roboclaw\"");
         assert_eq!(Config::parse(&rc).unwrap().arm.motors, Motors::Roboclaw);

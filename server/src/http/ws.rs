@@ -411,3 +411,32 @@ async fn client(socket: WebSocket, state: AppState, authed: bool, peer: Option<s
     metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
     tracing::debug!(client = id, "websocket client gone");
 }
+
+#[cfg(test)]
+mod tests {
+    use std::time::{Duration, Instant};
+
+    use super::*;
+
+    #[test]
+    fn the_hand_bucket_allows_a_burst_then_the_rate_and_warns_once_a_second() {
+        let t0 = Instant::now();
+        let mut b = Bucket::new(t0);
+        let burst = (0..100).filter(|_| b.take(t0)).count();
+        assert_eq!(burst as f64, HAND_BURST);
+        // One second later: the rate's worth more (capped at the burst).
+        let t1 = t0 + Duration::from_secs(1);
+        let more = (0..100).filter(|_| b.take(t1)).count();
+        assert_eq!(more as f64, HAND_RATE_HZ.min(HAND_BURST));
+        // At the page's 30 Hz nothing is ever dropped.
+        let mut b = Bucket::new(t0);
+        assert!((1..=300).all(|i| b.take(t0 + Duration::from_millis(33 * i))));
+        assert!(b.warn(t1));
+        assert!(!b.warn(t1 + Duration::from_millis(500)));
+        assert!(b.warn(t1 + Duration::from_secs(1)));
+        // A clock that goes back adds nothing.
+        let mut b = Bucket::new(t1);
+        let n = (0..100).filter(|_| b.take(t0)).count();
+        assert_eq!(n as f64, HAND_BURST);
+    }
+}

@@ -294,6 +294,36 @@ mod tests {
 }
 
 #[cfg(test)]
+mod input_tests {
+    use clap::Parser as _;
+
+    use super::*;
+
+    #[test]
+    fn browser_input_with_a_scripted_hand_is_refused_naming_both() {
+        let mut config = Config::default();
+        config.input.device = InputDevice::Browser;
+        let cli = Cli::parse_from(["teleop-gateway", "--sim", "--sim-human", "script"]);
+        let e = check_input(&cli, &config)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.contains("--sim-human script") && e.contains("[input] device = \"browser\""),
+            "{e}"
+        );
+        for args in [
+            &["teleop-gateway", "--sim"][..],
+            &["teleop-gateway", "--sim", "--sim-human", "idle"][..],
+        ] {
+            assert!(check_input(&Cli::parse_from(args), &config).is_ok());
+        }
+        config.input.device = InputDevice::Arm;
+        assert!(check_input(&cli, &config).is_ok());
+    }
+}
+
+#[cfg(test)]
 mod scan_tests {
     use super::*;
 

@@ -15,7 +15,7 @@
 //! `q_home`, rad: the dashboard's `handTarget` solves the mapping's inverse
 //! for the joint or the cylindrical mapping, spec §3), so the pose is
 //! `q = q_home + offset` and no inverse kinematics is needed here; the
-//! controller computes `x = f(q)` (eq 1) from it as for the arm.
+//! controller computes `x = f(q)` (eq 22) from it as for the arm.
 //!
 //! What keeps it safe, whatever the page does:
 //! - released (grip off), or no message for [`HAND_TIMEOUT`]: the offset goes
