@@ -175,6 +175,8 @@ export class Hand {
    * (held only while something holds it) and the panel's title says so.
    */
   setDeadMan(on) {
+    // Only a change of mode lets go (a reconnect must not drop a held grip).
+    if (on === this.deadMan) return;
     this.deadMan = on;
     this.holds.clear();
     this.setGrip(false);
@@ -237,6 +239,7 @@ export class Hand {
 
   tick() {
     const now = performance.now();
+    if (this.onTick) this.onTick(now);
     const dt = Math.min(0.1, (now - this.last) / 1000);
     this.last = now;
     // keyboard: ramp towards the held direction, ease back when released

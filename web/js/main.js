@@ -95,6 +95,8 @@ function setInput(mode, simHuman) {
 }
 // The force as rumble, while this page's hand is in use.
 const rumble = new Rumble($('rumble'), () => ({ frame, at: frameAt, active: hand.enabled, pads: hand.gamepads }));
+// Polled from the hand's timer, which runs while the hand panel is shown.
+hand.onTick = (now) => rumble.poll(now);
 
 // ---------- telemetry ----------
 function onMessage(msg, now) {
@@ -202,7 +204,6 @@ async function loadState() {
   // The hand panel is for --sim-human browser (the gateway says who holds
   // the simulated handle; null when not simulated) and for the browser
   // input ([input] device = "browser"), where this page is the handle.
-  input = null;
   setInput(b.input || 'arm', b.sim_human);
   if (b.input !== 'browser') hand.setEnabled(b.sim_human === 'browser');
 }

@@ -3,9 +3,9 @@
 // acceleration term F_a (eq 9) on the weak (high-frequency) one, each as a
 // share of the limit the felt force F (eq 17) is clamped to (spec §4;
 // telemetry `force_limit`), so full rumble is what would saturate the arm.
-// A level meter shows the same two numbers for keyboards and touch screens. Sent at 20 Hz as effects of
-// 100 ms, so a page that stops (closed tab, stalled script) goes quiet by
-// itself within 0.1 s.
+// A level meter shows the same two numbers for keyboards and touch screens.
+// Sent at 20 Hz (polled from the hand's timer) as effects of 100 ms, so a
+// page that stops (closed tab, stalled script) goes quiet within 0.1 s.
 
 export const RUMBLE_HZ = 20;
 const EFFECT_MS = 100;
@@ -51,7 +51,19 @@ export class Rumble {
     this.pct = [-1, -1];
     this.ticks = 0;
     this.on.addEventListener('change', () => { if (!this.on.checked) this.stop(); });
-    setInterval(() => this.tick(), 1000 / RUMBLE_HZ);
+    this.slot = -1;
+  }
+
+  /**
+   * Called by the hand's own 30 Hz timer (one timer for both: a second one
+   * costs a busy page more wake-ups than its work); acts at most at RUMBLE_HZ.
+   */
+  poll(now) {
+    // One effect per 50 ms slot: 20 Hz from a 30 Hz caller.
+    const slot = Math.floor(now / (1000 / RUMBLE_HZ));
+    if (slot === this.slot) return;
+    this.slot = slot;
+    this.tick();
   }
 
   pads() {
