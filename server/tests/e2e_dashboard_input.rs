@@ -153,6 +153,45 @@ async fn run(exe: &std::path::Path) -> Result<()> {
         "{m}"
     );
 
+    // Someone else holds the operator lease: the page is read-only, says
+    // who holds it, and G + W send nothing and move nothing.
+    let mut other = gw.ws("").await?;
+    other
+        .send(&json!({"type": "lease", "action": "acquire"}))
+        .await?;
+    assert_eq!(other.reply("lease").await?["type"], "ack");
+    page.wait_for(
+        &format!("{}.startsWith('read-only')", text_of("hand-target")),
+        WAIT,
+    )
+    .await
+    .context("the page says it is read-only")?;
+    let sent = page.eval("window.dashboard.hand.sent").await?;
+    key(&page, "keyDown", "g", "KeyG", 71).await?;
+    key(&page, "keyDown", "w", "KeyW", 87).await?;
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    assert_eq!(
+        page.eval("window.dashboard.hand.sent").await?,
+        sent,
+        "a read-only page sent hand targets"
+    );
+    let s = gw.get("/api/state").await?;
+    assert!(
+        num(&s["telemetry"]["v"]) == 0.0 && s["state"] != "Driving",
+        "{s}"
+    );
+    key(&page, "keyUp", "w", "KeyW", 87).await?;
+    key(&page, "keyUp", "g", "KeyG", 71).await?;
+    other
+        .send(&json!({"type": "lease", "action": "release"}))
+        .await?;
+    assert_eq!(other.reply("lease").await?["type"], "ack");
+    page.wait_for(
+        &format!("!{}.startsWith('read-only')", text_of("hand-target")),
+        WAIT,
+    )
+    .await?;
+
     // Keyboard: G held is the dead-man; at home it arms, W drives forward.
     key(&page, "keyDown", "g", "KeyG", 71).await?;
     wait_state(&gw, "Driving on G", |s| s["state"] == "Driving").await?;
