@@ -127,6 +127,11 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     .context("the hand panel is shown as the browser input")?;
     let s = gw.get("/api/state").await?;
     assert_eq!(s["input"], "browser", "{s}");
+    assert_eq!(
+        s["sim_human"],
+        Value::Null,
+        "no simulated hand holds it: {s}"
+    );
 
     // The rumble mapping itself, in the page: F_c / limit on the strong
     // motor, F_a / limit on the weak one, clipped to 1; nothing without a

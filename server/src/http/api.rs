@@ -124,7 +124,10 @@ async fn get_state(State(s): State<AppState>, headers: HeaderMap) -> Json<Value>
         "mode": settings.mode,
         "gains": s.gains_json(&settings.gains),
         "lease": s.lease.view(Some(&who), Instant::now()),
-        "sim_human": s.sim.as_ref().map(|sim| sim.human().as_str()),
+        // No simulated hand holds anything when the dashboard is the handle.
+        "sim_human": s.sim.as_ref()
+            .filter(|_| s.input == crate::config::InputDevice::Arm)
+            .map(|sim| sim.human().as_str()),
         "input": s.input.as_str(),
         "telemetry": frame_value(&s, Some(&who)),
     }))
