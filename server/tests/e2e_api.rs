@@ -739,7 +739,7 @@ async fn killing_the_car_endpoint_faults_and_commands_zero() {
         fault["reason"].as_str().unwrap().contains("vehicle"),
         "{fault}"
     );
-    let event = ws.event("link_down").await.unwrap();
+    let event = ws.link_event("link_down", "vehicle").await.unwrap();
     assert_eq!(event["link"], "vehicle", "{event}");
     let health = gw.get("/api/health").await.unwrap();
     assert_eq!(

@@ -125,7 +125,7 @@ async fn the_ros2_car_drives_stops_on_estop_and_faults_when_killed() {
         .await
         .unwrap();
     assert_eq!(num(&down["v"]), 0.0, "{down}");
-    let event = ws.event("link_down").await.unwrap();
+    let event = ws.link_event("link_down", "vehicle").await.unwrap();
     assert_eq!(event["link"], "vehicle", "{event}");
     // Its camera went with it: the viewer is told there is none.
     let deadline = std::time::Instant::now() + e2e::gateway::WAIT;

@@ -540,6 +540,21 @@ impl Ws {
         bail!("no {kind} event in time")
     }
 
+    /// The next `kind` event (`link_up`, `link_down`) of `link`, skipping
+    /// those of the other link: on a loaded machine the arm link may flap
+    /// at start-up (its first frames late under the shipped timeout), and
+    /// that event is queued before the one a test waits for.
+    pub async fn link_event(&mut self, kind: &str, link: &str) -> Result<Value> {
+        let deadline = tokio::time::Instant::now() + WAIT;
+        while tokio::time::Instant::now() < deadline {
+            let e = self.event(kind).await?;
+            if e["link"] == link {
+                return Ok(e);
+            }
+        }
+        bail!("no {kind} event of the {link} link in time")
+    }
+
     /// The reply (`ack` or `error`) to the command `of`, skipping telemetry and events.
     pub async fn reply(&mut self, of: &str) -> Result<Value> {
         let deadline = tokio::time::Instant::now() + WAIT;
