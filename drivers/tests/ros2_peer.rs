@@ -71,6 +71,17 @@ fn wait_for(what: &str, within: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
+/// The link on loopback only, taking the peers' IMU frame: their IMU
+/// drivers name it `imu`, and anything else is foreign.
+fn loopback_link() -> Ros2LinkConfig {
+    let mut cfg = Ros2LinkConfig {
+        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
+        ..Ros2LinkConfig::default()
+    };
+    cfg.session.imu_frame_id = "imu".into();
+    cfg
+}
+
 #[test]
 fn link_against_a_cyclone_dds_car() {
     let Some(python) = support::python() else {
@@ -81,16 +92,11 @@ fn link_against_a_cyclone_dds_car() {
         return;
     }
     let mut peer = support::Peer::start(&python);
-    let mut cfg = Ros2LinkConfig {
-        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
-        ..Ros2LinkConfig::default()
-    };
+    let mut cfg = loopback_link();
     // 5 Hz: an e-stop seen well within one period was sent at once.
     cfg.session.command_rate_hz = 5.0;
     cfg.session.silence_timeout = Duration::from_millis(300);
     cfg.session.imu_max_hz = 200.0;
-    // The peer's IMU driver names its frame `imu`; anything else is foreign.
-    cfg.session.imu_frame_id = "imu".into();
     let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
     let lp = Loop::start(link.clone());
 
@@ -229,15 +235,11 @@ fn link_against_an_rclpy_car() {
     // parsed by it (data still flows, the node is missing from the graph).
     let graph_readable = built_distro() >= RosDistro::Iron;
     let mut car = support::Peer::start_script(&python, "rclpy_car.py");
-    let mut cfg = Ros2LinkConfig {
-        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
-        ..Ros2LinkConfig::default()
-    };
+    let mut cfg = loopback_link();
     // 5 Hz: an e-stop seen well within one period was sent at once.
     cfg.session.command_rate_hz = 5.0;
     cfg.session.silence_timeout = Duration::from_millis(300);
     cfg.session.imu_max_hz = 400.0;
-    cfg.session.imu_frame_id = "imu".into();
     let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
     let lp = Loop::start(link.clone());
 
@@ -340,12 +342,8 @@ fn the_gateway_in_a_kilted_nodes_graph() {
         return;
     }
     let mut car = support::Peer::start_script(&python, "rclpy_car.py");
-    let mut cfg = Ros2LinkConfig {
-        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
-        ..Ros2LinkConfig::default()
-    };
+    let mut cfg = loopback_link();
     cfg.session.command_rate_hz = 20.0;
-    cfg.session.imu_frame_id = "imu".into();
     let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
     let lp = Loop::start(link.clone());
     car.ask("imu 100 0.1 0.2 9.81");
@@ -407,13 +405,9 @@ fn camera_against_a_cyclone_dds_camera() {
     std::fs::write(&file, &jpeg).expect("write the JPEG");
 
     let mut peer = support::Peer::start(&python);
-    let mut cfg = Ros2LinkConfig {
-        interfaces: vec![IpAddr::V4(Ipv4Addr::LOCALHOST)],
-        ..Ros2LinkConfig::default()
-    };
+    let mut cfg = loopback_link();
     cfg.session.silence_timeout = Duration::from_millis(300);
     cfg.session.imu_max_hz = 200.0;
-    cfg.session.imu_frame_id = "imu".into();
     let link = Arc::new(Ros2VehicleLink::spawn(cfg).expect("start the link"));
     let got: Arc<Mutex<Vec<Result<VideoFrame, String>>>> = Arc::default();
     let sink = got.clone();

@@ -580,6 +580,20 @@ async fn wrong_tokens_are_throttled_per_address_on_rest_and_websocket() {
     let judged = codes.iter().filter(|&&c| c == 401).count();
     assert!(judged <= 2, "{judged} of 20 guesses judged: {codes:?}");
     assert!(retry_after.is_some(), "{codes:?}");
+    // Three more judged guesses, each after the backoff ran out: the backoff
+    // is then 0.8–1.6 s, so the checks below fall inside it even on a loaded
+    // machine (at 0.1–0.2 s the right token could arrive after it), and the
+    // 3 s wait at the end outlasts it.
+    for judged_again in 0..3 {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        while put_mode(&guess(100 + judged_again)).await.0 != 401 {
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "the backoff never ended"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
     // The raw answer carries Retry-After.
     let mut s = tokio::net::TcpStream::connect(gw.addr()).await.unwrap();
     let req = format!(

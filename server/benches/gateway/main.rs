@@ -419,6 +419,19 @@ fn gateway_loop(
     })
 }
 
+/// The lateness tables' head row and rule.
+const LATENESS_HEADER: &str = "| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |\n\
+                               | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |";
+
+/// How the loops were scheduled, for the tables' titles.
+fn scheduling(realtime: bool) -> &'static str {
+    if realtime {
+        "SCHED_FIFO 50"
+    } else {
+        "normal scheduling"
+    }
+}
+
 fn us(h: &Histogram<u64>, q: f64) -> f64 {
     h.value_at_quantile(q) as f64 / 1e3
 }
@@ -472,14 +485,9 @@ fn main() -> Result<()> {
     println!(
         "Loop lateness at 1 kHz, µs ({} s each, {}):\n",
         a.secs,
-        if a.realtime {
-            "SCHED_FIFO 50"
-        } else {
-            "normal scheduling"
-        }
+        scheduling(a.realtime)
     );
-    println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("{LATENESS_HEADER}");
     println!("{}", empty.lateness_row("empty loop alone"));
     println!("{}", idle.report.lateness_row("gateway --sim, no clients"));
     println!("{}", idle.beside.lateness_row("  empty loop beside it"));
@@ -573,14 +581,9 @@ fn hangups(rt: &tokio::runtime::Runtime, a: &Args, idle: &LoopRun, off: &Estops)
     println!(
         "\nWhat-if clients that hang up: loop lateness at 1 kHz, µs ({} s each, {}):\n",
         a.secs,
-        if a.realtime {
-            "SCHED_FIFO 50"
-        } else {
-            "normal scheduling"
-        }
+        scheduling(a.realtime)
     );
-    println!("| run | ticks | p50 | p99 | p99.9 | max | missed | overruns |");
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("{LATENESS_HEADER}");
     println!("{}", idle.report.lateness_row("gateway --sim, no clients"));
     println!("{}", idle.beside.lateness_row("  empty loop beside it"));
     for (h, run) in &floods {

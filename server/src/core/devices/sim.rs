@@ -360,17 +360,14 @@ fn start_ros2(
     hardware::attach_ros2_camera(&config, &mut devices)?;
     tracing::info!(pty = ?arm_emu.as_ref().map(|a| a.pty.display().to_string()), domain = config.vehicle.ros2.domain_id, scene = %scene.name,
         "simulated arm and ROS 2 car started (DDS on loopback only)");
-    let (hand, roboclaws, firmware) = ArmEmu::parts(arm_emu, human);
-    let rig = SimRig {
+    let rig = SimRig::assemble(
         human,
-        scene: serde_json::to_value(&scene).unwrap_or_default(),
+        &scene,
         probe,
-        hand,
-        endpoint: Mutex::new(Some(CarEmu::Ros2(emu, camera))),
-        roboclaws,
-        _firmware: firmware,
-        _relay: None,
-    };
+        arm_emu,
+        CarEmu::Ros2(emu, camera),
+        None,
+    );
     Ok((devices, Arc::new(rig)))
 }
 
@@ -393,20 +390,35 @@ struct ArmEmu {
     roboclaws: Option<RoboclawEmu>,
 }
 
-impl ArmEmu {
-    /// What the rig keeps: the hand the API moves (`--sim-human browser`),
-    /// the Roboclaws, the firmware.
-    fn parts(
-        emu: Option<Self>,
+impl SimRig {
+    /// The rig that keeps `arm` (its firmware, Roboclaws and, with
+    /// `--sim-human browser`, the hand the API moves), the car's far end
+    /// and the slow network to it.
+    fn assemble(
         human: SimHuman,
-    ) -> (Option<ExternalHand>, Option<RoboclawEmu>, Option<Firmware>) {
-        match emu {
+        scene: &Scene,
+        probe: CarProbe,
+        arm: Option<ArmEmu>,
+        endpoint: CarEmu,
+        relay: Option<DelayRelay>,
+    ) -> Self {
+        let (hand, roboclaws, firmware) = match arm {
             Some(a) => (
                 matches!(human, SimHuman::Browser).then_some(a.external),
                 a.roboclaws,
                 Some(a.firmware),
             ),
             None => (None, None, None),
+        };
+        Self {
+            human,
+            scene: serde_json::to_value(scene).unwrap_or_default(),
+            probe,
+            hand,
+            endpoint: Mutex::new(Some(endpoint)),
+            roboclaws,
+            _firmware: firmware,
+            _relay: relay,
         }
     }
 }
@@ -571,16 +583,13 @@ fn start_inner(
         "simulated arm and car started"
     );
 
-    let (hand, roboclaws, firmware) = ArmEmu::parts(arm_emu, human);
-    let rig = SimRig {
+    let rig = SimRig::assemble(
         human,
-        scene: serde_json::to_value(&scene).unwrap_or_default(),
+        &scene,
         probe,
-        hand,
-        endpoint: Mutex::new(Some(CarEmu::Udp(endpoint, camera))),
-        roboclaws,
-        _firmware: firmware,
-        _relay: relay,
-    };
+        arm_emu,
+        CarEmu::Udp(endpoint, camera),
+        relay,
+    );
     Ok((devices, Arc::new(rig)))
 }
