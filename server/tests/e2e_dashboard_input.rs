@@ -300,6 +300,15 @@ async fn run(exe: &std::path::Path) -> Result<()> {
     let meter = page.eval("window.dashboard.rumble.pct[0]").await?;
     assert!(num(&meter) > 0.0, "the meter stays on: {meter}");
 
+    // The pad unplugged with its trigger still held lets go: zero (a grip
+    // it held must not stay on for the keyboard or the on-screen pad).
+    page.eval("window.__pad.connected = false; true").await?;
+    wait_state(&gw, "zero once the pad is gone", |s| {
+        s["state"] != "Driving" && num(&s["telemetry"]["v"]) == 0.0
+    })
+    .await?;
+    page.eval("window.__pad.connected = true; true").await?;
+
     // Releasing the trigger lets go: zero.
     page.eval(
         "window.__pad.axes[1] = 0; window.__pad.buttons[7] = { pressed: false, touched: false, value: 0 }; true",

@@ -234,6 +234,9 @@ export class Hand {
       }
       return { x: dz(p.axes[0]), y: -dz(p.axes[1]) };
     }
+    // No usable pad (unplugged, out of battery): a grip it held is let go,
+    // or the keyboard or the pad on the page would drive with nothing held.
+    if (this.holds.has('pad')) this.setHold('pad', false);
     return null;
   }
 

@@ -93,8 +93,8 @@ function setInput(mode, simHuman) {
   if (mode === 'browser') hand.setEnabled(true);
   else if (simHuman !== undefined) hand.setEnabled(simHuman === 'browser');
 }
-// The force as rumble, while this page's hand is in use.
-const rumble = new Rumble($('rumble'), () => ({ frame, at: frameAt, active: hand.enabled, pads: hand.gamepads }));
+// The force as rumble, while this page's hand is in use (not on a read-only page).
+const rumble = new Rumble($('rumble'), () => ({ frame, at: frameAt, active: hand.enabled && !hand.readOnly, pads: hand.gamepads }));
 // Polled from the hand's timer, which runs while the hand panel is shown.
 hand.onTick = (now) => rumble.poll(now);
 
