@@ -242,7 +242,8 @@ pub fn virtual_handle(config: &Config) -> (Box<dyn ArmPort>, Arc<dyn HandSink>) 
         input.clone(),
         config.arm.q_home,
         config.arm.joint_limits_rad,
-    );
+    )
+    .within_joint_speed(config.arm.max_joint_speed_rad_s);
     (Box::new(handle), Arc::new(input))
 }
 

@@ -30,14 +30,17 @@
 //!   check's joint speed) and q̇, taken from differences, stays finite;
 //! - q stays within the configured joint ranges.
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+
+use arc_swap::ArcSwap;
 use std::time::Instant;
 
 use super::{ArmPort, ArmSample, HAND_TIMEOUT, HandTarget, PortStatus};
 
 /// Fastest the virtual handle moves toward its target, rad/s per joint: a
-/// full deflection (0.8 rad) in 0.1 s, and a fifth of the plausibility
-/// check's default joint speed.
+/// full deflection (0.8 rad) in 0.1 s, and about a sixth of the
+/// plausibility check's default joint speed (50 rad/s); never more than
+/// half the configured one (`VirtualHandle::within_joint_speed`).
 pub const SLEW_RAD_S: f64 = 8.0;
 
 /// Largest step of time the handle integrates at once, s (a loop that
@@ -56,18 +59,21 @@ struct Held {
 }
 
 /// The API's side of the virtual handle: where the page wants it.
+///
+/// Swapped whole, never locked: the loop reads it every tick and must not
+/// wait on an I/O thread that holds it.
 #[derive(Clone, Debug, Default)]
-pub struct HandInput(Arc<Mutex<Held>>);
+pub struct HandInput(Arc<ArcSwap<Held>>);
 
 impl HandInput {
     /// The page's newest target (already checked finite and in range by
     /// `Operations::hand`), received at `now`.
     pub fn set(&self, t: HandTarget, now: Instant) {
-        *lock(&self.0) = Held {
+        self.0.store(Arc::new(Held {
             target: t.target,
             grip: t.grip,
             at: Some(now),
-        };
+        }));
     }
 }
 
@@ -85,6 +91,8 @@ pub struct VirtualHandle {
     /// Offset from home now, rad.
     offset: [f64; 3],
     qd: [f64; 3],
+    /// Fastest the offset moves, rad/s.
+    slew: f64,
     last: Option<Instant>,
     /// Gripped and at the page's target since: the grip it reports.
     engaged: bool,
@@ -100,16 +108,24 @@ impl VirtualHandle {
             limits,
             offset: [0.0; 3],
             qd: [0.0; 3],
+            slew: SLEW_RAD_S,
             last: None,
             engaged: false,
             samples: 0,
         }
     }
 
+    /// Moving at most half of `max_joint_speed` (rad/s, the plausibility
+    /// check's limit), so a quick stick is never taken for an implausible arm.
+    pub fn within_joint_speed(mut self, max_joint_speed: f64) -> Self {
+        self.slew = SLEW_RAD_S.min(0.5 * max_joint_speed);
+        self
+    }
+
     /// The handle at `now`: the offset moved toward the page's target (or
     /// home, when released or silent), its rate from the difference.
     pub fn sample_at(&mut self, now: Instant) -> ArmSample {
-        let held = *lock(&self.input.0);
+        let held = **self.input.0.load();
         let fresh = held
             .at
             .is_some_and(|at| now.saturating_duration_since(at) <= HAND_TIMEOUT);
@@ -125,7 +141,7 @@ impl VirtualHandle {
             .map_or(0.0, |l| now.saturating_duration_since(l).as_secs_f64())
             .min(MAX_DT_S);
         let before = self.offset;
-        let step = SLEW_RAD_S * dt;
+        let step = self.slew * dt;
         for (i, o) in self.offset.iter_mut().enumerate() {
             let [lo, hi] = self.limits[i];
             let moved = *o + (goal[i] - *o).clamp(-step, step);
@@ -175,10 +191,6 @@ impl ArmPort for VirtualHandle {
     fn send_pwm(&mut self, _pwm: [f64; 3], _enable: bool) {}
 }
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 #[cfg(test)]
 mod tests {
     use std::time::Duration;
@@ -200,6 +212,33 @@ mod tests {
             s = h.sample_at(t0 + Duration::from_millis(ms));
         }
         s
+    }
+
+    #[test]
+    fn a_stalled_loop_moves_the_handle_one_capped_step_and_a_low_speed_limit_slows_it() {
+        let (input, mut h, t0) = rig();
+        h.sample_at(t0);
+        let gripped = HandTarget {
+            target: [0.5, 0.0, 0.0],
+            grip: true,
+        };
+        // The loop stalled for 0.4 s: one step of MAX_DT_S, not a jump.
+        input.set(gripped, t0 + Duration::from_millis(400));
+        let s = h.sample_at(t0 + Duration::from_millis(400));
+        assert!((s.q[0] - SLEW_RAD_S * MAX_DT_S).abs() < 1e-9, "{:?}", s.q);
+        assert!(
+            s.qd[0] <= SLEW_RAD_S / MAX_DT_S * MAX_DT_S + 1e-9,
+            "{:?}",
+            s.qd
+        );
+        // A plausibility limit of 4 rad/s: the handle moves at 2.
+        let input = HandInput::default();
+        let mut h = VirtualHandle::new(input.clone(), HOME, LIMITS).within_joint_speed(4.0);
+        h.sample_at(t0);
+        input.set(gripped, t0);
+        let s = run(&mut h, t0, 1, 10);
+        assert!((s.q[0] - 0.02).abs() < 1e-9, "{:?}", s.q);
+        assert!((s.qd[0] - 2.0).abs() < 1e-6, "{:?}", s.qd);
     }
 
     #[test]
