@@ -226,11 +226,7 @@ mod tests {
         input.set(gripped, t0 + Duration::from_millis(400));
         let s = h.sample_at(t0 + Duration::from_millis(400));
         assert!((s.q[0] - SLEW_RAD_S * MAX_DT_S).abs() < 1e-9, "{:?}", s.q);
-        assert!(
-            s.qd[0] <= SLEW_RAD_S / MAX_DT_S * MAX_DT_S + 1e-9,
-            "{:?}",
-            s.qd
-        );
+        assert!(s.qd[0] <= SLEW_RAD_S + 1e-9, "{:?}", s.qd);
         // A plausibility limit of 4 rad/s: the handle moves at 2.
         let input = HandInput::default();
         let mut h = VirtualHandle::new(input.clone(), HOME, LIMITS).within_joint_speed(4.0);
