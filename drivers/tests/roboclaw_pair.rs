@@ -306,6 +306,37 @@ fn a_bad_ack_is_counted_apart_from_bad_crcs() {
 }
 
 #[test]
+fn close_zeroes_every_roboclaw_whenever_it_comes_even_with_a_status_read_due() {
+    // Closed at every millisecond of a status period: whichever slot is due
+    // (a duty or a status read), both Roboclaws get their zero duties.
+    for k in 0..120 {
+        let mut p = Pair::new();
+        p.run(ms(100 + k), GO);
+        p.s.close(p.now);
+        p.run(ms(20), GO);
+        assert!(p.s.is_closed(), "closed at {k} ms");
+        assert_eq!(p.device(0x80).applied, [0, 0], "closed at {k} ms");
+        assert_eq!(p.device(0x81).applied, [0, 0], "closed at {k} ms");
+    }
+}
+
+#[test]
+fn close_during_the_start_up_checks_skips_the_rest_and_zeroes_at_once() {
+    let mut p = Pair::new();
+    let n = p.sent.len();
+    p.s.close(p.now);
+    p.run(ms(20), GO);
+    assert!(p.s.is_closed());
+    assert_eq!(p.device(0x80).applied, [0, 0]);
+    assert_eq!(p.device(0x81).applied, [0, 0]);
+    assert!(
+        p.sent.len() - n <= 3,
+        "the check in flight and the last words, not every check: {}",
+        p.sent.len() - n
+    );
+}
+
+#[test]
 fn close_zeroes_every_roboclaw_then_is_closed() {
     let mut p = Pair::new();
     p.run(ms(100), GO);

@@ -299,8 +299,13 @@ impl RoboclawSession {
             if !self.last_words_planned {
                 self.last_words_planned = true;
                 // Zero every Roboclaw's duties (a status read due in a slot is skipped, not sent).
+                // A skipped status read took a turn: ask again until every
+                // Roboclaw has its words (bounded, whatever the scheduler does).
                 let mut words = Vec::with_capacity(self.groups);
-                for _ in 0..self.groups {
+                for _ in 0..2 * self.groups + 1 {
+                    if words.len() == self.groups {
+                        break;
+                    }
                     let (a, req) = self.sched.next(now, [0.0; 3], false);
                     if !matches!(req, Request::ReadStatus) {
                         words.push((a, req));
@@ -459,6 +464,8 @@ impl Session for RoboclawSession {
     /// Last words: zero duties to every Roboclaw, then closed (at once with no port).
     fn close(&mut self, _now: Instant) {
         if self.closing.is_none() {
+            // The checks still to come wait for nothing: the zero words need none of them.
+            self.startup = None;
             self.closing = Some(Vec::new());
             if !self.port_open {
                 self.closed = true;
