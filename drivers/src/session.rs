@@ -59,6 +59,9 @@ where
             if closing.requested() {
                 s.close(now);
             }
+            // As the trait asks; a no-op for the UDP and DDS sessions today,
+            // kept so a session with deadlines of its own is driven right here too.
+            s.handle_timeout(now);
             let mut polled = 0;
             loop {
                 if out.len() == polled {

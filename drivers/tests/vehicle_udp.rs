@@ -268,3 +268,56 @@ fn the_gateway_acts_on_nothing_the_car_did_not_sign() {
     );
     drop(car);
 }
+
+#[test]
+fn a_flood_of_foreign_datagrams_never_keeps_commands_and_the_stop_from_the_car() {
+    let (plant, log) = RecordingCar::new();
+    let car = CarEndpoint::spawn(plant, car_config()).unwrap();
+    let link = VehicleLink::spawn(loopback_config(car.local_addr())).unwrap();
+    assert!(wait_until(HANG, || {
+        link.send(VehicleCommand { v: 1.0, steer: 0.0 }, false);
+        link.health().up && car.stats().commands > 5
+    }));
+    // Two senders of junk at the link's socket, as fast as they can, for 1.5 s.
+    let target = link.local_addr();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flooders: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+                let junk = [0x5au8; 512];
+                let mut sent = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    sent += u64::from(s.send_to(&junk, target).is_ok());
+                }
+                sent
+            })
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(200));
+    // Commands keep flowing through the flood, and a stop gets there.
+    let before = car.stats().commands;
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < Duration::from_secs(1) {
+        link.send(VehicleCommand { v: 1.0, steer: 0.0 }, false);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let during = car.stats().commands - before;
+    link.send(VehicleCommand::ZERO, true);
+    let stopped = wait_until(HANG, || {
+        car.stats()
+            .last_command
+            .is_some_and(|c| c.flags & CMD_ESTOP != 0)
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sent: u64 = flooders.into_iter().map(|f| f.join().unwrap()).sum();
+    eprintln!("{sent} junk datagrams; {during} commands reached the car in 1 s of flood");
+    assert!(
+        sent > 10_000,
+        "the flood was too weak to mean anything: {sent}"
+    );
+    assert!(during >= 50, "{during} commands in 1 s of flood");
+    assert!(stopped, "no e-stop at the car through the flood");
+    assert_eq!(log.lock().unwrap().last().unwrap().0, VehicleCommand::ZERO);
+}

@@ -193,6 +193,9 @@ impl Drop for VehicleLink {
     }
 }
 
+/// Most datagrams read in one pass of the link's loop.
+const RECV_PER_PASS: usize = 64;
+
 /// The link's socket as [`session::run`] drives it.
 struct Udp<'a> {
     sock: &'a UdpSocket,
@@ -209,7 +212,10 @@ impl session::Wire<GatewaySession> for Udp<'_> {
             );
             self.next_warning = now + INSECURE_WARNING_EVERY;
         }
-        loop {
+        // Bounded, as the DDS adapter's takes are: a flood of datagrams (most
+        // refused after reading: the socket is not connected) cannot keep
+        // this thread from sending the car its commands and stops.
+        for _ in 0..RECV_PER_PASS {
             match self.sock.recv_from(&mut self.rx) {
                 Ok((n, from)) => lock(session).handle_input(now, (from, &self.rx[..n])),
                 // e.g. ICMP port unreachable reported on the socket: the car is not there.
