@@ -352,6 +352,32 @@ async fn the_dashboard_drives_a_real_car_and_every_failure_commands_zero() {
     a.close().await.unwrap();
     car.until("zero after the socket closed", &gw, zero).await;
 
+    // An operator who gives up the lease mid-drive gives up the hand: zero
+    // at once, well before the silence dead-man's 0.5 s.
+    let mut b = gw.ws("").await.unwrap();
+    arm_at_home(&gw, &mut b).await;
+    b.hold(ahead, true).await.unwrap();
+    car.until("forward speed (released)", &gw, moving).await;
+    b.go_silent();
+    let released = Instant::now();
+    b.send(&json!({"type": "lease", "action": "release"}))
+        .await
+        .unwrap();
+    let e = b.event("hand").await.unwrap();
+    assert_eq!(e["why"], "released", "{e}");
+    car.until("zero after the lease was given up", &gw, zero)
+        .await;
+    let first_zero = car
+        .since(released)
+        .into_iter()
+        .find(|(_, c)| zero(c))
+        .map(|(t, _)| t)
+        .unwrap();
+    let took = first_zero.duration_since(released);
+    eprintln!("zero {took:?} after the lease was given up");
+    assert!(took < Duration::from_millis(400), "zero after {took:?}");
+    b.close().await.unwrap();
+
     // A new operator drives; the e-stop latches an ESTOP-flagged zero while it still pushes.
     let mut c = gw.ws("").await.unwrap();
     arm_at_home(&gw, &mut c).await;

@@ -66,6 +66,8 @@ pub enum LetGo {
     Closed,
     /// No target for [`HAND_TIMEOUT`].
     Silent,
+    /// The client that moved it gave up the lease.
+    Released,
 }
 
 /// Gains and mode as last accepted by the loop; updates are serialised here.
@@ -177,6 +179,9 @@ impl Operations {
     pub fn release(&self, who: &Holder) {
         let change = self.lease.release(who);
         self.lease_event(change);
+        // Giving up the lease gives up the hand: whoever takes the lease next
+        // never has the car follow this client's last target.
+        self.hand_let_go(Some((who, LetGo::Released)), Instant::now());
     }
 
     /// Latch the e-stop: zero goes out now, and the loop latches it at its
@@ -323,13 +328,19 @@ impl Operations {
     /// (The virtual handle also lets go by itself after that long, whether
     /// or not this runs: `devices::virtual_handle`.)
     pub fn hand_dead_man(&self, gone: Option<&Holder>, now: Instant) -> Option<LetGo> {
+        self.hand_let_go(gone.map(|who| (who, LetGo::Closed)), now)
+    }
+
+    /// Let go of the hand for `by`'s reason when `by` is the client that
+    /// last moved it, or, with `by = None`, when that client fell silent.
+    fn hand_let_go(&self, by: Option<(&Holder, LetGo)>, now: Instant) -> Option<LetGo> {
         let sink = self.hand_sink.as_ref()?;
         let mut watch = lock(&self.hand_watch);
         if !watch.active {
             return None;
         }
-        let why = match gone {
-            Some(who) if watch.sender.as_ref() == Some(who) => LetGo::Closed,
+        let why = match by {
+            Some((who, why)) if watch.sender.as_ref() == Some(who) => why,
             Some(_) => return None,
             None if watch
                 .at
@@ -355,6 +366,7 @@ impl Operations {
         };
         let detail = match why {
             LetGo::Closed => format!("{what} let go: {who} closed its WebSocket"),
+            LetGo::Released => format!("{what} let go: {who} gave up the lease"),
             LetGo::Silent => format!(
                 "{what} let go: no target from {who} for {} ms",
                 HAND_TIMEOUT.as_millis()
@@ -367,6 +379,7 @@ impl Operations {
             json!({"grip": false, "holder": who, "why": match why {
                 LetGo::Closed => "closed",
                 LetGo::Silent => "silent",
+                LetGo::Released => "released",
             }}),
         );
         Some(why)
