@@ -66,20 +66,6 @@ impl<P: SerialPort> RoboclawClient<P> {
         Err(last)
     }
 
-    /// One exchange with the device at `address` on a shared (multi-drop) line, no retry.
-    pub fn transact_at(
-        &mut self,
-        address: u8,
-        req: &Request,
-        timeout: Duration,
-    ) -> Result<Reply, RoboclawError> {
-        let (a, t) = (self.address, self.timeout);
-        (self.address, self.timeout) = (address, timeout);
-        let r = self.once(req);
-        (self.address, self.timeout) = (a, t);
-        r
-    }
-
     fn once(&mut self, req: &Request) -> Result<Reply, RoboclawError> {
         super::check_addr(self.address)?;
         // A late reply to an earlier request must not be read as this one's.

@@ -24,7 +24,7 @@
 //! [`RoboclawSession`]; the thread here only opens the port, moves bytes and
 //! reads the clock.
 
-use super::session::RoboclawSession;
+use super::session::{RoboclawSession, Wanted};
 use super::{
     ADDR_MAX, ADDR_MIN, Request, STATUS_ESTOP, STATUS_M1_OVERCURRENT, STATUS_M2_OVERCURRENT,
     STATUS_MAIN_HIGH_ERROR, STATUS_MAIN_LOW_WARNING, STATUS_TEMP_ERROR, VERSION_MAX, duty,
@@ -320,13 +320,6 @@ pub struct MotorsHealth {
     pub updates: [u64; 3],
     /// Duty updates per joint per second, over the last full second.
     pub updates_per_s: [f64; 3],
-}
-
-#[derive(Clone, Copy, Debug)]
-struct Wanted {
-    duty: [f64; 3],
-    enable: bool,
-    at: Instant,
 }
 
 struct Shared {

@@ -73,11 +73,12 @@ const STARTUP: usize = 4;
 /// Longest reply a request can get.
 const REPLY_MAX: usize = VERSION_MAX + 2;
 
+/// Duties the loop asked for, whether enabled, and when.
 #[derive(Clone, Copy, Debug)]
-struct Wanted {
-    duty: [f64; 3],
-    enable: bool,
-    at: Instant,
+pub(crate) struct Wanted {
+    pub(crate) duty: [f64; 3],
+    pub(crate) enable: bool,
+    pub(crate) at: Instant,
 }
 
 /// Each Roboclaw's state as its replies (and silences) have shown it.

@@ -131,8 +131,15 @@ impl VirtualHandle {
             .is_some_and(|at| now.saturating_duration_since(at) <= HAND_TIMEOUT);
         let grip = fresh && held.grip;
         // A released handle springs back to centre, as the arm's homing would pull it.
-        let goal = if grip {
-            held.target.map(|v| if v.is_finite() { v } else { 0.0 })
+        // Within the joints' ranges, measured from home: a target beyond one
+        // is held at the limit (and engages there) rather than never reached.
+        let goal: [f64; 3] = if grip {
+            std::array::from_fn(|i| {
+                let v = held.target[i];
+                let [lo, hi] = self.limits[i];
+                let v = if v.is_finite() { v } else { 0.0 };
+                v.clamp(lo - self.q_home[i], hi - self.q_home[i])
+            })
         } else {
             [0.0; 3]
         };
@@ -235,6 +242,24 @@ mod tests {
         let s = run(&mut h, t0, 1, 10);
         assert!((s.q[0] - 0.02).abs() < 1e-9, "{:?}", s.q);
         assert!((s.qd[0] - 2.0).abs() < 1e-6, "{:?}", s.qd);
+    }
+
+    #[test]
+    fn a_target_beyond_a_joint_range_is_held_at_the_limit_and_engages_there() {
+        let (input, mut h, t0) = rig();
+        h.sample_at(t0);
+        let gripped = HandTarget {
+            target: [1.4, 0.0, 0.0],
+            grip: true,
+        };
+        input.set(gripped, t0);
+        let mut s = h.sample_at(t0);
+        for ms in (10..=300).step_by(10) {
+            input.set(gripped, t0 + Duration::from_millis(ms));
+            s = h.sample_at(t0 + Duration::from_millis(ms));
+        }
+        assert!((s.q[0] - LIMITS[0][1]).abs() < 1e-9, "{:?}", s.q);
+        assert_eq!(s.grip, Some(true));
     }
 
     #[test]
