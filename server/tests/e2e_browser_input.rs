@@ -89,6 +89,16 @@ impl TestCar {
         a.iter().filter(|(t, _)| *t >= since).copied().collect()
     }
 
+    /// How long after `since` the first zero command was applied.
+    fn first_zero_after(&self, since: Instant) -> Duration {
+        let (t, _) = self
+            .since(since)
+            .into_iter()
+            .find(|(_, c)| zero(c))
+            .expect("a zero command after it");
+        t.duration_since(since)
+    }
+
     fn last(&self) -> Option<CarCommand> {
         self.applied.lock().unwrap().last().map(|(_, c)| *c)
     }
@@ -315,13 +325,7 @@ async fn the_dashboard_drives_a_real_car_and_every_failure_commands_zero() {
     a.go_silent();
     let quiet = Instant::now();
     car.until("zero after silence", &gw, zero).await;
-    let first_zero = car
-        .since(quiet)
-        .into_iter()
-        .find(|(_, c)| zero(c))
-        .map(|(t, _)| t)
-        .unwrap();
-    let took = first_zero.duration_since(quiet);
+    let took = car.first_zero_after(quiet);
     eprintln!("zero {took:?} after the page fell silent");
     assert!(took < Duration::from_secs(1), "zero after {took:?}");
     let e = a.event("hand").await.unwrap();
@@ -367,13 +371,7 @@ async fn the_dashboard_drives_a_real_car_and_every_failure_commands_zero() {
     assert_eq!(e["why"], "released", "{e}");
     car.until("zero after the lease was given up", &gw, zero)
         .await;
-    let first_zero = car
-        .since(released)
-        .into_iter()
-        .find(|(_, c)| zero(c))
-        .map(|(t, _)| t)
-        .unwrap();
-    let took = first_zero.duration_since(released);
+    let took = car.first_zero_after(released);
     eprintln!("zero {took:?} after the lease was given up");
     assert!(took < Duration::from_millis(400), "zero after {took:?}");
     b.close().await.unwrap();
